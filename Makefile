@@ -1,0 +1,39 @@
+# panicle-bench: `make test` and `make demo` bootstrap everything on a fresh Debian machine.
+SHELL := /bin/bash
+PY ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.setup-stamp
+DEB_PKGS := libosmesa6 libgl1 libegl1 libusb-1.0-0
+export PYOPENGL_PLATFORM ?= osmesa
+
+.PHONY: setup test demo bench-render bench clean
+
+setup: $(STAMP)
+
+# Re-run the install only when the dependency list changes: seconds when done.
+$(STAMP): pyproject.toml constraints/overrides.txt
+	@missing=""; for p in $(DEB_PKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages:$$missing"; \
+	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing; \
+	fi
+	@[ -x $(VPY) ] || $(PY) -m venv $(VENV)
+	@# torch first, from the CPU wheel, so nothing resolves a CUDA build.
+	$(VPY) -m pip install -q --disable-pip-version-check "torch==2.13.0" uv
+	@# uv honours --override, which replaces pyrender's PyOpenGL==3.1.0 pin.
+	$(VENV)/bin/uv pip install -q --python $(VPY) --override constraints/overrides.txt -e ".[test]"
+	@touch $(STAMP)
+
+test: setup
+	$(VENV)/bin/pytest -q
+
+demo: setup
+	$(VENV)/bin/panicle demo --out demo-out --tier tiny
+
+bench-render: setup
+	$(VPY) bench/perf_render.py
+
+clean:
+	rm -rf $(VENV) demo-out .pytest_cache

@@ -1,0 +1,46 @@
+"""The process-wide OSMesa context (pyrender OffscreenRenderer).
+
+OSMesa contexts are costly to create and a pyrender ``Mesh`` binds to the
+context it was first drawn in, so every user in a process shares one
+renderer, resized on demand.  ``PYOPENGL_PLATFORM`` must be set before
+OpenGL is imported: this module sets it to ``osmesa`` when unset.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+_RENDERER = None
+_PID = None
+
+
+def import_pyrender():
+    """Import pyrender for off-screen use (sets PYOPENGL_PLATFORM, numpy-2 shim)."""
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    import numpy as np
+
+    if not hasattr(np, "infty"):
+        np.infty = np.inf  # pyrender's Mesh.bounds uses np.infty, removed in numpy 2
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            import pyrender
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ImportError(
+            f"the osmesa renderer needs pyrender with PyOpenGL>=3.1.7 and Debian's libosmesa6 ({exc}); run `make setup`"
+        ) from exc
+    return pyrender
+
+
+def offscreen_renderer(width: int, height: int):
+    """The shared ``pyrender.OffscreenRenderer``, with its viewport set to ``width`` x ``height``."""
+    global _RENDERER, _PID
+    pyrender = import_pyrender()
+    if _RENDERER is None or _PID != os.getpid():
+        _RENDERER = pyrender.OffscreenRenderer(int(width), int(height))
+        _PID = os.getpid()
+    if _RENDERER.viewport_width != width or _RENDERER.viewport_height != height:
+        _RENDERER.viewport_width = int(width)
+        _RENDERER.viewport_height = int(height)
+    return _RENDERER

@@ -1,0 +1,479 @@
+"""Dataset format v1: loader and validator.
+
+Layout (units metres, OpenCV camera convention; see ``docs/dataset.md``)::
+
+    <dataset>/
+      panicles.csv             panicle_id, variety, gt_seed_count, gt_seed_weight_g (GT columns optional)
+      <panicle_id>/
+        calib.json             width, height, K_left, K_right, T_left_right (right camera in left frame)
+        poses.json             {"frames": [{"id": "000", "T_world_cam": 4x4}, ...]}
+        left/000.png  right/000.png
+        masks/000.png          optional, uint16 seed instance ids, 0 = background
+        scores/000.json        optional, {"<instance id>": confidence in [0, 1]}
+        gt/                    synthetic only: poses_true.json, seeds.csv, depth/000.npy
+
+Every problem is reported as one line that names the file and says what is
+wrong (:class:`DatasetError`).  :func:`validate_panicle` collects all of them;
+:func:`load_panicle` raises on the first.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from reconstruct.camera import RIGID_TOL, rigidity_error
+from reconstruct.io import write_json
+
+FORMAT_VERSION = 1
+
+
+class DatasetError(ValueError):
+    """A problem with input files; ``str(err)`` is one line naming the file.
+
+    ``problems`` holds every line found when several were collected.
+    """
+
+    def __init__(self, message: str, problems: list[str] | None = None):
+        super().__init__(message)
+        self.problems = problems or [message]
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Stereo rig calibration (``calib.json``).
+
+    Attributes
+    ----------
+    width, height : int, image size in pixels (both cameras).
+    K_left, K_right : (3, 3) float64 camera matrices, pixels.
+    T_left_right : (4, 4) float64, pose of the right camera in the left camera frame
+        (for a rectified rig ``[[I, (b, 0, 0)], [0, 1]]`` with baseline b > 0 metres).
+    """
+
+    width: int
+    height: int
+    K_left: np.ndarray
+    K_right: np.ndarray
+    T_left_right: np.ndarray
+
+    @property
+    def baseline(self) -> float:
+        """Distance between the two camera centres, metres."""
+        return float(np.linalg.norm(self.T_left_right[:3, 3]))
+
+    def to_json(self) -> dict:
+        return {
+            "width": int(self.width),
+            "height": int(self.height),
+            "K_left": np.asarray(self.K_left).tolist(),
+            "K_right": np.asarray(self.K_right).tolist(),
+            "T_left_right": np.asarray(self.T_left_right).tolist(),
+        }
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One capture: frame id and the left camera's camera-to-world pose (4, 4)."""
+
+    id: str
+    T_world_cam: np.ndarray
+
+
+@dataclass(frozen=True)
+class Panicle:
+    """A validated panicle folder.  File contents are read on demand."""
+
+    root: Path
+    id: str
+    calib: Calibration
+    frames: tuple[Frame, ...]
+    has_right: bool
+    has_masks: bool
+    has_scores: bool
+    has_gt: bool
+
+    @property
+    def frame_ids(self) -> list[str]:
+        return [f.id for f in self.frames]
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(n, 4, 4) float64 camera-to-world poses, in frame order."""
+        return np.stack([f.T_world_cam for f in self.frames])
+
+    def left_path(self, fid: str) -> Path:
+        return self.root / "left" / f"{fid}.png"
+
+    def right_path(self, fid: str) -> Path:
+        return self.root / "right" / f"{fid}.png"
+
+    def mask_path(self, fid: str) -> Path:
+        return self.root / "masks" / f"{fid}.png"
+
+    def scores_path(self, fid: str) -> Path:
+        return self.root / "scores" / f"{fid}.json"
+
+    def depth_gt_path(self, fid: str) -> Path:
+        return self.root / "gt" / "depth" / f"{fid}.npy"
+
+    def load_left(self, fid: str) -> np.ndarray:
+        """(h, w, 3) uint8 RGB left image."""
+        return read_image(self.left_path(fid), expect=(self.calib.height, self.calib.width), color=True)
+
+    def load_right(self, fid: str) -> np.ndarray:
+        """(h, w, 3) uint8 RGB right image."""
+        return read_image(self.right_path(fid), expect=(self.calib.height, self.calib.width), color=True)
+
+    def load_mask(self, fid: str) -> np.ndarray:
+        """(h, w) int64 seed instance ids (0 = background)."""
+        return read_mask(self.mask_path(fid), expect=(self.calib.height, self.calib.width))
+
+    def load_scores(self, fid: str) -> dict[int, float]:
+        """Instance id -> confidence; every instance scores 1.0 when no scores file exists."""
+        path = self.scores_path(fid)
+        if not path.exists():
+            mask = self.load_mask(fid)
+            return {int(i): 1.0 for i in np.unique(mask) if i != 0}
+        return read_scores(path)
+
+    def load_gt_poses(self) -> np.ndarray:
+        """(n, 4, 4) true poses from ``gt/poses_true.json``, in this panicle's frame order."""
+        frames = read_poses(self.root / "gt" / "poses_true.json")
+        by_id = {f.id: f.T_world_cam for f in frames}
+        missing = [fid for fid in self.frame_ids if fid not in by_id]
+        if missing:
+            raise DatasetError(f"{self.root / 'gt' / 'poses_true.json'}: no pose for frame {missing[0]}")
+        return np.stack([by_id[fid] for fid in self.frame_ids])
+
+    def load_gt_seeds(self) -> dict[str, np.ndarray]:
+        """Columns of ``gt/seeds.csv`` as arrays (seed_id, x, y, z, radius, mass_mg, visible)."""
+        return read_seeds_csv(self.root / "gt" / "seeds.csv")
+
+    def load_gt_depth(self, fid: str) -> np.ndarray:
+        """(h, w) float32 GT depth of the left image, metres, 0 = nothing."""
+        path = self.depth_gt_path(fid)
+        try:
+            d = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise DatasetError(f"{path}: cannot read depth ({exc})") from None
+        if d.shape != (self.calib.height, self.calib.width):
+            raise DatasetError(f"{path}: depth is {d.shape}, image is {(self.calib.height, self.calib.width)}")
+        return d
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A dataset folder: its panicles and the ``panicles.csv`` table rows."""
+
+    root: Path
+    panicle_ids: tuple[str, ...]
+    table: dict[str, dict[str, str]] = field(default_factory=dict)
+
+    def panicle(self, pid: str, **kwargs) -> Panicle:
+        return load_panicle(self.root / pid, **kwargs)
+
+
+# ---------------------------------------------------------------- readers
+
+
+def read_json(path: Path) -> object:
+    """Parse a JSON file; a missing or corrupt file is a :class:`DatasetError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: file not found")
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DatasetError(f"{path}: corrupt JSON ({exc})") from None
+
+
+def _matrix(value: object, shape: tuple[int, int], path: Path, what: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DatasetError(f"{path}: {what} is not a numeric matrix") from None
+    if arr.shape != shape:
+        raise DatasetError(f"{path}: {what} must be {shape[0]}x{shape[1]}; got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise DatasetError(f"{path}: {what} contains NaN or inf")
+    return arr
+
+
+def read_calib(path: Path) -> Calibration:
+    """Read and validate ``calib.json``."""
+    data = read_json(path)
+    if not isinstance(data, dict):
+        raise DatasetError(f"{path}: expected a JSON object")
+    for key in ("width", "height", "K_left", "K_right", "T_left_right"):
+        if key not in data:
+            raise DatasetError(f"{path}: missing key '{key}'")
+    w, h = data["width"], data["height"]
+    if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0):
+        raise DatasetError(f"{path}: width and height must be positive integers; got {w!r}, {h!r}")
+    Kl = _matrix(data["K_left"], (3, 3), path, "K_left")
+    Kr = _matrix(data["K_right"], (3, 3), path, "K_right")
+    for name, K in (("K_left", Kl), ("K_right", Kr)):
+        if K[0, 0] <= 0 or K[1, 1] <= 0 or np.any(K[2] != [0, 0, 1]) or K[1, 0] != 0 or K[2, 0] != 0:
+            raise DatasetError(f"{path}: {name} is not a pinhole camera matrix [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0")
+    T = _matrix(data["T_left_right"], (4, 4), path, "T_left_right")
+    if rigidity_error(T) > RIGID_TOL:
+        raise DatasetError(f"{path}: T_left_right is not a rigid transform (rotation not orthonormal)")
+    if np.linalg.norm(T[:3, 3]) <= 1e-6:
+        raise DatasetError(f"{path}: T_left_right has a zero baseline; stereo depth needs two distinct cameras")
+    return Calibration(width=w, height=h, K_left=Kl, K_right=Kr, T_left_right=T)
+
+
+def read_poses(path: Path) -> tuple[Frame, ...]:
+    """Read and validate a poses file (``{"frames": [{"id", "T_world_cam"}, ...]}``)."""
+    data = read_json(path)
+    if not isinstance(data, dict) or not isinstance(data.get("frames"), list):
+        raise DatasetError(f'{path}: expected {{"frames": [{{"id": ..., "T_world_cam": 4x4}}, ...]}}')
+    frames: list[Frame] = []
+    seen: set[str] = set()
+    for n, item in enumerate(data["frames"]):
+        if not isinstance(item, dict) or "id" not in item or "T_world_cam" not in item:
+            raise DatasetError(f"{path}: frame #{n} needs 'id' and 'T_world_cam'")
+        fid = str(item["id"])
+        if fid in seen:
+            raise DatasetError(f"{path}: frame id {fid} appears twice")
+        seen.add(fid)
+        try:
+            T = np.asarray(item["T_world_cam"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise DatasetError(f"{path}: frame {fid}: T_world_cam is not a numeric 4x4 matrix") from None
+        if T.shape != (4, 4):
+            raise DatasetError(f"{path}: frame {fid}: T_world_cam must be 4x4; got shape {T.shape}")
+        if not np.all(np.isfinite(T)):
+            raise DatasetError(f"{path}: frame {fid}: T_world_cam contains NaN or inf")
+        err = rigidity_error(T)
+        if err > RIGID_TOL:
+            raise DatasetError(f"{path}: frame {fid}: T_world_cam is not rigid (deviation {err:.2g} from a rotation + translation)")
+        frames.append(Frame(fid, T))
+    if not frames:
+        raise DatasetError(f"{path}: no frames")
+    return tuple(frames)
+
+
+def write_poses(path: Path, frame_ids: list[str], poses: np.ndarray, extra: dict | None = None) -> None:
+    """Write a poses file (same schema as ``poses.json``), atomically."""
+    obj: dict = {"frames": [{"id": fid, "T_world_cam": np.asarray(T, dtype=np.float64).tolist()} for fid, T in zip(frame_ids, poses)]}
+    if extra:
+        obj.update(extra)
+    write_json(path, obj)
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    """(height, width) from a PNG header without decoding the pixels."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(24)
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read ({exc.strerror})") from None
+    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        raise DatasetError(f"{path}: not a PNG file (bad header)")
+    w = int.from_bytes(head[16:20], "big")
+    h = int.from_bytes(head[20:24], "big")
+    return h, w
+
+
+def _decode_png(path: Path, flags: int) -> np.ndarray:
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: file not found")
+    png_size(path)  # header check first: a clear message for non-PNG files
+    buf = np.frombuffer(path.read_bytes(), dtype=np.uint8)
+    img = cv2.imdecode(buf, flags)
+    if img is None:
+        raise DatasetError(f"{path}: corrupt PNG (cannot decode)")
+    return img
+
+
+def read_image(path: Path, *, expect: tuple[int, int] | None = None, color: bool = True) -> np.ndarray:
+    """Read an 8-bit PNG as (h, w, 3) RGB uint8 (or (h, w) gray when ``color=False``)."""
+    import cv2
+
+    img = _decode_png(path, cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
+    if color:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    if expect is not None and img.shape[:2] != tuple(expect):
+        raise DatasetError(f"{path}: image is {img.shape[1]}x{img.shape[0]}, calib.json says {expect[1]}x{expect[0]}")
+    return img
+
+
+def read_mask(path: Path, *, expect: tuple[int, int] | None = None) -> np.ndarray:
+    """Read a seed-instance mask PNG (uint16 or uint8, single channel) as (h, w) int64."""
+    import cv2
+
+    img = _decode_png(path, cv2.IMREAD_UNCHANGED)
+    if img.ndim != 2:
+        raise DatasetError(f"{path}: a mask must be a single-channel PNG of instance ids; got {img.shape[2]} channels")
+    if expect is not None and img.shape != tuple(expect):
+        raise DatasetError(f"{path}: mask is {img.shape[1]}x{img.shape[0]}, its image is {expect[1]}x{expect[0]}")
+    return img.astype(np.int64)
+
+
+def read_scores(path: Path) -> dict[int, float]:
+    """Read ``scores/<frame>.json``: instance id -> confidence in [0, 1]."""
+    data = read_json(path)
+    if not isinstance(data, dict):
+        raise DatasetError(f'{path}: expected {{"<instance id>": confidence}}')
+    out: dict[int, float] = {}
+    for k, v in data.items():
+        try:
+            key, val = int(k), float(v)
+        except (TypeError, ValueError):
+            raise DatasetError(f"{path}: entry {k!r}: {v!r} is not 'instance id': confidence") from None
+        if not (0.0 <= val <= 1.0) or math.isnan(val):
+            raise DatasetError(f"{path}: instance {k}: confidence {v!r} is outside [0, 1]")
+        out[key] = val
+    return out
+
+
+SEED_COLUMNS = ("seed_id", "x", "y", "z", "radius", "mass_mg", "visible")
+
+
+def read_seeds_csv(path: Path) -> dict[str, np.ndarray]:
+    """Read ``gt/seeds.csv`` into column arrays."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: file not found")
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        if reader.fieldnames is None or any(c not in reader.fieldnames for c in SEED_COLUMNS):
+            raise DatasetError(f"{path}: expected columns {','.join(SEED_COLUMNS)}")
+        rows = list(reader)
+    try:
+        return {
+            "seed_id": np.array([int(r["seed_id"]) for r in rows], dtype=np.int64),
+            "xyz": np.array([[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows], dtype=np.float64).reshape(-1, 3),
+            "radius": np.array([float(r["radius"]) for r in rows], dtype=np.float64),
+            "mass_mg": np.array([float(r["mass_mg"]) for r in rows], dtype=np.float64),
+            "visible": np.array([int(r["visible"]) for r in rows], dtype=bool),
+        }
+    except (TypeError, ValueError) as exc:
+        raise DatasetError(f"{path}: bad value ({exc})") from None
+
+
+# ---------------------------------------------------------------- validation
+
+
+def validate_panicle(path: Path, *, require_right: bool = True) -> list[str]:
+    """Every problem with a panicle folder, one line each (empty list = valid).
+
+    Checks: calib.json and poses.json parse and are well formed (K 3x3, rigid
+    finite poses, non-zero baseline); every frame has a left image (and a right
+    one when ``require_right``) whose PNG header matches calib's size; the
+    number of images equals the number of poses; masks and score files, where
+    present, match their image in size and parse.
+    """
+    path = Path(path)
+    problems: list[str] = []
+    if not path.is_dir():
+        return [f"{path}: panicle folder not found"]
+    calib = frames = None
+    try:
+        calib = read_calib(path / "calib.json")
+    except DatasetError as exc:
+        problems.append(str(exc))
+    try:
+        frames = read_poses(path / "poses.json")
+    except DatasetError as exc:
+        problems.append(str(exc))
+    if frames is None:
+        return problems
+    ids = [f.id for f in frames]
+    for sub, required in (("left", True), ("right", require_right)):
+        folder = path / sub
+        if not folder.is_dir():
+            if required:
+                problems.append(f"{folder}: folder not found ({sub} images are required)")
+            continue
+        for fid in ids:
+            img = folder / f"{fid}.png"
+            if not img.is_file():
+                if required:
+                    problems.append(f"{img}: missing image for frame {fid} in poses.json")
+                continue
+            try:
+                hw = png_size(img)
+            except DatasetError as exc:
+                problems.append(str(exc))
+                continue
+            if calib is not None and hw != (calib.height, calib.width):
+                problems.append(f"{img}: image is {hw[1]}x{hw[0]}, calib.json says {calib.width}x{calib.height}")
+        on_disk = sorted(p.stem for p in folder.glob("*.png"))
+        if required and len(on_disk) != len(ids):
+            problems.append(f"{folder}: {len(on_disk)} images but {path / 'poses.json'} has {len(ids)} poses")
+    masks = path / "masks"
+    if masks.is_dir():
+        for fid in ids:
+            m = masks / f"{fid}.png"
+            if not m.is_file():
+                continue
+            try:
+                hw = png_size(m)
+            except DatasetError as exc:
+                problems.append(str(exc))
+                continue
+            if calib is not None and hw != (calib.height, calib.width):
+                problems.append(f"{m}: mask is {hw[1]}x{hw[0]}, its image is {calib.width}x{calib.height}")
+    scores = path / "scores"
+    if scores.is_dir():
+        for fid in ids:
+            s = scores / f"{fid}.json"
+            if s.is_file():
+                try:
+                    read_scores(s)
+                except DatasetError as exc:
+                    problems.append(str(exc))
+    return problems
+
+
+def load_panicle(path: Path, *, require_right: bool = True) -> Panicle:
+    """Validate and open a panicle folder; raises :class:`DatasetError` (first problem)."""
+    path = Path(path)
+    problems = validate_panicle(path, require_right=require_right)
+    if problems:
+        extra = f" (and {len(problems) - 1} more problems)" if len(problems) > 1 else ""
+        raise DatasetError(problems[0] + extra, problems)
+    calib = read_calib(path / "calib.json")
+    frames = read_poses(path / "poses.json")
+    has_right = all((path / "right" / f"{f.id}.png").is_file() for f in frames)
+    has_masks = all((path / "masks" / f"{f.id}.png").is_file() for f in frames)
+    has_scores = all((path / "scores" / f"{f.id}.json").is_file() for f in frames)
+    has_gt = (path / "gt" / "poses_true.json").is_file()
+    return Panicle(path, path.name, calib, frames, has_right, has_masks, has_scores, has_gt)
+
+
+def load_dataset(root: Path) -> Dataset:
+    """Open a dataset folder: ``panicles.csv`` when present, else every sub-folder with a poses.json."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"{root}: dataset folder not found")
+    table_path = root / "panicles.csv"
+    table: dict[str, dict[str, str]] = {}
+    if table_path.is_file():
+        with open(table_path, newline="") as fh:
+            reader = csv.DictReader(fh)
+            if reader.fieldnames is None or "panicle_id" not in reader.fieldnames:
+                raise DatasetError(f"{table_path}: expected a header with a 'panicle_id' column")
+            for row in reader:
+                table[row["panicle_id"]] = row
+        ids = tuple(table)
+        for pid in ids:
+            if not (root / pid).is_dir():
+                raise DatasetError(f"{table_path}: panicle {pid} listed but {root / pid} does not exist")
+    else:
+        ids = tuple(sorted(p.name for p in root.iterdir() if (p / "poses.json").is_file()))
+    if not ids:
+        raise DatasetError(f"{root}: no panicles (no panicles.csv and no sub-folder with poses.json)")
+    return Dataset(root, ids, table)

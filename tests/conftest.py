@@ -1,0 +1,29 @@
+"""Shared fixtures: one synthetic tiny-tier dataset per test session."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+from pathlib import Path
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory) -> Path:
+    """The tiny tier (3 panicles, seed 0), synthesised once per session (~10 s)."""
+    from bench import synth
+
+    out = tmp_path_factory.mktemp("tiny") / "data"
+    synth.synth_dataset(out, synth.make_config("tiny", seed=0))
+    return out
+
+
+@pytest.fixture(scope="session")
+def tiny_panicle(tiny_dataset):
+    """The first panicle of the tiny dataset, loaded."""
+    from reconstruct.dataset import load_panicle
+
+    return load_panicle(tiny_dataset / "p000")
