@@ -1,0 +1,62 @@
+"""Fusion and per-frame seed centres, against naive references and closed-form geometry."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from reconstruct import camera as cam
+from reconstruct.fuse import FuseConfig, fuse, seed_centres, voxel_first
+
+
+def test_voxel_first_matches_naive():
+    rng = np.random.default_rng(0)
+    P = rng.uniform(-0.01, 0.01, size=(3000, 3))
+    got = voxel_first(P, 0.002)
+    seen, want = set(), []
+    for i, p in enumerate(P):  # naive: first point of each voxel, in input order
+        k = tuple(np.floor(p / 0.002).astype(int))
+        if k not in seen:
+            seen.add(k)
+            want.append(i)
+    assert got.tolist() == want
+
+
+def _frame(points, instance, colors=None):
+    n = len(points)
+    return SimpleNamespace(points=np.asarray(points, np.float32), colors=np.zeros((n, 3), np.uint8) if colors is None else colors,
+                           instance=np.asarray(instance, np.int32), score=np.ones(n, np.float32))
+
+
+def test_fuse_transforms_and_keeps_frame_ids():
+    a = _frame([[0, 0, 0.1], [0.001, 0, 0.1]], [1, 0])
+    b = _frame([[0, 0, 0.1]], [3])
+    T = cam.rigid(None, [0.5, 0, 0])
+    out = fuse([a, b], np.stack([np.eye(4), T]), FuseConfig(voxel_m=0))
+    np.testing.assert_allclose(out.points[2], [0.5, 0, 0.1], atol=1e-7)
+    assert out.frame.tolist() == [0, 0, 1] and out.instance.tolist() == [1, 0, 3]
+    with pytest.raises(ValueError, match="2 frame clouds but 1 poses"):
+        fuse([a, b], np.eye(4)[None])
+
+
+def test_seed_centre_from_visible_cap_of_a_sphere():
+    """The front cap of a sphere seen by a camera gives back the sphere's centre."""
+    r, zc = 0.00165, 0.06
+    K = cam.make_K(300, 300, 160, 120)
+    u, v = np.meshgrid(np.arange(320.0), np.arange(240.0))
+    d = np.stack([(u - 160) / 300, (v - 120) / 300, np.ones_like(u)], -1).reshape(-1, 3)
+    c = np.array([0.002, -0.001, zc])
+    # ray-sphere intersection, closed form: t^2 |d|^2 - 2 t d.c + |c|^2 - r^2 = 0
+    a_, b_, c_ = np.sum(d * d, 1), -2 * d @ c, c @ c - r * r
+    disc = b_ * b_ - 4 * a_ * c_
+    hit = disc > 0
+    t = (-b_[hit] - np.sqrt(disc[hit])) / (2 * a_[hit])
+    pts = d[hit] * t[:, None]
+    T = cam.small_transform([0.1, 0.2, -0.3], [0.3, 0.1, 0.2])
+    out = seed_centres([_frame(pts, np.full(len(pts), 7))], T[None])
+    want = cam.transform(T, c[None])[0]
+    assert out["instance"].tolist() == [7]
+    assert np.linalg.norm(out["xyz"][0] - want) < 0.1 * r
+    assert out["radius"][0] == pytest.approx(r, rel=0.1)
