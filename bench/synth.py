@@ -232,7 +232,9 @@ def _shell_profile(shape: str, R: float, H: float, inset: float, nz: int = 400) 
 
 def _shells(shape: str, R: float, H: float, r_seed: float, spacing: float) -> list[tuple[float, int]]:
     """(inset, number of seeds) of each seed layer: phyllotactic shells 1.8 seed radii apart."""
-    cell = np.sqrt(3.0) / 2.0 * spacing**2  # hexagonal cell area at this spacing
+    # Area per seed: a hexagonal cell at this spacing, enlarged by 1/0.88 since a
+    # relaxed disordered layer reaches ~88 % of the hexagonal density.
+    cell = np.sqrt(3.0) / 2.0 * spacing**2 / 0.88
     out = []
     k = 0
     while True:
@@ -256,7 +258,7 @@ def build_panicle(rng: np.random.Generator, tier: Tier, variety: Variety, target
     r_seed = variety.seed_diameter_mm / 2000.0  # metres
     aspect = rng.uniform(*tier.aspect_range) * variety.height_scale
     # Centre spacing on a layer: touching seeds (2 r) on compact varieties, gaps on loose ones.
-    spacing = 2.0 * r_seed * (0.86 + 1.6 * max(0.0, 0.38 - variety.packing))
+    spacing = 2.0 * r_seed * (0.86 + 0.4 * max(0.0, 0.38 - variety.packing))
     lo, hi = 3 * r_seed, 200 * r_seed
     for _ in range(40):  # bisection on the envelope radius for the target count
         R = 0.5 * (lo + hi)
@@ -272,16 +274,17 @@ def build_panicle(rng: np.random.Generator, tier: Tier, variety: Variety, target
         a_i = (np.arange(count) + rng.uniform(0.3, 0.7, count)) / count * area[-1]
         hz = np.interp(a_i, area, h)
         rz = np.interp(hz, h, rho)
-        phi = np.arange(count) * golden + rng.uniform(0, 2 * np.pi) + rng.normal(0, 0.02, count)
+        phi = np.arange(count) * golden + rng.uniform(0, 2 * np.pi) + rng.normal(0, 0.1 * r_seed, count) / np.maximum(rz, r_seed)
         keep = rz >= 1.2 * r_seed
         p = np.stack([rz * np.cos(phi), rz * np.sin(phi), z0 + hz * H], axis=1)[keep]
-        p += rng.normal(0, 0.08 * r_seed, size=p.shape)
+        p = _relax_layer(p, spacing, h, rho, z0, H)
+        p += rng.normal(0, 0.05 * r_seed, size=p.shape)
         pts.append(p)
         layer.append(np.full(len(p), k))
     cand = np.concatenate(pts)
     cand_layer = np.concatenate(layer)
     radii_all = np.exp(rng.normal(0.0, 0.07, size=len(cand))) * r_seed
-    accepted = _pack(cand, radii_all, len(cand))
+    accepted = _pack(cand, radii_all, len(cand), factor=0.85 * spacing / (2.0 * r_seed))
     if len(accepted) > target_seeds:
         # Too many: thin the innermost layers (random seeds), never the outer surface.
         order = np.lexsort((rng.uniform(size=len(accepted)), -cand_layer[accepted]))
@@ -338,11 +341,40 @@ def build_panicle(rng: np.random.Generator, tier: Tier, variety: Variety, target
     return PanicleModel(variety, xyz, axes, radius, mass, rgb, branches, husks, H, R, z0, 0.6 * H, label)
 
 
-def _pack(xyz: np.ndarray, radii: np.ndarray, limit: int) -> np.ndarray:
+def _relax_layer(p: np.ndarray, spacing: float, h: np.ndarray, rho: np.ndarray, z0: float, H: float, iters: int = 40) -> np.ndarray:
+    """Push points on a layer apart until neighbours are about ``spacing`` apart.
+
+    A few steps of pairwise repulsion (each pair closer than ``spacing`` moves
+    apart by half the overlap), re-projected onto the layer's surface of
+    revolution after each step: the golden-angle lattice becomes close to
+    hexagonal, as pressed-together seeds are.
+    """
+    from scipy.spatial import cKDTree
+
+    p = p.copy()
+    for _ in range(iters):
+        pairs = cKDTree(p).query_pairs(spacing, output_type="ndarray")
+        if len(pairs) == 0:
+            break
+        d = p[pairs[:, 1]] - p[pairs[:, 0]]
+        dist = np.linalg.norm(d, axis=1, keepdims=True)
+        push = 0.5 * (spacing - dist) * d / np.maximum(dist, 1e-12)
+        delta = np.zeros_like(p)
+        np.add.at(delta, pairs[:, 0], -push)
+        np.add.at(delta, pairs[:, 1], push)
+        p += delta
+        z = np.clip(p[:, 2], z0, z0 + H)
+        r = np.interp((z - z0) / H, h, rho)
+        phi = np.arctan2(p[:, 1], p[:, 0])
+        p = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    return p
+
+
+def _pack(xyz: np.ndarray, radii: np.ndarray, limit: int, factor: float = 0.75) -> np.ndarray:
     """Greedy non-overlap packing: indices (in input order) of accepted spheres.
 
     A candidate is accepted when its distance to every accepted centre is at
-    least 0.75 x the sum of radii (ellipsoids may touch, not interpenetrate
+    least ``factor`` x the sum of radii (ellipsoids may touch, not interpenetrate
     much), until ``limit`` are accepted.
     """
     cell = 2.0 * float(radii.max())
@@ -356,7 +388,7 @@ def _pack(xyz: np.ndarray, radii: np.ndarray, limit: int) -> np.ndarray:
             for dy in (-1, 0, 1):
                 for dz in (-1, 0, 1):
                     for j in grid.get((k[0] + dx, k[1] + dy, k[2] + dz), ()):
-                        if np.sum((xyz[i] - xyz[j]) ** 2) < (0.75 * (radii[i] + radii[j])) ** 2:
+                        if np.sum((xyz[i] - xyz[j]) ** 2) < (factor * (radii[i] + radii[j])) ** 2:
                             ok = False
                             break
                     if not ok:
