@@ -1,0 +1,122 @@
+"""Statistics of the paper's results section.
+
+* :func:`linear_fit` — least-squares line ``y = slope * x + intercept`` with R².
+* :func:`split_rmse` — the paper's "10-fold RMSE using a 75/25 train/test
+  split": ``n_splits`` random 75/25 splits (seeded), a line fitted on each
+  training part, RMSE on its test part, averaged over the splits.
+* :func:`mean_ci` — mean with a Student-t confidence interval (95 % default),
+  as the paper's error bars ("95 % confidence intervals for the mean of the
+  per-panicle scores").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class LinearFit:
+    """Least-squares line and its coefficient of determination."""
+
+    slope: float
+    intercept: float
+    r2: float
+    """1 - SS_res / SS_tot on the fitted data."""
+    n: int
+
+    def predict(self, x) -> np.ndarray:
+        return self.slope * np.asarray(x, dtype=np.float64) + self.intercept
+
+
+def _xy(x, y) -> tuple[np.ndarray, np.ndarray]:
+    x = np.asarray(x, dtype=np.float64).ravel()
+    y = np.asarray(y, dtype=np.float64).ravel()
+    if x.shape != y.shape:
+        raise ValueError(f"x and y must have the same length; got {len(x)} and {len(y)}")
+    ok = np.isfinite(x) & np.isfinite(y)
+    return x[ok], y[ok]
+
+
+def linear_fit(x, y) -> LinearFit:
+    """Fit ``y ≈ slope * x + intercept`` (non-finite pairs dropped; needs 2 distinct x)."""
+    x, y = _xy(x, y)
+    if len(x) < 2 or np.ptp(x) == 0:
+        raise ValueError(f"a linear fit needs at least 2 distinct x values; got {len(x)} points")
+    slope, intercept = np.polyfit(x, y, 1)
+    resid = y - (slope * x + intercept)
+    ss_tot = float(np.sum((y - y.mean()) ** 2))
+    r2 = 1.0 - float(np.sum(resid**2)) / ss_tot if ss_tot > 0 else float("nan")
+    return LinearFit(float(slope), float(intercept), r2, len(x))
+
+
+def split_rmse(x, y, *, n_splits: int = 10, test_fraction: float = 0.25, seed: int = 0) -> float:
+    """Mean test RMSE of a line fitted on random train/test splits (the paper's "10-fold RMSE").
+
+    Each split draws ``round(test_fraction * n)`` (at least 1) test points
+    without replacement from ``np.random.default_rng(seed)``; the rest (at least
+    2) train the line.
+    """
+    x, y = _xy(x, y)
+    n = len(x)
+    n_test = max(1, int(round(test_fraction * n)))
+    if n - n_test < 2:
+        raise ValueError(f"split_rmse needs at least {n_test + 2} points for a {test_fraction:.0%} test split; got {n}")
+    rng = np.random.default_rng(seed)
+    rmses = []
+    for _ in range(n_splits):
+        perm = rng.permutation(n)
+        test, train = perm[:n_test], perm[n_test:]
+        if np.ptp(x[train]) == 0:
+            continue
+        fit = linear_fit(x[train], y[train])
+        rmses.append(float(np.sqrt(np.mean((fit.predict(x[test]) - y[test]) ** 2))))
+    if not rmses:
+        raise ValueError("every training split had a single distinct x value")
+    return float(np.mean(rmses))
+
+
+@dataclass(frozen=True)
+class MeanCI:
+    """Sample mean with a two-sided Student-t confidence interval."""
+
+    mean: float
+    low: float
+    high: float
+    n: int
+    level: float
+
+    @property
+    def half_width(self) -> float:
+        return 0.5 * (self.high - self.low)
+
+
+def mean_ci(values, level: float = 0.95) -> MeanCI:
+    """Mean of ``values`` with a Student-t interval (sample std, n - 1 dof).
+
+    NaNs are dropped. With one value the interval is (nan, nan).
+    """
+    from scipy import stats
+
+    v = np.asarray(values, dtype=np.float64).ravel()
+    v = v[np.isfinite(v)]
+    n = len(v)
+    if n == 0:
+        return MeanCI(float("nan"), float("nan"), float("nan"), 0, level)
+    m = float(v.mean())
+    if n == 1:
+        return MeanCI(m, float("nan"), float("nan"), 1, level)
+    se = float(v.std(ddof=1)) / np.sqrt(n)
+    h = float(stats.t.ppf(0.5 + level / 2.0, n - 1)) * se
+    return MeanCI(m, m - h, m + h, n, level)
+
+
+def spearman(x, y) -> float:
+    """Spearman rank correlation of the finite pairs (nan with fewer than 3)."""
+    from scipy import stats
+
+    x, y = _xy(x, y)
+    if len(x) < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return float("nan")
+    return float(stats.spearmanr(x, y).statistic)
