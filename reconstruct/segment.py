@@ -1,0 +1,432 @@
+"""Seed instance segmentation of the left images.
+
+The paper segments seeds with a trained CenterMask network.  Here a dataset
+may ship its own instance masks (``masks/<id>.png`` + ``scores/<id>.json``,
+from any network); :func:`frame_instances` uses them when present and falls
+back to the built-in classical segmenter :func:`segment_seeds` otherwise.
+
+The classical segmenter relies on what a flash stereo rig sees: a black
+background, and seeds as bright convex domes (the flash sits at the camera,
+so a seed's rim, turned away from it, is darker than its centre) separated by
+dark crevices.
+
+1. Foreground: max over RGB ``>= background_level``.  Stem and branches are
+   rejected by colour (green: ``(G - R) / V > green_ratio_max``), a paper
+   label by its lack of colour (``(max - min) / V < chroma_min``); grey
+   images skip both colour cues.
+2. Seed cores: pixels at least ``core_rel`` of the smoothed local maximum
+   brightness within a seed diameter; crevices between touching seeds drop out.
+3. Splitting: distance transform of the cores plus the relative brightness,
+   local maxima at least ``peak_distance_frac * r`` apart
+   (``skimage.feature.peak_local_max``), marker watershed
+   (``skimage.segmentation.watershed``) inside the cores.
+4. Instances outside ``[min_area_frac, max_area_frac] * pi r**2`` are dropped;
+   the rest are scored in [0, 1] from area, fill (a moment-based solidity),
+   ellipticity and rim contrast (:func:`instance_scores`).
+
+The seed radius ``r`` (pixels) is given (``seed_radius_px``) or estimated
+from the image by a granulometry (:func:`estimate_seed_radius`).
+
+Measured with the defaults on the synthetic tiers (``panicle synth``, seeds
+0 and 1; every 5th frame: tiny 6 panicles x 4 frames, small 5 panicles x 10
+frames), one-to-one matching at IoU >= 0.5 (:func:`instance_precision_recall`),
+means over frames.  "recall*" ignores ground-truth instances smaller than a
+quarter of a full seed's image area (``min_gt_area``; 35-45 % of the GT
+instances are such slivers of seeds hidden behind others, which no 2D
+segmenter recovers):
+
+    tier   precision (worst frame)  recall  recall* (worst frame)  precision at score >= 0.5
+    tiny   0.93 (0.84)              0.52    0.86 (0.73)            0.96
+    small  0.93 (0.78)              0.49    0.87 (0.79)            0.96
+
+False positives are mostly glumes (husks) and seed fragments at the outline;
+they score 0.55 on average against 0.85 for true seeds.  Time: 0.05-0.1 s
+(tiny) and 0.2-0.4 s (small) per image, about half of it the radius estimate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+
+# ------------------------------------------------------------------ config
+
+
+@dataclass(frozen=True)
+class SegmentConfig:
+    """Parameters of the classical seed segmenter (all lengths scale with the seed radius)."""
+
+    use_dataset_masks: bool = True
+    """:func:`frame_instances` reads ``masks/<id>.png`` (+ scores) when the dataset has it;
+    False always runs the built-in segmenter."""
+    seed_radius_px: float | None = None
+    """Expected image radius of a full seed, pixels; None estimates it per image
+    (:func:`estimate_seed_radius`).  Synthetic tiers: about 6.5 px."""
+    radius_search_px: tuple[int, int] = (2, 16)
+    """Opening-disc radii (pixels) searched by the granulometry when estimating the radius."""
+    granulometry_to_radius: float = 1.3
+    """Seed radius / granulometry peak radius.  A grey opening removes a dome
+    before the disc reaches the dome's outline; the ratio was measured on the
+    synthetic tiers (median 1.31, 10-90 % 1.20-1.43 over 66 frames)."""
+    background_level: int = 25
+    """Foreground: max over RGB >= this grey level (the flash background is black,
+    sensor noise stays below ~10)."""
+    green_ratio_max: float = 0.05
+    """Pixels with ``(G - R) / max(RGB)`` above this are stem or branch, not seed."""
+    chroma_min: float = 0.04
+    """Pixels with ``(max - min) / max`` of RGB below this are grey (label, highlights) and not seed."""
+    smooth_frac: float = 0.2
+    """Gaussian sigma of the brightness smoothing, as a fraction of the seed radius."""
+    core_rel: float = 0.7
+    """A pixel is seed core when at least this fraction of the smoothed local
+    maximum brightness within one seed diameter (crevices fall below)."""
+    brightness_weight: float = 1.0
+    """Weight of the relative brightness against the distance transform (in radii) in the
+    watershed elevation."""
+    peak_distance_frac: float = 0.4
+    """Minimum distance between two seed markers, as a fraction of the seed radius."""
+    min_area_frac: float = 0.15
+    """Instances smaller than this fraction of ``pi r**2`` are dropped."""
+    max_area_frac: float = 3.0
+    """Instances larger than this fraction of ``pi r**2`` are dropped (label, merged clumps)."""
+    expected_area_frac: float = 0.75
+    """Typical core area of a full seed, as a fraction of ``pi r**2`` (score peak)."""
+    min_score: float = 0.0
+    """Instances scoring below this are dropped."""
+
+    def __post_init__(self) -> None:
+        if self.seed_radius_px is not None and not self.seed_radius_px > 0:
+            raise ValueError(f"SegmentConfig.seed_radius_px must be > 0 or None; got {self.seed_radius_px}")
+        lo, hi = self.radius_search_px
+        if not 1 <= lo < hi:
+            raise ValueError(f"SegmentConfig.radius_search_px must be (lo, hi) with 1 <= lo < hi; got {self.radius_search_px}")
+        if not 0 < self.core_rel < 1:
+            raise ValueError(f"SegmentConfig.core_rel must be in (0, 1); got {self.core_rel}")
+        if not 0 <= self.min_area_frac < self.max_area_frac:
+            raise ValueError(f"SegmentConfig needs 0 <= min_area_frac < max_area_frac; got {self.min_area_frac}, {self.max_area_frac}")
+        if not 0 <= self.min_score <= 1:
+            raise ValueError(f"SegmentConfig.min_score must be in [0, 1]; got {self.min_score}")
+
+
+class Segmentation(NamedTuple):
+    """Seed instances of one image."""
+
+    mask: np.ndarray
+    """(h, w) int32 instance ids, 0 = background; ids are 1..n, contiguous."""
+    scores: dict[int, float]
+    """Instance id -> confidence in [0, 1], one entry per id in ``mask``."""
+
+
+# ------------------------------------------------------------------ helpers
+
+
+def _as_rgb(image: np.ndarray) -> np.ndarray:
+    image = np.asarray(image)
+    if image.dtype != np.uint8:
+        raise ValueError(f"image must be uint8 RGB; got dtype {image.dtype}")
+    if image.ndim == 2:
+        image = np.repeat(image[..., None], 3, axis=2)
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"image must be (h, w, 3) RGB or (h, w) gray; got shape {image.shape}")
+    return image
+
+
+def _foreground(img: np.ndarray, config: SegmentConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(V (h, w) float32 brightness, seed-coloured foreground (h, w) bool).
+
+    The colour cues (green stem, grey label) apply only to colour images; a
+    grey image (all channels equal) is segmented by brightness alone.
+    """
+    f = img.astype(np.float32)
+    V = f.max(axis=2)
+    fg = V >= config.background_level
+    if np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 0], img[..., 2]):
+        return V, fg
+    Vn = np.maximum(V, 1.0)
+    green = (f[..., 1] - f[..., 0]) / Vn > config.green_ratio_max
+    grey = (V - f.min(axis=2)) / Vn < config.chroma_min
+    return V, fg & ~green & ~grey
+
+
+def estimate_seed_radius(image: np.ndarray, config: SegmentConfig | None = None) -> float:
+    """Typical seed radius in an image, pixels, by granulometry.
+
+    Grey openings of the brightness with discs of radius ``k`` (``radius_search_px``)
+    remove the seed domes once a disc no longer fits inside them; the radius at
+    which the removed volume grows fastest (parabola-refined) times
+    ``granulometry_to_radius`` is the seed radius.  Only the foreground's bounding
+    box is processed.
+
+    image : (h, w, 3) uint8 RGB.  Returns a float radius, pixels.
+    """
+    import cv2
+
+    config = config or SegmentConfig()
+    V = _as_rgb(image).max(axis=2)  # uint8: OpenCV's fast morphology path
+    ys, xs = np.nonzero(V >= config.background_level)
+    lo, hi = config.radius_search_px
+    if len(ys) < np.pi * lo**2:
+        raise ValueError(f"estimate_seed_radius: the image has no foreground (no pixel >= background_level {config.background_level})")
+    m = hi + 1
+    V = V[max(ys.min() - m, 0) : ys.max() + m + 1, max(xs.min() - m, 0) : xs.max() + m + 1]
+    radii = np.arange(lo - 1, hi + 2)
+    volume = []
+    for k in radii:
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(k) + 1, 2 * int(k) + 1))
+        volume.append(float(cv2.morphologyEx(V, cv2.MORPH_OPEN, disc).sum(dtype=np.int64)))
+    removed = -np.diff(np.asarray(volume))  # between radii[j] and radii[j] + 1
+    centres = radii[:-1] + 0.5
+    j = int(np.argmax(removed[1:-1])) + 1
+    a, b, c = removed[j - 1], removed[j], removed[j + 1]
+    den = a - 2 * b + c
+    offset = 0.5 * (a - c) / den if den < 0 else 0.0
+    return float(config.granulometry_to_radius * (centres[j] + np.clip(offset, -0.5, 0.5)))
+
+
+def _relabel(labels: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Keep the listed ids of ``labels`` and number them 1..n in order; int32."""
+    lut = np.zeros(int(labels.max()) + 1 if labels.size else 1, dtype=np.int32)
+    lut[np.asarray(keep, dtype=np.int64)] = np.arange(1, len(keep) + 1, dtype=np.int32)
+    return lut[labels]
+
+
+def instance_scores(labels: np.ndarray, brightness: np.ndarray, seed_radius_px: float, *, expected_area_frac: float = 0.75) -> dict[int, float]:
+    """Shape/contrast confidence in [0, 1] of each instance.
+
+    The geometric mean of four terms, each in [0, 1], from per-instance pixel
+    moments (vectorised, no per-region loop):
+
+    * area: ``exp(-ln(A / A0)**2 / (2 * 0.5**2))`` with ``A0 = expected_area_frac * pi r**2``;
+    * fill (a cheap solidity): ``A / (4 pi sqrt(l1 l2))``, the area over that of
+      the ellipse with the same second moments (l1 >= l2 the covariance
+      eigenvalues); 1 for an ellipse, lower for notched or merged shapes:
+      0 at 0.7, 1 from 0.9;
+    * ellipticity ``sqrt(l2 / l1)`` (minor / major axis): 0 at 0.3, 1 from 0.7;
+    * rim contrast ``1 - mean(V on the 1-px ring outside) / mean(V inside)``: 0 at 0, 1 from 0.3.
+
+    labels : (h, w) int instance ids (0 = background).
+    brightness : (h, w) float, V = max over RGB.
+    seed_radius_px : expected full-seed radius, pixels.
+    Returns id -> score for every id > 0 present.
+    """
+    from scipy import ndimage as ndi
+
+    labels = np.asarray(labels)
+    if labels.shape != np.shape(brightness):
+        raise ValueError(f"labels {labels.shape} and brightness {np.shape(brightness)} differ in shape")
+    if not labels.any():
+        return {}
+    lab = labels.astype(np.int64)
+    n = int(lab.max()) + 1
+    rows, cols = np.indices(lab.shape, dtype=np.float64)
+    flat = lab.ravel()
+
+    def total(w=None):
+        return np.bincount(flat, weights=None if w is None else np.ravel(w), minlength=n)
+
+    cnt = total()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        my, mx = total(rows) / cnt, total(cols) / cnt
+        syy = total(rows * rows) / cnt - my**2 + 1.0 / 12.0
+        sxx = total(cols * cols) / cnt - mx**2 + 1.0 / 12.0
+        sxy = total(rows * cols) / cnt - mx * my
+    half = 0.5 * (sxx + syy)
+    disc = np.sqrt(np.maximum((0.5 * (sxx - syy)) ** 2 + sxy**2, 0.0))
+    l1 = np.maximum(half + disc, 1e-12)
+    l2 = np.maximum(half - disc, 1e-12)
+    fill = cnt / (4.0 * np.pi * np.sqrt(l1 * l2))
+    ratio = np.sqrt(l2 / l1)
+    V = np.asarray(brightness, dtype=np.float64)
+    grown = ndi.grey_dilation(lab, size=3)
+    ring = (lab == 0) & (grown > 0)
+    ring_sum = np.bincount(grown[ring], weights=V[ring], minlength=n)
+    ring_cnt = np.bincount(grown[ring], minlength=n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inside = total(V) / cnt
+        rim = np.where(ring_cnt > 0, ring_sum / np.maximum(ring_cnt, 1), 0.0)
+        contrast = np.where(inside > 0, 1.0 - rim / inside, 0.0)
+        a0 = expected_area_frac * np.pi * seed_radius_px**2
+        s_area = np.exp(-np.log(np.maximum(cnt, 1) / a0) ** 2 / (2 * 0.5**2))
+    s_fill = np.clip((fill - 0.7) / 0.2, 0.0, 1.0)
+    s_ell = np.clip((ratio - 0.3) / 0.4, 0.0, 1.0)
+    s_con = np.clip(contrast / 0.3, 0.0, 1.0)
+    score = np.clip((s_area * s_fill * s_ell * s_con) ** 0.25, 0.0, 1.0)
+    ids = np.nonzero(cnt)[0]
+    return {int(i): float(score[i]) for i in ids if i > 0}
+
+
+# ------------------------------------------------------------------ segmenter
+
+
+def segment_seeds(image_rgb: np.ndarray, config: SegmentConfig | None = None) -> Segmentation:
+    """Classical seed instance segmentation of one image (see the module docstring).
+
+    image_rgb : (h, w, 3) uint8 RGB (or (h, w) gray) photo, dark background.
+    config : :class:`SegmentConfig`.
+
+    Returns a :class:`Segmentation`: (h, w) int32 ids 1..n (0 = not a seed) and
+    a confidence in [0, 1] per id.
+    """
+    import cv2
+    from scipy import ndimage as ndi
+    from skimage.feature import peak_local_max
+    from skimage.segmentation import watershed
+
+    config = config or SegmentConfig()
+    img = _as_rgb(image_rgb)
+    h, w = img.shape[:2]
+    V, seedlike = _foreground(img, config)
+    empty = Segmentation(np.zeros((h, w), dtype=np.int32), {})
+    if not seedlike.any():
+        return empty
+    if config.seed_radius_px is not None:
+        r = float(config.seed_radius_px)
+    else:
+        try:
+            r = estimate_seed_radius(img, config)
+        except ValueError:
+            return empty
+
+    Vs = cv2.GaussianBlur(V, (0, 0), max(config.smooth_frac * r, 0.5))
+    local_max = ndi.maximum_filter(Vs, size=int(2 * r) + 1)
+    core = seedlike & (V >= config.core_rel * local_max)
+    core = ndi.binary_opening(core, iterations=1)
+    if not core.any():
+        return empty
+    dist = ndi.distance_transform_edt(core)
+    elev = dist / r + config.brightness_weight * Vs / np.maximum(local_max, 1.0)
+    elev = cv2.GaussianBlur(elev.astype(np.float32), (0, 0), max(0.5, 0.15 * r))
+    comps, _n = ndi.label(core)
+    peaks = peak_local_max(elev, min_distance=max(1, int(round(config.peak_distance_frac * r))), labels=comps, exclude_border=False)
+    markers = np.zeros((h, w), dtype=np.int32)
+    markers[peaks[:, 0], peaks[:, 1]] = np.arange(1, len(peaks) + 1, dtype=np.int32)
+    labels = watershed(-elev, markers, mask=core)
+
+    ids, areas = np.unique(labels[labels > 0], return_counts=True)
+    full = np.pi * r * r
+    ok = (areas >= config.min_area_frac * full) & (areas <= config.max_area_frac * full)
+    labels = _relabel(labels, ids[ok])
+    scores = instance_scores(labels, V, r, expected_area_frac=config.expected_area_frac)
+    if config.min_score > 0:
+        keep = np.array([i for i in sorted(scores) if scores[i] >= config.min_score], dtype=np.int64)
+        labels = _relabel(labels, keep)
+        scores = {j + 1: scores[int(i)] for j, i in enumerate(keep)}
+    return Segmentation(labels.astype(np.int32, copy=False), scores)
+
+
+def frame_instances(panicle, frame_id: str, config: SegmentConfig | None = None) -> Segmentation:
+    """Seed instances of one frame's left image.
+
+    Uses the dataset's ``masks/<frame_id>.png`` and ``scores/<frame_id>.json``
+    (every instance 1.0 without a scores file) when the mask exists and
+    ``config.use_dataset_masks``; otherwise runs :func:`segment_seeds` on the left image.
+
+    panicle : :class:`reconstruct.dataset.Panicle`.
+    Returns a :class:`Segmentation` (mask (h, w) int32, scores id -> [0, 1]).
+    Dataset ids are kept as they are (not renumbered).
+    """
+    config = config or SegmentConfig()
+    if config.use_dataset_masks and panicle.mask_path(frame_id).is_file():
+        mask = panicle.load_mask(frame_id)
+        if mask.size and mask.max() > np.iinfo(np.int32).max:
+            raise ValueError(f"{panicle.mask_path(frame_id)}: instance id {int(mask.max())} does not fit int32")
+        scores = panicle.load_scores(frame_id)
+        ids = np.unique(mask)
+        missing = [int(i) for i in ids if i != 0 and int(i) not in scores]
+        if missing:
+            raise ValueError(
+                f"{panicle.scores_path(frame_id)}: no confidence for instance {missing[0]} of {panicle.mask_path(frame_id)}"
+                + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
+        present = {int(i) for i in ids if i != 0}
+        return Segmentation(mask.astype(np.int32), {k: float(v) for k, v in scores.items() if k in present})
+    return segment_seeds(panicle.load_left(frame_id), config)
+
+
+# ------------------------------------------------------------------ evaluation
+
+
+class PrecisionRecall(NamedTuple):
+    """Instance detection quality at one IoU threshold."""
+
+    precision: float
+    """Matched predictions / predictions (1.0 when there are none)."""
+    recall: float
+    """Matched ground-truth instances / ground-truth instances (1.0 when there are none)."""
+    n_pred: int
+    """Number of predicted instances counted."""
+    n_gt: int
+    """Number of ground-truth instances counted."""
+
+
+def instance_iou(pred_mask: np.ndarray, gt_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """IoU of every overlapping (prediction, ground truth) pair, from a contingency table.
+
+    Returns ``(pred_ids (p,), pred_areas (p,), gt_ids (g,), gt_areas (g,), iou (p, g) float64)``
+    over the ids > 0 of each mask.
+    """
+    pred = np.asarray(pred_mask)
+    gt = np.asarray(gt_mask)
+    if pred.shape != gt.shape:
+        raise ValueError(f"pred_mask and gt_mask differ in shape: {pred.shape} vs {gt.shape}")
+    for name, m in (("pred_mask", pred), ("gt_mask", gt)):
+        if not np.issubdtype(m.dtype, np.integer):
+            raise ValueError(f"{name} must hold integer instance ids; got dtype {m.dtype}")
+        if m.size and m.min() < 0:
+            raise ValueError(f"{name} holds negative ids; 0 is background, instances are >= 1")
+    pred = pred.ravel().astype(np.int64)
+    gt = gt.ravel().astype(np.int64)
+    pid, parea = np.unique(pred[pred > 0], return_counts=True)
+    gid, garea = np.unique(gt[gt > 0], return_counts=True)
+    iou = np.zeros((len(pid), len(gid)))
+    both = (pred > 0) & (gt > 0)
+    if both.any():
+        pairs, inter = np.unique(np.stack([pred[both], gt[both]]), axis=1, return_counts=True)
+        pi = np.searchsorted(pid, pairs[0])
+        gi = np.searchsorted(gid, pairs[1])
+        iou[pi, gi] = inter / (parea[pi] + garea[gi] - inter)
+    return pid, parea, gid, garea, iou
+
+
+def instance_precision_recall(pred_mask: np.ndarray, gt_mask: np.ndarray, iou: float = 0.5, *, min_gt_area: int = 0) -> PrecisionRecall:
+    """Instance precision and recall with one-to-one matching at ``IoU >= iou``.
+
+    Pairs with IoU >= ``iou`` are matched one-to-one maximising the number of
+    matches (then the total IoU) with ``scipy.optimize.linear_sum_assignment``
+    (at ``iou > 0.5`` every instance has at most one candidate anyway).
+
+    pred_mask, gt_mask : (h, w) int instance ids, 0 = background.
+    iou : matching threshold in (0, 1].
+    min_gt_area : ground-truth instances smaller than this (pixels) are ignored:
+        not counted in recall, and a prediction matched to one is not counted
+        either (COCO-style "ignore" regions).  0 counts every instance.
+
+    Returns :class:`PrecisionRecall`.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    if not 0 < iou <= 1:
+        raise ValueError(f"iou threshold must be in (0, 1]; got {iou}")
+    pid, _pa, _gid, garea, table = instance_iou(pred_mask, gt_mask)
+    cand = table >= iou
+    rows = np.nonzero(cand.any(axis=1))[0]
+    cols = np.nonzero(cand.any(axis=0))[0]
+    matched_gt = np.zeros(0, dtype=np.int64)
+    if len(rows):
+        sub = table[np.ix_(rows, cols)]
+        ok = sub >= iou
+        # Each match is worth 1 plus its IoU as a tie-break (< 1): maximises matches first.
+        weight = np.where(ok, 1.0 + sub, 0.0)
+        r, c = linear_sum_assignment(weight, maximize=True)
+        good = ok[r, c]
+        matched_gt = cols[c[good]]
+    ignored = garea < min_gt_area
+    n_ignored_matches = int(ignored[matched_gt].sum())
+    n_match = len(matched_gt) - n_ignored_matches
+    n_pred = len(pid) - n_ignored_matches
+    n_gt = int((~ignored).sum())
+    precision = n_match / n_pred if n_pred else 1.0
+    recall = n_match / n_gt if n_gt else 1.0
+    return PrecisionRecall(float(precision), float(recall), int(n_pred), int(n_gt))
