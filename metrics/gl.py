@@ -8,6 +8,7 @@ OpenGL is imported: this module sets it to ``osmesa`` when unset.
 
 from __future__ import annotations
 
+import atexit
 import os
 import warnings
 
@@ -39,8 +40,23 @@ def offscreen_renderer(width: int, height: int):
     pyrender = import_pyrender()
     if _RENDERER is None or _PID != os.getpid():
         _RENDERER = pyrender.OffscreenRenderer(int(width), int(height))
+        if _PID is None:
+            atexit.register(release)
         _PID = os.getpid()
     if _RENDERER.viewport_width != width or _RENDERER.viewport_height != height:
         _RENDERER.viewport_width = int(width)
         _RENDERER.viewport_height = int(height)
     return _RENDERER
+
+
+def release() -> None:
+    """Free the shared renderer's GL resources now (registered with atexit).
+
+    At exit this runs while OpenGL is still importable; left to the garbage collector
+    at interpreter shutdown, pyrender's ``__del__`` would call into a torn-down
+    PyOpenGL and log "Platform import failed" once per GL object.
+    """
+    global _RENDERER, _PID
+    if _RENDERER is not None and _PID == os.getpid():
+        _RENDERER.delete()
+    _RENDERER = None

@@ -1,0 +1,370 @@
+"""Similarity measures (metrics.scores), aggregation (metrics.aggregate) and the panicle score (metrics.score)."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy import ndimage, stats
+from skimage.metrics import structural_similarity
+
+from metrics import aggregate as A
+from metrics.render import get_renderer, prepare_cloud
+from metrics.sampler import SamplerConfig
+from metrics.score import SEED_COLUMNS, PanicleScore, ScoreConfig, score_panicle
+from metrics.scores import PSNR_CAP_DB, gradient_mse, laplacian, laplacian_ssim, psnr, ssim, ssim_map
+from reconstruct.camera import look_at, make_K, small_transform
+from reconstruct.dataset import load_panicle
+from reconstruct.io import write_json, write_png
+
+
+def skimage_ssim(a, b, L):
+    return structural_similarity(a, b, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=L)
+
+
+def textured(shape=(40, 40), seed=0):
+    rng = np.random.default_rng(seed)
+    return ndimage.gaussian_filter(rng.normal(size=shape), 1.5)
+
+
+# ---------------------------------------------------------------- SSIM
+
+
+def test_ssim_identity():
+    x = textured()
+    assert ssim(x, x) == 1.0
+    assert ssim(np.zeros((20, 20)), np.zeros((20, 20))) == 1.0  # both constant and equal
+
+
+@pytest.mark.parametrize("shape", [(11, 11), (32, 32), (23, 47)])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_ssim_matches_skimage(shape, seed):
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=shape)
+    b = a + 0.7 * rng.normal(size=shape) - 0.3
+    L = max(a.max(), b.max()) - min(a.min(), b.min())
+    assert abs(ssim(a, b) - skimage_ssim(a, b, L)) < 1e-6
+    assert abs(ssim(a, b, data_range=2.0) - skimage_ssim(a, b, 2.0)) < 1e-6
+    _, full = structural_similarity(
+        a, b, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=L, full=True
+    )
+    assert np.abs(ssim_map(a, b) - full).max() < 1e-9
+
+
+def test_ssim_errors():
+    with pytest.raises(ValueError, match="at least 11x11"):
+        ssim(np.zeros((10, 30)), np.ones((10, 30)))
+    with pytest.raises(ValueError, match="same shape"):
+        ssim(np.zeros((20, 20)), np.zeros((20, 21)))
+
+
+# ---------------------------------------------------------------- gradient MSE, Laplacian, PSNR
+
+
+def test_gradient_mse_matches_naive_loop():
+    rng = np.random.default_rng(3)
+    a, b = rng.random((9, 12)), rng.random((9, 12))
+    mask = rng.random((9, 12)) > 0.4
+
+    def grad(f, r, c):  # central differences inside, one-sided at the border, unit spacing
+        h, w = f.shape
+        gx = (f[r, c + 1] - f[r, c - 1]) / 2 if 0 < c < w - 1 else (f[r, 1] - f[r, 0] if c == 0 else f[r, -1] - f[r, -2])
+        gy = (f[r + 1, c] - f[r - 1, c]) / 2 if 0 < r < h - 1 else (f[1, c] - f[0, c] if r == 0 else f[-1, c] - f[-2, c])
+        return gx, gy
+
+    total, n = 0.0, 0
+    for r in range(9):
+        for c in range(12):
+            if mask[r, c]:
+                ax, ay = grad(a, r, c)
+                bx, by = grad(b, r, c)
+                total += (ax - bx) ** 2 + (ay - by) ** 2
+                n += 1
+    assert gradient_mse(a, b, mask) == pytest.approx(total / n, rel=1e-12)
+    assert gradient_mse(a, a) == 0.0
+    assert gradient_mse(a, a + 5.0) == pytest.approx(0.0, abs=1e-25)  # gradients ignore offsets
+
+
+def test_laplacian_is_five_point_stencil():
+    f = np.random.default_rng(4).random((7, 8))
+    lap = laplacian(f)
+    for r in range(1, 6):
+        for c in range(1, 7):
+            assert lap[r, c] == pytest.approx(f[r - 1, c] + f[r + 1, c] + f[r, c - 1] + f[r, c + 1] - 4 * f[r, c])
+
+
+def test_laplacian_ssim_without_mask_is_ssim_of_laplacians():
+    a, b = textured(seed=1), textured(seed=2)
+    la, lb = laplacian(a), laplacian(b)
+    L = max(la.max(), lb.max()) - min(la.min(), lb.min())
+    assert laplacian_ssim(a, b) == pytest.approx(skimage_ssim(la, lb, L), abs=1e-9)
+    assert laplacian_ssim(a, a) == 1.0
+    assert laplacian_ssim(np.ones((20, 20)), np.ones((20, 20)) * 3) == 1.0  # flat: identical Laplacians
+
+
+def test_laplacian_ssim_averages_the_map_over_the_mask():
+    a, b = textured(seed=5), textured(seed=6)
+    mask = np.zeros(a.shape, bool)
+    mask[12:25, 15:30] = True
+    la, lb = laplacian(a), laplacian(b)
+    full = ssim_map(la, lb)
+    assert laplacian_ssim(a, b, mask) == pytest.approx(full[mask].mean(), abs=1e-12)
+    border = np.zeros(a.shape, bool)
+    border[:5] = True
+    with pytest.raises(ValueError, match="5 px from the patch border"):
+        laplacian_ssim(a, b, border)
+
+
+def shift(img, d):
+    return ndimage.shift(img, (0, d), order=1, mode="nearest")
+
+
+def test_scores_respond_monotonically_to_blur_and_shift():
+    x = textured((48, 48), seed=7)
+    x = (x - x.min()) / (x.max() - x.min())
+    mask = np.zeros(x.shape, bool)
+    mask[12:36, 12:36] = True
+    mses = [gradient_mse(x, shift(x, d), mask) for d in (0, 0.5, 1.0, 2.0)]
+    ssims = [laplacian_ssim(x, shift(x, d), mask) for d in (0, 0.5, 1.0, 2.0)]
+    assert mses == sorted(mses) and mses[0] == 0 and len(set(mses)) == 4
+    assert ssims == sorted(ssims, reverse=True) and ssims[0] == 1.0
+    blur_mse = [gradient_mse(x, ndimage.gaussian_filter(x, s), mask) for s in (0.5, 1.0, 2.0, 4.0)]
+    blur_ssim = [laplacian_ssim(x, ndimage.gaussian_filter(x, s), mask) for s in (0.5, 1.0, 2.0, 4.0)]
+    assert blur_mse == sorted(blur_mse)
+    assert blur_ssim == sorted(blur_ssim, reverse=True)
+
+
+def test_psnr():
+    a = np.zeros((4, 4))
+    b = np.full((4, 4), 0.1)
+    assert psnr(a, b) == pytest.approx(20.0)  # 10 log10(1 / 0.01)
+    assert psnr(a, a) == PSNR_CAP_DB
+    mask = np.zeros((4, 4), bool)
+    mask[0, 0] = True
+    b[1:, :] = 1.0
+    assert psnr(a, b, mask) == pytest.approx(20.0)
+    with pytest.raises(ValueError, match="mask selects no pixel"):
+        psnr(a, b, np.zeros((4, 4), bool))
+
+
+# ---------------------------------------------------------------- aggregation
+
+
+@pytest.mark.parametrize("values", [[0.1, 0.4, 0.35, 0.2], list(np.random.default_rng(0).normal(5, 2, 37))])
+@pytest.mark.parametrize("confidence", [0.95, 0.9])
+def test_mean_ci_matches_scipy(values, confidence):
+    ci = A.mean_ci(values, confidence=confidence)
+    v = np.asarray(values)
+    lo, hi = stats.t.interval(confidence, len(v) - 1, loc=v.mean(), scale=stats.sem(v))
+    assert ci.mean == pytest.approx(v.mean()) and ci.low == pytest.approx(lo) and ci.high == pytest.approx(hi)
+    assert ci.n == len(v) and ci.std == pytest.approx(v.std(ddof=1)) and ci.confidence == confidence
+
+
+def test_mean_ci_degenerate_cases():
+    one = A.mean_ci([3.0])
+    assert one.mean == 3.0 and math.isnan(one.low) and math.isnan(one.high)
+    same = A.mean_ci([2.0, 2.0, 2.0])
+    assert (same.low, same.high) == (2.0, 2.0)
+    with pytest.raises(ValueError, match="at least one value"):
+        A.mean_ci([])
+    with pytest.raises(ValueError, match="NaN"):
+        A.mean_ci([1.0, float("nan")])
+
+
+def test_panicle_mean_is_over_all_seeds_not_image_means():
+    image = np.array([0, 0, 0, 1, 2, 2])
+    vals = np.array([1.0, 2.0, 3.0, 10.0, 4.0, 6.0])
+    assert A.panicle_mean(vals) == pytest.approx(26 / 6)  # (1/IK) Σ_i Σ_k
+    im = A.image_means(image, vals)
+    assert im.images.tolist() == [0, 1, 2] and im.means.tolist() == [2.0, 10.0, 5.0] and im.counts.tolist() == [3, 1, 2]
+
+
+def test_across_panicles_accepts_mappings_and_results():
+    ci = A.across_panicles({"p1": 0.1, "p2": 0.3, "p3": 0.2})
+    assert ci.mean == pytest.approx(0.2) and ci.n == 3
+
+    class R:
+        def __init__(self, m):
+            self.ab_mse = m
+
+    ci2 = A.across_panicles([R(0.1), R(0.3), R(0.2)], "ab_mse")
+    assert ci2 == ci
+    with pytest.raises(ValueError, match="no metric 'nope'"):
+        A.across_panicles([R(0.1)], "nope")
+
+
+# ---------------------------------------------------------------- score_panicle on a synthetic panicle folder
+
+IMG_W, IMG_H = 192, 144
+IMG_K = make_K(330.0, 330.0, 95.5, 71.5)
+PHOTO_POINT_SIZE = 2
+
+
+def seed_cloud(n_seeds=160, per_seed=220, seed=0):
+    """Seeds as textured spheres of points (radius 4 mm) on a 6 cm x 20 cm spindle; ids start at 1."""
+    rng = np.random.default_rng(seed)
+    th = rng.uniform(0, 2 * np.pi, n_seeds)
+    z = rng.uniform(-0.06, 0.06, n_seeds)
+    r = 0.028 * np.sqrt(1 - (z / 0.08) ** 2)
+    centres = np.stack([r * np.cos(th), r * np.sin(th), z], axis=1)
+    d = rng.normal(size=(n_seeds, per_seed, 3))
+    d /= np.linalg.norm(d, axis=2, keepdims=True)
+    pts = centres[:, None] + 0.004 * d
+    shade = 0.35 + 0.65 * (0.5 + 0.5 * d[..., 2]) * (0.6 + 0.4 * np.sign(d[..., 0]))
+    base = rng.uniform(0.4, 1.0, (n_seeds, 1, 3))
+    cols = np.clip(base * shade[..., None] * 255, 0, 255).astype(np.uint8)
+    ids = np.repeat(np.arange(1, n_seeds + 1), per_seed)
+    return pts.reshape(-1, 3), cols.reshape(-1, 3), ids
+
+
+def ring_poses(n=6, dist=0.2):
+    poses = []
+    for i in range(n):
+        a = 2 * np.pi * i / n
+        hgt = 0.015 if i % 2 else -0.015
+        poses.append(look_at([dist * np.cos(a), dist * np.sin(a), hgt], [0.0, 0.0, hgt]))
+    return np.stack(poses)
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory):
+    """A dataset-format panicle whose photos and masks are renders of a known cloud."""
+    root = tmp_path_factory.mktemp("ds") / "p000"
+    pts, cols, ids = seed_cloud()
+    poses = ring_poses()
+    r = get_renderer("splat", point_size=PHOTO_POINT_SIZE)
+    cloud = prepare_cloud(pts, cols)
+    id_rgb = np.ascontiguousarray(ids.astype("<u4").view(np.uint8).reshape(-1, 4)[:, :3])
+    id_cloud = prepare_cloud(pts, id_rgb)
+    write_json(
+        root / "calib.json",
+        {"width": IMG_W, "height": IMG_H, "K_left": IMG_K, "K_right": IMG_K, "T_left_right": small_transform(np.zeros(3), [0.05, 0, 0])},
+    )
+    write_json(root / "poses.json", {"frames": [{"id": f"{i:03d}", "T_world_cam": T} for i, T in enumerate(poses)]})
+    for i, T in enumerate(poses):
+        fid = f"{i:03d}"
+        write_png(root / "left" / f"{fid}.png", r.render(cloud, None, IMG_K, T, IMG_W, IMG_H).rgb)
+        m = r.render(id_cloud, None, IMG_K, T, IMG_W, IMG_H).rgb.astype(np.int64)
+        mask = (m[..., 0] + 256 * m[..., 1]).astype(np.uint16)
+        write_png(root / "masks" / f"{fid}.png", mask)
+        write_json(root / "scores" / f"{fid}.json", {str(int(k)): 0.9 for k in np.unique(mask) if k})
+    frames = np.arange(len(pts)) % len(poses)  # a fake "source frame" per point for LOVO
+    return load_panicle(root, require_right=False), pts, cols, frames, poses
+
+
+CFG = ScoreConfig(point_size=PHOTO_POINT_SIZE)
+
+
+def test_perfect_reconstruction_scores_perfectly(synthetic):
+    panicle, pts, cols, _, _ = synthetic
+    s = score_panicle(pts, cols, None, panicle, None, CFG)
+    assert isinstance(s, PanicleScore) and s.renderer == "splat" and s.point_size == PHOTO_POINT_SIZE
+    assert s.n_images == 6 and s.n_seeds >= 30 and s.n_seeds <= 6 * CFG.sampler.k
+    assert s.ab_mse == 0.0 and s.ab_ssim == 1.0 and s.psnr == PSNR_CAP_DB
+    assert set(s.seeds) == set(SEED_COLUMNS) and all(len(v) == s.n_seeds for v in s.seeds.values())
+    assert (s.seeds["coverage"] > 0.5).all()
+    assert s.lovo_ab_mse is None and np.isnan(s.seeds["lovo_mse"]).all()
+    assert s.ab_mse == pytest.approx(A.panicle_mean(s.seeds["mse"]))
+    out = s.to_json()
+    assert {"ab_mse", "ab_ssim", "n_seeds", "n_images", "renderer"} <= set(out)
+    json.dumps(out)  # serialisable
+    assert len(s.seed_rows()) == s.n_seeds
+
+
+@pytest.mark.parametrize("name", ["numpy", "osmesa"])
+def test_reference_renderers_agree_with_splat(synthetic, name):
+    panicle, pts, cols, _, _ = synthetic
+    s = score_panicle(pts, cols, None, panicle, None, replace(CFG, renderer=name))
+    assert s.renderer == name and s.ab_mse < 1e-3 and s.ab_ssim > 0.99
+
+
+def test_more_pose_noise_scores_worse(synthetic):
+    """The paper's validation: Gaussian pose noise (0.4 mm, 0.0005 rad per unit scale) raises MSE and lowers SSIM.
+
+    Renders of a point cloud are speckled at the pixel scale, so on these small images the
+    scores saturate from scale ~4 on (measured: MSE 0.05-0.06, SSIM 0.06-0.13); test below.
+    """
+    panicle, pts, cols, _, poses = synthetic
+    rng = np.random.default_rng(0)
+    mse, ssim_ = [], []
+    for scale in (0, 0.5, 1, 2):
+        noisy = np.stack(
+            [T @ small_transform(rng.normal(0, scale * 0.0005, 3), rng.normal(0, scale * 0.0004, 3)) for T in poses]
+        )
+        s = score_panicle(pts, cols, None, panicle, noisy, CFG)
+        mse.append(s.ab_mse)
+        ssim_.append(s.ab_ssim)
+    assert mse == sorted(mse) and mse[0] == 0.0 and mse[1] > 0
+    assert ssim_ == sorted(ssim_, reverse=True) and ssim_[0] == 1.0
+
+
+def test_score_is_deterministic_and_prefetch_neutral(synthetic):
+    panicle, pts, cols, frames, _ = synthetic
+    cfg = replace(CFG, sampler=SamplerConfig(k=4, seed=3))
+    a = score_panicle(pts * 1.001, cols, frames, panicle, None, cfg)
+    b = score_panicle(pts * 1.001, cols, frames, panicle, None, replace(cfg, prefetch=False, torch_threads=None))
+    assert a.ab_mse == b.ab_mse and a.ab_ssim == b.ab_ssim
+    assert all(np.array_equal(a.seeds[c], b.seeds[c]) for c in SEED_COLUMNS if c.startswith(("image", "seed", "u")))
+
+
+def test_leave_one_view_out(synthetic):
+    panicle, pts, cols, frames, _ = synthetic
+    s = score_panicle(pts, cols, frames, panicle, None, replace(CFG, leave_one_view_out=True))
+    assert s.lovo_ab_mse is not None and s.lovo_ab_ssim is not None
+    # without a sixth of the points every view gets holes: worse than the full cloud, never NaN
+    assert s.lovo_ab_mse > s.ab_mse and s.lovo_ab_ssim < s.ab_ssim
+    assert np.isfinite(s.seeds["lovo_mse"]).all()
+    with pytest.raises(ValueError, match="leave_one_view_out needs frame_ids_of_points"):
+        score_panicle(pts, cols, None, panicle, None, replace(CFG, leave_one_view_out=True))
+    with pytest.raises(ValueError, match="must index the 6 frames"):
+        score_panicle(pts, cols, frames + 10, panicle, None, CFG)
+
+
+def test_score_input_errors(synthetic, tmp_path):
+    panicle, pts, cols, _, poses = synthetic
+    with pytest.raises(ValueError, match=r"poses must be \(6, 4, 4\)"):
+        score_panicle(pts, cols, None, panicle, poses[:3], CFG)
+    with pytest.raises(ValueError, match="unknown renderer"):
+        ScoreConfig(renderer="gl")
+    bare = replace(panicle, has_masks=False)
+    with pytest.raises(ValueError, match=r"no seed masks \(masks/ folder"):
+        score_panicle(pts, cols, None, bare, None, CFG)
+    strict = replace(CFG, sampler=SamplerConfig(min_confidence=0.95))
+    with pytest.raises(ValueError, match="no seed passed the sampler"):
+        score_panicle(pts, cols, None, panicle, None, strict)
+
+
+# ---------------------------------------------------------------- against real error on the synthetic tiny tier
+
+
+def test_true_poses_score_better_than_arm_poses(tiny_panicle):
+    """A cloud back-projected from the ground-truth depth maps with the true poses, scored with the
+    true poses and with the arm-kinematics poses (~3 mm off): the metric must tell them apart.
+
+    Measured when written (tiny tier, seed 0, point size 1): true ab_mse 0.044, ab_ssim 0.068;
+    arm 0.064, 0.026.  (Per-pixel image noise dominates the Laplacian, so ab_ssim stays low even
+    for a perfect cloud at this image size.)
+    """
+    from reconstruct.camera import backproject_depth, transform
+
+    p = tiny_panicle
+    true_poses = p.load_gt_poses()
+    pts, cols, frames = [], [], []
+    for i, fid in enumerate(p.frame_ids):
+        pc, pix = backproject_depth(p.load_gt_depth(fid), p.calib.K_left)
+        pts.append(transform(true_poses[i], pc))
+        cols.append(p.load_left(fid)[pix[:, 0], pix[:, 1]])
+        frames.append(np.full(len(pc), i))
+    pts, cols, frames = np.concatenate(pts), np.concatenate(cols), np.concatenate(frames)
+    cfg = ScoreConfig(point_size=1, leave_one_view_out=True)
+    good = score_panicle(pts, cols, frames, p, true_poses, cfg)
+    arm = score_panicle(pts, cols, frames, p, None, cfg)
+    assert good.n_seeds == arm.n_seeds > 50
+    assert good.ab_mse < 0.85 * arm.ab_mse
+    assert good.ab_ssim > arm.ab_ssim
+    assert good.psnr > arm.psnr
+    assert good.lovo_ab_mse < arm.lovo_ab_mse
+    assert good.seeds["coverage"].mean() > 0.9
