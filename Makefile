@@ -30,7 +30,7 @@ test: setup
 	$(VENV)/bin/pytest -q
 
 demo: setup
-	$(VENV)/bin/panicle demo --out demo-out --tier tiny
+	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/panicle demo --out demo-out --tier tiny
 
 bench-render: setup
 	$(VPY) bench/perf_render.py

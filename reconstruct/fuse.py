@@ -1,12 +1,23 @@
 """Fusion: one coloured world cloud from per-frame clouds and their poses.
 
-The fused cloud is voxel-downsampled: one point per occupied voxel, the point
-of the voxel that comes first in frame order (so each output point is a real
-measured point and keeps the id of the frame that contributed it, which the
-leave-one-view-out score needs). The default voxel is 0.25 mm, about 1/13 of
-a seed diameter: at the paper tier's ~0.25 mm ground sampling distance a seed
-keeps roughly its pixel resolution, while the ~40 overlapping views of each
+The fused cloud is voxel-downsampled at 0.25 mm by default, about 1/13 of a
+seed diameter: at the tiers' ~0.25 mm ground sampling distance a seed keeps
+roughly its pixel resolution, while the many overlapping views of each
 surface patch collapse to about one point per voxel.
+
+Two ways to reduce a voxel (``FuseConfig.mode``):
+
+``"mean"`` (default, as Open3D's ``voxel_down_sample``)
+    the mean position and colour of every point in the voxel; the voxel's
+    frame id is the frame that contributed most of its points (ties: the
+    lower frame index), its instance that frame's first point's instance.
+    Well-registered frames merge into one surface; misregistered ones stay
+    apart as duplicated, offset surfaces, which the render-based score sees.
+``"first"``
+    the first point of the voxel in frame order, unchanged. Beware: with
+    this mode a camera's own points survive more often the worse the
+    registration (fewer voxels are shared with earlier frames), which flatters
+    bad poses under a score that renders each camera's own points.
 """
 
 from __future__ import annotations
@@ -25,6 +36,12 @@ class FuseConfig:
 
     voxel_m: float = 0.00025
     """Voxel edge for downsampling, metres (0 = keep every point)."""
+    mode: str = "mean"
+    """How a voxel is reduced: ``"mean"`` or ``"first"`` (see the module docstring)."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("mean", "first"):
+            raise ValueError(f"FuseConfig.mode must be 'mean' or 'first'; got {self.mode!r}")
 
 
 @dataclass(frozen=True)
@@ -45,19 +62,48 @@ class FusedCloud:
         return len(self.points)
 
 
+def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    """(n,) int64 linear voxel index of each point (voxels of edge ``voxel`` metres)."""
+    keys = np.floor(np.asarray(points, dtype=np.float64) / voxel).astype(np.int64)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    if np.prod(dims.astype(np.float64)) >= 2**62:
+        raise ValueError(f"cloud extent {dims * voxel} m is too large for {voxel} m voxels")
+    return (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+
+
 def voxel_first(points: np.ndarray, voxel: float) -> np.ndarray:
     """Indices (sorted) of the first point in each occupied voxel of edge ``voxel``."""
     if voxel <= 0 or len(points) == 0:
         return np.arange(len(points))
-    keys = np.floor(np.asarray(points, dtype=np.float64) / voxel).astype(np.int64)
-    keys -= keys.min(axis=0)
-    dims = keys.max(axis=0) + 1
-    if np.prod(dims.astype(np.float64)) < 2**62:
-        flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
-        _, first = np.unique(flat, return_index=True)
-    else:  # pragma: no cover - absurdly large extents
-        _, first = np.unique(keys, axis=0, return_index=True)
+    _, first = np.unique(voxel_keys(points, voxel), return_index=True)
     return np.sort(first)
+
+
+def voxel_mean(points: np.ndarray, colors: np.ndarray, frame: np.ndarray, instance: np.ndarray, voxel: float) -> FusedCloud:
+    """Mean position and colour per voxel; majority frame (ties: lower index) and its first instance.
+
+    Voxels come out in increasing voxel-index order.
+    """
+    keys = voxel_keys(points, voxel)
+    order = np.lexsort((np.arange(len(keys)), frame, keys))  # by voxel, then frame, then input order
+    k, f = keys[order], frame[order]
+    uniq, vox = np.unique(k, return_inverse=True)
+    n_vox = len(uniq)
+    cnt = np.bincount(vox, minlength=n_vox).astype(np.float64)
+    P = np.stack([np.bincount(vox, weights=points[order, d].astype(np.float64), minlength=n_vox) for d in range(3)], 1) / cnt[:, None]
+    C = np.stack([np.bincount(vox, weights=colors[order, d].astype(np.float64), minlength=n_vox) for d in range(3)], 1) / cnt[:, None]
+    # runs of equal (voxel, frame): their length is that frame's share of the voxel
+    start = np.concatenate([[True], (k[1:] != k[:-1]) | (f[1:] != f[:-1])])
+    run_idx = np.nonzero(start)[0]
+    run_len = np.diff(np.concatenate([run_idx, [len(k)]]))
+    run_vox = vox[run_idx]
+    # best run per voxel: longest, then lowest frame (runs are already in frame order within a voxel)
+    best = np.lexsort((np.arange(len(run_idx)), -run_len, run_vox))
+    first_of_vox = np.concatenate([[True], run_vox[best][1:] != run_vox[best][:-1]])
+    chosen = run_idx[best[first_of_vox]]
+    return FusedCloud(P.astype(np.float32), np.clip(np.rint(C), 0, 255).astype(np.uint8),
+                      f[chosen].astype(np.int32), instance[order][chosen].astype(np.int32))
 
 
 def fuse(frames: Sequence, poses: np.ndarray, config: FuseConfig | None = None) -> FusedCloud:
@@ -82,9 +128,11 @@ def fuse(frames: Sequence, poses: np.ndarray, config: FuseConfig | None = None) 
         inst.append(np.asarray(f.instance, dtype=np.int32))
     if not pts:
         raise ValueError("no frame has any valid 3D point: nothing to fuse")
-    P = np.concatenate(pts)
+    P, C, F, I = np.concatenate(pts), np.concatenate(cols), np.concatenate(fr), np.concatenate(inst)
+    if config.mode == "mean" and config.voxel_m > 0:
+        return voxel_mean(P, C, F, I, config.voxel_m)
     keep = voxel_first(P, config.voxel_m)
-    return FusedCloud(P[keep], np.concatenate(cols)[keep], np.concatenate(fr)[keep], np.concatenate(inst)[keep])
+    return FusedCloud(P[keep], C[keep], F[keep], I[keep])
 
 
 def seed_centres(frames: Sequence, poses: np.ndarray, *, min_points: int = 5) -> dict[str, np.ndarray]:

@@ -60,3 +60,31 @@ def test_seed_centre_from_visible_cap_of_a_sphere():
     assert out["instance"].tolist() == [7]
     assert np.linalg.norm(out["xyz"][0] - want) < 0.1 * r
     assert out["radius"][0] == pytest.approx(r, rel=0.1)
+
+
+def test_voxel_mean_matches_naive():
+    from reconstruct.fuse import voxel_mean
+
+    rng = np.random.default_rng(1)
+    n = 4000
+    P = rng.uniform(0, 0.006, size=(n, 3))
+    C = rng.integers(0, 256, size=(n, 3)).astype(np.uint8)
+    F = rng.integers(0, 4, size=n).astype(np.int32)
+    I = rng.integers(0, 9, size=n).astype(np.int32)
+    got = voxel_mean(P, C, F, I, 0.001)
+    groups = {}
+    for i in range(n):
+        groups.setdefault(tuple(np.floor(P[i] / 0.001).astype(int)), []).append(i)
+    assert len(got.points) == len(groups)
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(got.points.astype(np.float64))
+    for idx in groups.values():
+        mean = P[idx].mean(0)
+        j = tree.query(mean)[1]
+        np.testing.assert_allclose(got.points[j], mean, atol=1e-7)
+        np.testing.assert_array_equal(got.colors[j], np.clip(np.rint(C[idx].astype(float).mean(0)), 0, 255))
+        frames, counts = np.unique(F[idx], return_counts=True)
+        major = frames[np.argmax(counts)]  # argmax takes the lowest frame among ties
+        assert got.frame[j] == major
+        assert got.instance[j] == I[[i for i in idx if F[i] == major][0]]

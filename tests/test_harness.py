@@ -1,0 +1,90 @@
+"""Noise model statistics, scale-0 identity, and a SIGKILLed noise run that resumes to the same table."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench import harness
+from reconstruct import camera as cam
+
+
+def test_noise_model_statistics():
+    """Sample sigma of injected translations / rotations within 10 % of scale * (0.4 mm, 0.0005 rad)."""
+    for scale in (1.0, 4.0):
+        T = harness.noise_transforms(3000, scale, seed=1, panicle_index=0, trial=0)
+        t = T[:, :3, 3]
+        r = np.stack([cam.rotvec_from_rotation(R) for R in T[:, :3, :3]])
+        assert t.std(axis=0) == pytest.approx(np.full(3, scale * 0.0004), rel=0.1)
+        assert r.std(axis=0) == pytest.approx(np.full(3, scale * 0.0005), rel=0.1)
+        assert np.abs(t.mean(axis=0)).max() < 0.1 * scale * 0.0004
+
+
+def test_noise_scales_share_directions_and_scale_zero_is_identity():
+    a = harness.noise_transforms(5, 1.0, 3, 0, 0)
+    b = harness.noise_transforms(5, 2.0, 3, 0, 0)
+    np.testing.assert_allclose(b[:, :3, 3], 2 * a[:, :3, 3])
+    np.testing.assert_array_equal(harness.noise_transforms(5, 0.0, 3, 0, 0), np.broadcast_to(np.eye(4), (5, 4, 4)))
+
+
+@pytest.fixture(scope="module")
+def frames_run(tiny_dataset, tmp_path_factory):
+    """A run folder with the per-frame stereo clouds of p000 cached."""
+    from reconstruct.pipeline import PipelineConfig
+
+    run = tmp_path_factory.mktemp("run")
+    harness.prepare_frames(str(tiny_dataset), str(run), "p000", PipelineConfig())
+    return run
+
+
+def test_scale_zero_reproduces_the_unperturbed_score(tiny_dataset, frames_run):
+    from metrics.score import ScoreConfig
+    from reconstruct.dataset import load_panicle
+    from reconstruct.fuse import fuse
+    from reconstruct.pipeline import PipelineConfig, frame_clouds
+
+    base, score = PipelineConfig(), ScoreConfig()
+    row = harness.noise_unit(harness.NoiseUnit(str(tiny_dataset), str(frames_run), "p000", 0, 0.0, 0, 0, base, score))
+    p = load_panicle(tiny_dataset / "p000")
+    frames = frame_clouds(p, base, cache_dir=frames_run / "p000" / "_frames")
+    true = p.load_gt_poses()
+    cloud = fuse(frames, true, base.fuse)
+    s = harness.score_cloud(p, cloud.points, cloud.colors, cloud.frame, true, score)
+    assert row["ab_mse"] == s.ab_mse and row["ab_ssim"] == s.ab_ssim
+    assert row["trans_mm_median"] < 1e-6
+
+
+def _cli(*args):
+    return [sys.executable, "-m", "bench.cli", *args]
+
+
+@pytest.mark.slow
+def test_killed_noise_run_resumes_to_the_same_table(tiny_dataset, frames_run, tmp_path):
+    args = ["--panicle", "p000", "--scales", "0,2,8", "--trials", "2", "--seed", "4"]
+    ref, killed = tmp_path / "ref", tmp_path / "killed"
+    for d in (ref, killed):
+        shutil.copytree(frames_run / "p000" / "_frames", d / "p000" / "_frames")
+    env = {**os.environ, "PYOPENGL_PLATFORM": "osmesa"}
+    subprocess.run(_cli("noise", str(tiny_dataset), "--out", str(ref), *args), check=True, env=env, capture_output=True)
+    proc = subprocess.Popen(_cli("noise", str(tiny_dataset), "--out", str(killed), *args), env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 300
+    def finished():
+        return [p for p in (killed / "noise").rglob("*.json") if not p.name.startswith(".")]
+
+    while time.time() < deadline and len(finished()) < 2:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert 2 <= len(finished()) < 6, "the kill should land mid-way"
+    assert not (killed / "noise.csv").exists()
+    subprocess.run(_cli("noise", str(tiny_dataset), "--out", str(killed), *args), check=True, env=env, capture_output=True)
+    assert (killed / "noise.csv").read_bytes() == (ref / "noise.csv").read_bytes()

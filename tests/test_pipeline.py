@@ -1,0 +1,92 @@
+"""End-to-end reconstruction on the tiny tier: every variant runs and writes the run layout; bad input exits 2."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from bench.cli import main
+from reconstruct.pipeline import VARIANT_NAMES, depth_range, scene_centre, variant_config
+
+
+def test_variants_are_configs():
+    cfgs = {v: variant_config(v) for v in VARIANT_NAMES}
+    assert not cfgs["arm-kinematics"].register.enabled
+    assert not cfgs["no-shift"].register.use_shift_search and cfgs["ours"].register.use_shift_search
+    assert not cfgs["no-final-opt"].register.use_pose_graph
+    assert cfgs["full-cloud-icp"].register.icp_points == "full"
+    with pytest.raises(ValueError, match="unknown variant"):
+        variant_config("best")
+
+
+def test_scene_centre_closed_form():
+    from reconstruct.camera import look_at
+
+    target = np.array([0.01, -0.02, 0.3])
+    poses = np.stack([look_at(target + 0.2 * np.array([np.cos(a), np.sin(a), 0.1]), target) for a in np.linspace(0, 6, 7)])
+    np.testing.assert_allclose(scene_centre(poses), target, atol=1e-9)
+    lo, hi = depth_range(poses, rel_margin=0.0)
+    assert lo == pytest.approx(np.linalg.norm(0.2 * np.array([1, 0, 0.1])), rel=1e-9) == hi
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tiny_dataset, tmp_path_factory):
+    run = tmp_path_factory.mktemp("recon") / "run"
+    code = main(["reconstruct", str(tiny_dataset), "--out", str(run), "--panicle", "p000",
+                 "--variant", ",".join(VARIANT_NAMES)])
+    assert code == 0
+    return run
+
+
+@pytest.mark.slow
+def test_every_variant_writes_the_run_layout(tiny_run, tiny_dataset):
+    from metrics.cloud_io import read_cloud
+
+    for v in VARIANT_NAMES:
+        d = tiny_run / "p000" / v
+        for name in ("cloud.ply", "poses.json", "seeds.csv", "count.json", "score.json", "timing.json", "run.json",
+                     "pose_error.json", "seed_sites.ply", "score_seeds.csv"):
+            assert (d / name).is_file(), f"{v}: {name} missing"
+        cloud = read_cloud(d / "cloud.ply")
+        assert len(cloud.points) > 1000 and cloud.frame is not None and set(np.unique(cloud.frame)) <= set(range(16))
+        score = json.loads((d / "score.json").read_text())
+        assert 0 < score["ab_mse"] and -1 <= score["ab_ssim"] <= 1 and score["n_seeds"] > 0
+        run = json.loads((d / "run.json").read_text())
+        assert run["variant"] == v and run["git_commit"] and run["config"]["register"]
+    kin = json.loads((tiny_run / "p000" / "arm-kinematics" / "poses.json").read_text())
+    prior = json.loads((tiny_dataset / "p000" / "poses.json").read_text())
+    assert kin["frames"] == prior["frames"]  # arm-kinematics keeps the kinematic poses as given
+
+
+@pytest.mark.slow
+def test_rerun_skips_finished_units(tiny_run, tiny_dataset, capsys):
+    before = (tiny_run / "p000" / "ours" / "run.json").stat().st_mtime_ns
+    assert main(["reconstruct", str(tiny_dataset), "--out", str(tiny_run), "--panicle", "p000", "--variant", "ours"]) == 0
+    assert (tiny_run / "p000" / "ours" / "run.json").stat().st_mtime_ns == before
+
+
+@pytest.mark.slow
+def test_recount_matches_the_pipeline_count(tiny_run, capsys):
+    before = json.loads((tiny_run / "p000" / "ours" / "count.json").read_text())["count"]
+    assert main(["count", str(tiny_run)]) == 0
+    assert json.loads((tiny_run / "p000" / "ours" / "count.json").read_text())["count"] == before
+
+
+def test_missing_right_images_exit_2(tiny_dataset, tmp_path, capsys):
+    ds = tmp_path / "ds"
+    shutil.copytree(tiny_dataset / "p000", ds / "p000")
+    shutil.rmtree(ds / "p000" / "right")
+    code = main(["reconstruct", str(ds), "--out", str(tmp_path / "run"), "--no-score"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "right" in err[0]
+    assert not (tmp_path / "run").exists() or not list((tmp_path / "run").rglob("cloud.ply"))
+
+
+def test_unknown_panicle_and_variant_exit_2(tiny_dataset, tmp_path, capsys):
+    assert main(["reconstruct", str(tiny_dataset), "--out", str(tmp_path / "r"), "--panicle", "nope"]) == 2
+    assert main(["reconstruct", str(tiny_dataset), "--out", str(tmp_path / "r"), "--variant", "best"]) == 2
+    err = capsys.readouterr().err
+    assert "nope" in err and "best" in err
