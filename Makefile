@@ -5,6 +5,8 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.setup-stamp
 DEB_PKGS := libosmesa6 libgl1 libegl1 libusb-1.0-0
+# Optional: headless Chromium for the report's browser test (skipped without it).
+DEB_OPTIONAL := chromium
 export PYOPENGL_PLATFORM ?= osmesa
 
 .PHONY: setup test demo bench-render bench clean
@@ -19,11 +21,13 @@ $(STAMP): pyproject.toml constraints/overrides.txt
 	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing; \
 	fi
+	@for p in $(DEB_OPTIONAL); do dpkg -s $$p >/dev/null 2>&1 || { SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  { $$SUDO apt-get update -qq >/dev/null 2>&1; DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$p >/dev/null 2>&1; } || echo "note: optional $$p not installed"; }; done
 	@[ -x $(VPY) ] || $(PY) -m venv $(VENV)
 	@# torch first, from the CPU wheel, so nothing resolves a CUDA build.
 	$(VPY) -m pip install -q --disable-pip-version-check "torch==2.13.0" uv
 	@# uv honours --override, which replaces pyrender's PyOpenGL==3.1.0 pin.
-	$(VENV)/bin/uv pip install -q --python $(VPY) --override constraints/overrides.txt -e ".[test]"
+	$(VENV)/bin/uv pip install -q --python $(VPY) --override constraints/overrides.txt -e ".[test,dask]"
 	@touch $(STAMP)
 
 test: setup

@@ -88,3 +88,20 @@ def test_killed_noise_run_resumes_to_the_same_table(tiny_dataset, frames_run, tm
     assert not (killed / "noise.csv").exists()
     subprocess.run(_cli("noise", str(tiny_dataset), "--out", str(killed), *args), check=True, env=env, capture_output=True)
     assert (killed / "noise.csv").read_bytes() == (ref / "noise.csv").read_bytes()
+
+
+def test_units_run_on_a_dask_cluster():
+    """--scheduler ADDRESS: dask.distributed's Client executor runs the units, results in unit order."""
+    import math
+
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+        out = harness.run_units([4.0, 9.0, 16.0, 25.0], math.sqrt, scheduler=cluster.scheduler_address)
+    assert out == [2.0, 3.0, 4.0, 5.0]
+
+
+def test_process_pool_matches_inline():
+    import math
+
+    units = [float(i) for i in range(6)]
+    assert harness.run_units(units, math.sqrt, jobs=2) == harness.run_units(units, math.sqrt, jobs=1)
