@@ -299,6 +299,51 @@ def cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_check(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from bench import gate
+
+    baseline_path = Path(args.baseline)
+    overrides = []
+    for item in args.set or []:
+        if "=" not in item:
+            raise BadInput(f"--set takes FIELD=VALUE (e.g. register.enabled=false); got {item!r}")
+        overrides.append(tuple(item.split("=", 1)))
+    with tempfile.TemporaryDirectory(prefix="panicle-check-") as tmp:
+        work = Path(args.work) if args.work else Path(tmp)
+        if args.update:
+            variants = tuple(_variants(args.variants.split(","))) if args.variants else ("ours",)
+            cfg = gate.CheckConfig(tier=args.tier, data_seed=args.data_seed, n_panicles=args.panicles, variants=variants,
+                                   overrides=tuple(overrides), pose_noise_scale=args.pose_noise)
+            samples, secs = gate.measure(work, cfg, run_seeds=range(args.run_seeds))
+            baseline = gate.build_baseline(samples, cfg, secs)
+            gate.write_baseline(baseline_path, baseline)
+            print(f"wrote baseline {baseline_path} ({len(baseline['figures'])} figure groups, {args.run_seeds} run seeds, {secs:.0f} s)")
+            return EXIT_OK
+        baseline = gate.load_baseline(baseline_path)
+        chk = baseline["check"]
+        variants = tuple(_variants(args.variants.split(","))) if args.variants else tuple(chk["variants"])
+        cfg = gate.CheckConfig(tier=chk["tier"], data_seed=chk["data_seed"], n_panicles=chk["n_panicles"], variants=variants,
+                               run_seed=args.run_seed, overrides=tuple(overrides), pose_noise_scale=args.pose_noise)
+        try:
+            (figs,), secs = gate.measure(work, cfg, run_seeds=[args.run_seed])
+        except ValueError as exc:
+            raise BadInput(str(exc)) from None
+        rows = gate.compare(figs, baseline)
+        if args.junit:
+            gate.write_junit(Path(args.junit), rows, secs)
+    worse = [r for r in rows if r["worse"]]
+    if worse:
+        print(f"panicle check: {len(worse)} of {len(rows)} figures got worse than {baseline_path}:")
+        print(gate.table(rows, only_worse=True))
+        return EXIT_CHECK_FAILED
+    print(f"panicle check: all {len(rows)} figures within tolerance of {baseline_path} ({secs:.0f} s)")
+    if args.verbose:
+        print(gate.table(rows, only_worse=False))
+    return EXIT_OK
+
+
 # ------------------------------------------------------------------ parser
 
 
@@ -383,6 +428,23 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", required=True, metavar="DIR", help="folder for index.html, figures and tables")
     rp.add_argument("--dataset", metavar="DATASET", help="dataset folder (default: the one recorded in the run's run.json)")
     rp.set_defaults(func=cmd_report)
+
+    k = sub.add_parser("check", help="CI regression gate: fail when reconstructions got worse than a baseline",
+                       description="Run the pipeline on a fixed seeded synthetic tier and compare every tracked figure with the baseline; "
+                                   "exit 1 with a table of what got worse.")
+    k.add_argument("--baseline", default=str(Path(__file__).resolve().parent / "baselines" / "tiny.json"), metavar="FILE")
+    k.add_argument("--update", action="store_true", help="measure and rewrite the baseline (tolerances from run-seed spread)")
+    k.add_argument("--junit", metavar="FILE", help="write a JUnit XML report")
+    k.add_argument("--tier", choices=("tiny", "small"), default="tiny", help="with --update: tier to gate on (default tiny)")
+    k.add_argument("--panicles", type=int, default=None, metavar="N", help="with --update: panicles of the tier")
+    k.add_argument("--data-seed", type=int, default=0, metavar="S", help="with --update: synthetic data seed")
+    k.add_argument("--variants", metavar="NAME,...", help="variants to gate (default: the baseline's; with --update: ours)")
+    k.add_argument("--run-seeds", type=int, default=5, metavar="N", help="with --update: run seeds measured for the spread (default 5)")
+    k.add_argument("--run-seed", type=int, default=0, metavar="S", help="this run's sampler seed (default 0)")
+    k.add_argument("--work", metavar="DIR", help="keep the synthetic data and runs here (default: a temporary folder)")
+    k.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a pipeline config field, e.g. register.enabled=false")
+    k.add_argument("--pose-noise", type=float, default=0.0, metavar="SCALE", help="degrade refined poses by the noise model (gate self-test)")
+    k.set_defaults(func=cmd_check)
 
     d = sub.add_parser("demo", help="the whole suite on built-in synthetic data, ending in an HTML report",
                        description="synth -> reconstruct all variants -> count -> score -> noise sweep -> validate -> report.")

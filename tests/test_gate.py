@@ -1,0 +1,86 @@
+"""The regression gate can fail: degraded pipelines exit 1 naming the figure; unchanged ones exit 0."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from bench import gate
+from bench.cli import main
+from reconstruct.pipeline import PipelineConfig
+
+
+def _baseline(value=1.0, sigma=0.0, worse_if="higher"):
+    tol = gate.K_SIGMA * sigma + gate.REL_FLOOR * value
+    return {"format": 1, "check": {}, "figures": {"overall/ours": {"trans_mm_median": {
+        "value": value, "sigma_run": sigma, "tolerance": tol, "worse_if": worse_if}}}}
+
+
+@pytest.mark.parametrize("now, worse", [(1.05, False), (1.11, True), (0.5, False)])
+def test_compare_lower_is_better(now, worse):
+    rows = gate.compare({"overall/ours": {"trans_mm_median": now}}, _baseline())
+    assert [r["worse"] for r in rows] == [worse]
+
+
+def test_compare_higher_is_better_and_missing():
+    b = _baseline(0.5, 0.01, worse_if="lower")
+    assert gate.compare({"overall/ours": {"trans_mm_median": 0.40}}, b)[0]["worse"]  # 0.5 - 0.4 > 0.04 + 0.05
+    assert not gate.compare({"overall/ours": {"trans_mm_median": 0.42}}, b)[0]["worse"]
+    assert gate.compare({}, b)[0]["worse"]
+    assert gate.compare({"overall/ours": {"trans_mm_median": float("nan")}}, b)[0]["worse"]
+
+
+def test_overrides_reach_nested_fields():
+    cfg = gate.apply_overrides(PipelineConfig(), [("register.enabled", "false"), ("fuse.voxel_m", "0.001")])
+    assert cfg.register.enabled is False and cfg.fuse.voxel_m == 0.001
+    with pytest.raises(ValueError, match="unknown config field"):
+        gate.apply_overrides(PipelineConfig(), [("register.nope", "1")])
+
+
+def test_junit_counts_failures():
+    rows = gate.compare({"overall/ours": {"trans_mm_median": 2.0}}, _baseline())
+    root = ET.fromstring(gate.junit_xml(rows, 1.0))
+    assert root.get("failures") == "1" and len(root.findall("testcase/failure")) == 1
+
+
+@pytest.fixture(scope="module")
+def baseline(tmp_path_factory):
+    work = tmp_path_factory.mktemp("gate")
+    path = work / "base.json"
+    assert main(["check", "--update", "--baseline", str(path), "--work", str(work), "--panicles", "1", "--run-seeds", "3"]) == 0
+    return path, work
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("run_seed", [11, 12, 13])
+def test_unchanged_pipeline_passes(baseline, run_seed):
+    path, work = baseline
+    assert main(["check", "--baseline", str(path), "--work", str(work), "--run-seed", str(run_seed)]) == 0
+
+
+@pytest.mark.slow
+def test_degraded_pipeline_fails_naming_the_figure(baseline, tmp_path, capsys):
+    path, work = baseline
+    junit = tmp_path / "gate.xml"
+    code = main(["check", "--baseline", str(path), "--work", str(work), "--set", "register.enabled=false", "--junit", str(junit)])
+    out = capsys.readouterr().out
+    assert code == 1
+    assert "trans_mm_median" in out and "WORSE" in out
+    failed = [tc.get("name") for tc in ET.parse(junit).getroot() if tc.find("failure") is not None]
+    assert "overall/ours trans_mm_median" in failed
+
+
+@pytest.mark.slow
+def test_thirty_percent_pose_error_is_caught(baseline, capsys):
+    path, work = baseline
+    base = json.loads(path.read_text())["figures"]["overall/ours"]["trans_mm_median"]
+    assert base["tolerance"] < 0.3 * base["value"]
+    assert main(["check", "--baseline", str(path), "--work", str(work), "--pose-noise", "1.5"]) == 1
+    assert "trans_mm_median" in capsys.readouterr().out
+
+
+def test_missing_baseline_exit_2(tmp_path, capsys):
+    assert main(["check", "--baseline", str(tmp_path / "none.json"), "--work", str(tmp_path)]) == 2
+    assert "baseline not found" in capsys.readouterr().err
