@@ -84,3 +84,16 @@ def test_thirty_percent_pose_error_is_caught(baseline, capsys):
 def test_missing_baseline_exit_2(tmp_path, capsys):
     assert main(["check", "--baseline", str(tmp_path / "none.json"), "--work", str(tmp_path)]) == 2
     assert "baseline not found" in capsys.readouterr().err
+
+
+def test_score_gate(tmp_path, capsys):
+    from bench import score_gate
+
+    base, new = tmp_path / "b.json", tmp_path / "n.json"
+    base.write_text(json.dumps({"ab_mse": 0.010, "ab_ssim": 0.20}))
+    new.write_text(json.dumps({"ab_mse": 0.0104, "ab_ssim": 0.195}))
+    assert score_gate.main([str(new), str(base), "--tolerance", "0.05"]) == 0
+    new.write_text(json.dumps({"ab_mse": 0.0110, "ab_ssim": 0.20}))
+    assert score_gate.main([str(new), str(base), "--tolerance", "0.05"]) == 1
+    assert "ab_mse" in capsys.readouterr().out
+    assert score_gate.main([str(tmp_path / "missing.json"), str(base)]) == 2
