@@ -90,3 +90,21 @@ def test_unknown_panicle_and_variant_exit_2(tiny_dataset, tmp_path, capsys):
     assert main(["reconstruct", str(tiny_dataset), "--out", str(tmp_path / "r"), "--variant", "best"]) == 2
     err = capsys.readouterr().err
     assert "nope" in err and "best" in err
+
+
+@pytest.mark.slow
+def test_count_with_true_poses_is_within_10_percent_of_visible_seeds(tiny_run, tiny_dataset):
+    """Issue 5: GT masks, stereo clouds, true poses -> 3D count within 10 % of the GT visible seeds."""
+    from reconstruct.count import count_seeds
+    from reconstruct.dataset import load_panicle
+    from reconstruct.fuse import fuse, seed_centres
+    from reconstruct.pipeline import PipelineConfig, frame_clouds
+
+    p = load_panicle(tiny_dataset / "p000")
+    frames = frame_clouds(p, PipelineConfig(), cache_dir=tiny_run / "p000" / "_frames")
+    true = p.load_gt_poses()
+    cloud = fuse(frames, true)
+    centres = seed_centres(frames, true)
+    n = count_seeds(centres["xyz"], cloud.points[cloud.instance > 0].astype(np.float64)).count
+    visible = int(p.load_gt_seeds()["visible"].sum())
+    assert abs(n - visible) <= 0.1 * visible
