@@ -117,13 +117,29 @@ def _load_frame(path: Path) -> FrameCloud:
                           instance=z["instance"], score=z["score"])
 
 
+def frames_key(config: PipelineConfig) -> str:
+    """Short hash of the settings a frame cloud depends on (stereo, segmentation), naming its cache folder."""
+    import hashlib
+    import json
+
+    from reconstruct.provenance import config_dict
+
+    text = json.dumps({"stereo": config_dict(config.stereo), "segment": config_dict(config.segment),
+                       "fit_depth_range": config.fit_depth_range}, sort_keys=True, default=str)
+    return hashlib.sha1(text.encode()).hexdigest()[:12]
+
+
 def frame_clouds(panicle: Panicle, config: PipelineConfig, cache_dir: Path | None = None,
                  progress: Callable[[], None] | None = None) -> list[FrameCloud]:
     """Stereo clouds of every frame (left camera frame), from the cache when present.
 
-    Frames without valid depth or without seeds are kept (empty or seedless)
-    with a warning; the caller decides whether enough frames remain.
+    The cache lives in ``cache_dir/<frames_key(config)>/<frame id>.npz``, so
+    runs with other stereo or segmentation settings never read each other's
+    clouds. Frames without valid depth or without seeds are kept (empty or
+    seedless) with a warning; the caller decides whether enough frames remain.
     """
+    if cache_dir is not None:
+        cache_dir = Path(cache_dir) / frames_key(config)
     stereo = config.stereo
     if config.fit_depth_range and stereo.backend == "sgbm":
         stereo = stereo.for_calibration(panicle.calib, depth_range(panicle.poses))
