@@ -344,6 +344,30 @@ def cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_import(args: argparse.Namespace) -> int:
+    """Bring your own capture: a COLMAP sparse model -> a panicle folder; COCO instance masks -> its masks/ + scores/."""
+    from bench import importers
+
+    if args.source == "colmap":
+        res = importers.import_colmap(args.model, args.images, args.out, scale=args.scale, rig=args.rig,
+                                      right_dir=args.right_images, progress_factory=lambda n: _progress(n, "import colmap"))
+        kind = "monocular" if res.calib.monocular else f"stereo, baseline {res.calib.baseline * 1000:.1f} mm"
+        skipped = f"; {res.skipped_images} unregistered images in {args.images} skipped" if res.skipped_images else ""
+        table = f"; added to {Path(args.out).parent / 'panicles.csv'}" if res.added_to_table else ""
+        print(f"wrote {res.folder}: {len(res.frame_ids)} frames ({kind}, {res.calib.width}x{res.calib.height}){skipped}{table}")
+        if res.calib.monocular:
+            print(f"next: panicle import coco ANNOTATIONS.json --dataset {res.folder}, then "
+                  f"panicle score --cloud CLOUD.ply --panicle {res.folder}")
+        return EXIT_OK
+    res = importers.import_coco(args.annotations, args.dataset, category=args.category, replace=args.replace,
+                                progress_factory=lambda n: _progress(n, "import coco"))
+    empty = f", {len(res.frames_without_annotations)} frames without any (all-zero masks)" if res.frames_without_annotations else ""
+    crowd = f", {res.skipped_crowd} iscrowd annotations skipped" if res.skipped_crowd else ""
+    print(f"wrote {Path(args.dataset) / 'masks'} and {Path(args.dataset) / 'scores'}: {res.n_instances} "
+          f"'{res.category}' instances{empty}{crowd}")
+    return EXIT_OK
+
+
 # ------------------------------------------------------------------ parser
 
 
@@ -445,6 +469,30 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a pipeline config field, e.g. register.enabled=false")
     k.add_argument("--pose-noise", type=float, default=0.0, metavar="SCALE", help="degrade refined poses by the noise model (gate self-test)")
     k.set_defaults(func=cmd_check)
+
+    im = sub.add_parser("import", help="bring your own capture: COLMAP poses + images, COCO seed masks",
+                        description="Write dataset format v1 from a COLMAP sparse model (import colmap), then add a segmenter's "
+                                    "COCO instance masks to it (import coco). See docs/bring-your-own-data.md.")
+    im_sub = im.add_subparsers(dest="source", metavar="FORMAT")
+    im_sub.required = True
+    ic = im_sub.add_parser("colmap", help="a COLMAP sparse model (.bin or .txt) + its images -> DATASET/ID",
+                           description="Poses (camera-to-world), calib.json and left/<id>.png from an undistorted "
+                                       "(PINHOLE / SIMPLE_PINHOLE) COLMAP model; frame ids are the image names' stems.")
+    ic.add_argument("model", metavar="MODEL_DIR", help="folder with cameras.bin + images.bin (or cameras.txt + images.txt)")
+    ic.add_argument("images", metavar="IMAGES_DIR", help="the images the model was made from (COLMAP's --image_path)")
+    ic.add_argument("--out", required=True, metavar="DATASET/ID", help="panicle folder to create (must not exist)")
+    ic.add_argument("--scale", type=float, default=1.0, metavar="M", help="metres per model unit (default 1: the model is metric)")
+    ic.add_argument("--rig", metavar="CALIB.json", help="stereo rig calib.json (metres); with --right-images (default: monocular)")
+    ic.add_argument("--right-images", metavar="DIR", help="right images, named like the left ones (with --rig)")
+    io_ = im_sub.add_parser("coco", help="COCO instance annotations -> masks/ + scores/ of DATASET/ID",
+                            description="Polygons and RLE (compressed or not) of one category -> uint16 instance masks "
+                                        "(1..n per image) and confidences (the 'score' field, 1.0 when absent); images "
+                                        "are matched to frames by file-name stem.")
+    io_.add_argument("annotations", metavar="ANNOTATIONS.json", help="COCO instances file (images, annotations, categories)")
+    io_.add_argument("--dataset", required=True, metavar="DATASET/ID", help="the panicle folder to add masks to")
+    io_.add_argument("--category", metavar="NAME_OR_ID", help="the seed category (needed when the file has several)")
+    io_.add_argument("--replace", action="store_true", help="replace the panicle's existing masks/ and scores/")
+    im.set_defaults(func=cmd_import)
 
     d = sub.add_parser("demo", help="the whole suite on built-in synthetic data, ending in an HTML report",
                        description="synth -> reconstruct all variants -> count -> score -> noise sweep -> validate -> report.")

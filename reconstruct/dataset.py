@@ -5,7 +5,8 @@ Layout (units metres, OpenCV camera convention; see ``docs/dataset.md``)::
     <dataset>/
       panicles.csv             panicle_id, variety, gt_seed_count, gt_seed_weight_g (GT columns optional)
       <panicle_id>/
-        calib.json             width, height, K_left, K_right, T_left_right (right camera in left frame)
+        calib.json             width, height, K_left, K_right, T_left_right (right camera in left frame;
+                               K_right and T_left_right null for a monocular capture)
         poses.json             {"frames": [{"id": "000", "T_world_cam": 4x4}, ...]}
         left/000.png  right/000.png
         masks/000.png          optional, uint16 seed instance ids, 0 = background
@@ -46,25 +47,33 @@ class DatasetError(ValueError):
 
 @dataclass(frozen=True)
 class Calibration:
-    """Stereo rig calibration (``calib.json``).
+    """Stereo rig calibration (``calib.json``), or a monocular camera's.
 
     Attributes
     ----------
     width, height : int, image size in pixels (both cameras).
-    K_left, K_right : (3, 3) float64 camera matrices, pixels.
+    K_left, K_right : (3, 3) float64 camera matrices, pixels (``K_right`` None when monocular).
     T_left_right : (4, 4) float64, pose of the right camera in the left camera frame
-        (for a rectified rig ``[[I, (b, 0, 0)], [0, 1]]`` with baseline b > 0 metres).
+        (for a rectified rig ``[[I, (b, 0, 0)], [0, 1]]`` with baseline b > 0 metres);
+        None for a monocular capture (``"T_left_right": null``: scoring works, stereo does not).
     """
 
     width: int
     height: int
     K_left: np.ndarray
-    K_right: np.ndarray
-    T_left_right: np.ndarray
+    K_right: np.ndarray | None
+    T_left_right: np.ndarray | None
+
+    @property
+    def monocular(self) -> bool:
+        """True for a single camera (no right camera, ``T_left_right`` None)."""
+        return self.T_left_right is None
 
     @property
     def baseline(self) -> float:
-        """Distance between the two camera centres, metres."""
+        """Distance between the two camera centres, metres (0.0 when monocular)."""
+        if self.T_left_right is None:
+            return 0.0
         return float(np.linalg.norm(self.T_left_right[:3, 3]))
 
     def to_json(self) -> dict:
@@ -72,9 +81,16 @@ class Calibration:
             "width": int(self.width),
             "height": int(self.height),
             "K_left": np.asarray(self.K_left).tolist(),
-            "K_right": np.asarray(self.K_right).tolist(),
-            "T_left_right": np.asarray(self.T_left_right).tolist(),
+            "K_right": None if self.K_right is None else np.asarray(self.K_right).tolist(),
+            "T_left_right": None if self.T_left_right is None else np.asarray(self.T_left_right).tolist(),
         }
+
+
+def monocular_problem(calib_path: Path) -> str:
+    """The one line saying that stereo reconstruction needs a stereo calibration."""
+    return (f"{calib_path}: monocular calibration (T_left_right is null): stereo reconstruction needs a right camera; "
+            "add right/<id>.png and the rig's K_right and T_left_right (metres), or score a cloud made elsewhere "
+            "with `panicle score --cloud FILE --panicle DATASET/ID`")
 
 
 @dataclass(frozen=True)
@@ -206,21 +222,32 @@ def _matrix(value: object, shape: tuple[int, int], path: Path, what: str) -> np.
 
 
 def read_calib(path: Path) -> Calibration:
-    """Read and validate ``calib.json``."""
+    """Read and validate ``calib.json``.
+
+    ``"T_left_right": null`` marks a monocular capture; ``K_right`` is then
+    null or absent (and ignored), and the result has ``monocular`` True.
+    """
     data = read_json(path)
     if not isinstance(data, dict):
         raise DatasetError(f"{path}: expected a JSON object")
+    monocular = "T_left_right" in data and data["T_left_right"] is None
     for key in ("width", "height", "K_left", "K_right", "T_left_right"):
-        if key not in data:
+        if key not in data and not (monocular and key == "K_right"):
             raise DatasetError(f"{path}: missing key '{key}'")
     w, h = data["width"], data["height"]
     if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0):
         raise DatasetError(f"{path}: width and height must be positive integers; got {w!r}, {h!r}")
     Kl = _matrix(data["K_left"], (3, 3), path, "K_left")
-    Kr = _matrix(data["K_right"], (3, 3), path, "K_right")
+    if not monocular and data["K_right"] is None:
+        raise DatasetError(f"{path}: K_right is null but T_left_right is not; a monocular capture has both null")
+    Kr = None if monocular else _matrix(data["K_right"], (3, 3), path, "K_right")
     for name, K in (("K_left", Kl), ("K_right", Kr)):
+        if K is None:
+            continue
         if K[0, 0] <= 0 or K[1, 1] <= 0 or np.any(K[2] != [0, 0, 1]) or K[1, 0] != 0 or K[2, 0] != 0:
             raise DatasetError(f"{path}: {name} is not a pinhole camera matrix [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0")
+    if monocular:
+        return Calibration(width=w, height=h, K_left=Kl, K_right=None, T_left_right=None)
     T = _matrix(data["T_left_right"], (4, 4), path, "T_left_right")
     if rigidity_error(T) > RIGID_TOL:
         raise DatasetError(f"{path}: T_left_right is not a rigid transform (rotation not orthonormal)")
@@ -391,6 +418,9 @@ def validate_panicle(path: Path, *, require_right: bool = True) -> list[str]:
     if frames is None:
         return problems
     ids = [f.id for f in frames]
+    if require_right and calib is not None and calib.monocular:
+        problems.insert(0, monocular_problem(path / "calib.json"))
+        require_right = False
     for sub, required in (("left", True), ("right", require_right)):
         folder = path / sub
         if not folder.is_dir():

@@ -138,6 +138,10 @@ def frame_clouds(panicle: Panicle, config: PipelineConfig, cache_dir: Path | Non
     clouds. Frames without valid depth or without seeds are kept (empty or
     seedless) with a warning; the caller decides whether enough frames remain.
     """
+    if panicle.calib.monocular:
+        from reconstruct.dataset import monocular_problem
+
+        raise DatasetError(monocular_problem(panicle.root / "calib.json"))
     if cache_dir is not None:
         cache_dir = Path(cache_dir) / frames_key(config)
     stereo = config.stereo
