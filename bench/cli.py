@@ -76,6 +76,11 @@ def _pipeline_base(args: argparse.Namespace):
     base = PipelineConfig()
     if getattr(args, "own_segmentation", False):
         base = replace(base, segment=SegmentConfig(use_dataset_masks=False))
+    if getattr(args, "depth_dir", None):
+        d = Path(args.depth_dir)
+        if not d.is_dir():
+            raise BadInput(f"{d}: --depth-dir is not a folder")
+        base = replace(base, depth_dir=d, fit_depth_range=False)
     if getattr(args, "disparity_dir", None):
         d = Path(args.disparity_dir)
         if not d.is_dir():
@@ -397,6 +402,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ours, no-shift, no-final-opt, full-cloud-icp, arm-kinematics (repeatable or comma-separated; default ours)")
     r.add_argument("--own-segmentation", action="store_true", help="ignore the dataset's masks/ and use the built-in segmenter")
     r.add_argument("--disparity-dir", metavar="DIR", help="precomputed disparities <DIR>/<frame_id>.npy|.pfm instead of SGBM")
+    r.add_argument("--depth-dir", metavar="DIR",
+                   help="per-frame depth maps <DIR>/<frame_id>.npy (metres, left camera) instead of stereo; works for monocular captures")
     r.add_argument("--no-score", action="store_true", help="skip the ground-truth-free score")
     _score_args(r)
     _parallel_args(r)

@@ -142,7 +142,7 @@ def prepare_frames(dataset: str, run: str, pid: str, base) -> int:
 
     from reconstruct.count2d import count2d
 
-    p = _panicle(dataset, pid, require_right=base.stereo.backend == "sgbm")
+    p = _panicle(dataset, pid, require_right=base.stereo.backend == "sgbm" and base.depth_dir is None)
     frames = frame_clouds(p, base, cache_dir=Path(run) / pid / "_frames")
     c2 = Path(run) / pid / "count2d.json"
     if not c2.is_file():
@@ -201,7 +201,7 @@ def recon_unit(u: ReconUnit) -> dict:
     """Reconstruct, count and score one panicle x variant into its folder (``run.json`` last)."""
     from reconstruct.pipeline import frame_clouds, reconstruct_panicle, variant_config
 
-    p = _panicle(u.dataset, u.panicle, require_right=u.base.stereo.backend == "sgbm")
+    p = _panicle(u.dataset, u.panicle, require_right=u.base.stereo.backend == "sgbm" and u.base.depth_dir is None)
     frames = frame_clouds(p, u.base, cache_dir=Path(u.run) / u.panicle / "_frames")
     cfg = variant_config(u.variant, u.base)
     folder = u.folder
@@ -290,7 +290,7 @@ def noise_unit(u: NoiseUnit) -> dict:
     from reconstruct.fuse import fuse
     from reconstruct.pipeline import frame_clouds, gt_errors
 
-    p = _panicle(u.dataset, u.panicle, require_right=u.base.stereo.backend == "sgbm")
+    p = _panicle(u.dataset, u.panicle, require_right=u.base.stereo.backend == "sgbm" and u.base.depth_dir is None)
     frames = frame_clouds(p, u.base, cache_dir=Path(u.run) / u.panicle / "_frames")
     base_poses = p.load_gt_poses() if p.has_gt else p.poses
     poses = np.einsum("nij,njk->nik", base_poses, noise_transforms(len(frames), u.scale, u.seed, u.panicle_index, u.trial))

@@ -89,8 +89,8 @@ class Calibration:
 def monocular_problem(calib_path: Path) -> str:
     """The one line saying that stereo reconstruction needs a stereo calibration."""
     return (f"{calib_path}: monocular calibration (T_left_right is null): stereo reconstruction needs a right camera; "
-            "add right/<id>.png and the rig's K_right and T_left_right (metres), or score a cloud made elsewhere "
-            "with `panicle score --cloud FILE --panicle DATASET/ID`")
+            "add right/<id>.png and the rig's K_right and T_left_right (metres), give per-frame depth maps with "
+            "`panicle reconstruct --depth-dir DIR`, or score a cloud made elsewhere with `panicle score --cloud FILE --panicle DATASET/ID`")
 
 
 @dataclass(frozen=True)

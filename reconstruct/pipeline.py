@@ -59,6 +59,9 @@ class PipelineConfig:
     """Fewest usable frames (valid depth) a panicle needs."""
     fit_depth_range: bool = True
     """Fit the stereo disparity range to the depth range implied by the poses."""
+    depth_dir: Path | None = None
+    """Per-frame depth maps ``<depth_dir>/<frame id>.npy`` (float metres along the left camera's optical axis,
+    0 or NaN = none) used instead of stereo: the way to reconstruct a monocular capture."""
 
 
 def variant_config(name: str, base: PipelineConfig | None = None) -> PipelineConfig:
@@ -117,6 +120,33 @@ def _load_frame(path: Path) -> FrameCloud:
                           instance=z["instance"], score=z["score"])
 
 
+def load_depth(folder: Path, frame_id: str, shape: tuple[int, int]) -> np.ndarray:
+    """``<folder>/<frame_id>.npy`` as (h, w) float64 metres (0 where NaN or <= 0); one-line errors naming the file."""
+    path = Path(folder) / f"{frame_id}.npy"
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing depth map for frame {frame_id}")
+    try:
+        d = np.load(path, allow_pickle=False).astype(np.float64)
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"{path}: cannot read depth map ({exc})") from None
+    if d.shape != tuple(shape):
+        raise DatasetError(f"{path}: depth map is {d.shape[1] if d.ndim > 1 else '?'}x{d.shape[0]}, its image is {shape[1]}x{shape[0]}")
+    return np.where(np.isfinite(d) & (d > 0), d, 0.0)
+
+
+def depth_frame_cloud(left: np.ndarray, depth: np.ndarray, K: np.ndarray, *, frame_index: int,
+                      mask: np.ndarray | None = None, scores: dict[int, float] | None = None) -> FrameCloud:
+    """A :class:`FrameCloud` from a depth map of the left image (no stereo)."""
+    pts, pix = cam.backproject_depth(depth, K)
+    r, c = pix[:, 0], pix[:, 1]
+    inst = mask[r, c].astype(np.int32) if mask is not None else np.zeros(len(pts), np.int32)
+    table = scores or {}
+    score = np.array([table.get(int(i), 1.0 if scores is None else 0.0) if i else 0.0 for i in inst], dtype=np.float32)
+    colors = left[r, c] if left.ndim == 3 else np.repeat(left[r, c][:, None], 3, axis=1)
+    return FrameCloud(points=pts.astype(np.float32), colors=colors.astype(np.uint8), pixels=pix.astype(np.int64),
+                      frame=int(frame_index), instance=inst, score=score)
+
+
 def frames_key(config: PipelineConfig) -> str:
     """Short hash of the settings a frame cloud depends on (stereo, segmentation), naming its cache folder."""
     import hashlib
@@ -125,7 +155,7 @@ def frames_key(config: PipelineConfig) -> str:
     from reconstruct.provenance import config_dict
 
     text = json.dumps({"stereo": config_dict(config.stereo), "segment": config_dict(config.segment),
-                       "fit_depth_range": config.fit_depth_range}, sort_keys=True, default=str)
+                       "fit_depth_range": config.fit_depth_range, "depth_dir": str(config.depth_dir)}, sort_keys=True, default=str)
     return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
@@ -138,7 +168,7 @@ def frame_clouds(panicle: Panicle, config: PipelineConfig, cache_dir: Path | Non
     clouds. Frames without valid depth or without seeds are kept (empty or
     seedless) with a warning; the caller decides whether enough frames remain.
     """
-    if panicle.calib.monocular:
+    if panicle.calib.monocular and config.depth_dir is None:
         from reconstruct.dataset import monocular_problem
 
         raise DatasetError(monocular_problem(panicle.root / "calib.json"))
@@ -153,14 +183,18 @@ def frame_clouds(panicle: Panicle, config: PipelineConfig, cache_dir: Path | Non
         if path is not None and path.is_file():
             out.append(_load_frame(path))
         else:
-            if not panicle.right_path(fid).is_file() and stereo.backend == "sgbm":
+            if not panicle.right_path(fid).is_file() and stereo.backend == "sgbm" and config.depth_dir is None:
                 raise DatasetError(f"{panicle.right_path(fid)}: missing right image; stereo needs both images "
                                    "(or give --disparity-dir with precomputed disparities)")
             seg = frame_instances(panicle, fid, config.segment)
             left = panicle.load_left(fid)
-            right = panicle.load_right(fid) if stereo.backend == "sgbm" else left
-            fc = frame_cloud(left, right, panicle.calib, frame_index=i, mask=seg.mask, scores=seg.scores,
-                             config=stereo, frame_id=fid)
+            if config.depth_dir is not None:
+                fc = depth_frame_cloud(left, load_depth(Path(config.depth_dir), fid, left.shape[:2]), panicle.calib.K_left,
+                                       frame_index=i, mask=seg.mask, scores=seg.scores)
+            else:
+                right = panicle.load_right(fid) if stereo.backend == "sgbm" else left
+                fc = frame_cloud(left, right, panicle.calib, frame_index=i, mask=seg.mask, scores=seg.scores,
+                                 config=stereo, frame_id=fid)
             if path is not None:
                 _save_frame(path, fc)
             out.append(fc)

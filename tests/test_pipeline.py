@@ -108,3 +108,20 @@ def test_count_with_true_poses_is_within_10_percent_of_visible_seeds(tiny_run, t
     n = count_seeds(centres["xyz"], cloud.points[cloud.instance > 0].astype(np.float64)).count
     visible = int(p.load_gt_seeds()["visible"].sum())
     assert abs(n - visible) <= 0.1 * visible
+
+
+@pytest.mark.slow
+def test_monocular_capture_reconstructs_from_depth_maps(tiny_dataset, tmp_path, capsys):
+    """Issue 9: no right images + --depth-dir reconstructs; without it, one line naming --depth-dir, exit 2."""
+    ds = tmp_path / "mono"
+    shutil.copytree(tiny_dataset / "p000", ds / "p000", ignore=shutil.ignore_patterns("right"))
+    calib = json.loads((ds / "p000" / "calib.json").read_text())
+    calib["K_right"] = calib["T_left_right"] = None
+    (ds / "p000" / "calib.json").write_text(json.dumps(calib))
+    assert main(["reconstruct", str(ds), "--out", str(tmp_path / "r0"), "--no-score"]) == 2
+    assert "--depth-dir" in capsys.readouterr().err
+    assert main(["reconstruct", str(ds), "--out", str(tmp_path / "r1"), "--no-score", "--variant", "ours,arm-kinematics",
+                 "--depth-dir", str(ds / "p000" / "gt" / "depth")]) == 0
+    ours = json.loads((tmp_path / "r1" / "p000" / "ours" / "pose_error.json").read_text())
+    kin = json.loads((tmp_path / "r1" / "p000" / "arm-kinematics" / "pose_error.json").read_text())
+    assert ours["trans_mm_median"] < 0.2 * kin["trans_mm_median"]  # exact depth: registration works as on GT
