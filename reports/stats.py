@@ -15,6 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from metrics.aggregate import MeanCI
+from metrics.aggregate import mean_ci as _mean_ci
+
 
 @dataclass(frozen=True)
 class LinearFit:
@@ -77,39 +80,18 @@ def split_rmse(x, y, *, n_splits: int = 10, test_fraction: float = 0.25, seed: i
     return float(np.mean(rmses))
 
 
-@dataclass(frozen=True)
-class MeanCI:
-    """Sample mean with a two-sided Student-t confidence interval."""
-
-    mean: float
-    low: float
-    high: float
-    n: int
-    level: float
-
-    @property
-    def half_width(self) -> float:
-        return 0.5 * (self.high - self.low)
-
-
 def mean_ci(values, level: float = 0.95) -> MeanCI:
-    """Mean of ``values`` with a Student-t interval (sample std, n - 1 dof).
+    """Mean of the finite ``values`` with a Student-t interval (sample std, n - 1 dof).
 
-    NaNs are dropped. With one value the interval is (nan, nan).
+    :func:`metrics.aggregate.mean_ci` after dropping NaN/inf (tables have gaps);
+    no finite value gives an all-NaN result, one value a NaN interval.
     """
-    from scipy import stats
-
     v = np.asarray(values, dtype=np.float64).ravel()
     v = v[np.isfinite(v)]
-    n = len(v)
-    if n == 0:
-        return MeanCI(float("nan"), float("nan"), float("nan"), 0, level)
-    m = float(v.mean())
-    if n == 1:
-        return MeanCI(m, float("nan"), float("nan"), 1, level)
-    se = float(v.std(ddof=1)) / np.sqrt(n)
-    h = float(stats.t.ppf(0.5 + level / 2.0, n - 1)) * se
-    return MeanCI(m, m - h, m + h, n, level)
+    if len(v) == 0:
+        nan = float("nan")
+        return MeanCI(nan, nan, nan, 0, nan, level)
+    return _mean_ci(v, confidence=level)
 
 
 def spearman(x, y) -> float:
