@@ -147,10 +147,7 @@ def cmd_count(args: argparse.Namespace) -> int:
 
 
 def cmd_score(args: argparse.Namespace) -> int:
-    from bench.harness import _score_json, _seed_rows_csv, score_cloud
-    from metrics.cloud_io import read_cloud
-    from reconstruct.dataset import load_panicle, read_poses
-    from reconstruct.io import write_json, write_text
+    from reconstruct.dataset import load_panicle
 
     cfg = _score_config(args)
     if args.dataset:
@@ -215,7 +212,9 @@ def cmd_ablate(args: argparse.Namespace) -> int:
     from bench.harness import ablation_tables, reconstruct_run
     from reconstruct.io import write_text
 
-    variants = _variants(args.variants.split(",") if args.variants else list(__import__("reconstruct.pipeline", fromlist=["x"]).VARIANT_NAMES))
+    from reconstruct.pipeline import VARIANT_NAMES
+
+    variants = _variants(args.variants.split(",") if args.variants else list(VARIANT_NAMES))
     base = _pipeline_base(args)
     run = Path(args.out)
     ds, ids = _select_panicles(Path(args.dataset), args.panicle)

@@ -13,7 +13,6 @@ panicles given by ``--time-panicles``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile

@@ -32,7 +32,7 @@ import numpy as np
 
 from reconstruct import camera as cam
 from reconstruct.dataset import write_poses
-from reconstruct.io import atomic_path, write_json, write_npy, write_png, write_text
+from reconstruct.io import write_json, write_npy, write_png, write_text
 
 log = logging.getLogger(__name__)
 

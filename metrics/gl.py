@@ -56,7 +56,7 @@ def release() -> None:
     at interpreter shutdown, pyrender's ``__del__`` would call into a torn-down
     PyOpenGL and log "Platform import failed" once per GL object.
     """
-    global _RENDERER, _PID
+    global _RENDERER
     if _RENDERER is not None and _PID == os.getpid():
         _RENDERER.delete()
     _RENDERER = None

@@ -44,7 +44,6 @@ def test_fuse_transforms_and_keeps_frame_ids():
 def test_seed_centre_from_visible_cap_of_a_sphere():
     """The front cap of a sphere seen by a camera gives back the sphere's centre."""
     r, zc = 0.00165, 0.06
-    K = cam.make_K(300, 300, 160, 120)
     u, v = np.meshgrid(np.arange(320.0), np.arange(240.0))
     d = np.stack([(u - 160) / 300, (v - 120) / 300, np.ones_like(u)], -1).reshape(-1, 3)
     c = np.array([0.002, -0.001, zc])
