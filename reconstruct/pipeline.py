@@ -74,7 +74,7 @@ def variant_config(name: str, base: PipelineConfig | None = None) -> PipelineCon
 
 def _register_overrides(reg: RegisterConfig) -> dict:
     """Fields of ``reg`` that differ from the default and are not variant switches."""
-    switches = {"enabled", "use_shift_search", "use_pose_graph", "icp_points"}
+    switches = {"enabled", "use_shift_search", "use_pose_graph", "icp_points", "pair_method"}
     default = RegisterConfig()
     return {k: getattr(reg, k) for k in reg.__dataclass_fields__ if k not in switches and getattr(reg, k) != getattr(default, k)}
 
@@ -289,7 +289,7 @@ def reconstruct_panicle(panicle: Panicle, frames: list[FrameCloud], config: Pipe
     priors = panicle.poses
     idx = np.nonzero(usable)[0]
     reg_frames = [make_frame(frames[i].points, frames[i].instance.astype(np.int64), frames[i].score, K, w, h, priors[i],
-                             name=f"{panicle.id}/{panicle.frame_ids[i]}") for i in idx]
+                             name=f"{panicle.id}/{panicle.frame_ids[i]}", pixels=frames[i].pixels) for i in idx]
     t0 = time.perf_counter()
     reg = register(reg_frames, config.register)
     timing["register"] = time.perf_counter() - t0

@@ -1,6 +1,6 @@
 """Global registration of per-frame point clouds (the paper's "Global Registration").
 
-Three steps, each a pure function over numpy arrays, chained by :func:`register`:
+Steps, each a pure function over numpy arrays, chained by :func:`register`:
 
 1. **Seed-mask IoU shift search** (:func:`shift_search`): the seed points of
    two neighbouring frames are placed in the world with their prior
@@ -9,18 +9,82 @@ Three steps, each a pure function over numpy arrays, chained by :func:`register`
    shift that maximises the masks' IoU becomes a correction of frame j's
    prior: a translation parallel to the virtual image plane at the seeds'
    median depth.
-2. **Pairwise ICP on high-confidence seed points** (:func:`pairwise_icp`):
-   point-to-plane, coarse to fine, initialised from the refined prior
-   relative transform; information matrix from the final correspondences.
-   A result with a low fitness or an implausibly large correction of the
-   prior (a wrong local minimum, e.g. a spin about the panicle's axis) is
-   rejected: a loop closure is dropped, an odometry edge falls back to its
-   initial guess with a low information.
-3. **Pose-graph optimisation** (:func:`optimize_pose_graph`): Levenberg-
-   Marquardt over all pairwise results, odometry edges certain, loop
-   closures uncertain (prunable by Open3D's line process).  Without it
-   (``no-final-opt``) the odometry results are chained from frame 0
+2. **Pairwise measurement** of each edge's relative pose, from the refined
+   prior (``pair_method``):
+
+   * ``landmarks`` (default): one sphere fitted per high-confidence seed and
+     frame from its interior depth and its silhouette rays, matched between
+     the frames by a translation vote (one seed radius across the optical
+     axis, ``vote_depth_factor`` x the prior error along it) and mutual
+     nearest neighbours, and rigidly fitted with per-landmark covariances
+     (:mod:`reconstruct.landmarks`, :func:`landmark_pair`);
+   * ``icp``: point-to-plane ICP, coarse to fine, on the seed points
+     (``icp_points="seeds"``, the paper's formulation) or on every point
+     (``full-cloud-icp``) (:func:`icp_clouds`).
+
+   A measurement with too few matches / too low a fitness, or an implausibly
+   large correction of the prior, is rejected: a loop closure is dropped, an
+   odometry edge falls back to its prior.
+3. **Pose-graph optimisation** (:func:`optimize_pose_graph`, Open3D
+   Levenberg-Marquardt), odometry edges certain, loop closures uncertain
+   (Open3D's line process, ``loop_prune_chi2``).  Every edge's measurement
+   is fused with its **prior relative pose** (``use_prior_edges``,
+   :func:`prior_information`, :func:`fuse_relative`).  Without the graph
+   (``no-final-opt``) the odometry edges are chained from frame 0
    (:func:`chain_poses`).
+
+Why prior edges.  A constant hand-eye error E hardly changes relative
+rotations (by ``2 sin(beta / 2) |E|``, 0.12-0.23 deg here) while it moves
+relative translations by millimetres.  Seed geometry is the opposite: the
+panicle is nearly a cylinder, so the rotation about its axis is the pairwise
+step's weakest and most biased direction (stereo clouds bend towards their
+camera, see :mod:`reconstruct.landmarks`), while translations come out
+well.  All information matrices are in metres^-2 / rad^-2 so that the two
+kinds of evidence weigh against each other; both models were checked against
+the truth on the tiny tier (median squared Mahalanobis error per edge, 6 dof:
+landmarks 3.7-4.4, priors 2.4-3.1, against 5.35 for calibrated ones).
+
+Measured (SGBM stereo clouds from ``panicle reconstruct``, dataset masks and
+kinematic priors, seed 0; camera-centre error after the best rigid alignment,
+:func:`pose_errors`; median / p90 mm, median / p90 deg; one shared core)::
+
+    tier  variant          p000                  p001                  p002
+    tiny  arm-kinematics   1.38 1.83 1.03 1.09   1.55 2.22 1.65 1.71   2.48 2.88 0.32 0.35
+    tiny  ours             0.055 0.083 0.26 0.32  0.075 0.091 0.24 0.27  0.062 0.084 0.20 0.24
+    tiny  no-shift         0.055 0.083 0.26 0.32  0.075 0.091 0.24 0.27  0.059 0.082 0.20 0.24
+    tiny  no-final-opt     0.086 0.15 0.27 0.33   0.089 0.17 0.24 0.30   0.096 0.14 0.22 0.29
+    tiny  full-cloud-icp   0.27 0.39 0.23 0.42    0.25 0.31 0.18 0.38    0.30 0.43 0.31 0.51
+    small arm-kinematics   1.35 1.67 0.39 0.42    1.61 1.93 0.64 0.69    2.49 2.87 0.27 0.31
+    small ours             0.107 0.21 0.18 0.21   0.108 0.21 0.14 0.17   0.103 0.19 0.15 0.18
+    small no-shift         0.106 0.21 0.18 0.21   0.108 0.21 0.14 0.17   0.104 0.19 0.15 0.18
+    small no-final-opt     0.24 0.42 0.20 0.25    0.23 0.48 0.19 0.26    0.17 0.33 0.17 0.22
+    small full-cloud-icp   0.36 0.60 0.13 0.21    0.50 0.70 0.16 0.27    0.58 0.72 0.17 0.30
+
+Before (seed-point ICP, Open3D's point-count information, no prior edges):
+ours 0.66 / 0.37 / 1.93 mm on tiny, 0.50 / 0.65 / 0.55 mm on small.  The two
+changes are complementary; tiny, median mm, p000 / p001 / p002: seed ICP
+without prior edges (information as now) 0.44 / 0.36 / 0.36, seed ICP + prior
+edges 0.25 / 0.25 / 0.27, landmarks without prior edges 0.33 / 0.26 / 0.26,
+landmarks + prior edges (ours) 0.055 / 0.075 / 0.062.  Neighbouring views of
+ours agree to 0.06-0.07 mm at the seeds (median displacement of the seeds
+between the estimated and true relative poses; arm-kinematics 1.3-1.7 mm).
+The remaining rotation error is mostly the hand-eye rotation common to all
+cameras, which the prior edges keep and which moves no camera centre.
+
+The shift search matters when the prior is farther off than the landmark
+vote reaches across the optical axis (one seed radius): at the default
+hand-eye error it changes nothing here (no-shift = ours above), with a
+hand-eye error of 0.5 deg / 6 mm (``bench.synth`` with
+``hand_eye_trans_m=0.006, hand_eye_rot_rad=0.0087``), tiny, arm-kinematics
+2.77 / 3.15 / 4.82 mm: ours 0.053 / 0.074 / 0.064 mm (all edges matched),
+no-shift 0.053 / 0.073 / 4.07 mm (p002: 5 of 32 edges matched).  On GT
+depth seed ICP is the better pairwise step (0.018 mm against 0.049 mm for
+ours, tiny p000); on stereo it is the worse one.
+
+Time (tiny, 16 frames, 32 edges; small, 48 frames, 96 edges; one shared core):
+ours 1.1-2.6 s (4.3 s with the first call's imports) / 10-12 s (landmarks
+0.04 / 0.12 s per frame, matching 10 / 50 ms per edge), full-cloud-icp
+4-10 s / 12-13 s.
 
 The frame graph (:func:`frame_graph`) comes from the prior camera centres
 alone: odometry between consecutive close frames, loop closures to the k
@@ -28,13 +92,16 @@ nearest frames (the other ring, the ring closure).
 
 Every distance threshold is derived from one scale, the seed radius
 (:attr:`RegisterConfig.seed_radius_m`), as Open3D's reconstruction system
-derives its own from one voxel size.
+derives its own from one voxel size; the prior's error model from the
+expected hand-eye error (``prior_error_m``, ``prior_rotation_error_rad``).
 
 Conventions: OpenCV cameras (x right, y down, z forward), poses
 ``T_world_cam`` camera-to-world (4, 4), metres.  A pairwise transform
 ``T_ij`` maps points of frame i's camera frame into frame j's camera frame
 (``T_ij = inv(T_j) @ T_i``), as Open3D's edge ``transformation`` maps source
-into target.
+into target.  Information matrices are Open3D's pose-graph convention: its
+edge residual is ``log(inv(T_edge) @ T_ij)``, a perturbation in the source
+frame, ordered (rotation, translation).
 
 Output frame: a pose graph fixes poses only up to one global rigid motion.
 :func:`register` returns poses in the world frame of the priors by applying
@@ -47,12 +114,14 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
 
 import numpy as np
 
 from reconstruct import camera as cam
+from reconstruct import landmarks as lmk
+from reconstruct.landmarks import LandmarkConfig
 
 log = logging.getLogger(__name__)
 
@@ -74,17 +143,37 @@ class RegisterConfig:
     enabled: bool = True
     """False: no registration at all, the priors are returned (variant ``arm-kinematics``)."""
     use_shift_search: bool = True
-    """Refine each edge's prior relative pose by the seed-mask IoU shift search before ICP (False: ``no-shift``)."""
+    """Refine each edge's prior relative pose by the seed-mask IoU shift search before the pairwise step
+    (False: ``no-shift``)."""
     use_pose_graph: bool = True
-    """Optimise all edges jointly in a pose graph; False chains the odometry edges' ICP results from
+    """Optimise all edges jointly in a pose graph; False chains the odometry edges' pairwise results from
     frame 0 without a final optimisation (``no-final-opt``)."""
+    pair_method: Literal["landmarks", "icp"] = "landmarks"
+    """How an edge's relative pose is measured: ``landmarks`` = seed landmarks (one sphere fitted per seed
+    from interior depth and silhouette rays, :mod:`reconstruct.landmarks`) matched and rigidly fitted;
+    ``icp`` = point-to-plane ICP on ``icp_points`` (the paper's formulation; ``full-cloud-icp``)."""
     icp_points: Literal["seeds", "full"] = "seeds"
-    """Points fed to ICP: ``seeds`` = seed points with score >= ``min_confidence``; ``full`` = every point of
-    the frame (``full-cloud-icp``).  The shift search always uses the seed points."""
+    """Points fed to ICP (``pair_method="icp"``): ``seeds`` = seed points with score >= ``min_confidence``;
+    ``full`` = every point of the frame (``full-cloud-icp``).  The shift search always uses the seed points."""
     min_confidence: float = 0.5
-    """Lowest instance confidence of a seed point used for ICP and the shift search, in [0, 1]."""
+    """Lowest instance confidence of a seed used for landmarks, ICP and the shift search, in [0, 1]."""
     seed_radius_m: float = SEED_RADIUS_M
     """The one length scale every threshold below derives from, metres."""
+    landmarks: LandmarkConfig = field(default_factory=LandmarkConfig)
+    """Per-seed landmark fitting (``pair_method="landmarks"``); its lengths are in ``seed_radius_m``."""
+    vote_radius_factor: float = 1.0
+    """Landmark matching starts with a translation vote within this many seed radii of the initial guess
+    across the target camera's optical axis (1.0 -> 1.65 mm).  Seeds sit about two radii apart on the
+    panicle's surface, so a larger radius could lock onto an alignment shifted by one seed; bringing the
+    prior that close laterally is the shift search's job."""
+    vote_depth_factor: float = 1.5
+    """Half-length of the vote along the target camera's optical axis, in ``prior_error_m`` (1.5 -> 4.5 mm):
+    the shift search leaves the depth error of the prior alone, and a depth offset cannot map the
+    surface's seeds onto their neighbours."""
+    match_gate_factors: tuple[float, ...] = (0.6, 0.6, 0.6)
+    """Mutual-nearest-neighbour gates of the landmark match-and-fit rounds, in seed radii (0.6 -> 1 mm)."""
+    min_matches: int = 8
+    """Fewest landmark matches for an edge's measurement to be used."""
     voxel_factor: float = 0.15
     """Voxel size for downsampling each frame's cloud, in seed radii (0.15 -> 0.25 mm).  Voxel grids are
     aligned with each camera, so their centroids bias two views differently: keep it small."""
@@ -98,21 +187,32 @@ class RegisterConfig:
     """Most neighbours (nearest first) within ``normal_radius_m`` used for a normal."""
     icp_distance_factors: tuple[float, ...] = (1.2, 0.4, 0.15)
     """Coarse-to-fine ICP maximum correspondence distances, in seed radii (2.0 -> 0.66 -> 0.25 mm).
-    The last one also sets the information matrix and the pose graph's correspondence distance."""
+    The last one also selects the correspondences of ICP's information matrix."""
     icp_max_iterations: tuple[int, ...] = (20, 20, 30)
     """ICP iterations per level of ``icp_distance_factors`` (same length)."""
     min_fitness: float = 0.2
-    """An ICP result whose final fitness (inlier fraction of the source) is below this is rejected."""
+    """A pairwise result whose fitness is below this is rejected (ICP: inlier fraction of the source;
+    landmarks: matched fraction of the smaller landmark set, typically 0.6-0.85)."""
     correction_factor: float = 2.0
-    """An ICP result is rejected when it moves the source away from its initial pose by more than this x
+    """A pairwise result is rejected when it moves the source away from its initial pose by more than this x
     ``prior_error_m`` (translation at the source centroid) or this x ``prior_error_m`` / median depth
-    (rotation, radians): a larger correction is not a plausible fix of the prior but a wrong local minimum."""
-    fallback_weight: float | None = None
-    """Information scale of the fallback constraint (the initial relative pose) that replaces a rejected
-    odometry edge; None derives it as (final ICP distance / ``prior_error_m``) ** 2."""
+    (rotation, radians): a larger correction is not a plausible fix of the prior but a wrong local minimum
+    or a wrong landmark match."""
     prior_error_m: float = 0.003
-    """Expected error of the prior relative poses (arm kinematics: hand-eye error ~3 mm), metres.
-    Sets the shift search radius when ``shift_radius_px`` is None."""
+    """Expected translation error of the hand-eye calibration behind the priors (~3 mm), metres.
+    Sets the shift search radius when ``shift_radius_px`` is None, and the prior edges' covariance."""
+    use_prior_edges: bool = True
+    """The pose graph also holds, for every edge, the prior relative pose ``inv(T_j) @ T_i`` with the
+    covariance of the kinematic error model (:func:`prior_information`).  A constant hand-eye error E
+    barely changes relative rotations (by ``2 sin(beta / 2) |E|`` for frames beta apart), so the priors pin
+    the rotation about the panicle's axis that seed geometry constrains worst; the measured edges fix
+    the translations, which the priors get wrong by millimetres."""
+    prior_rotation_error_rad: float = 0.005
+    """Expected rotation error of the hand-eye calibration (0.3 deg), radians."""
+    prior_jitter_m: float = 0.0003
+    """Expected per-pose translation noise of the arm kinematics (per axis), metres."""
+    prior_jitter_rad: float = 0.0005
+    """Expected per-pose rotation noise of the arm kinematics (per axis), radians."""
     shift_radius_factor: float = 1.5
     """Shift search radius = this x ``prior_error_m`` at the seeds' median depth, in pixels."""
     shift_radius_px: int | None = None
@@ -131,10 +231,16 @@ class RegisterConfig:
     """k-nearest edges longer than this x the median nearest-neighbour spacing are not made."""
     node_init: Literal["odometry", "priors"] = "priors"
     """Initial node poses of the pose graph: the priors (default; the priors are within ~``prior_error_m``
-    everywhere, while one poor odometry edge would shift every pose chained after it) or ICP odometry
-    chained from frame 0 (Open3D's multiway-registration example)."""
+    everywhere, while one poor odometry edge would shift every pose chained after it) or the measured
+    odometry chained from frame 0 (Open3D's multiway-registration example)."""
     edge_prune_threshold: float = 0.25
     """Open3D line-process weight below which an uncertain (loop-closure) edge is pruned."""
+    loop_prune_chi2: float = 1.0e4
+    """Squared Mahalanobis residual (6 dof) at which a loop closure's line-process weight falls to 0.25
+    (Open3D's default prune threshold): the line-process constant mu is set to this.  Large, because the
+    information matrices leave out systematic errors (ICP's rotation bias: at 100 on tiny and 1000 on
+    small, full-cloud-icp lost ring closures and ended 1.4-6.6 mm off); gross outliers are caught by
+    ``correction_factor`` first."""
     preference_loop_closure: float = 1.0
     """Open3D's weight of loop-closure edges relative to odometry edges."""
     graph_max_iterations: int = 100
@@ -149,6 +255,21 @@ class RegisterConfig:
     def normal_radius_m(self) -> float:
         """Normal-estimation radius, metres."""
         return self.normal_radius_factor * self.seed_radius_m
+
+    @property
+    def vote_radius_m(self) -> float:
+        """Landmark translation-vote radius, metres."""
+        return self.vote_radius_factor * self.seed_radius_m
+
+    @property
+    def vote_depth_m(self) -> float:
+        """Landmark translation-vote half-length along the optical axis, metres."""
+        return self.vote_depth_factor * self.prior_error_m
+
+    @property
+    def match_gates_m(self) -> tuple[float, ...]:
+        """Landmark matching gates, metres."""
+        return tuple(f * self.seed_radius_m for f in self.match_gate_factors)
 
     @property
     def icp_distances_m(self) -> tuple[float, ...]:
@@ -172,13 +293,21 @@ class RegisterConfig:
             raise ValueError(f"need 3 <= max_points <= max_target_points; got {self.max_points}, {self.max_target_points}")
         if self.k_nearest < 0:
             raise ValueError(f"k_nearest must be >= 0; got {self.k_nearest}")
+        if self.pair_method not in ("landmarks", "icp"):
+            raise ValueError(f"pair_method must be 'landmarks' or 'icp'; got {self.pair_method!r}")
+        if len(self.match_gate_factors) == 0 or min(self.match_gate_factors) <= 0:
+            raise ValueError(f"match_gate_factors must be positive and non-empty; got {self.match_gate_factors}")
+        if self.min_matches < 3:
+            raise ValueError(f"min_matches must be >= 3; got {self.min_matches}")
+        if min(self.prior_error_m, self.prior_rotation_error_rad, self.prior_jitter_m, self.prior_jitter_rad) < 0:
+            raise ValueError("prior_error_m, prior_rotation_error_rad, prior_jitter_m and prior_jitter_rad must be >= 0")
 
 
 VARIANTS: dict[str, RegisterConfig] = {
     "ours": RegisterConfig(),
     "no-shift": RegisterConfig(use_shift_search=False),
     "no-final-opt": RegisterConfig(use_pose_graph=False),
-    "full-cloud-icp": RegisterConfig(icp_points="full"),
+    "full-cloud-icp": RegisterConfig(pair_method="icp", icp_points="full"),
     "arm-kinematics": RegisterConfig(enabled=False),
 }
 """The paper's ablation variants (Sec. "3D Reconstruction Quality") as configs."""
@@ -199,6 +328,8 @@ class RegFrame:
     K : (3, 3) float64, left camera matrix, pixels.
     width, height : int, image size in pixels.
     T_prior : (4, 4) float64, prior pose T_world_cam (arm kinematics), camera-to-world.
+    pixels : (n, 2) int64 ``(row, col)`` of each point in the left image, or None: the rounded
+        projections of the points (exact for clouds back-projected from pixel centres).
     """
 
     points: np.ndarray
@@ -208,6 +339,7 @@ class RegFrame:
     width: int
     height: int
     T_prior: np.ndarray
+    pixels: np.ndarray | None = None
 
     def seed_points(self, min_confidence: float) -> np.ndarray:
         """(m, 3) camera-frame points of seeds whose score is >= ``min_confidence``."""
@@ -215,9 +347,11 @@ class RegFrame:
         return self.points[keep]
 
 
-def make_frame(points, instance, score, K, width: int, height: int, T_prior, *, name: str = "frame") -> RegFrame:
+def make_frame(points, instance, score, K, width: int, height: int, T_prior, *, pixels=None, name: str = "frame") -> RegFrame:
     """Validate and convert one frame's arrays into a :class:`RegFrame`.
 
+    ``pixels`` : optional (n, 2) int ``(row, col)`` of each point in the left image (a stereo
+    ``FrameCloud.pixels``); None derives them from the points (see :class:`RegFrame`).
     ``name`` is used in error messages (e.g. the frame id).  Raises
     ``ValueError`` naming the array, its shape and what was expected.
     """
@@ -242,7 +376,14 @@ def make_frame(points, instance, score, K, width: int, height: int, T_prior, *, 
         raise ValueError(f"{name}: points contain NaN or inf; drop invalid points before registration")
     if int(width) <= 0 or int(height) <= 0:
         raise ValueError(f"{name}: width and height must be positive; got {width}, {height}")
-    return RegFrame(pts, inst.astype(np.int64), sc, K, int(width), int(height), T)
+    pix = None
+    if pixels is not None:
+        pix = np.asarray(pixels)
+        if pix.shape != (n, 2) or not np.issubdtype(pix.dtype, np.integer):
+            raise ValueError(f"{name}: pixels must be (n, 2) = ({n}, 2) integer (row, col); "
+                             f"got shape {pix.shape}, dtype {pix.dtype}")
+        pix = pix.astype(np.int64)
+    return RegFrame(pts, inst.astype(np.int64), sc, K, int(width), int(height), T, pix)
 
 
 def frame_from_depth(depth, mask, scores: dict[int, float] | None, K, T_prior, *, name: str = "frame") -> RegFrame:
@@ -255,7 +396,7 @@ def frame_from_depth(depth, mask, scores: dict[int, float] | None, K, T_prior, *
     mask = np.asarray(mask)
     if depth.ndim != 2 or depth.shape != mask.shape:
         raise ValueError(f"{name}: depth and mask must be (h, w) images of one size; got {depth.shape} and {mask.shape}")
-    pts, px = cam.backproject_depth(depth, np.asarray(K, dtype=np.float64))
+    pts, px = cam.backproject_depth(depth, np.asarray(K, dtype=np.float64))  # px: (n, 2) (row, col)
     inst = mask[px[:, 0], px[:, 1]].astype(np.int64)
     if scores is None:
         sc = np.where(inst > 0, 1.0, 0.0)
@@ -269,7 +410,7 @@ def frame_from_depth(depth, mask, scores: dict[int, float] | None, K, T_prior, *
             pos = np.clip(np.searchsorted(keys, inst), 0, len(keys) - 1)
             hit = keys[pos] == inst
             sc[hit] = vals[pos[hit]]
-    return make_frame(pts, inst, sc, K, depth.shape[1], depth.shape[0], T_prior, name=name)
+    return make_frame(pts, inst, sc, K, depth.shape[1], depth.shape[0], T_prior, pixels=px, name=name)
 
 
 # ------------------------------------------------------------------ graph
@@ -499,11 +640,13 @@ def shift_search(frame_i: RegFrame, frame_j: RegFrame, config: RegisterConfig = 
 
 
 class PairResult(NamedTuple):
-    """Pairwise ICP result.
+    """Pairwise measurement of an edge (ICP or seed landmarks).
 
     T : (4, 4) float64, maps the source camera frame into the target camera frame.
-    information : (6, 6) float64, Open3D information matrix of the final correspondences.
-    fitness : float, fraction of source points with a correspondence within the final distance.
+    information : (6, 6) float64, information of ``T`` in metres^-2 / rad^-2, Open3D pose-graph
+        convention (a perturbation in the source frame, rotation first); zero when the step failed.
+    fitness : float, ICP: fraction of source points with a correspondence within the final distance;
+        landmarks: fraction of the smaller landmark set that matched.
     rmse : float, RMS distance of those correspondences, metres.
     """
 
@@ -552,9 +695,37 @@ def prepare_cloud(points: np.ndarray, config: RegisterConfig = RegisterConfig())
     return Cloud(pcd, _subset(pcd, config.max_points, 1))
 
 
+def plane_information(points: np.ndarray, normals: np.ndarray, sigma: float, n_independent: float | None = None) -> np.ndarray:
+    """(6, 6) Gauss-Newton information of point-to-plane residuals, Open3D pose-graph convention.
+
+    points : (k, 3) matched source points and normals : (k, 3) their targets' normals, both in the source
+    frame; sigma : residual standard deviation, metres.  Rows ``g_k = [p_k x n_k, n_k]`` (the derivative
+    of ``n . (T exp(xi) p - q)`` for a perturbation xi in the source frame), information
+    ``sum g_k g_k^T / sigma^2``, scaled by ``n_independent / k`` when given (correlated residuals:
+    ``n_independent`` independent measurements among the k).
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    N = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    if len(P) == 0:
+        return np.zeros((6, 6))
+    g = np.concatenate([np.cross(P, N), N], axis=1)
+    info = g.T @ g / sigma**2
+    if n_independent is not None:
+        info *= float(n_independent) / len(P)
+    return info
+
+
 def icp_clouds(src: Cloud, dst: Cloud, T_init: np.ndarray, config: RegisterConfig = RegisterConfig()) -> PairResult:
-    """Coarse-to-fine point-to-plane ICP of ``src.source`` onto ``dst.target`` (clouds from :func:`prepare_cloud`)."""
+    """Coarse-to-fine point-to-plane ICP of ``src.source`` onto ``dst.target`` (clouds from :func:`prepare_cloud`).
+
+    The information is :func:`plane_information` of the final correspondences (source points with a
+    target within the final distance), with their RMS point-to-plane residual as standard deviation
+    (floored at a tenth of that distance) and one independent measurement per occupied seed-radius voxel
+    of the matched source points: stereo errors are correlated over a seed (block matching, and the
+    depth smeared across the seed's edges), so its thousands of points are not independent.
+    """
     import open3d as o3d
+    from scipy.spatial import cKDTree
 
     reg = o3d.pipelines.registration
     T = np.asarray(T_init, dtype=np.float64).copy()
@@ -567,7 +738,20 @@ def icp_clouds(src: Cloud, dst: Cloud, T_init: np.ndarray, config: RegisterConfi
         crit = reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=int(iters))
         res = reg.registration_icp(s, d, dist, T, est, crit)
         T = np.asarray(res.transformation).copy()
-    info = np.asarray(reg.get_information_matrix_from_point_clouds(s, d, config.icp_distances_m[-1], T)).copy()
+    fine = config.icp_distances_m[-1]
+    S = np.asarray(s.points)
+    D = np.asarray(d.points)
+    nn, idx = cKDTree(D).query(cam.transform(T, S), distance_upper_bound=fine)
+    hit = np.isfinite(nn)
+    if hit.sum() < 6:
+        return PairResult(T, np.zeros((6, 6)), float(res.fitness), float(res.inlier_rmse))
+    A = S[hit]
+    Nj = np.asarray(d.normals)[idx[hit]]
+    Ni = Nj @ T[:3, :3]  # target normals in the source frame
+    r = np.einsum("ij,ij->i", cam.transform(T, A) - D[idx[hit]], Nj)
+    sigma = max(float(np.sqrt(np.mean(r**2))), 0.1 * fine)
+    cells = len(np.unique(np.floor(A / config.seed_radius_m).astype(np.int64), axis=0))
+    info = plane_information(A, Ni, sigma, n_independent=cells)
     return PairResult(T, info, float(res.fitness), float(res.inlier_rmse))
 
 
@@ -747,11 +931,11 @@ class EdgeResult(NamedTuple):
 
     edge : the :class:`GraphEdge`.
     shift : the :class:`ShiftResult`, None when the shift search is disabled.
-    T_init : (4, 4) ICP initial guess (the refined prior relative pose).
-    pair : the :class:`PairResult` of ICP.
-    status : ``accepted`` (ICP result used), ``fallback`` (ICP rejected on an odometry edge;
-        ``T_init`` used with low information) or ``rejected`` (ICP rejected on a loop closure; edge unused).
-    kept : the edge's constraint survived the pose graph's pruning (for ``no-final-opt``: it was chained).
+    T_init : (4, 4) initial guess of the pairwise step (the refined prior relative pose).
+    pair : the :class:`PairResult` of the pairwise measurement (landmarks or ICP).
+    status : ``accepted`` (measurement used), ``fallback`` (measurement rejected on an odometry edge; ``T_init``
+        chained, the prior edge used in the graph) or ``rejected`` (rejected on a loop closure; edge unused).
+    kept : the edge's measured constraint survived the pose graph's pruning (for ``no-final-opt``: it was chained).
     """
 
     edge: GraphEdge
@@ -768,13 +952,82 @@ class Registration(NamedTuple):
     poses : (n, 4, 4) refined camera-to-world poses, in the priors' world frame.
     edges : the frame graph (:func:`frame_graph`).
     results : per-edge results, in the order of ``edges`` (empty when registration is disabled).
-    timings : seconds per stage: ``prepare``, ``shift``, ``icp``, ``graph``, ``total``.
+    timings : seconds per stage: ``prepare`` (landmarks or ICP clouds), ``shift``, ``pair`` (landmark fits
+        or ICP), ``graph``, ``total``.
     """
 
     poses: np.ndarray
     edges: tuple[GraphEdge, ...]
     results: tuple[EdgeResult, ...]
     timings: dict[str, float]
+
+
+def prior_information(T_i: np.ndarray, T_j: np.ndarray, config: RegisterConfig = RegisterConfig()) -> np.ndarray:
+    """(6, 6) information of the prior relative pose ``inv(T_j) @ T_i`` (Open3D pose-graph convention).
+
+    Error model of arm-kinematics poses ``T_true @ E @ J``: a constant hand-eye error E (rotation
+    ``prior_rotation_error_rad``, translation ``prior_error_m``) and per-pose jitter J (``prior_jitter_rad``,
+    ``prior_jitter_m`` per axis).  E cancels in a relative pose up to the conjugation
+    ``inv(E) @ T_ij @ E``, whose rotation is off by about ``2 sin(beta / 2) |E_rot|`` and translation by
+    ``2 sin(beta / 2) |E_t| + |E_rot| |t_ij|`` for frames beta apart and |t_ij| apart.  Those norms over
+    ``sqrt(3)`` (per axis) plus the two poses' jitter (``sqrt(2)`` x) are the isotropic per-axis standard
+    deviations of rotation and translation: ``diag(1 / s_r^2 (x3), 1 / s_t^2 (x3))``.
+    """
+    T_ij = cam.invert(T_j) @ T_i
+    _, beta = cam.pose_difference(T_i, T_j)
+    f = 2.0 * math.sin(0.5 * beta)
+    # The hand-eye terms bound an error vector's norm; spread over three axes (1 / sqrt(3)).
+    s_r = f * config.prior_rotation_error_rad / math.sqrt(3.0) + math.sqrt(2.0) * config.prior_jitter_rad
+    s_t = (f * config.prior_error_m + config.prior_rotation_error_rad * float(np.linalg.norm(T_ij[:3, 3]))) / math.sqrt(3.0) \
+        + math.sqrt(2.0) * config.prior_jitter_m
+    s_r = max(s_r, 1e-9)
+    s_t = max(s_t, 1e-12)
+    return np.diag([1.0 / s_r**2] * 3 + [1.0 / s_t**2] * 3)
+
+
+def fuse_relative(T_a: np.ndarray, info_a: np.ndarray, T_b: np.ndarray, info_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Information-weighted mean of two measurements of one relative pose, linearised at ``T_a``.
+
+    T_a, T_b : (4, 4); info_a, info_b : (6, 6) Open3D pose-graph convention.  With
+    ``xi = log(inv(T_a) @ T_b)`` (rotation vector, translation) the mean is
+    ``T_a @ exp((info_a + info_b)^-1 info_b xi)``; returns ``(T, info_a + info_b)``.  To first order
+    this is what a pose graph makes of the two as separate edges.
+    """
+    D = cam.invert(T_a) @ T_b
+    xi = np.concatenate([cam.rotvec_from_rotation(D[:3, :3]), D[:3, 3]])
+    H = np.asarray(info_a, dtype=np.float64) + np.asarray(info_b, dtype=np.float64)
+    dx = np.linalg.solve(H + 1e-12 * np.trace(H) * np.eye(6), np.asarray(info_b) @ xi)
+    return T_a @ cam.small_transform(dx[:3], dx[3:]), H
+
+
+def line_process_distance(constraints: list[Constraint], chi2: float, preference_loop_closure: float = 1.0) -> float:
+    """The ``max_correspondence_distance`` that makes Open3D's line-process constant mu equal ``chi2``.
+
+    Open3D sets ``mu = preference_loop_closure * d^2 * mean(information[5, 5])`` over all edges (with its
+    point-count information matrices, d is then a distance); an uncertain edge whose squared
+    Mahalanobis residual is ``r2`` gets the weight ``(mu / (mu + r2))^2``, so with information matrices in
+    metres^-2 mu is the residual at which a loop closure's weight falls to 0.25.
+    """
+    if not constraints:
+        return 0.0
+    mean55 = float(np.mean([c.information[5, 5] for c in constraints]))
+    if mean55 <= 0 or preference_loop_closure <= 0:
+        return 0.0
+    return math.sqrt(chi2 / (preference_loop_closure * mean55))
+
+
+def landmark_pair(src: lmk.Landmarks, dst: lmk.Landmarks, T_init: np.ndarray,
+                  config: RegisterConfig = RegisterConfig()) -> PairResult:
+    """An edge's :class:`PairResult` from seed landmarks (:func:`reconstruct.landmarks.register_landmarks`).
+
+    ``fitness`` is the fraction of the smaller landmark set that matched, ``rmse`` the inliers' RMS
+    distance; a failed match (fewer than ``min_matches``) returns ``T_init`` with zero information.
+    """
+    fit = lmk.register_landmarks(src, dst, T_init, vote_radius=config.vote_radius_m, gates=config.match_gates_m,
+                                 vote_depth=config.vote_depth_m, huber=config.landmarks.huber, min_matches=config.min_matches)
+    if fit is None:
+        return PairResult(np.asarray(T_init, dtype=np.float64).copy(), np.zeros((6, 6)), 0.0, float("inf"))
+    return PairResult(fit.T, fit.information, len(fit.pairs) / max(min(len(src), len(dst)), 1), fit.rmse)
 
 
 def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig()) -> Registration:
@@ -784,43 +1037,51 @@ def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig()) 
 
     For every edge of :func:`frame_graph` (over the prior poses): the prior
     relative pose ``inv(T_j) @ T_i`` is refined by :func:`shift_search`
-    (``use_shift_search``), then ICP runs on the prepared clouds (seed points
-    or all points, ``icp_points``).  A result with too low a fitness or an
-    implausibly large correction (``min_fitness``, ``correction_factor``) is
-    rejected: a loop closure is then dropped, an odometry edge keeps its
-    initial guess with information scaled by ``fallback_weight``.  Odometry
-    edges are certain, loop closures uncertain.  With ``use_pose_graph`` the
-    graph is optimised (nodes from chained odometry or from the priors,
-    ``node_init``); otherwise the odometry constraints are chained from frame
-    0.  Either way the poses are finally anchored to the priors
-    (:func:`anchor_to_priors`), so they are in the dataset's world frame.
+    (``use_shift_search``), then measured (``pair_method``): seed landmarks
+    matched and fitted (:func:`landmark_pair`) or ICP on the prepared clouds
+    (seed points or all points, ``icp_points``).  A measurement with too few
+    matches or too low a fitness, or an implausibly large correction of the
+    initial guess (``min_fitness``, ``correction_factor``), is rejected: a loop
+    closure is then dropped, an odometry edge falls back to its initial guess
+    (for chaining; in the graph the prior edge stands in for it, or without
+    prior edges the initial guess with :func:`prior_information`).  With
+    ``use_pose_graph`` the graph is optimised over the measured edges
+    (odometry certain, loop closures uncertain) and, with ``use_prior_edges``,
+    one prior edge per frame pair; otherwise the odometry constraints are
+    chained from frame 0.  Either way the poses are finally anchored to the
+    priors (:func:`anchor_to_priors`), so they are in the dataset's world frame.
     """
     t_start = time.perf_counter()
     if not frames:
         raise ValueError("register needs at least one frame; got none")
     priors = np.stack([f.T_prior for f in frames])
     edges = tuple(frame_graph(priors, k_nearest=config.k_nearest, odometry_factor=config.odometry_factor, loop_factor=config.loop_factor))
-    timings = {"prepare": 0.0, "shift": 0.0, "icp": 0.0, "graph": 0.0}
+    timings = {"prepare": 0.0, "shift": 0.0, "pair": 0.0, "graph": 0.0}
     if not config.enabled or len(frames) < 2:
         timings["total"] = time.perf_counter() - t_start
         return Registration(priors.copy(), edges, (), timings)
 
     t0 = time.perf_counter()
-    if config.icp_points == "seeds":
-        clouds = [prepare_cloud(f.seed_points(config.min_confidence), config) for f in frames]
+    if config.pair_method == "landmarks":
+        marks = [lmk.frame_landmarks(f.points, f.instance, f.pixels, f.K, f.width, f.height, seed_radius=config.seed_radius_m,
+                                     config=config.landmarks, keep=f.score >= config.min_confidence) for f in frames]
+        anchors = [m.centres for m in marks]
+        measure = lambda e, T: landmark_pair(marks[e.i], marks[e.j], T, config)  # noqa: E731
     else:
-        clouds = [prepare_cloud(f.points, config) for f in frames]
-    depth = [float(np.median(np.asarray(c.source.points)[:, 2])) if len(c.source.points) else float("nan") for c in clouds]
+        pts = [f.seed_points(config.min_confidence) if config.icp_points == "seeds" else f.points for f in frames]
+        clouds = [prepare_cloud(p, config) for p in pts]
+        anchors = [np.asarray(c.source.points) for c in clouds]
+        measure = lambda e, T: icp_clouds(clouds[e.i], clouds[e.j], T, config)  # noqa: E731
+    depth = [float(np.median(a[:, 2])) if len(a) else float("nan") for a in anchors]
     timings["prepare"] = time.perf_counter() - t0
-    fine = config.icp_distances_m[-1]
-    fallback_weight = (fine / config.prior_error_m) ** 2 if config.fallback_weight is None else config.fallback_weight
 
     shifts: list[ShiftResult | None] = []
     inits: list[np.ndarray] = []
     pairs: list[PairResult] = []
     status: list[str] = []
-    constraints: list[Constraint] = []
+    constraints: list[Constraint] = []  # one per edge: measured (fused with its prior), or a fallback
     owner: list[int] = []  # edge index of each constraint
+    chain: list[Constraint] = []  # the odometry constraints, for chaining
     for k, e in enumerate(edges):
         fi, fj = frames[e.i], frames[e.j]
         t0 = time.perf_counter()
@@ -831,49 +1092,64 @@ def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig()) 
             T_j = sr.T_correction @ T_j
         T_init = cam.invert(T_j) @ fi.T_prior
         t1 = time.perf_counter()
-        pr = icp_clouds(clouds[e.i], clouds[e.j], T_init, config)
+        pr = measure(e, T_init)
         timings["shift"] += t1 - t0
-        timings["icp"] += time.perf_counter() - t1
-        dt, dr = correction(T_init, pr.T, np.asarray(clouds[e.i].source.points))
+        timings["pair"] += time.perf_counter() - t1
+        dt, dr = correction(T_init, pr.T, anchors[e.i])
         max_rot = config.correction_factor * config.prior_error_m / depth[e.j] if np.isfinite(depth[e.j]) else 0.0
-        ok = pr.fitness >= config.min_fitness and dt <= config.correction_factor * config.prior_error_m and dr <= max_rot
+        ok = (pr.fitness >= config.min_fitness and np.all(np.isfinite(pr.information)) and pr.information.any()
+              and dt <= config.correction_factor * config.prior_error_m and dr <= max_rot)
+        T_prior = cam.invert(fj.T_prior) @ fi.T_prior
+        info_prior = prior_information(fi.T_prior, fj.T_prior, config)
+        c = None
         if ok:
-            constraints.append(Constraint(e.i, e.j, pr.T, pr.information, e.kind != "odometry"))
-            owner.append(k)
+            T, info = pr.T, pr.information
+            if config.use_prior_edges:
+                T, info = fuse_relative(T, info, T_prior, info_prior)
+            c = Constraint(e.i, e.j, T, info, e.kind != "odometry")
             status.append("accepted")
         elif e.kind == "odometry":
-            constraints.append(Constraint(e.i, e.j, T_init, pr.information * fallback_weight + 1e-9 * np.eye(6), False))
-            owner.append(k)
+            c = Constraint(e.i, e.j, T_prior if config.use_prior_edges else T_init, info_prior, False)
             status.append("fallback")
         else:
+            if config.use_prior_edges:
+                c = Constraint(e.i, e.j, T_prior, info_prior, False)
             status.append("rejected")
+        if c is not None:
+            constraints.append(c)
+            owner.append(k)
+            if e.kind == "odometry":
+                chain.append(c)
         shifts.append(sr)
         inits.append(T_init)
         pairs.append(pr)
 
     t0 = time.perf_counter()
-    certain = [c for c in constraints if not c.uncertain]
-    chained = chain_poses(len(frames), certain, priors[0])
+    chained = chain_poses(len(frames), chain, priors[0])
+    kept = [False] * len(edges)
     if config.use_pose_graph:
         init = chained if config.node_init == "odometry" else priors
-        gr = optimize_pose_graph(init, constraints, max_correspondence_distance=fine,
+        gr = optimize_pose_graph(init, constraints,
+                                 max_correspondence_distance=line_process_distance(constraints, config.loop_prune_chi2,
+                                                                                   config.preference_loop_closure),
                                  edge_prune_threshold=config.edge_prune_threshold,
                                  preference_loop_closure=config.preference_loop_closure,
                                  max_iterations=config.graph_max_iterations)
-        poses, kept_c = gr.poses, gr.kept
+        poses = gr.poses
+        for k, flag in zip(owner, gr.kept):
+            kept[k] = bool(flag) and status[k] == "accepted"
     else:
-        poses, kept_c = chained, tuple(not c.uncertain for c in constraints)
+        poses = chained
+        chained_edges = {(c.i, c.j) for c in chain}
+        kept = [(e.i, e.j) in chained_edges for e in edges]
     poses = anchor_to_priors(poses, priors)
     timings["graph"] = time.perf_counter() - t0
 
-    kept = [False] * len(edges)
-    for k, flag in zip(owner, kept_c):
-        kept[k] = bool(flag)
     results = tuple(EdgeResult(e, s, T, p, st, kp) for e, s, T, p, st, kp in zip(edges, shifts, inits, pairs, status, kept))
     timings["total"] = time.perf_counter() - t_start
-    n_acc = status.count("accepted")
-    log.info("registered %d frames: %d edges, %d accepted, %d fallback, in %.2f s", len(frames), len(edges), n_acc,
-             status.count("fallback"), timings["total"])
+    log.info("registered %d frames (%s): %d edges, %d accepted, %d fallback, %d rejected, in %.2f s", len(frames),
+             config.pair_method, len(edges), status.count("accepted"), status.count("fallback"), status.count("rejected"),
+             timings["total"])
     return Registration(poses, edges, results, timings)
 
 
@@ -887,6 +1163,7 @@ def variant(name: str) -> RegisterConfig:
 __all__ = [
     "SEED_RADIUS_M", "RegisterConfig", "VARIANTS", "variant", "RegFrame", "make_frame", "frame_from_depth",
     "GraphEdge", "frame_graph", "MaskShift", "mask_shift", "ShiftResult", "splat_mask", "shift_search",
-    "PairResult", "Cloud", "prepare_cloud", "icp_clouds", "pairwise_icp", "Constraint", "GraphResult",
-    "optimize_pose_graph", "chain_poses", "anchor_to_priors", "pose_errors", "correction", "EdgeResult", "Registration", "register",
+    "PairResult", "Cloud", "prepare_cloud", "plane_information", "icp_clouds", "pairwise_icp", "landmark_pair",
+    "Constraint", "GraphResult", "optimize_pose_graph", "chain_poses", "anchor_to_priors", "prior_information",
+    "line_process_distance", "pose_errors", "correction", "EdgeResult", "Registration", "register",
 ]

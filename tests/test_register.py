@@ -57,7 +57,8 @@ def test_variants_are_configs_of_the_five_names():
     assert set(reg.VARIANTS) == {"ours", "no-shift", "no-final-opt", "full-cloud-icp", "arm-kinematics"}
     assert not reg.VARIANTS["no-shift"].use_shift_search and reg.VARIANTS["ours"].use_shift_search
     assert not reg.VARIANTS["no-final-opt"].use_pose_graph
-    assert reg.VARIANTS["full-cloud-icp"].icp_points == "full"
+    assert reg.VARIANTS["full-cloud-icp"].icp_points == "full" and reg.VARIANTS["full-cloud-icp"].pair_method == "icp"
+    assert all(reg.VARIANTS[v].pair_method == "landmarks" for v in ("ours", "no-shift", "no-final-opt"))
     assert not reg.VARIANTS["arm-kinematics"].enabled
     # Thresholds follow the one scale.
     big = dataclasses.replace(reg.RegisterConfig(), seed_radius_m=2 * SEED_R)
@@ -81,6 +82,12 @@ def test_config_and_frame_validation_messages():
     bad[0, 0] = 2.0
     with pytest.raises(ValueError, match="T_prior must be a rigid"):
         reg.make_frame(np.zeros((5, 3)), np.zeros(5, int), np.zeros(5), K, 100, 80, bad)
+    with pytest.raises(ValueError, match=r"pixels must be \(n, 2\) = \(5, 2\) integer \(row, col\); got shape \(5, 3\)"):
+        reg.make_frame(np.zeros((5, 3)), np.zeros(5, int), np.zeros(5), K, 100, 80, np.eye(4), pixels=np.zeros((5, 3), int))
+    with pytest.raises(ValueError, match="pair_method must be 'landmarks' or 'icp'; got 'sift'"):
+        reg.RegisterConfig(pair_method="sift")
+    with pytest.raises(ValueError, match="match_gate_factors must be positive"):
+        reg.RegisterConfig(match_gate_factors=())
 
 
 def test_frame_from_depth_keeps_confident_seed_points_only():
@@ -94,6 +101,7 @@ def test_frame_from_depth_keeps_confident_seed_points_only():
     assert len(f.points) == 15
     seeds = f.seed_points(0.5)
     assert seeds.shape == (1, 3)
+    assert f.pixels.shape == (15, 2) and tuple(f.pixels[0]) == (0, 1)  # (row, col) of each point
     np.testing.assert_allclose(seeds[0], [(1 - 1.5) / 100 * 0.05, (1 - 1.5) / 100 * 0.05, 0.05])
 
 
@@ -264,6 +272,58 @@ def test_chain_poses_composes_relative_transforms():
         reg.chain_poses(6, cons[:4], truth[0])
 
 
+# ------------------------------------------------------------------ prior edges
+
+
+def test_prior_information_is_a_conservative_model_of_the_kinematic_error():
+    """Monte Carlo of arm-kinematics poses T @ E @ J (E: 0.3 deg about a random axis and 3 mm in a random
+    direction, shared by both frames; J: 0.03 deg / 0.3 mm per axis per frame, as bench.synth draws them).
+
+    Measured when written (2000 draws): per-axis RMS of the relative pose's error, rotation / translation,
+    0.07 deg / 0.68 mm at 0 deg apart (heights differ) up to 0.15 deg / 1.47 mm at 45 deg; the model's
+    per-axis sigmas 0.09 / 1.00 and 0.18 / 1.99.
+    """
+    rng = np.random.default_rng(6)
+    cfg = reg.RegisterConfig()
+    for beta in np.radians([0.0, 22.5, 45.0]):
+        Ti = cam.look_at(np.array([0.065, 0.0, 0.0]), np.zeros(3))
+        Tj = cam.look_at(np.array([0.065 * np.cos(beta), 0.065 * np.sin(beta), 0.02]), np.zeros(3))
+        xs = []
+        for _ in range(2000):
+            ax, td = rng.normal(size=3), rng.normal(size=3)
+            E = cam.small_transform(ax / np.linalg.norm(ax) * np.radians(0.3), td / np.linalg.norm(td) * 0.003)
+            J = [cam.small_transform(rng.normal(0, np.radians(0.03), 3), rng.normal(0, 0.0003, 3)) for _ in range(2)]
+            D = cam.invert(_rel(Ti @ E @ J[0], Tj @ E @ J[1])) @ _rel(Ti, Tj)  # Open3D's edge residual
+            xs.append(np.r_[cam.rotvec_from_rotation(D[:3, :3]), D[:3, 3]])
+        rms = np.sqrt(np.mean(np.square(xs), axis=0))
+        sigma = 1.0 / np.sqrt(np.diag(reg.prior_information(Ti, Tj, cfg)))
+        assert np.all(sigma[:3] >= rms[:3]) and np.all(sigma[3:] >= rms[3:])
+        assert sigma[0] < 2 * rms[:3].max() and sigma[3] < 2 * rms[3:].max()
+    # More hand-eye error, less information.
+    loose = dataclasses.replace(cfg, prior_error_m=0.006)
+    assert np.all(np.diag(reg.prior_information(Ti, Tj, loose))[3:] < np.diag(reg.prior_information(Ti, Tj, cfg))[3:])
+
+
+def test_fuse_relative_weights_by_information():
+    Ta = np.eye(4)
+    Tb = cam.small_transform([0.0, 0.01, 0.0], [0.002, 0.0, 0.0])
+    I = np.eye(6) * 1e6
+    T, H = reg.fuse_relative(Ta, I, Tb, I)
+    half = cam.small_transform([0.0, 0.005, 0.0], [0.001, 0.0, 0.0])
+    np.testing.assert_allclose(T, half, atol=1e-6)
+    np.testing.assert_allclose(H, 2 * I)
+    T, _ = reg.fuse_relative(Ta, I * 1e6, Tb, I)  # a far more certain first measurement wins
+    np.testing.assert_allclose(T, Ta, atol=1e-7)
+
+
+def test_line_process_distance_sets_mu_to_the_chi2_level():
+    cons = [reg.Constraint(0, 1, np.eye(4), np.diag([1.0] * 5 + [4e6]), False),
+            reg.Constraint(1, 2, np.eye(4), np.diag([1.0] * 5 + [16e6]), True)]
+    d = reg.line_process_distance(cons, 50.0, preference_loop_closure=2.0)
+    assert 2.0 * d**2 * np.mean([4e6, 16e6]) == pytest.approx(50.0)
+    assert reg.line_process_distance([], 50.0) == 0.0
+
+
 # ------------------------------------------------------------------ pose errors
 
 
@@ -310,8 +370,11 @@ def test_arm_kinematics_variant_returns_the_priors(tiny_frames):
 def test_register_tiny_gt_depth_beats_arm_kinematics(tiny_frames):
     """GT depth + GT masks, kinematic priors (hand-eye error 3 mm / 0.3 deg), tiny p000.
 
-    Measured when written (seed 0, p000): arm-kinematics 1.38 / 1.83 mm (median / p90),
-    1.03 / 1.09 deg; ours 0.021 / 0.028 mm, 0.017 / 0.029 deg; no-final-opt 0.046 / 0.13 mm.
+    Measured when written (seed 0, p000), camera-centre error median / p90 and rotation median:
+    arm-kinematics 1.38 / 1.83 mm, 1.03 deg; ours (landmarks + prior edges) 0.049 / 0.063 mm, 0.26 deg
+    (the prior edges keep most of the hand-eye rotation common to all cameras, which moves no centre);
+    no-final-opt 0.058 / 0.15 mm.  (Seed-point ICP, ``pair_method="icp"``, reaches 0.018 mm, 0.009 deg
+    here: on exact depth ICP is the better pairwise step; on stereo it is biased, see the stereo tests.)
     The assertions keep a wide margin.
     """
     frames, truth = tiny_frames
@@ -323,17 +386,39 @@ def test_register_tiny_gt_depth_beats_arm_kinematics(tiny_frames):
     assert arm["trans_mm_median"] > 1.0  # the priors really are off
     assert e_ours["trans_mm_median"] <= arm["trans_mm_median"] / 5
     assert e_ours["trans_mm_p90"] <= arm["trans_mm_p90"] / 5
-    assert e_ours["rot_deg_median"] <= arm["rot_deg_median"] / 5
-    assert e_ours["trans_mm_median"] < e_chain["trans_mm_median"]
+    assert e_ours["rot_deg_median"] <= arm["rot_deg_median"] / 3
     assert e_ours["trans_mm_p90"] < e_chain["trans_mm_p90"]
     # Output in the priors' world frame: the centres stay within the prior error of the priors.
     d = np.linalg.norm(ours.poses[:, :3, 3] - np.stack([f.T_prior for f in frames])[:, :3, 3], axis=1)
     assert d.max() < 0.006
     assert len(ours.results) == len(ours.edges) and all(r.status == "accepted" for r in ours.results)
-    assert set(ours.timings) == {"prepare", "shift", "icp", "graph", "total"}
+    assert all(r.kept for r in ours.results)
+    assert set(ours.timings) == {"prepare", "shift", "pair", "graph", "total"}
     # The shift search improves the seed-mask overlap of the priors on every edge.
     assert all(r.shift.iou_after >= r.shift.iou_before for r in ours.results)
     assert np.mean([r.shift.iou_after - r.shift.iou_before for r in ours.results]) > 0.01
+
+
+def test_shift_search_lets_every_edge_be_matched_when_the_prior_is_far_off(tiny_frames):
+    """GT depth, tiny p000, priors with a second hand-eye error (0.3 deg, 3 mm; rng seed 0) on top.
+
+    Measured when written: arm-kinematics 3.17 mm median; ours matches 32 of 32 edges, 0.051 mm;
+    no-shift 22 of 32 (the rest keep only their prior edge), 0.068 mm.  The landmark vote reaches one
+    seed radius across the optical axis; the shift search brings the prior that close.
+    """
+    frames, truth = tiny_frames
+    rng = np.random.default_rng(0)
+    ax, td = rng.normal(size=3), rng.normal(size=3)
+    E2 = cam.small_transform(ax / np.linalg.norm(ax) * np.radians(0.3), td / np.linalg.norm(td) * 0.003)
+    far = [dataclasses.replace(f, T_prior=f.T_prior @ E2) for f in frames]
+    ours = reg.register(far, reg.VARIANTS["ours"])
+    no_shift = reg.register(far, reg.VARIANTS["no-shift"])
+    n_ours = sum(r.status == "accepted" for r in ours.results)
+    n_ns = sum(r.status == "accepted" for r in no_shift.results)
+    assert n_ours >= 0.95 * len(ours.results) and n_ns <= 0.85 * len(no_shift.results)
+    arm = reg.pose_errors(np.stack([f.T_prior for f in far]), truth)["trans_mm_median"]
+    e_ours = reg.pose_errors(ours.poses, truth)["trans_mm_median"]
+    assert e_ours <= arm / 20 and e_ours <= reg.pose_errors(no_shift.poses, truth)["trans_mm_median"]
 
 
 def test_variant_switches_take_effect(tiny_frames):
@@ -356,3 +441,70 @@ def test_variant_switches_take_effect(tiny_frames):
     arm = reg.pose_errors(np.stack([f.T_prior for f in frames]), truth)["trans_mm_median"]
     for out in (no_shift, full, ours):
         assert reg.pose_errors(out.poses, truth)["trans_mm_median"] < arm / 5
+
+
+# ------------------------------------------------------------------ end to end on stereo clouds (tiny tier)
+
+
+@pytest.fixture(scope="module")
+def tiny_stereo_frames(tiny_panicle):
+    """SGBM frame clouds of tiny p000 (the pipeline's stereo and dataset masks), as the pipeline registers them."""
+    from reconstruct.pipeline import PipelineConfig, frame_clouds
+
+    p = tiny_panicle
+    clouds = frame_clouds(p, PipelineConfig())
+    frames = [reg.make_frame(c.points, c.instance.astype(np.int64), c.score, p.calib.K_left, p.calib.width, p.calib.height, T,
+                             pixels=c.pixels, name=fid) for c, fid, T in zip(clouds, p.frame_ids, p.poses)]
+    return frames, p.load_gt_poses()
+
+
+def test_register_tiny_stereo_ours_beats_the_ablations(tiny_stereo_frames):
+    """SGBM clouds of tiny p000, kinematic priors.  Camera-centre error, median / p90 (mm):
+
+    measured when written (seed 0): arm-kinematics 1.38 / 1.83 (rotation 1.03 deg); ours 0.055 / 0.083
+    (0.26 deg); no-final-opt 0.086 / 0.15; full-cloud-icp 0.27 / 0.39 (ICP's rotation bias, see below,
+    survives its information); no-shift equals ours here (every edge's prior is within the landmark
+    vote's reach).  Seed-point ICP without prior edges, as this module had it: 0.66 / 1.17.
+    Assertions keep a factor of ~2 of margin.
+    """
+    frames, truth = tiny_stereo_frames
+    arm = reg.pose_errors(np.stack([f.T_prior for f in frames]), truth)
+    e = {name: reg.pose_errors(reg.register(frames, reg.VARIANTS[name]).poses, truth)
+         for name in ("ours", "no-final-opt", "full-cloud-icp")}
+    assert arm["trans_mm_median"] > 1.0
+    assert e["ours"]["trans_mm_median"] <= arm["trans_mm_median"] / 10
+    assert e["ours"]["trans_mm_p90"] <= arm["trans_mm_p90"] / 10
+    assert e["ours"]["rot_deg_median"] <= arm["rot_deg_median"] / 2.5
+    for other in ("no-final-opt", "full-cloud-icp"):
+        assert e["ours"]["trans_mm_median"] < e[other]["trans_mm_median"]
+        assert e["ours"]["trans_mm_p90"] < e[other]["trans_mm_p90"]
+        assert e[other]["trans_mm_median"] < arm["trans_mm_median"] / 2
+    assert e["full-cloud-icp"]["trans_mm_median"] > 2 * e["ours"]["trans_mm_median"]
+
+
+def test_stereo_landmark_edges_are_unbiased_where_icp_is_not(tiny_stereo_frames):
+    """Per-edge rotation about the panicle's axis on SGBM clouds (the direction ICP slides in).
+
+    Measured when written, the 7 odometry edges (45 deg apart) of tiny p000's lower ring: seed ICP
+    under-rotates every one (-2.21 -1.43 -2.91 -0.95 -2.26 -1.34 -0.77 deg); the landmark fits
+    (+0.06 +1.69 -0.13 +0.42 +1.01 +0.96 +0.60 deg) have less than half its median error.
+    """
+    frames, truth = tiny_stereo_frames
+    sub = list(range(8))  # the lower ring
+    fr = [frames[k] for k in sub]
+    tr = truth[sub]
+    lm = reg.register(fr, dataclasses.replace(reg.VARIANTS["ours"], use_prior_edges=False))
+    icp = reg.register(fr, dataclasses.replace(reg.VARIANTS["ours"], pair_method="icp", use_prior_edges=False))
+
+    def spin(r):
+        # Rotation error about the world z axis (the panicle's) of frame j placed by the measured edge.
+        Pj = tr[r.edge.i] @ cam.invert(r.pair.T)
+        return np.degrees(cam.rotvec_from_rotation(Pj[:3, :3] @ tr[r.edge.j][:3, :3].T)[2])
+
+    odo = lambda out: [r for r in out.results if r.edge.kind == "odometry" and r.status == "accepted"]  # noqa: E731
+    s_icp = np.array([spin(r) for r in odo(icp)])
+    s_lm = np.array([spin(r) for r in odo(lm)])
+    assert len(s_icp) >= 6 and len(s_lm) >= 6
+    # ICP: one sign on (nearly) every edge, and large.
+    assert max(np.mean(s_icp > 0), np.mean(s_icp < 0)) >= 0.85 and np.median(np.abs(s_icp)) > 0.8
+    assert np.median(np.abs(s_lm)) < 0.6 * np.median(np.abs(s_icp))

@@ -1,0 +1,561 @@
+"""Seed landmarks: one 3D centre per seed instance and frame, matched and rigidly fitted between frames.
+
+Why landmarks and not ICP on the seed points.  Measured on the SGBM clouds of
+the tiny tier (GT seed ids used only to score): stereo smears depth across the
+depth edges between seeds.  Pixels within 2 px of a seed in front of them come
+out 0.42 mm too close (median; 10 % more than 1.7 mm), a seed's own silhouette
+pixels 0.26 mm too far, pixels farther inside a seed +0.12 +- 0.14 mm.  Towards
+the panicle's limb nearly every pixel is such an edge pixel, so each cloud
+bends towards its own camera there, and two clouds 45 deg apart register with
+a consistent under-rotation about the panicle's axis: point-to-plane ICP on
+seed points under-rotates each of the 7 odometry edges (45 deg apart) of tiny
+p000's lower ring by 0.8 to 2.9 deg, a bias that neither a robust loss, nor
+eroded masks (ICP on pixels 1-3 px inside the seeds: 1.1-1.5 mm median edge
+error, as on all seed pixels), nor point-to-point ICP removed; ICP on front-facing
+points only (panicle-scale normals within 45-60 deg of the ray) diverged.
+Open3D's colored ICP failed ("No correspondences found", or 30-50 deg off) only
+because it weighs metres against colours in [0, 1]; in millimetres it converges
+but under-rotates too (-1.9 deg median, -3 deg with more colour weight): the
+flash moves with the camera, so shading is camera-fixed as well.
+
+A landmark is fitted per seed from what stereo gets right (:func:`frame_landmarks`):
+
+* interior depth points, at least ``interior_px`` from any instance boundary;
+* the seed's *silhouette* rays: boundary edges of its mask where the neighbour
+  is background or lies behind it (another seed with a larger median depth).
+  Edges to a seed in front are that seed's occluding contour, not this one's:
+  the centroid of a partly hidden seed's mask is off by 1-3 px, always away
+  from the panicle's axis.
+
+:func:`fit_seed` fits a sphere to both (Gauss-Newton, Huber weights, radius
+free about the mean seed radius).  On exact depth of ray-cast spheres the
+centres are within 0.02 mm (median, ``tests/test_landmarks.py``).  On the tiny
+tier's SGBM clouds (3 panicles, 3872 landmarks), by incidence (angle between
+the panicle-surface normal and the viewing ray) 0-20 / 20-40 / 40-55 / 55-65 /
+65-73 deg: error along the panicle's surface (the direction of the rotation
+bias) -0.01 / -0.04 / -0.05 / -0.04 / -0.04 mm median, where a sphere fitted
+to all of the seed's points is off by +0.03 / +0.04 / +0.22 (40-60) / +0.54
+(60-80) mm; robust spread across the ray 0.07 / 0.12 / 0.19 / 0.23 / 0.28 mm,
+along it 0.19 / 0.21 / 0.24 / 0.25 / 0.26 mm.  Landmarks beyond
+``acos(min_cos_incidence)`` (73 deg) are dropped; incidence is read from the
+panicle's silhouette as a vertical cylinder (:func:`silhouette_incidence`).  A
+landmark's covariance is ``lateral_sigma_factor`` / ``along_sigma_factor``
+seed radii (0.17 / 0.20 mm) across / along its ray, over ``cos(incidence)``:
+wider than the per-landmark scatter at normal incidence, because the errors of
+one seed seen from two neighbouring views are not independent (the measured
+scatter as covariance, 0.07 / 0.19 mm, made the final camera centres 20-30 %
+worse on tiny).
+
+Between two frames (:func:`register_landmarks`) landmarks are matched by a
+translation vote around the initial guess, then by mutual nearest neighbours
+under shrinking gates, each followed by an anisotropic, Huber-weighted rigid
+fit (:func:`rigid_fit`) whose Gauss-Newton Hessian is the edge's information.
+The fits still carry a smaller, opposite bias (+0.6 deg median per 45 deg
+edge on tiny p000's lower ring); the pose graph's ring closures and prior
+edges absorb it (see :mod:`reconstruct.register`).
+
+Conventions: camera frames are OpenCV (x right, y down, z forward), metres;
+``T`` maps frame i's camera frame into frame j's.  Information matrices follow
+Open3D's pose graph: its edge residual is ``log(inv(T) @ T_est)``, a right
+perturbation expressed in the *source* frame i, ordered (rotation, translation).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from reconstruct import camera as cam
+
+
+@dataclass(frozen=True)
+class LandmarkConfig:
+    """Seed-landmark settings.  Lengths are multiples of the seed radius passed to each function."""
+
+    min_pixels: int = 15
+    """Fewest points (pixels with depth) an instance needs to become a landmark."""
+    interior_px: float = 2.0
+    """Depth points closer than this to an instance boundary, pixels, are not fitted."""
+    min_interior: int = 3
+    """Fewest interior depth points of a landmark."""
+    min_contour: int = 8
+    """Fewest silhouette edges of a landmark."""
+    depth_sigma_factor: float = 0.09
+    """Standard deviation of an interior depth point about the sphere, in seed radii (0.15 mm)."""
+    contour_sigma_px: float = 0.5
+    """Standard deviation of a silhouette edge's position, pixels."""
+    radius_sigma_factor: float = 0.25
+    """Prior standard deviation of a seed's radius about the mean seed radius, in seed radii (0 fixes it)."""
+    huber: float = 2.0
+    """Huber threshold of the per-seed fit and of the rigid fit, in standard deviations."""
+    fit_iterations: int = 12
+    """Gauss-Newton iterations of the per-seed fit."""
+    fill_px: int = 2
+    """Pixels without depth mostly surrounded by one label take it, this many times (:func:`label_image`), so
+    that a missing disparity inside the panicle does not look like a silhouette."""
+    min_cos_incidence: float = 0.3
+    """Landmarks whose incidence cosine is below this are dropped (0.3: 73 deg)."""
+    lateral_sigma_factor: float = 0.1
+    """Standard deviation of a landmark across its viewing ray at normal incidence, in seed radii."""
+    along_sigma_factor: float = 0.12
+    """Standard deviation of a landmark along its viewing ray at normal incidence, in seed radii."""
+
+    def __post_init__(self) -> None:
+        if self.min_pixels < 4 or self.min_interior < 1 or self.min_contour < 3:
+            raise ValueError(f"need min_pixels >= 4, min_interior >= 1, min_contour >= 3; got "
+                             f"{self.min_pixels}, {self.min_interior}, {self.min_contour}")
+        if not 0.0 <= self.min_cos_incidence < 1.0:
+            raise ValueError(f"min_cos_incidence must be in [0, 1); got {self.min_cos_incidence}")
+        if min(self.depth_sigma_factor, self.contour_sigma_px, self.lateral_sigma_factor, self.along_sigma_factor) <= 0:
+            raise ValueError("depth_sigma_factor, contour_sigma_px, lateral_sigma_factor and along_sigma_factor must be > 0")
+
+
+@dataclass(frozen=True)
+class Landmarks:
+    """Seed landmarks of one frame, in its camera frame (``len`` is the number of landmarks).
+
+    centres : (m, 3) float64, metres.
+    instance : (m,) int64, instance id of each landmark.
+    cov : (m, 3, 3) float64, covariance of each centre, m^2.
+    incidence : (m,) float64, angle between the panicle-surface normal and the viewing ray, radians.
+    """
+
+    centres: np.ndarray
+    instance: np.ndarray
+    cov: np.ndarray
+    incidence: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.centres)
+
+
+def empty_landmarks() -> Landmarks:
+    """A :class:`Landmarks` with no rows."""
+    return Landmarks(np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 3, 3)), np.zeros(0))
+
+
+# ------------------------------------------------------------------ label image
+
+
+def pixels_from_points(points: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(n, 2) int64 (row, col) of each camera-frame point's projection, rounded; (-1, -1) behind the camera."""
+    uv, _ = cam.project(np.asarray(points, dtype=np.float64), np.asarray(K, dtype=np.float64))
+    rc = np.full((len(uv), 2), -1, np.int64)  # behind the camera: outside the image
+    ok = np.isfinite(uv).all(axis=1)
+    rc[ok] = np.rint(uv[ok, ::-1]).astype(np.int64)
+    return rc
+
+
+def label_image(pixels: np.ndarray, instance: np.ndarray, depth: np.ndarray, shape: tuple[int, int],
+                fill_px: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """``(labels, z)`` images of one frame from its points.
+
+    pixels : (n, 2) int (row, col); instance : (n,) int, 0 = not a seed; depth : (n,) z, metres;
+    shape : (h, w).  labels : (h, w) int64, -1 = no point, 0 = non-seed point, > 0 = seed instance;
+    z : (h, w) float64, NaN where no point.  Pixels without a point whose 8-neighbourhood holds at least 5
+    pixels of one label take that label (ties: the smaller), ``fill_px`` times, so that holes (missing
+    disparities) close while a straight or convex edge against the background (at most 3 or 4 such
+    neighbours) does not grow; their z stays NaN.
+    Points outside the image are ignored.
+    """
+    h, w = shape
+    lab = np.full((h, w), -1, np.int64)
+    z = np.full((h, w), np.nan)
+    r, c = pixels[:, 0], pixels[:, 1]
+    ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    lab[r[ok], c[ok]] = instance[ok]
+    z[r[ok], c[ok]] = depth[ok]
+    if fill_px > 0 and ok.any():
+        # Fill only within the labelled pixels' bounding box (the panicle; the rest is background).
+        m = int(fill_px)
+        r0, r1 = max(int(r[ok].min()) - m, 0), min(int(r[ok].max()) + m + 1, h)
+        c0, c1 = max(int(c[ok].min()) - m, 0), min(int(c[ok].max()) + m + 1, w)
+        sub = lab[r0:r1, c0:c1]
+        hh, ww = sub.shape
+        for _ in range(m):
+            holes = sub < 0
+            if not holes.any():
+                break
+            P = np.pad(sub, 1, constant_values=-1)
+            nb = np.stack([P[1 + dr:1 + dr + hh, 1 + dc:1 + dc + ww] for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc])
+            best = np.full((hh, ww), -1, np.int64)
+            best_n = np.zeros((hh, ww), np.int64)
+            for k in range(8):
+                cand = nb[k]
+                cnt = (nb == cand[None]).sum(axis=0)
+                better = (cand >= 0) & ((cnt > best_n) | ((cnt == best_n) & (cand < best)))
+                best = np.where(better, cand, best)
+                best_n = np.where(better, cnt, best_n)
+            fill = holes & (best_n >= 5)
+            if not fill.any():
+                break
+            sub[fill] = best[fill]
+    return lab, z
+
+
+def boundary_distance(labels: np.ndarray) -> np.ndarray:
+    """(h, w) Euclidean distance, pixels, from each pixel to the nearest pixel whose 4-neighbour has another label."""
+    from scipy import ndimage
+
+    b = np.zeros(labels.shape, bool)
+    b[1:] |= labels[1:] != labels[:-1]
+    b[:-1] |= labels[:-1] != labels[1:]
+    b[:, 1:] |= labels[:, 1:] != labels[:, :-1]
+    b[:, :-1] |= labels[:, :-1] != labels[:, 1:]
+    return ndimage.distance_transform_edt(~b)
+
+
+def silhouette_edges(labels: np.ndarray, zimg: np.ndarray, zmed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every seed's silhouette edges: ``(instance (e,) int64, uv (e, 2) float64 pixel coordinates)``, by instance.
+
+    labels, zimg : from :func:`label_image`; zmed : (max id + 1,) median depth of each seed instance.
+    An edge between a seed pixel and its 4-neighbour of another label is a silhouette of that seed
+    unless the neighbour lies in front of it: another seed with a smaller median depth, or a non-seed
+    point closer than the seed's median depth.  Neighbours without a point (or outside the image) are
+    background.  ``uv`` is the edge's midpoint (x = column, y = row).
+    """
+    h, w = labels.shape
+    P = np.pad(labels, 1, constant_values=-1)
+    Z = np.pad(zimg, 1, constant_values=np.nan)
+    seed = labels > 0
+    zu = np.where(seed, zmed[np.maximum(labels, 0)], np.inf)
+    out_l, out_uv = [], []
+    for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        nb = P[1 + dr:1 + dr + h, 1 + dc:1 + dc + w]
+        edge = seed & (nb != labels)
+        zn = np.full((h, w), np.inf)
+        on_seed = edge & (nb > 0)
+        zn[on_seed] = zmed[nb[on_seed]]
+        other = edge & (nb == 0)
+        zz = Z[1 + dr:1 + dr + h, 1 + dc:1 + dc + w]
+        zn[other] = np.where(np.isfinite(zz[other]), zz[other], np.inf)
+        rows, cols = np.nonzero(edge & (zn > zu))
+        out_l.append(labels[rows, cols])
+        out_uv.append(np.c_[cols + 0.5 * dc, rows + 0.5 * dr])
+    lab = np.concatenate(out_l)
+    uv = np.concatenate(out_uv).astype(np.float64)
+    order = np.argsort(lab, kind="stable")
+    return lab[order], uv[order]
+
+
+def silhouette_incidence(labels: np.ndarray, centres: np.ndarray, K: np.ndarray, seed_radius: float) -> np.ndarray:
+    """(m,) incidence angle, radians, of each landmark on a vertical-cylinder model of the panicle.
+
+    In the image rows within one seed radius of a landmark's projection the seed pixels span
+    ``[u_min, u_max]``; the landmark's centre lies on a cylinder of radius ``half width - r_px`` about
+    the span's mid-line, so ``sin(incidence) = |u - u_mid| / (half width - r_px)``, clipped to 1.
+    """
+    h, w = labels.shape
+    seed = labels > 0
+    cols = np.arange(w)
+    any_row = seed.any(axis=1)
+    lo = np.where(any_row, np.where(seed, cols[None], w).min(axis=1), -1)
+    hi = np.where(any_row, np.where(seed, cols[None], -1).max(axis=1), -1)
+    uv, z = cam.project(centres, K)
+    out = np.full(len(centres), np.pi / 2)
+    for k, ((u, v), zz) in enumerate(zip(uv, z)):
+        if not (np.isfinite(u) and zz > 0):
+            continue
+        rpx = K[0, 0] * seed_radius / zz
+        r0, r1 = max(int(math.floor(v - rpx)), 0), min(int(math.ceil(v + rpx)), h - 1)
+        if r1 < r0:
+            continue
+        ok = hi[r0:r1 + 1] >= 0
+        if not ok.any():
+            continue
+        a, b = lo[r0:r1 + 1][ok].min(), hi[r0:r1 + 1][ok].max()
+        half = 0.5 * (b - a + 1) - rpx
+        s = abs(u - 0.5 * (a + b)) / max(half, 1e-9)
+        out[k] = math.asin(min(s, 1.0))
+    return out
+
+
+# ------------------------------------------------------------------ per-seed fit
+
+
+def fit_seed(points: np.ndarray, rays: np.ndarray, *, radius: float, depth_sigma: float, ray_sigma,
+             radius_sigma: float = 0.0, huber: float = 2.0, iterations: int = 12) -> tuple[np.ndarray, float]:
+    """Sphere ``(centre (3,), radius)`` from surface points and silhouette rays, camera frame, metres.
+
+    points : (p, 3) surface points, residual ``|x - c| - r`` with standard deviation ``depth_sigma``.
+    rays : (q, 3) unit directions of rays through the camera centre that graze the sphere, residual
+    ``distance(c, ray) - r`` with standard deviation ``ray_sigma`` (scalar or (q,)).
+    ``radius_sigma`` > 0 frees the radius under a Gaussian prior about ``radius``; 0 fixes it.
+    Gauss-Newton with Huber weights at ``huber`` standard deviations, from the points' centroid
+    pushed back along its ray by 0.7 ``radius``.
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    D = np.asarray(rays, dtype=np.float64).reshape(-1, 3)
+    if len(P) + len(D) < 3:
+        raise ValueError(f"fit_seed needs at least 3 points and rays; got {len(P)} points and {len(D)} rays")
+    sr = np.broadcast_to(np.asarray(ray_sigma, dtype=np.float64), (len(D),))
+    c = P.mean(axis=0) if len(P) else D.mean(axis=0)
+    if not len(P):
+        raise ValueError("fit_seed needs at least one surface point to fix the depth")
+    c = c + c / np.linalg.norm(c) * radius * 0.7
+    r = float(radius)
+    free = radius_sigma > 0
+    npts, nr = len(P), len(D)
+    J = np.empty((npts + nr, 4))
+    J[:npts, 3] = -1.0 / depth_sigma
+    J[npts:, 3] = -1.0 / sr
+    res = np.empty(npts + nr)
+    for _ in range(int(iterations)):
+        d = P - c
+        n = np.sqrt(np.einsum("ij,ij->i", d, d))
+        res[:npts] = (n - r) / depth_sigma
+        J[:npts, :3] = d / (-n * depth_sigma)[:, None]
+        if nr:
+            perp = c - (D @ c)[:, None] * D
+            m = np.sqrt(np.einsum("ij,ij->i", perp, perp))
+            res[npts:] = (m - r) / sr
+            J[npts:, :3] = perp / (m * sr)[:, None]
+        wgt = 1.0 / np.maximum(1.0, np.abs(res) / huber)
+        Jw = J if free else J[:, :3]
+        H = Jw.T @ (Jw * wgt[:, None])
+        g = Jw.T @ (wgt * res)
+        if free:
+            H[3, 3] += 1.0 / radius_sigma**2
+            g[3] += (r - radius) / radius_sigma**2
+        dx = -np.linalg.solve(H + 1e-9 * np.trace(H) * np.eye(len(H)), g)
+        c = c + dx[:3]
+        if free:
+            r += float(dx[3])
+        if dx[:3] @ dx[:3] < (1e-4 * radius) ** 2:
+            break
+    return c, r
+
+
+def frame_landmarks(points, instance, pixels, K, width: int, height: int, *, seed_radius: float,
+                    config: LandmarkConfig = LandmarkConfig(), keep: np.ndarray | None = None) -> Landmarks:
+    """Seed landmarks of one frame (see the module docstring).
+
+    points : (n, 3) camera frame, metres; instance : (n,) int, 0 = not a seed; pixels : (n, 2) int
+    (row, col) of each point in the left image (None: the rounded projections of the points);
+    K : (3, 3); width, height : image size.  seed_radius : mean seed radius, metres.
+    keep : (n,) bool, points whose instances may become landmarks (e.g. score >= min_confidence);
+    all seed points still shape the silhouettes.
+    """
+    P = np.asarray(points, dtype=np.float64)
+    raw = np.asarray(instance, dtype=np.int64)
+    K = np.asarray(K, dtype=np.float64)
+    pix = pixels_from_points(P, K) if pixels is None else np.asarray(pixels, dtype=np.int64)
+    if pix.shape != (len(P), 2):
+        raise ValueError(f"pixels must be (n, 2) = ({len(P)}, 2) (row, col); got shape {pix.shape}")
+    sel = raw > 0
+    if keep is not None:
+        sel &= np.asarray(keep, bool)
+    if not sel.any():
+        return empty_landmarks()
+    # Instances as compact labels 1..m (ids may be any positive integers).
+    seed_ids = np.unique(raw[raw > 0])
+    inst = np.zeros(len(raw), np.int64)
+    inst[raw > 0] = np.searchsorted(seed_ids, raw[raw > 0]) + 1
+    r0 = float(seed_radius)
+    Kinv = np.linalg.inv(K)
+    labels, zimg = label_image(pix, inst, P[:, 2], (int(height), int(width)), config.fill_px)
+    inside = (pix[:, 0] >= 0) & (pix[:, 0] < height) & (pix[:, 1] >= 0) & (pix[:, 1] < width)
+    dist = np.zeros(len(P))
+    dist[inside] = boundary_distance(labels)[pix[inside, 0], pix[inside, 1]]
+    order = np.argsort(inst, kind="stable")
+    uniq, start, counts = np.unique(inst[order], return_index=True, return_counts=True)
+    groups = {int(u): order[s:s + c] for u, s, c in zip(uniq, start, counts) if u > 0}
+    zmed = np.full(int(inst.max()) + 1, np.inf)
+    for u, g in groups.items():
+        zmed[u] = np.median(P[g, 2])
+    e_lab, e_uv = silhouette_edges(labels, zimg, zmed)
+    eu, es, ec = np.unique(e_lab, return_index=True, return_counts=True)
+    edges_of = {int(u): (s, s + c) for u, s, c in zip(eu, es, ec)}
+    centres, ids = [], []
+    for u in np.unique(inst[sel]):
+        u = int(u)
+        g = groups[u]
+        inner = g[dist[g] >= config.interior_px]
+        span = edges_of.get(u)
+        if (len(g) < config.min_pixels or len(inner) < config.min_interior or span is None
+                or span[1] - span[0] < config.min_contour):
+            continue
+        uv = e_uv[span[0]:span[1]]
+        rays = np.c_[uv, np.ones(len(uv))] @ Kinv.T
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        c, _ = fit_seed(P[inner], rays, radius=r0, depth_sigma=config.depth_sigma_factor * r0,
+                        ray_sigma=config.contour_sigma_px * zmed[u] / K[0, 0], radius_sigma=config.radius_sigma_factor * r0,
+                        huber=config.huber, iterations=config.fit_iterations)
+        centres.append(c)
+        ids.append(u)
+    if not centres:
+        return empty_landmarks()
+    C = np.array(centres)
+    ids = seed_ids[np.array(ids, np.int64) - 1]
+    inc = silhouette_incidence(labels, C, K, r0)
+    cosi = np.cos(inc)
+    ok = cosi >= config.min_cos_incidence
+    C, ids, inc, cosi = C[ok], ids[ok], inc[ok], cosi[ok]
+    ray = C / np.linalg.norm(C, axis=1, keepdims=True)
+    s_l = config.lateral_sigma_factor * r0 / cosi
+    s_a = config.along_sigma_factor * r0 / cosi
+    cov = s_l[:, None, None] ** 2 * np.eye(3)[None] + (s_a**2 - s_l**2)[:, None, None] * np.einsum("ni,nj->nij", ray, ray)
+    return Landmarks(C, ids, cov, inc)
+
+
+# ------------------------------------------------------------------ matching and rigid fit
+
+
+class LandmarkFit(NamedTuple):
+    """Rigid fit of frame i's landmarks onto frame j's (:func:`register_landmarks`).
+
+    T : (4, 4) maps frame i's camera frame into frame j's.
+    information : (6, 6) information of ``T``, Open3D pose-graph convention (see the module docstring).
+    pairs : (k, 2) int64 indices into i's and j's landmarks of the final matches.
+    rmse : float, RMS distance of the Huber inliers after the fit, metres.
+    mahalanobis_rms : float, their RMS Mahalanobis distance (about 1 when the covariances fit).
+    """
+
+    T: np.ndarray
+    information: np.ndarray
+    pairs: np.ndarray
+    rmse: float
+    mahalanobis_rms: float
+
+
+def mutual_matches(a: np.ndarray, b: np.ndarray, gate: float) -> np.ndarray:
+    """(k, 2) int64 index pairs of mutual nearest neighbours between points a (m, 3) and b (n, 3) closer than ``gate``."""
+    from scipy.spatial import cKDTree
+
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros((0, 2), np.int64)
+    da, ia = cKDTree(b).query(a)
+    _, ib = cKDTree(a).query(b)
+    k = np.nonzero((ib[ia] == np.arange(len(a))) & (da < gate))[0]
+    return np.c_[k, ia[k]].astype(np.int64)
+
+
+def translation_vote(a: np.ndarray, b: np.ndarray, *, radius: float, gate: float, axis: np.ndarray | None = None,
+                     axial_radius: float = 0.0) -> tuple[np.ndarray, int]:
+    """The translation t that brings the most points of ``a + t`` within ``gate`` of a point of b.
+
+    Candidates are the offsets ``b_l - a_k`` whose component across ``axis`` is at most ``radius`` and
+    along it at most ``axial_radius`` (no axis: a ball of ``radius``).  Each is scored by the number of
+    mutual matches under ``gate``; ties go to the shortest.  Returns ``(t (3,), score)``; ``(0, 0)``
+    when there is no candidate.
+    """
+    from scipy.spatial import cKDTree
+
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros(3), 0
+    tb = cKDTree(b)
+    ax = None if axis is None else np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    reach = radius if ax is None else math.hypot(radius, axial_radius)
+    cand = []
+    for k, nb in enumerate(tb.query_ball_point(a, reach)):
+        if nb:
+            cand.append(b[nb] - a[k])
+    if not cand:
+        return np.zeros(3), 0
+    cand = np.concatenate(cand)
+    if ax is not None:
+        along = cand @ ax
+        across = np.linalg.norm(cand - along[:, None] * ax, axis=1)
+        cand = cand[(across <= radius) & (np.abs(along) <= axial_radius)]
+        if not len(cand):
+            return np.zeros(3), 0
+    cand = cand[np.argsort(np.linalg.norm(cand, axis=1), kind="stable")]
+    ta = cKDTree(a)
+    idx_a = np.arange(len(a))
+    best_t, best_n = np.zeros(3), 0
+    for t in cand:
+        da, ia = tb.query(a + t)  # mutual nearest neighbours of a + t and b, both trees built once
+        _, ib = ta.query(b - t)
+        n = int(np.count_nonzero((ib[ia] == idx_a) & (da < gate)))
+        if n > best_n:
+            best_t, best_n = t, n
+    return best_t, best_n
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    z = np.zeros(len(v))
+    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1),
+                     np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
+
+
+def _normal_equations(T, a, b, cov_a, cov_b, huber):
+    R = T[:3, :3]
+    q = a @ R.T + T[:3, 3]
+    W = np.linalg.inv(np.einsum("ij,njk,lk->nil", R, cov_a, R) + cov_b)
+    e = q - b
+    m = np.sqrt(np.einsum("ni,nij,nj->n", e, W, e))
+    wgt = 1.0 / np.maximum(1.0, m / huber)
+    # Right perturbation in frame i: q = R (a + w x a + v) + t, dq/d(w, v) = R [-skew(a) | I].
+    J = np.einsum("ij,njk->nik", R, np.concatenate([-_skew(a), np.broadcast_to(np.eye(3), (len(a), 3, 3))], axis=2))
+    H = np.einsum("nia,nij,njb,n->ab", J, W, J, wgt)
+    g = np.einsum("nia,nij,nj,n->a", J, W, e, wgt)
+    return H, g, e, m
+
+
+class RigidFit(NamedTuple):
+    """Result of :func:`rigid_fit`.
+
+    T : (4, 4) the fitted transform; information : (6, 6) the Huber-weighted Gauss-Newton Hessian in
+    Open3D's pose-graph convention (right perturbation in frame i, rotation first); residuals : (k, 3)
+    ``T @ a - b``, metres; mahalanobis : (k,) their Mahalanobis lengths.
+    """
+
+    T: np.ndarray
+    information: np.ndarray
+    residuals: np.ndarray
+    mahalanobis: np.ndarray
+
+
+def rigid_fit(a: np.ndarray, b: np.ndarray, cov_a: np.ndarray, cov_b: np.ndarray, T_init: np.ndarray, *,
+              huber: float = 2.0, iterations: int = 10) -> RigidFit:
+    """Anisotropic, Huber-weighted rigid fit ``b ≈ T @ a`` (Gauss-Newton on SE(3) from ``T_init``).
+
+    a, b : (k, 3) matched points; cov_a, cov_b : (k, 3, 3) their covariances (the residual of pair k
+    has covariance ``R cov_a R^T + cov_b``).  See :class:`RigidFit`.
+    """
+    T = np.asarray(T_init, dtype=np.float64).copy()
+    for _ in range(int(iterations)):
+        H, g, _, _ = _normal_equations(T, a, b, cov_a, cov_b, huber)
+        dx = -np.linalg.solve(H + 1e-12 * np.trace(H) * np.eye(6), g)
+        T = T @ cam.small_transform(dx[:3], dx[3:])
+        if np.linalg.norm(dx[:3]) < 1e-10 and np.linalg.norm(dx[3:]) < 1e-11:
+            break
+    H, _, e, m = _normal_equations(T, a, b, cov_a, cov_b, huber)
+    return RigidFit(T, H, e, m)
+
+
+def register_landmarks(la: Landmarks, lb: Landmarks, T_init: np.ndarray, *, vote_radius: float, gates: tuple[float, ...],
+                       vote_depth: float = 0.0, huber: float = 2.0, min_matches: int = 8) -> LandmarkFit | None:
+    """Match frame i's landmarks ``la`` to frame j's ``lb`` and fit ``T`` (i -> j); None when too few match.
+
+    The translation vote (:func:`translation_vote`: ``vote_radius`` across frame j's optical axis,
+    ``vote_depth`` along it, gate ``gates[0]``) corrects ``T_init``; then for each gate in turn the mutual
+    nearest neighbours under it are fitted (:func:`rigid_fit`).  All lengths in metres.
+    """
+    T = np.asarray(T_init, dtype=np.float64).copy()
+    if len(la) < min_matches or len(lb) < min_matches:
+        return None
+    if vote_radius > 0:
+        t, n = translation_vote(cam.transform(T, la.centres), lb.centres, radius=vote_radius, gate=gates[0],
+                                axis=np.array([0.0, 0.0, 1.0]), axial_radius=max(vote_depth, vote_radius))
+        if n < min_matches:
+            return None
+        T = cam.rigid(None, t) @ T
+    pairs = np.zeros((0, 2), np.int64)
+    H = np.zeros((6, 6))
+    e = np.zeros((0, 3))
+    m = np.zeros(0)
+    for gate in gates:
+        pairs = mutual_matches(cam.transform(T, la.centres), lb.centres, gate)
+        if len(pairs) < min_matches:
+            return None
+        i, j = pairs[:, 0], pairs[:, 1]
+        T, H, e, m = rigid_fit(la.centres[i], lb.centres[j], la.cov[i], lb.cov[j], T, huber=huber)
+    inl = m <= huber
+    if not inl.any():
+        return None
+    rmse = float(np.sqrt(np.mean(np.sum(e[inl] ** 2, axis=1))))
+    return LandmarkFit(T, H, pairs, rmse, float(np.sqrt(np.mean(m[inl] ** 2))))
