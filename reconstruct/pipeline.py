@@ -14,6 +14,7 @@ the five variants, the noise harness and a resumed run all reuse them.
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import logging
 import time
@@ -238,6 +239,34 @@ def seeds_csv_text(seeds: dict, frame_ids: list[str]) -> str:
     return buf.getvalue()
 
 
+def gt_seed_surface(panicle: Panicle) -> np.ndarray:
+    """(m, 3) world points of the GT seed surface: GT depth inside GT seed masks, back-projected with the true poses.
+
+    Cached per panicle folder (the noise harness asks for it once per scale and trial); read-only.
+    """
+    return _gt_seed_surface(str(panicle.root))
+
+
+@functools.lru_cache(maxsize=4)
+def _gt_seed_surface(root: str) -> np.ndarray:
+    from reconstruct.dataset import load_panicle
+
+    panicle = load_panicle(Path(root), require_right=False)
+    true = panicle.load_gt_poses()
+    gt_pts = []
+    for k, fid in enumerate(panicle.frame_ids):
+        if not panicle.depth_gt_path(fid).is_file():
+            continue
+        depth = panicle.load_gt_depth(fid)
+        if panicle.mask_path(fid).is_file():
+            depth = np.where(panicle.load_mask(fid) > 0, depth, 0)
+        pts, _ = cam.backproject_depth(depth, panicle.calib.K_left)
+        gt_pts.append(cam.transform(true[k], pts))
+    G = np.concatenate(gt_pts) if gt_pts else np.zeros((0, 3))
+    G.setflags(write=False)
+    return G
+
+
 def gt_errors(panicle: Panicle, poses: np.ndarray, cloud: FusedCloud, *, max_points: int = 200_000, seed: int = 0) -> dict:
     """Pose error against ``gt/poses_true.json`` and the cloud's Chamfer distance to the GT seed surfaces.
 
@@ -254,19 +283,9 @@ def gt_errors(panicle: Panicle, poses: np.ndarray, cloud: FusedCloud, *, max_poi
     err = pose_errors(poses, true)
     A = cam.umeyama(poses[:, :3, 3], true[:, :3, 3])
     rng = np.random.default_rng(seed)
-    gt_pts = []
-    for k, fid in enumerate(panicle.frame_ids):
-        if not panicle.depth_gt_path(fid).is_file():
-            continue
-        depth = panicle.load_gt_depth(fid)
-        mask = panicle.load_mask(fid) if panicle.mask_path(fid).is_file() else None
-        if mask is not None:
-            depth = np.where(mask > 0, depth, 0)
-        pts, _ = cam.backproject_depth(depth, panicle.calib.K_left)
-        gt_pts.append(cam.transform(true[k], pts))
+    G = gt_seed_surface(panicle)
     rec = cloud.points[cloud.instance > 0].astype(np.float64)
-    if gt_pts and len(rec):
-        G = np.concatenate(gt_pts)
+    if len(G) and len(rec):
         G = G[rng.permutation(len(G))[:max_points]]
         R = cam.transform(A, rec[rng.permutation(len(rec))[:max_points]])
         d1 = cKDTree(G).query(R)[0].mean()
