@@ -217,3 +217,37 @@ def umeyama(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
     R = Vt.T @ D @ U.T
     return rigid(R, mu_d - R @ mu_s)
+
+
+def optical_axes_point(poses: np.ndarray) -> np.ndarray:
+    """Least-squares point closest to every camera's optical axis (world, metres)."""
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for T in np.asarray(poses, dtype=np.float64):
+        d = T[:3, 2] / np.linalg.norm(T[:3, 2])
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ T[:3, 3]
+    return np.linalg.lstsq(A, b, rcond=None)[0]
+
+
+def ring_axis(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Axis of a ring of cameras around an object: (point on it, unit direction).
+
+    The point is `optical_axes_point`. The direction is the normal of the
+    plane through the camera centres (their smallest principal direction)
+    when they span a ring, oriented towards the cameras' mean up vector
+    (-y of OpenCV cameras); when the centres do not span a plane clearly
+    (an arc, a line, a single camera) it is the mean up vector itself.
+    """
+    P = np.asarray(poses, dtype=np.float64)
+    up = -P[:, :3, 1].mean(axis=0)
+    up = up / np.linalg.norm(up) if np.linalg.norm(up) > 0 else np.array([0.0, 0.0, 1.0])
+    point = optical_axes_point(P)
+    C = P[:, :3, 3] - P[:, :3, 3].mean(axis=0)
+    if len(P) >= 3:
+        _, s, Vt = np.linalg.svd(C, full_matrices=False)
+        if len(s) == 3 and s[2] < 0.5 * s[1]:
+            n = Vt[2]
+            return point, n * (1.0 if n @ up >= 0 else -1.0)
+    return point, up

@@ -37,7 +37,10 @@ __all__ = [
     "PAPER_SEED_DIAMETER_M",
     "CountConfig",
     "SeedCount",
+    "TotalConfig",
+    "TotalEstimate",
     "count_seeds",
+    "estimate_total",
     "gaussian_density",
     "local_maxima",
     "local_maxima_indices",
@@ -850,3 +853,148 @@ def write_seed_sites_ply(path: str | os.PathLike[str], sites: np.ndarray) -> Pat
             pass
         raise
     return dest
+
+
+# --------------------------------------------------------------------------- #
+# Hidden seeds: completing the visible count with the envelope volume
+# --------------------------------------------------------------------------- #
+@dataclass(frozen=True)
+class TotalConfig:
+    """Parameters of `estimate_total` (the hidden-seed completion of a count).
+
+    Every length is in units of the measured seed spacing, so nothing here
+    depends on the variety's seed size."""
+
+    height_bin_spacings: float = 1.0
+    """Height of one envelope bin along the panicle axis, in seed spacings."""
+    sectors: int = 12
+    """Angular sectors around the axis (30 degrees each): the envelope may be
+    non-circular in cross-section."""
+    envelope_percentile: float = 95.0
+    """The envelope radius of a bin is this percentile of the radial distances
+    of the bin's seed-surface points (not the maximum: stray points)."""
+    shell_spacings: float = 1.0
+    """Thickness of the outer shell the counted seeds are taken to fill, in
+    seed spacings: one layer."""
+    min_sites: int = 8
+    """Fewer counted seeds than this: no spacing can be measured; the total is
+    the visible count."""
+
+    def __post_init__(self) -> None:
+        for name in ("height_bin_spacings", "shell_spacings"):
+            _positive(name, getattr(self, name))
+        if not 0.0 < float(self.envelope_percentile) <= 100.0:
+            raise ValueError(f"envelope_percentile must be in (0, 100]; got {self.envelope_percentile!r}")
+        for name in ("sectors", "min_sites"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1; got {v!r}")
+
+
+@dataclass(frozen=True)
+class TotalEstimate:
+    """Result of `estimate_total`."""
+
+    total: float
+    """Estimated number of seeds, hidden ones included."""
+    visible: int
+    """The count it completes (local maxima of `count_seeds`)."""
+    spacing_m: float
+    """Median nearest-neighbour distance between the counted seed sites."""
+    envelope_volume_m3: float
+    """Volume of the envelope of the seed centres."""
+    shell_volume_m3: float
+    """Volume of its outer shell, ``shell_spacings`` spacings thick."""
+    factor: float
+    """``total / visible`` (envelope volume over shell volume)."""
+    note: str = ""
+    """Why the total is just the visible count, when it is."""
+
+    def to_json_dict(self) -> dict[str, object]:
+        return {"total": float(self.total), "visible": int(self.visible), "factor": float(self.factor),
+                "spacing_m": float(self.spacing_m), "envelope_volume_m3": float(self.envelope_volume_m3),
+                "shell_volume_m3": float(self.shell_volume_m3), "note": self.note}
+
+
+def estimate_total(
+    sites: np.ndarray,
+    surface_points: np.ndarray,
+    axis_point: np.ndarray,
+    axis_dir: np.ndarray,
+    config: TotalConfig | None = None,
+) -> TotalEstimate:
+    """Complete a visible seed count with the seeds hidden inside the panicle.
+
+    Cameras see the outer layer of a packed panicle; the interior seeds are
+    never segmented, and their share varies with the panicle's size and
+    compactness (on the synthetic small tier 5 % to 37 % of all seeds). A
+    count of the visible seeds alone therefore tracks the true count only as
+    far as that share is constant. This completion assumes the seed density
+    of the outer layer, where the seeds are counted, holds throughout the
+    envelope:
+
+    1. the seed spacing ``d`` is the median nearest-neighbour distance of the
+       counted sites, and the seed radius is ``d / 2``;
+    2. the envelope is measured from the seed-surface points in cylindrical
+       coordinates about the panicle axis: per bin of ``height_bin_spacings
+       * d`` along the axis and per angular sector, the
+       ``envelope_percentile``-th percentile of the radial distance, less one
+       seed radius (the envelope of the seed *centres*);
+    3. the envelope volume ``V`` and the volume ``V_shell`` of its outer shell
+       ``shell_spacings * d`` thick are summed over the bins (each a
+       cylindrical sector);
+    4. the counted seeds fill the shell, so ``total = visible * V / V_shell``.
+
+    Bins without surface points (never seen) contribute nothing, so the total
+    is a lower bound where the cameras miss part of the panicle.
+
+    Parameters
+    ----------
+    sites : (k, 3) float, metres
+        Counted seed sites (`SeedCount.sites`).
+    surface_points : (m, 3) float, metres
+        Fused-cloud points inside seed masks.
+    axis_point, axis_dir : (3,) float
+        A point on the panicle axis and its direction (see
+        `reconstruct.camera.ring_axis`).
+    config : TotalConfig, optional
+    """
+    cfg = config if config is not None else TotalConfig()
+    S = _as_points("sites", sites)
+    M = _as_points("surface_points", surface_points)
+    c = np.asarray(axis_point, dtype=np.float64).reshape(3)
+    a = np.asarray(axis_dir, dtype=np.float64).reshape(3)
+    if not (np.isfinite(c).all() and np.isfinite(a).all()) or np.linalg.norm(a) == 0:
+        raise ValueError(f"axis_point and axis_dir must be finite with a non-zero direction; got {c.tolist()}, {a.tolist()}")
+    a = a / np.linalg.norm(a)
+    k = S.shape[0]
+    if k < cfg.min_sites or M.shape[0] == 0:
+        why = f"{k} counted seeds (< {cfg.min_sites})" if k < cfg.min_sites else "no seed-surface points"
+        logger.warning("estimate_total: %s; the total is the visible count", why)
+        return TotalEstimate(float(k), k, math.nan, math.nan, math.nan, 1.0, note=why)
+    spacing = float(np.median(cKDTree(S).query(S, k=2)[0][:, 1]))
+    r_seed = 0.5 * spacing
+    e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a, e1)
+    X = M - c
+    z, rho = X @ a, np.hypot(X @ e1, X @ e2)
+    theta = np.arctan2(X @ e2, X @ e1)
+    dz = cfg.height_bin_spacings * spacing
+    zb = np.floor((z - z.min()) / dz).astype(np.int64)
+    tb = np.minimum((theta + np.pi) / (2.0 * np.pi) * cfg.sectors, cfg.sectors - 1).astype(np.int64)
+    key = zb * cfg.sectors + tb
+    order = np.argsort(key, kind="stable")
+    ks, rs = key[order], rho[order]
+    _, start = np.unique(ks, return_index=True)
+    env = np.array([np.percentile(part, cfg.envelope_percentile) for part in np.split(rs, start[1:])])
+    env_c = np.clip(env - r_seed, 0.0, None)
+    inner = np.clip(env_c - cfg.shell_spacings * spacing, 0.0, None)
+    wedge = 0.5 * (2.0 * np.pi / cfg.sectors) * dz
+    V = float(np.sum(wedge * env_c**2))
+    V_shell = float(np.sum(wedge * (env_c**2 - inner**2)))
+    if V_shell <= 0.0:
+        logger.warning("estimate_total: the envelope is thinner than one seed; the total is the visible count")
+        return TotalEstimate(float(k), k, spacing, V, V_shell, 1.0, note="envelope thinner than one seed")
+    factor = V / V_shell
+    return TotalEstimate(k * factor, k, spacing, V, V_shell, factor)

@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 
 from reconstruct import camera as cam
-from reconstruct.count import CountConfig, count_seeds, write_seed_sites_ply
+from reconstruct.count import CountConfig, TotalConfig, count_seeds, estimate_total, write_seed_sites_ply
 from reconstruct.dataset import DatasetError, Panicle, write_poses
 from reconstruct.fuse import FuseConfig, FusedCloud, fuse, seed_centres
 from reconstruct.io import atomic_path, write_json, write_text
@@ -56,6 +56,8 @@ class PipelineConfig:
     """Fusion voxel size."""
     count: CountConfig = field(default_factory=CountConfig)
     """3D seed counting."""
+    total: TotalConfig = field(default_factory=TotalConfig)
+    """Completion of the count with the hidden seeds (``count.json``'s ``total``)."""
     min_frames: int = 4
     """Fewest usable frames (valid depth) a panicle needs."""
     fit_depth_range: bool = True
@@ -85,14 +87,7 @@ def _register_overrides(reg: RegisterConfig) -> dict:
 
 def scene_centre(poses: np.ndarray) -> np.ndarray:
     """Least-squares point closest to every camera's optical axis (world, metres)."""
-    A = np.zeros((3, 3))
-    b = np.zeros(3)
-    for T in poses:
-        d = T[:3, 2] / np.linalg.norm(T[:3, 2])
-        P = np.eye(3) - np.outer(d, d)
-        A += P
-        b += P @ T[:3, 3]
-    return np.linalg.lstsq(A, b, rcond=None)[0]
+    return cam.optical_axes_point(poses)
 
 
 def depth_range(poses: np.ndarray, *, rel_margin: float = 0.35) -> tuple[float, float]:
@@ -224,6 +219,8 @@ class Reconstruction:
     """:class:`reconstruct.count.SeedCount`."""
     pose_error: dict | None
     timing: dict
+    total: object = None
+    """:class:`reconstruct.count.TotalEstimate` (visible count completed with the hidden seeds)."""
 
 
 def _usable(frames: list[FrameCloud]) -> np.ndarray:
@@ -321,10 +318,12 @@ def reconstruct_panicle(panicle: Panicle, frames: list[FrameCloud], config: Pipe
     seeds = seed_centres(frames, poses)
     timing["fuse"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    count = count_seeds(seeds["xyz"], cloud.points[cloud.instance > 0].astype(np.float64), config.count)
+    seed_pts = cloud.points[cloud.instance > 0].astype(np.float64)
+    count = count_seeds(seeds["xyz"], seed_pts, config.count)
+    total = estimate_total(count.sites, seed_pts, *cam.ring_axis(poses), config.total)
     timing["count"] = time.perf_counter() - t0
     perr = gt_errors(panicle, poses, cloud) if panicle.has_gt else None
-    rec = Reconstruction(poses, cloud, seeds, count, perr, timing)
+    rec = Reconstruction(poses, cloud, seeds, count, perr, timing, total)
     if out_dir is not None:
         write_reconstruction(out_dir, panicle, rec, config)
     return rec
@@ -340,13 +339,22 @@ def write_reconstruction(out_dir: Path, panicle: Panicle, rec: Reconstruction, c
     write_text(out_dir / "seeds.csv", seeds_csv_text(rec.seeds, panicle.frame_ids))
     seed_pts = rec.cloud.instance > 0
     write_ply(out_dir / "seed_cloud.ply", rec.cloud.points[seed_pts], rec.cloud.colors[seed_pts], rec.cloud.frame[seed_pts])
-    write_json(out_dir / "count.json", rec.count.to_json_dict())
+    write_json(out_dir / "count.json", count_json(rec.count, rec.total))
     write_seed_sites_ply(out_dir / "seed_sites.ply", rec.count.sites)
     if rec.pose_error is not None:
         write_json(out_dir / "pose_error.json", rec.pose_error)
     write_json(out_dir / "timing.json", rec.timing)
     write_json(out_dir / "run.json", {"panicle": panicle.id, "dataset": str(panicle.root.parent), "variant": config.variant,
                                       **provenance(config)})
+
+
+def count_json(count, total=None) -> dict:
+    """Content of ``count.json``: the count of `count_seeds`, and its completion with hidden seeds under ``total``."""
+    out = count.to_json_dict()
+    if total is not None:
+        out["total_estimate"] = round(float(total.total), 1)
+        out["total"] = total.to_json_dict()
+    return out
 
 
 def read_seeds_csv(path: Path) -> np.ndarray:
@@ -359,9 +367,11 @@ def read_seeds_csv(path: Path) -> np.ndarray:
         raise DatasetError(f"{path}: expected columns frame,instance,x,y,z,score ({exc})") from None
 
 
-def recount_folder(folder: Path, config: CountConfig | None = None):
-    """Count a finished reconstruction folder again from ``seeds.csv`` and ``seed_cloud.ply``; rewrites count.json."""
+def recount_folder(folder: Path, config: CountConfig | None = None, total_config: TotalConfig | None = None):
+    """Count a finished reconstruction folder again from ``seeds.csv``, ``seed_cloud.ply`` and ``poses.json``;
+    rewrites count.json and seed_sites.ply."""
     from metrics.cloud_io import read_cloud
+    from reconstruct.dataset import read_poses
 
     folder = Path(folder)
     centres = read_seeds_csv(folder / "seeds.csv")
@@ -370,6 +380,10 @@ def recount_folder(folder: Path, config: CountConfig | None = None):
         cloud = read_cloud(folder / "seed_cloud.ply", require_colors=False)
         mask_points = cloud.points.astype(np.float64)
     res = count_seeds(centres, mask_points, config)
-    write_json(folder / "count.json", res.to_json_dict())
+    total = None
+    if mask_points is not None and (folder / "poses.json").is_file():
+        poses = np.stack([f.T_world_cam for f in read_poses(folder / "poses.json")])
+        total = estimate_total(res.sites, mask_points, *cam.ring_axis(poses), total_config)
+    write_json(folder / "count.json", count_json(res, total))
     write_seed_sites_ply(folder / "seed_sites.ply", res.sites)
     return res

@@ -481,17 +481,22 @@ def _gt_column(run: Run, col: str) -> dict[str, float]:
     return out
 
 
-def counts_3d(run: Run, variant: str = "ours") -> dict[str, float]:
-    """Seed count per panicle of ``variant`` (count.json; ablation.csv where a folder lacks it)."""
+def counts_3d(run: Run, variant: str = "ours", key: str = "count") -> dict[str, float]:
+    """Seed count per panicle of ``variant`` (count.json; ablation.csv where a folder lacks it).
+
+    ``key="count"``: the visible seeds (local maxima); ``key="total"``: that count
+    completed with the hidden seeds (count.json's ``total_estimate``, ablation's ``count_total``).
+    """
+    jkey, ckey = ("count", "count") if key == "count" else ("total_estimate", "count_total")
     out = {}
     for pid in run.panicles:
         f = run.folder(pid, variant)
         c = _opt_json(f / "count.json") if f else None
-        if c and c.get("count") is not None:
-            out[pid] = float(c["count"])
-    if "ablation" in run.tables and "count" in run.tables["ablation"].columns:
+        if c and c.get(jkey) is not None:
+            out[pid] = float(c[jkey])
+    if "ablation" in run.tables and ckey in run.tables["ablation"].columns:
         t = run.tables["ablation"]
-        for p, v in zip(t.loc[t["variant"] == variant, "panicle"], t.loc[t["variant"] == variant, "count"]):
+        for p, v in zip(t.loc[t["variant"] == variant, "panicle"], t.loc[t["variant"] == variant, ckey]):
             if p not in out and np.isfinite(v):
                 out[str(p)] = float(v)
     return out
@@ -516,30 +521,50 @@ def section_counts(run: Run, w: Writer, cfg: ReportConfig, fits: list[dict]) -> 
         sec.body.append(note("No ground-truth count: " + esc(run.dataset_note or "panicles.csv has no gt_seed_count")))
         return sec
     pids = [p for p in sorted(c3) if p in gt]
+    tot = counts_3d(run, key="total")
     df = pd.DataFrame({"panicle": pids,
                        "variety": [str(run.gt.loc[p, "variety"]) if run.gt is not None and "variety" in run.gt.columns and p in run.gt.index else "" for p in pids],
-                       "count_3d": [c3[p] for p in pids], "gt_seed_count": [gt[p] for p in pids],
+                       "count_3d": [c3[p] for p in pids], "count_3d_total": [tot.get(p, math.nan) for p in pids],
+                       "gt_seed_count": [gt[p] for p in pids],
                        "gt_seed_weight_g": [wt.get(p, math.nan) for p in pids]})
-    w.csv(df, "count_fit.csv", "3D count (variant ours) with ground-truth count and seed weight per panicle (input)")
+    w.csv(df, "count_fit.csv", "3D count (variant ours; visible seeds and completed with hidden seeds) with ground-truth "
+                               "count and seed weight per panicle (input)")
     r_count = _fit_row("count_3d_vs_gt", "count_3d", "gt_seed_count", df["count_3d"], df["gt_seed_count"], "seeds", cfg)
-    panels = [_panel(r_count, df["count_3d"], df["gt_seed_count"], "3D count (ours)", "ground-truth count", "count → ground truth")]
+    panels = [_panel(r_count, df["count_3d"], df["gt_seed_count"], "3D count, visible seeds (ours)", "ground-truth count",
+                     "visible count → ground truth")]
     rows = [r_count]
+    has_t = np.isfinite(df["count_3d_total"])
+    r_total = None
+    if has_t.sum() >= 2:
+        r_total = _fit_row("count_3d_total_vs_gt", "count_3d_total", "gt_seed_count", df.loc[has_t, "count_3d_total"],
+                           df.loc[has_t, "gt_seed_count"], "seeds", cfg)
+        rows.append(r_total)
+        panels.append(_panel(r_total, df.loc[has_t, "count_3d_total"], df.loc[has_t, "gt_seed_count"],
+                             "3D count with hidden seeds (ours)", "ground-truth count", "completed count → ground truth", "#ff7f0e"))
+    r_w = None
     if np.isfinite(df["gt_seed_weight_g"]).any():
-        r_w = _fit_row("count_3d_vs_weight", "count_3d", "gt_seed_weight_g", df["count_3d"], df["gt_seed_weight_g"], "g", cfg)
+        xw = df["count_3d_total"] if r_total is not None else df["count_3d"]
+        r_w = _fit_row("count_3d_vs_weight", "count_3d_total" if r_total is not None else "count_3d", "gt_seed_weight_g",
+                       xw, df["gt_seed_weight_g"], "g", cfg)
         rows.append(r_w)
-        panels.append(_panel(r_w, df["count_3d"], df["gt_seed_weight_g"], "3D count (ours)", "seed weight, g",
+        panels.append(_panel(r_w, xw, df["gt_seed_weight_g"], "3D count (ours)", "seed weight, g",
                              "count → seed weight", "#2ca02c"))
     fits.extend(rows)
     files = w.figure(figures.fit_panels(panels), "count_fit", "count fits")
-    sec.body.append(
-        f"<p>Least-squares line of the ground truth on our method's 3D count over {len(pids)} panicles. "
-        f"R² = {num(r_count['r2'], 'count.r2', '.3f')}; predicting the ground-truth count from the 3D count misses by "
-        f"{num(r_count['split_rmse'], 'count.split_rmse', '.4g')} seeds on average (RMSE on held-out panicles, "
-        f"{cfg.n_splits} random {1 - cfg.test_fraction:.0%}/{cfg.test_fraction:.0%} splits). "
-        + (f"For seed weight: R² = {num(rows[1]['r2'], 'weight.r2', '.3f')}, RMSE "
-           f"{num(rows[1]['split_rmse'], 'weight.split_rmse', '.3g')} g per panicle." if len(rows) > 1 else
-           "No seed weight in panicles.csv.")
-        + " Hidden interior seeds are not visible from outside, so some error is expected.</p>")
+    text = (f"<p>Least-squares line of the ground truth on our method's 3D count over {len(pids)} panicles. "
+            f"Visible seeds (the paper's count: local maxima of the seed density): R² = {num(r_count['r2'], 'count.r2', '.3f')}; "
+            f"predicting the ground-truth count from it misses by {num(r_count['split_rmse'], 'count.split_rmse', '.4g')} seeds "
+            f"on average (RMSE on held-out panicles, {cfg.n_splits} random {1 - cfg.test_fraction:.0%}/{cfg.test_fraction:.0%} splits). "
+            "Hidden interior seeds are never seen, and their share varies with the panicle's size and compactness, so the "
+            "visible count tracks the total only loosely. ")
+    if r_total is not None:
+        text += (f"Completed with the hidden seeds (the outer layer's seed density extended over the envelope volume, "
+                 f"<code>reconstruct.count.estimate_total</code>): R² = {num(r_total['r2'], 'count.total.r2', '.3f')}, RMSE "
+                 f"{num(r_total['split_rmse'], 'count.total.split_rmse', '.4g')} seeds. ")
+    text += (f"For seed weight: R² = {num(r_w['r2'], 'weight.r2', '.3f')}, RMSE "
+             f"{num(r_w['split_rmse'], 'weight.split_rmse', '.3g')} g per panicle.</p>" if r_w is not None else
+             "No seed weight in panicles.csv.</p>")
+    sec.body.append(text)
     sec.body.append(figure_html(files, "count vs ground truth scatter", f"Count fits; inputs {_link('count_fit.csv')}, "
                                                                        f"fit values {_link('fits.csv')}."))
     sec.body.append(_fits_table(rows))
@@ -557,7 +582,7 @@ def section_2d3d(run: Run, w: Writer, cfg: ReportConfig, fits: list[dict]) -> Se
     if not run.count2d:
         sec.body.append(note("No <code>&lt;panicle&gt;/count2d.json</code> in this run (written by <code>panicle reconstruct</code>)."))
         return sec
-    gt, c3 = _gt_column(run, "gt_seed_count"), counts_3d(run)
+    gt, c3, ct = _gt_column(run, "gt_seed_count"), counts_3d(run), counts_3d(run, key="total")
     if not gt:
         sec.body.append(note("No ground-truth count: " + esc(run.dataset_note or "panicles.csv has no gt_seed_count")))
         return sec
@@ -580,7 +605,8 @@ def section_2d3d(run: Run, w: Writer, cfg: ReportConfig, fits: list[dict]) -> Se
         d = run.count2d[p]
         k = int(rng.integers(4))
         ids, az = d.get("views_90", [""] * 4), d.get("azimuth_deg", [math.nan] * 4)
-        rows.append({"panicle": p, "gt_seed_count": gt[p], "count_3d": c3.get(p, math.nan), "view_pick": k,
+        rows.append({"panicle": p, "gt_seed_count": gt[p], "count_3d": c3.get(p, math.nan),
+                     "count_3d_total": ct.get(p, math.nan), "view_pick": k,
                      "frame_id": str(ids[k]), "azimuth_deg": az[k], "count_2d": float(d["counts_90"][k])})
         for j in range(4):
             views.append({"panicle": p, "gt_seed_count": gt[p], "view": j, "frame_id": str(ids[j]), "azimuth_deg": az[j],
@@ -590,28 +616,45 @@ def section_2d3d(run: Run, w: Writer, cfg: ReportConfig, fits: list[dict]) -> Se
     has3 = np.isfinite(df["count_3d"])
     r3d = _fit_row("count_3d_vs_gt_2d_subset", "count_3d", "gt_seed_count", df.loc[has3, "count_3d"],
                    df.loc[has3, "gt_seed_count"], "seeds", cfg)
+    has_t = np.isfinite(df["count_3d_total"])
+    rtot = None
+    if has_t.sum() >= 2:
+        rtot = _fit_row("count_3d_total_vs_gt_2d_subset", "count_3d_total", "gt_seed_count", df.loc[has_t, "count_3d_total"],
+                        df.loc[has_t, "gt_seed_count"], "seeds", cfg)
     rall = _fit_row("count_2d_all_views_vs_gt", "count_2d", "gt_seed_count", vw["count_2d"], vw["gt_seed_count"], "seeds", cfg)
-    fits.extend([r2d, r3d, rall])
-    df["count_3d_predicted"] = r3d["slope"] * df["count_3d"] + r3d["intercept"]
+    fits.extend([r2d, r3d] + ([rtot] if rtot else []) + [rall])
+    # the 3D prediction marked in the spread figure: the completed count where there is one
+    best, bx = (rtot, "count_3d_total") if rtot else (r3d, "count_3d")
+    df["count_3d_predicted"] = best["slope"] * df[bx] + best["intercept"]
     df["count_3d_predicted_pct_of_gt"] = 100.0 * df["count_3d_predicted"] / df["gt_seed_count"]
+    has3 = np.isfinite(df[bx]) if rtot else has3
     vw["extrapolated"] = rall["slope"] * vw["count_2d"] + rall["intercept"]
     vw["extrapolated_pct_of_gt"] = 100.0 * vw["extrapolated"] / vw["gt_seed_count"]
     spread = vw.groupby("panicle", sort=True).agg(gt_seed_count=("gt_seed_count", "first"),
                                                  min_pct_of_gt=("extrapolated_pct_of_gt", "min"),
                                                  max_pct_of_gt=("extrapolated_pct_of_gt", "max")).reset_index()
     spread["range_pct_of_gt"] = spread["max_pct_of_gt"] - spread["min_pct_of_gt"]
-    w.csv(df, "count2d_vs_3d.csv", "eligible panicles: GT, 3D count, the picked 2D view and its count (input), 3D prediction")
+    w.csv(df, "count2d_vs_3d.csv", "eligible panicles: GT, 3D counts (visible, completed), the picked 2D view and its count "
+                                   "(input), 3D prediction")
     w.csv(vw, "count2d_views.csv", "all four 90° views per eligible panicle: 2D count and its extrapolation (fit on all views)")
     w.csv(spread, "count2d_spread.csv", "per panicle range of the four extrapolated counts, % of GT")
-    f1 = w.figure(figures.fit_panels([
+    panels = [
         _panel(r2d, df["count_2d"], df["gt_seed_count"], "2D count (one view)", "ground-truth count", "single 2D view → GT", "#9467bd"),
-        _panel(r3d, df.loc[has3, "count_3d"], df.loc[has3, "gt_seed_count"], "3D count (ours)", "ground-truth count", "3D → GT"),
-    ]), "count2d_vs_3d", "2D vs 3D fits")
-    sec.body.append(f"<p>Single 2D view: R² = {num(r2d['r2'], 'count2d.single.r2', '.3f')}, RMSE "
-                    f"{num(r2d['split_rmse'], 'count2d.single.split_rmse', '.4g')} seeds; 3D count on the same panicles: "
-                    f"R² = {num(r3d['r2'], 'count2d.3d.r2', '.3f')}, RMSE {num(r3d['split_rmse'], 'count2d.3d.split_rmse', '.4g')} seeds.</p>")
+        _panel(r3d, df["count_3d"], df["gt_seed_count"], "3D count, visible (ours)", "ground-truth count", "3D visible → GT"),
+    ]
+    if rtot:
+        panels.append(_panel(rtot, df.loc[has_t, "count_3d_total"], df.loc[has_t, "gt_seed_count"], "3D count with hidden (ours)",
+                             "ground-truth count", "3D completed → GT", "#ff7f0e"))
+    f1 = w.figure(figures.fit_panels(panels), "count2d_vs_3d", "2D vs 3D fits")
+    text = (f"<p>Single 2D view: R² = {num(r2d['r2'], 'count2d.single.r2', '.3f')}, RMSE "
+            f"{num(r2d['split_rmse'], 'count2d.single.split_rmse', '.4g')} seeds; 3D count of the visible seeds on the same panicles: "
+            f"R² = {num(r3d['r2'], 'count2d.3d.r2', '.3f')}, RMSE {num(r3d['split_rmse'], 'count2d.3d.split_rmse', '.4g')} seeds")
+    if rtot:
+        text += (f"; completed with the hidden seeds: R² = {num(rtot['r2'], 'count2d.3d_total.r2', '.3f')}, RMSE "
+                 f"{num(rtot['split_rmse'], 'count2d.3d_total.split_rmse', '.4g')} seeds")
+    sec.body.append(text + ".</p>")
     sec.body.append(figure_html(f1, "2D and 3D count fits", f"2D vs 3D; inputs {_link('count2d_vs_3d.csv')}, fits {_link('fits.csv')}."))
-    sec.body.append(_fits_table([r2d, r3d, rall]))
+    sec.body.append(_fits_table([r2d, r3d] + ([rtot] if rtot else []) + [rall]))
     if not np.isfinite(rall["slope"]):
         sec.body.append(note(f"No view-spread figure: {esc(rall['note'])}"))
         return sec

@@ -70,9 +70,13 @@ def test_rerun_skips_finished_units(tiny_run, tiny_dataset, capsys):
 
 @pytest.mark.slow
 def test_recount_matches_the_pipeline_count(tiny_run, capsys):
-    before = json.loads((tiny_run / "p000" / "ours" / "count.json").read_text())["count"]
+    before = json.loads((tiny_run / "p000" / "ours" / "count.json").read_text())
     assert main(["count", str(tiny_run)]) == 0
-    assert json.loads((tiny_run / "p000" / "ours" / "count.json").read_text())["count"] == before
+    after = json.loads((tiny_run / "p000" / "ours" / "count.json").read_text())
+    assert after["count"] == before["count"]
+    # the hidden-seed completion is recomputed from the folder's files alone, to the same value
+    assert after["total_estimate"] == before["total_estimate"] and after["total"]["visible"] == after["count"]
+    assert after["total_estimate"] >= after["count"]
 
 
 def test_missing_right_images_exit_2(tiny_dataset, tmp_path, capsys):

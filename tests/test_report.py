@@ -97,8 +97,9 @@ def make_run(run: Path, ds: Path, table: pd.DataFrame, rng, *, variants=VARIANTS
             write_seed_sites_ply(f / "seed_sites.ply", pts[:25])
             _write_json(f / "poses.json", {"frames": [{"id": f"{k:03d}", "T_world_cam": T.tolist()} for k, T in enumerate(poses)]})
             count = int(round(0.8 * gt + rng.normal(0, 30) - 40 * j))
-            _write_json(f / "count.json", {"count": count, "clusters": count - 3})
-            row = {"panicle": pid, "variant": v, "count": count, "clusters": count - 3}
+            total = round(float(gt + rng.normal(0, 20) - 30 * j), 1)
+            _write_json(f / "count.json", {"count": count, "clusters": count - 3, "total_estimate": total})
+            row = {"panicle": pid, "variant": v, "count": count, "clusters": count - 3, "count_total": total}
             if scores:
                 s = {"ab_mse": float(0.03 + 0.004 * j + rng.normal(0, 0.002)), "ab_ssim": float(0.3 - 0.03 * j + rng.normal(0, 0.01)),
                      "psnr": float(14 - j + rng.normal(0, 0.3)), "n_seeds": 8, "n_images": 4, "renderer": "numpy", "point_size": 2,
@@ -257,6 +258,7 @@ def test_numbers_match_reports_stats(full_report):
     gt = dict(zip(table["panicle_id"], table["gt_seed_count"].astype(float)))
     wt = dict(zip(table["panicle_id"], table["gt_seed_weight_g"]))
     ours = {r["panicle"]: float(r["count"]) for r in made["rows"] if r["variant"] == "ours"}
+    tot = {r["panicle"]: float(r["count_total"]) for r in made["rows"] if r["variant"] == "ours"}
     pids = sorted(ours)
     x, y, yw = [ours[p] for p in pids], [gt[p] for p in pids], [wt[p] for p in pids]
 
@@ -266,8 +268,13 @@ def test_numbers_match_reports_stats(full_report):
     assert value(page, "fit.count_3d_vs_gt.split_rmse") == pytest.approx(split_rmse(x, y), rel=1e-12)
     assert value(page, "count.r2") == pytest.approx(f.r2, rel=1e-12)
     assert page.texts["count.r2"] == f"{f.r2:.3f}"
-    assert value(page, "fit.count_3d_vs_weight.r2") == pytest.approx(linear_fit(x, yw).r2, rel=1e-12)
-    assert value(page, "weight.split_rmse") == pytest.approx(split_rmse(x, yw), rel=1e-12)
+    xt = [tot[p] for p in pids]
+    ft = linear_fit(xt, y)
+    assert value(page, "fit.count_3d_total_vs_gt.r2") == pytest.approx(ft.r2, rel=1e-12)
+    assert value(page, "count.total.split_rmse") == pytest.approx(split_rmse(xt, y), rel=1e-12)
+    # seed weight is fitted on the completed count
+    assert value(page, "fit.count_3d_vs_weight.r2") == pytest.approx(linear_fit(xt, yw).r2, rel=1e-12)
+    assert value(page, "weight.split_rmse") == pytest.approx(split_rmse(xt, yw), rel=1e-12)
 
     # 2D vs 3D: the fully visible panicles (all but q02), one view each drawn with default_rng(0) in id order
     elig = [p for p in sorted(made["count2d"]) if made["count2d"][p]["all_fully_visible"]]
@@ -279,6 +286,8 @@ def test_numbers_match_reports_stats(full_report):
     assert value(page, "fit.count_2d_single_vs_gt.r2") == pytest.approx(linear_fit(c2, g2).r2, rel=1e-12)
     assert value(page, "count2d.single.split_rmse") == pytest.approx(split_rmse(c2, g2), rel=1e-12)
     assert value(page, "count2d.3d.r2") == pytest.approx(linear_fit([ours[p] for p in elig], g2).r2, rel=1e-12)
+    assert value(page, "count2d.3d_total.r2") == pytest.approx(linear_fit([tot[p] for p in elig], g2).r2, rel=1e-12)
+    assert value(page, "count2d.3d_total.split_rmse") == pytest.approx(split_rmse([tot[p] for p in elig], g2), rel=1e-12)
     allx = [c for p in elig for c in made["count2d"][p]["counts_90"]]
     ally = [gt[p] for p in elig for _ in range(4)]
     fa = linear_fit(allx, ally)
@@ -316,8 +325,10 @@ def test_numbers_reproducible_from_written_csvs(full_report):
     fits = pd.read_csv(out / "fits.csv").set_index("fit")
     cf = pd.read_csv(out / "count_fit.csv")
     assert fits.loc["count_3d_vs_gt", "r2"] == pytest.approx(linear_fit(cf["count_3d"], cf["gt_seed_count"]).r2, rel=1e-9)
+    assert fits.loc["count_3d_total_vs_gt", "r2"] == pytest.approx(
+        linear_fit(cf["count_3d_total"], cf["gt_seed_count"]).r2, rel=1e-9)
     assert fits.loc["count_3d_vs_weight", "split_rmse"] == pytest.approx(
-        split_rmse(cf["count_3d"], cf["gt_seed_weight_g"]), rel=1e-9)
+        split_rmse(cf["count_3d_total"], cf["gt_seed_weight_g"]), rel=1e-9)
     vw = pd.read_csv(out / "count2d_views.csv")
     assert fits.loc["count_2d_all_views_vs_gt", "r2"] == pytest.approx(linear_fit(vw["count_2d"], vw["gt_seed_count"]).r2, rel=1e-9)
     abl = pd.read_csv(out / "ablation_per_panicle.csv")
