@@ -98,6 +98,12 @@ def _worker_init() -> None:
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover
         pass
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)  # OpenCV's own thread pool ignores OMP_NUM_THREADS
+    except ImportError:  # pragma: no cover
+        pass
 
 
 class _InlineExecutor(cf.Executor):
@@ -112,18 +118,28 @@ class _InlineExecutor(cf.Executor):
         return fut
 
 
-def run_units(units: Sequence, fn: Callable, *, jobs: int = 1, scheduler: str | None = None, desc: str = "units") -> list:
-    """Run ``fn(unit)`` for every unit (done / total with ETA on a progress bar); results in unit order."""
+def run_units(units: Sequence, fn: Callable, *, jobs: int = 1, scheduler: str | None = None, desc: str = "units",
+              ex: cf.Executor | None = None) -> list:
+    """Run ``fn(unit)`` for every unit (done / total with ETA on a progress bar); results in unit order.
+
+    ``ex``: an open executor to reuse (a pool's workers then start once for several stages); else one is made
+    from ``jobs`` / ``scheduler`` for this call.
+    """
+    import time
+
     from tqdm import tqdm
 
     results: list[Any] = [None] * len(units)
     if not units:
         return results
-    with executor(jobs, scheduler) as ex, tqdm(total=len(units), desc=desc, unit="unit", file=sys.stderr, disable=None) as bar:
-        futures = {ex.submit(fn, u): k for k, u in enumerate(units)}
+    t0 = time.perf_counter()
+    with (contextlib.nullcontext(ex) if ex is not None else executor(jobs, scheduler)) as pool, \
+            tqdm(total=len(units), desc=desc, unit="unit", file=sys.stderr, disable=None) as bar:
+        futures = {pool.submit(fn, u): k for k, u in enumerate(units)}
         for fut in cf.as_completed(futures):
             results[futures[fut]] = fut.result()
             bar.update(1)
+    log.info("%s: %d unit(s) in %.1f s", desc, len(units), time.perf_counter() - t0)
     return results
 
 
@@ -207,7 +223,8 @@ def recon_unit(u: ReconUnit) -> dict:
     folder = u.folder
     rec = reconstruct_panicle(p, frames, cfg, out_dir=None)
     row: dict[str, Any] = {"panicle": u.panicle, "variant": u.variant, "count": rec.count.count,
-                           "clusters": rec.count.n_clusters}
+                           "clusters": rec.count.n_clusters,
+                           "count_total": None if rec.total is None else round(float(rec.total.total), 1)}
     if u.score is not None:
         s = score_cloud(p, rec.cloud.points, rec.cloud.colors, rec.cloud.frame, rec.poses, u.score)
         write_text(folder / "score_seeds.csv", _seed_rows_csv(s))
@@ -226,14 +243,21 @@ def unit_done(folder: Path, need_score: bool) -> bool:
     return (folder / "run.json").is_file() and (not need_score or (folder / "score.json").is_file())
 
 
+VARIANT_COST = {"full-cloud-icp": 4, "ours": 3, "no-shift": 2, "no-final-opt": 1, "arm-kinematics": 0}
+"""Relative run time of the variants (the order their units are submitted in; results do not depend on it)."""
+
+
 def reconstruct_run(dataset: Path, run: Path, panicle_ids: Sequence[str], variants: Sequence[str], base, *,
                     score=None, jobs: int = 1, scheduler: str | None = None) -> list[dict]:
     """All panicle x variant units not yet done; per-frame clouds first (one unit per panicle)."""
     units = [ReconUnit(str(dataset), str(run), pid, v, base, score) for pid in panicle_ids for v in variants]
     todo = [u for u in units if not unit_done(u.folder, score is not None)]
     pids = sorted({u.panicle for u in todo}, key=list(panicle_ids).index)
-    run_units([(str(dataset), str(run), pid, base) for pid in pids], _prepare_star, jobs=jobs, scheduler=scheduler, desc="stereo")
-    run_units(todo, recon_unit, jobs=jobs, scheduler=scheduler, desc="reconstruct")
+    # The slowest variants first, so that no worker is left with a long unit at the end.
+    todo.sort(key=lambda u: VARIANT_COST.get(u.variant, 0), reverse=True)
+    with executor(jobs, scheduler) as ex:
+        run_units([(str(dataset), str(run), pid, base) for pid in pids], _prepare_star, desc="stereo", ex=ex)
+        run_units(todo, recon_unit, desc="reconstruct", ex=ex)
     return [read_recon_row(u.folder, u.panicle, u.variant) for u in units]
 
 
@@ -247,6 +271,7 @@ def read_recon_row(folder: Path, pid: str, variant: str) -> dict:
     c = json.loads((folder / "count.json").read_text())
     row["count"] = c["count"]
     row["clusters"] = c["clusters"]
+    row["count_total"] = c.get("total_estimate")
     if (folder / "score.json").is_file():
         s = json.loads((folder / "score.json").read_text())
         for k in ("ab_mse", "ab_ssim", "psnr", "n_seeds", "lovo_ab_mse", "lovo_ab_ssim"):
@@ -316,8 +341,9 @@ def noise_run(dataset: Path, run: Path, panicle_ids: Sequence[str], scales: Sequ
              for k, pid in enumerate(panicle_ids) for s in scales for t in range(trials)]
     todo = [u for u in units if not u.path.is_file()]
     pids = sorted({u.panicle for u in todo}, key=list(panicle_ids).index)
-    run_units([(str(dataset), str(run), pid, base) for pid in pids], _prepare_star, jobs=jobs, scheduler=scheduler, desc="stereo")
-    run_units(todo, noise_unit, jobs=jobs, scheduler=scheduler, desc="noise")
+    with executor(jobs, scheduler) as ex:
+        run_units([(str(dataset), str(run), pid, base) for pid in pids], _prepare_star, desc="stereo", ex=ex)
+        run_units(todo, noise_unit, desc="noise", ex=ex)
     rows = [json.loads(u.path.read_text()) for u in units]
     write_text(run / "noise.csv", table_csv(rows, NOISE_COLUMNS))
     return run / "noise.csv"
@@ -351,7 +377,7 @@ def table_csv(rows: Iterable[dict], columns: Sequence[str]) -> str:
 ABLATION_COLUMNS = ("panicle", "variant", "ab_mse", "ab_ssim", "psnr", "n_seeds", "lovo_ab_mse", "lovo_ab_ssim", "count",
                     "clusters", "gt_seed_count", "trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
 SUMMARY_METRICS = ("ab_mse", "ab_ssim", "psnr", "lovo_ab_mse", "lovo_ab_ssim", "trans_mm_median", "rot_deg_median", "chamfer_mm",
-                   "count_error")
+                   "count_error", "count_total_error")
 
 
 def ablation_tables(rows: list[dict], variants: Sequence[str], gt_counts: dict[str, int]) -> tuple[str, str]:
@@ -362,6 +388,8 @@ def ablation_tables(rows: list[dict], variants: Sequence[str], gt_counts: dict[s
         if r["panicle"] in gt_counts:
             r["gt_seed_count"] = gt_counts[r["panicle"]]
             r["count_error"] = r["count"] - gt_counts[r["panicle"]]
+            if r.get("count_total") is not None:
+                r["count_total_error"] = round(r["count_total"] - gt_counts[r["panicle"]], 1)
     summary = []
     for v in variants:
         sel = [r for r in rows if r["variant"] == v]
@@ -374,7 +402,7 @@ def ablation_tables(rows: list[dict], variants: Sequence[str], gt_counts: dict[s
             out[f"{m}_ci_high"] = ci.high if ci else None
         summary.append(out)
     cols = ["variant", "n_panicles"] + [f"{m}_{s}" for m in SUMMARY_METRICS for s in ("mean", "ci_low", "ci_high")]
-    return table_csv(rows, ABLATION_COLUMNS + ("count_error",)), table_csv(summary, cols)
+    return table_csv(rows, ABLATION_COLUMNS + ("count_error", "count_total", "count_total_error")), table_csv(summary, cols)
 
 
 # ------------------------------------------------------------------ metric validation
