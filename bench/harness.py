@@ -152,18 +152,35 @@ def _panicle(dataset: str, pid: str, require_right: bool = True):
     return load_panicle(Path(dataset) / pid, require_right=require_right)
 
 
-def prepare_frames(dataset: str, run: str, pid: str, base) -> int:
-    """Per-frame clouds (cached) and the 2D count baseline (``count2d.json``) of one panicle; returns the frame count."""
+def prepare_frames(dataset: str, run: str, pid: str, base, only: Sequence[int] | None = None) -> int:
+    """Per-frame clouds (cached) of one panicle, or of the frames ``only``, and the 2D count baseline
+    (``count2d.json``, with the first chunk); returns the number of frames made."""
     from reconstruct.pipeline import frame_clouds
 
     from reconstruct.count2d import count2d
 
     p = _panicle(dataset, pid, require_right=base.stereo.backend == "sgbm" and base.depth_dir is None)
-    frames = frame_clouds(p, base, cache_dir=Path(run) / pid / "_frames")
+    frames = frame_clouds(p, base, cache_dir=Path(run) / pid / "_frames", only=None if only is None else set(only))
     c2 = Path(run) / pid / "count2d.json"
-    if not c2.is_file():
+    if (only is None or 0 in only) and not c2.is_file():
         write_json(c2, count2d(p, base.segment))
     return len(frames)
+
+
+def stereo_units(dataset: Path, run: Path, pids: Sequence[str], base, jobs: int) -> list[tuple]:
+    """Stereo work of ``pids`` cut into frame chunks: with fewer panicles than twice the workers, each
+    panicle's frames are split (contiguously) so that every worker has work; else one unit per panicle."""
+    from reconstruct.dataset import read_poses
+
+    per = max(1, -(-2 * max(1, jobs) // max(1, len(pids))))
+    out = []
+    for pid in pids:
+        n = len(read_poses(Path(dataset) / pid / "poses.json"))
+        k = min(per, n)
+        for c in range(k):
+            idx = list(range(c * n // k, (c + 1) * n // k))
+            out.append((str(dataset), str(run), pid, base, None if k == 1 else idx))
+    return out
 
 
 def score_cloud(panicle, points, colors, frame, poses, score_config):
@@ -256,7 +273,7 @@ def reconstruct_run(dataset: Path, run: Path, panicle_ids: Sequence[str], varian
     # The slowest variants first, so that no worker is left with a long unit at the end.
     todo.sort(key=lambda u: VARIANT_COST.get(u.variant, 0), reverse=True)
     with executor(jobs, scheduler) as ex:
-        run_units([(str(dataset), str(run), pid, base) for pid in pids], _prepare_star, desc="stereo", ex=ex)
+        run_units(stereo_units(dataset, run, pids, base, jobs), _prepare_star, desc="stereo", ex=ex)
         run_units(todo, recon_unit, desc="reconstruct", ex=ex)
     return [read_recon_row(u.folder, u.panicle, u.variant) for u in units]
 
@@ -342,7 +359,7 @@ def noise_run(dataset: Path, run: Path, panicle_ids: Sequence[str], scales: Sequ
     todo = [u for u in units if not u.path.is_file()]
     pids = sorted({u.panicle for u in todo}, key=list(panicle_ids).index)
     with executor(jobs, scheduler) as ex:
-        run_units([(str(dataset), str(run), pid, base) for pid in pids], _prepare_star, desc="stereo", ex=ex)
+        run_units(stereo_units(dataset, run, pids, base, jobs), _prepare_star, desc="stereo", ex=ex)
         run_units(todo, noise_unit, desc="noise", ex=ex)
     rows = [json.loads(u.path.read_text()) for u in units]
     write_text(run / "noise.csv", table_csv(rows, NOISE_COLUMNS))
@@ -419,6 +436,10 @@ def validation(noise_rows: list[dict] | None, ablation_rows: list[dict] | None) 
     panicles x variants (ablation); for noise also between the scale and each
     metric's per-panicle means (the paper's "response to introduced noise").
     A good metric has positive correlation for MSE and negative for SSIM/PSNR.
+    Sources ``noise`` / ``ablation`` pool all panicles; ``noise-within`` /
+    ``ablation-within`` are the mean over panicles of each panicle's own
+    correlation (n = panicles with at least three rows), which leaves out the
+    differences between panicles' baseline scores.
     """
     from reports.stats import spearman
 
@@ -432,6 +453,23 @@ def validation(noise_rows: list[dict] | None, ablation_rows: list[dict] | None) 
                 continue
             out.append({"source": source, "metric": m, "against": against, "n": len(rows),
                         "spearman": spearman(np.array(x, float), np.array(y, float))})
+        # Within panicle: each panicle's own correlation, averaged over the panicles that have one.
+        by: dict[str, list[dict]] = {}
+        for r in rows:
+            by.setdefault(str(r["panicle"]), []).append(r)
+        for m in VALIDATION_METRICS:
+            rhos = []
+            for rs in by.values():
+                x = [r.get(against) for r in rs]
+                y = [r.get(m) for r in rs]
+                if len(rs) < 3 or any(v is None for v in x + y):
+                    continue
+                rho = spearman(np.array(x, float), np.array(y, float))
+                if np.isfinite(rho):
+                    rhos.append(rho)
+            if rhos:
+                out.append({"source": f"{source}-within", "metric": m, "against": against, "n": len(rhos),
+                            "spearman": float(np.mean(rhos))})
 
     if noise_rows:
         groups: dict[tuple, list[dict]] = {}

@@ -410,12 +410,21 @@ def gaussian_density(
         if C.shape[0] <= _DENSE_MAX_CENTRES:
             step = max(1, _DENSE_PAIRS // C.shape[0])
             out = np.empty(P.shape[0])
+            cc = np.einsum("ij,ij->i", Cl, Cl)
             for b0 in range(0, P.shape[0], step):
-                diff = P[b0 : b0 + step, None, :] - Cl[None, :, :]
-                d2 = np.einsum("ijk,ijk->ij", diff, diff)
-                w = np.exp(neg_half_inv_var * d2)
-                w[d2 > cut2] = 0.0
-                out[b0 : b0 + step] = w.sum(axis=1)
+                Pb = P[b0 : b0 + step]
+                # |p - c|^2 = |p|^2 + |c|^2 - 2 p.c: one matrix product instead of an
+                # (m, n, 3) difference array; exact enough at the cluster's mm scale.
+                d2 = Pb @ Cl.T
+                d2 *= -2.0
+                d2 += np.einsum("ij,ij->i", Pb, Pb)[:, None]
+                d2 += cc[None, :]
+                np.maximum(d2, 0.0, out=d2)
+                far = d2 > cut2
+                d2 *= neg_half_inv_var
+                np.exp(d2, out=d2)
+                d2[far] = 0.0
+                out[b0 : b0 + step] = d2.sum(axis=1)
             dens[sel] = out
         else:
             c_tree = cKDTree(Cl)
@@ -946,7 +955,12 @@ def estimate_total(
     4. the counted seeds fill the shell, so ``total = visible * V / V_shell``.
 
     Bins without surface points (never seen) contribute nothing, so the total
-    is a lower bound where the cameras miss part of the panicle.
+    is a lower bound where the cameras miss part of the panicle. A panicle
+    whose interior is sparser than its surface is over-counted (measured:
+    1.1-1.4x on the synthetic small tier, 2.1x on a paper-tier panicle, whose
+    inner layers the generator thins), so the total is a predictor to
+    calibrate with a linear fit on panicles of known count, as the paper does
+    with its count, rather than an absolute number.
 
     Parameters
     ----------

@@ -20,7 +20,7 @@ import logging
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -156,13 +156,15 @@ def frames_key(config: PipelineConfig) -> str:
 
 
 def frame_clouds(panicle: Panicle, config: PipelineConfig, cache_dir: Path | None = None,
-                 progress: Callable[[], None] | None = None) -> list[FrameCloud]:
+                 progress: Callable[[], None] | None = None, only: Sequence[int] | None = None) -> list[FrameCloud]:
     """Stereo clouds of every frame (left camera frame), from the cache when present.
 
     The cache lives in ``cache_dir/<frames_key(config)>/<frame id>.npz``, so
     runs with other stereo or segmentation settings never read each other's
     clouds. Frames without valid depth or without seeds are kept (empty or
     seedless) with a warning; the caller decides whether enough frames remain.
+    ``only``: the indices of the frames to make (and return), e.g. one chunk
+    of a panicle's frames per worker; the cache is the same.
     """
     if panicle.calib.monocular and config.depth_dir is None:
         from reconstruct.dataset import monocular_problem
@@ -175,6 +177,8 @@ def frame_clouds(panicle: Panicle, config: PipelineConfig, cache_dir: Path | Non
         stereo = stereo.for_calibration(panicle.calib, depth_range(panicle.poses))
     out = []
     for i, fid in enumerate(panicle.frame_ids):
+        if only is not None and i not in only:
+            continue
         path = cache_dir / f"{fid}.npz" if cache_dir else None
         if path is not None and path.is_file():
             out.append(_load_frame(path))

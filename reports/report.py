@@ -430,7 +430,10 @@ def section_validation(run: Run, w: Writer) -> Section:
                             np.where(np.sign(df["spearman"]) == sign, "yes", "no"), "")
     sec.body.append("<p>Spearman rank correlation between each ground-truth-free score and the known error "
                     "(noise scale, true pose error, Chamfer distance to the true surface). Errors grow with MSE and shrink with "
-                    "SSIM/PSNR, so a trustworthy metric has the expected sign and |ρ| near 1.</p>")
+                    "SSIM/PSNR, so a trustworthy metric has the expected sign and |ρ| near 1. Rows <code>noise</code> and "
+                    "<code>ablation</code> pool every panicle (panicles differ in texture, so their scores differ even at equal "
+                    "error); rows <code>*-within</code> average each panicle's own correlation (n = panicles): how well the metric "
+                    "ranks reconstructions of the same capture, which is how it is used to compare pipelines.</p>")
     sec.body.append(table_html(df[["source", "metric", "against", "n", "spearman", "expected sign", "agrees"]],
                                {"n": "d", "spearman": "+.3f"},
                                key=lambda r, c: f"validation.{r['source']}.{r['metric']}.{r['against']}" if c == "spearman" else None))
@@ -442,7 +445,9 @@ def section_validation(run: Run, w: Writer) -> Section:
 
 FIT_LABELS = {
     "count_3d_vs_gt": "ground-truth count on 3D count (ours)",
-    "count_3d_vs_weight": "seed weight on 3D count (ours)",
+    "count_3d_vs_weight": "seed weight on 3D count (ours; completed with hidden seeds where the run has it)",
+    "count_3d_total_vs_gt": "ground-truth count on 3D count completed with hidden seeds (ours)",
+    "count_3d_total_vs_gt_2d_subset": "ground-truth count on completed 3D count, same panicles as the 2D fit",
     "count_2d_single_vs_gt": "ground-truth count on one 2D view's count",
     "count_3d_vs_gt_2d_subset": "ground-truth count on 3D count, same panicles as the 2D fit",
     "count_2d_all_views_vs_gt": "ground-truth count on 2D count, all four views per panicle",

@@ -104,3 +104,58 @@ def test_process_pool_matches_inline():
 
     units = [float(i) for i in range(6)]
     assert harness.run_units(units, math.sqrt, jobs=2) == harness.run_units(units, math.sqrt, jobs=1)
+
+
+def test_validation_pooled_and_within_panicle_match_scipy():
+    from scipy.stats import spearmanr
+
+    rng = np.random.default_rng(3)
+    rows = []
+    for k in range(6):
+        base = rng.uniform(0.005, 0.02)  # each panicle's own baseline score
+        for v in range(5):
+            err = 0.2 + 0.3 * v + rng.normal(0, 0.05)
+            rows.append({"panicle": f"p{k}", "variant": str(v), "trans_mm_median": err, "rot_deg_median": err, "chamfer_mm": err,
+                         "ab_mse": base + 0.001 * err + rng.normal(0, 0.0005), "ab_ssim": -err, "lovo_ab_mse": base,
+                         "lovo_ab_ssim": -base, "psnr": -err})
+    out = {(r["source"], r["metric"], r["against"]): r for r in harness.validation(None, rows)}
+    x = [r["trans_mm_median"] for r in rows]
+    y = [r["ab_mse"] for r in rows]
+    got = out[("ablation", "ab_mse", "trans_mm_median")]
+    assert got["n"] == 30 and got["spearman"] == pytest.approx(spearmanr(x, y)[0], abs=1e-12)
+    per = [spearmanr([r["trans_mm_median"] for r in rows if r["panicle"] == p], [r["ab_mse"] for r in rows if r["panicle"] == p])[0]
+           for p in sorted({r["panicle"] for r in rows})]
+    within = out[("ablation-within", "ab_mse", "trans_mm_median")]
+    assert within["n"] == 6 and within["spearman"] == pytest.approx(np.mean(per), abs=1e-12)
+    assert out[("ablation-within", "ab_ssim", "trans_mm_median")]["spearman"] == pytest.approx(-1.0)
+    # a score constant within each panicle has no within-panicle correlation (left out), only a pooled one
+    assert ("ablation-within", "lovo_ab_mse", "trans_mm_median") not in out
+    assert ("ablation", "lovo_ab_mse", "trans_mm_median") in out
+
+
+def test_stereo_units_cover_every_frame_once(tiny_dataset, tmp_path):
+    from reconstruct.pipeline import PipelineConfig
+
+    base = PipelineConfig()
+    one = harness.stereo_units(tiny_dataset, tmp_path, ["p000"], base, jobs=2)
+    assert len(one) == 4 and all(u[2] == "p000" for u in one)
+    idx = [i for u in one for i in u[4]]
+    assert idx == list(range(16))  # contiguous chunks, in order, no frame twice
+    many = harness.stereo_units(tiny_dataset, tmp_path, ["p000", "p001", "p002"], base, jobs=1)
+    assert [u[4] for u in many] == [None, None, None]  # enough panicles: one unit each
+
+
+def test_chunked_stereo_writes_the_same_frames(tiny_dataset, frames_run, tmp_path):
+    from reconstruct.pipeline import PipelineConfig
+
+    base = PipelineConfig()
+    for u in harness.stereo_units(tiny_dataset, tmp_path, ["p000"], base, jobs=2):
+        harness.prepare_frames(*u)
+    whole = sorted((frames_run / "p000" / "_frames").rglob("*.npz"))
+    parts = sorted((tmp_path / "p000" / "_frames").rglob("*.npz"))
+    assert [p.relative_to(frames_run / "p000") for p in whole] == [p.relative_to(tmp_path / "p000") for p in parts]
+    for a, b in zip(whole, parts):
+        with np.load(a) as x, np.load(b) as y:
+            for k in x.files:
+                np.testing.assert_array_equal(x[k], y[k])
+    assert (tmp_path / "p000" / "count2d.json").read_bytes() == (frames_run / "p000" / "count2d.json").read_bytes()
