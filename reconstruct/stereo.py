@@ -136,6 +136,14 @@ class StereoConfig:
     0 keeps every pixel."""
     stride: int = 1
     """Keep every ``stride``-th row and column of the left image (subsampling)."""
+    roi_margin_px: int | None = 32
+    """Match only inside the bounding box of the left image's pixels that can
+    give a point (``min_intensity``), grown by this margin, plus the disparity
+    range to its left in both images; ``None`` matches the whole image. Only
+    with ``min_intensity > 0`` (elsewhere no point is kept anyway). A panicle
+    fills a few per cent of a paper-tier frame, so this makes SGBM several
+    times faster; the aggregation paths then start at the box instead of the
+    image border, which changes a few disparities near the box's edge."""
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -153,6 +161,8 @@ class StereoConfig:
             raise ValueError(f"StereoConfig.lr_check_px must be >= 0 or None; got {self.lr_check_px}")
         if self.stride < 1:
             raise ValueError(f"StereoConfig.stride must be >= 1; got {self.stride}")
+        if self.roi_margin_px is not None and (isinstance(self.roi_margin_px, bool) or self.roi_margin_px < 0):
+            raise ValueError(f"StereoConfig.roi_margin_px must be >= 0 or None; got {self.roi_margin_px}")
         if self.depth_range_m is not None:
             zn, zf = self.depth_range_m
             if not 0 < zn < zf:
@@ -327,6 +337,27 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, config: StereoConfig 
     # Right image's disparity: SGBM on the mirrored pair (mirrored right as the reference).
     disp_r = _match(matcher, right[:, ::-1].copy(), left[:, ::-1].copy(), config.min_disparity, config.num_disparities)[:, ::-1]
     return lr_check(disp, disp_r, config.lr_check_px)
+
+
+def _disparity_in_roi(left: np.ndarray, right: np.ndarray, config: StereoConfig) -> np.ndarray:
+    """`compute_disparity` of the whole pair, or of the window ``config.roi_margin_px`` selects (NaN outside)."""
+    m = config.roi_margin_px
+    if m is None or config.min_intensity <= 0:
+        return compute_disparity(left, right, config)
+    bright = (left if left.ndim == 2 else left.max(axis=2)) >= config.min_intensity
+    h, w = bright.shape
+    rows = np.flatnonzero(bright.any(axis=1))
+    cols = np.flatnonzero(bright.any(axis=0))
+    out = np.full((h, w), np.nan, dtype=np.float32)
+    if rows.size == 0:
+        return out
+    r0, r1 = max(0, rows[0] - m), min(h, rows[-1] + m + 1)
+    # Left pixels of the box match right columns down to x - (min_disparity + num_disparities).
+    c0 = max(0, cols[0] - m - max(0, config.min_disparity + config.num_disparities))
+    c1 = min(w, cols[-1] + m + 1)
+    sub = compute_disparity(np.ascontiguousarray(left[r0:r1, c0:c1]), np.ascontiguousarray(right[r0:r1, c0:c1]), config)
+    out[r0:r1, c0:c1] = sub
+    return out
 
 
 def lr_check(disp_left: np.ndarray, disp_right: np.ndarray, tol_px: float) -> np.ndarray:
@@ -653,7 +684,7 @@ def frame_cloud(
             raise ValueError("frame_cloud with backend='precomputed' needs frame_id (the <frame_id>.npy file stem) or disparity")
         disp = load_disparity(config.disparity_dir, frame_id, (h, w))
     else:
-        disp = compute_disparity(rect.left, rect.right, config)
+        disp = _disparity_in_roi(rect.left, rect.right, config)
 
     z = depth_from_disparity(disp, rcal)
     keep = np.isfinite(z) & (z >= config.min_depth_m)

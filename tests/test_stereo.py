@@ -423,3 +423,32 @@ def test_disparity_range_of_a_rotated_rig_uses_the_rectified_geometry():
     lo, n = st.disparity_range(calib, 0.5, 0.8)
     assert lo == int(np.floor(rc.K_left[0, 0] * rc.baseline / 0.8)) - 4
     assert st.rectified_calibration(_calib()) is not None and st.is_rectified(_calib())
+
+
+def test_roi_matching_agrees_with_the_whole_image(tiny_panicle):
+    """Matching inside the bright box (the default) against the whole image: the same points, up to a few
+    disparities near the box edge, where SGBM's aggregation paths now start."""
+    from dataclasses import replace
+
+    fid = tiny_panicle.frame_ids[3]
+    left, right = tiny_panicle.load_left(fid), tiny_panicle.load_right(fid)
+    cfg = st.StereoConfig()
+    assert cfg.roi_margin_px is not None
+    a = st.frame_cloud(left, right, tiny_panicle.calib, frame_index=0, config=replace(cfg, roi_margin_px=None))
+    b = st.frame_cloud(left, right, tiny_panicle.calib, frame_index=0, config=cfg)
+    pa = {tuple(p): z for p, z in zip(a.pixels, a.points[:, 2])}
+    pb = {tuple(p): z for p, z in zip(b.pixels, b.points[:, 2])}
+    common = pa.keys() & pb.keys()
+    assert len(common) >= 0.99 * max(len(pa), len(pb))
+    same = np.mean([pa[k] == pb[k] for k in common])
+    assert same >= 0.99
+
+
+def test_roi_of_a_dark_frame_is_empty():
+    calib = Calibration(width=64, height=48, K_left=cam.make_K(60, 60, 32, 24), K_right=cam.make_K(60, 60, 32, 24),
+                        T_left_right=cam.rigid(t=np.array([0.02, 0.0, 0.0])))
+    dark = np.zeros((48, 64, 3), np.uint8)
+    fc = st.frame_cloud(dark, dark, calib, frame_index=0, config=st.StereoConfig(num_disparities=16))
+    assert len(fc.points) == 0
+    with pytest.raises(ValueError, match="roi_margin_px"):
+        st.StereoConfig(roi_margin_px=-1)
