@@ -23,7 +23,6 @@ power budget); the harness's speed-up is reported beside that ceiling.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
