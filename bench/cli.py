@@ -141,10 +141,9 @@ def cmd_count(args: argparse.Namespace) -> int:
     if not folders:
         raise BadInput(f"{run}: no <panicle>/<variant>/seeds.csv (run `panicle reconstruct` first)")
     for f in folders:
-        res = recount_folder(f)
-        total = json.loads((f / "count.json").read_text()).get("total_estimate")
+        res, total = recount_folder(f)
         print(f"{f.parent.name} {f.name}: {res.count} seeds in {res.n_clusters} clusters"
-              + (f", {total:.0f} with the hidden ones" if total is not None else ""))
+              + (f", {total.total:.0f} with the hidden ones" if total is not None else ""))
     return EXIT_OK
 
 

@@ -445,28 +445,24 @@ def validation(noise_rows: list[dict] | None, ablation_rows: list[dict] | None) 
 
     out = []
 
+    def rho(rows: list[dict], m: str, against: str) -> float | None:
+        x = [r.get(against) for r in rows]
+        y = [r.get(m) for r in rows]
+        if any(v is None for v in x + y):
+            return None
+        return spearman(np.array(x, float), np.array(y, float))  # nan with fewer than 3 pairs
+
     def add(source: str, rows: list[dict], against: str) -> None:
         for m in VALIDATION_METRICS:
-            x = [r.get(against) for r in rows]
-            y = [r.get(m) for r in rows]
-            if any(v is None for v in x + y):
-                continue
-            out.append({"source": source, "metric": m, "against": against, "n": len(rows),
-                        "spearman": spearman(np.array(x, float), np.array(y, float))})
+            pooled = rho(rows, m, against)
+            if pooled is not None:
+                out.append({"source": source, "metric": m, "against": against, "n": len(rows), "spearman": pooled})
         # Within panicle: each panicle's own correlation, averaged over the panicles that have one.
         by: dict[str, list[dict]] = {}
         for r in rows:
             by.setdefault(str(r["panicle"]), []).append(r)
         for m in VALIDATION_METRICS:
-            rhos = []
-            for rs in by.values():
-                x = [r.get(against) for r in rs]
-                y = [r.get(m) for r in rs]
-                if len(rs) < 3 or any(v is None for v in x + y):
-                    continue
-                rho = spearman(np.array(x, float), np.array(y, float))
-                if np.isfinite(rho):
-                    rhos.append(rho)
+            rhos = [v for rs in by.values() if (v := rho(rs, m, against)) is not None and np.isfinite(v)]
             if rhos:
                 out.append({"source": f"{source}-within", "metric": m, "against": against, "n": len(rhos),
                             "spearman": float(np.mean(rhos))})

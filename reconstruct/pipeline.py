@@ -373,7 +373,8 @@ def read_seeds_csv(path: Path) -> np.ndarray:
 
 def recount_folder(folder: Path, config: CountConfig | None = None, total_config: TotalConfig | None = None):
     """Count a finished reconstruction folder again from ``seeds.csv``, ``seed_cloud.ply`` and ``poses.json``;
-    rewrites count.json and seed_sites.ply."""
+    rewrites count.json and seed_sites.ply. Returns the :class:`~reconstruct.count.SeedCount` and the
+    :class:`~reconstruct.count.TotalEstimate` (None without a seed cloud or poses)."""
     from metrics.cloud_io import read_cloud
     from reconstruct.dataset import read_poses
 
@@ -390,4 +391,4 @@ def recount_folder(folder: Path, config: CountConfig | None = None, total_config
         total = estimate_total(res.sites, mask_points, *cam.ring_axis(poses), total_config)
     write_json(folder / "count.json", count_json(res, total))
     write_seed_sites_ply(folder / "seed_sites.ply", res.sites)
-    return res
+    return res, total

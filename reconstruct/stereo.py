@@ -339,12 +339,17 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, config: StereoConfig 
     return lr_check(disp, disp_r, config.lr_check_px)
 
 
-def _disparity_in_roi(left: np.ndarray, right: np.ndarray, config: StereoConfig) -> np.ndarray:
-    """`compute_disparity` of the whole pair, or of the window ``config.roi_margin_px`` selects (NaN outside)."""
+def _bright(left: np.ndarray, min_intensity: int) -> np.ndarray:
+    """Pixels of the left image that may give a point (max over channels >= ``min_intensity``)."""
+    return (left if left.ndim == 2 else left.max(axis=2)) >= min_intensity
+
+
+def _disparity_in_roi(left: np.ndarray, right: np.ndarray, config: StereoConfig, bright: np.ndarray | None) -> np.ndarray:
+    """`compute_disparity` of the whole pair, or of the window ``config.roi_margin_px`` selects around
+    ``bright`` (`_bright` of ``left``; None without an intensity threshold) with NaN outside."""
     m = config.roi_margin_px
-    if m is None or config.min_intensity <= 0:
+    if m is None or bright is None:
         return compute_disparity(left, right, config)
-    bright = (left if left.ndim == 2 else left.max(axis=2)) >= config.min_intensity
     h, w = bright.shape
     rows = np.flatnonzero(bright.any(axis=1))
     cols = np.flatnonzero(bright.any(axis=0))
@@ -665,6 +670,7 @@ def frame_cloud(
             raise ValueError("mask holds negative instance ids; 0 is background, seeds are >= 1")
     rect = rectify_pair(left, right, calib)
     rcal = rect.calib
+    bright = _bright(rect.left, config.min_intensity) if config.min_intensity > 0 else None
     max_depth = config.max_depth_m
     if config.depth_range_m is not None:
         lo, n = disparity_range(rcal, *config.depth_range_m)
@@ -684,15 +690,14 @@ def frame_cloud(
             raise ValueError("frame_cloud with backend='precomputed' needs frame_id (the <frame_id>.npy file stem) or disparity")
         disp = load_disparity(config.disparity_dir, frame_id, (h, w))
     else:
-        disp = _disparity_in_roi(rect.left, rect.right, config)
+        disp = _disparity_in_roi(rect.left, rect.right, config, bright)
 
     z = depth_from_disparity(disp, rcal)
     keep = np.isfinite(z) & (z >= config.min_depth_m)
     if max_depth is not None:
         keep &= z <= max_depth
-    if config.min_intensity > 0:
-        bright = rect.left if rect.left.ndim == 2 else rect.left.max(axis=2)
-        keep &= bright >= config.min_intensity
+    if bright is not None:
+        keep &= bright
     if config.stride > 1:
         grid = np.zeros_like(keep)
         grid[:: config.stride, :: config.stride] = True

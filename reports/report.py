@@ -632,7 +632,6 @@ def section_2d3d(run: Run, w: Writer, cfg: ReportConfig, fits: list[dict]) -> Se
     best, bx = (rtot, "count_3d_total") if rtot else (r3d, "count_3d")
     df["count_3d_predicted"] = best["slope"] * df[bx] + best["intercept"]
     df["count_3d_predicted_pct_of_gt"] = 100.0 * df["count_3d_predicted"] / df["gt_seed_count"]
-    has3 = np.isfinite(df[bx]) if rtot else has3
     vw["extrapolated"] = rall["slope"] * vw["count_2d"] + rall["intercept"]
     vw["extrapolated_pct_of_gt"] = 100.0 * vw["extrapolated"] / vw["gt_seed_count"]
     spread = vw.groupby("panicle", sort=True).agg(gt_seed_count=("gt_seed_count", "first"),
@@ -663,7 +662,8 @@ def section_2d3d(run: Run, w: Writer, cfg: ReportConfig, fits: list[dict]) -> Se
     if not np.isfinite(rall["slope"]):
         sec.body.append(note(f"No view-spread figure: {esc(rall['note'])}"))
         return sec
-    f2 = w.figure(figures.view_spread(vw, df.loc[has3, ["panicle"]].assign(predicted_pct_of_gt=df.loc[has3, "count_3d_predicted_pct_of_gt"])),
+    shown = has_t if rtot else has3  # panicles with the count the prediction came from
+    f2 = w.figure(figures.view_spread(vw, df.loc[shown, ["panicle"]].assign(predicted_pct_of_gt=df.loc[shown, "count_3d_predicted_pct_of_gt"])),
                   "count2d_spread", "2D view spread")
     rng_pct = spread["range_pct_of_gt"].to_numpy(float)
     sec.body.append(
