@@ -176,23 +176,26 @@ def label_image(pixels: np.ndarray, instance: np.ndarray, depth: np.ndarray, sha
         sub = lab[r0:r1, c0:c1]
         hh, ww = sub.shape
         for _ in range(m):
-            holes = sub < 0
-            if not holes.any():
-                break
             P = np.pad(sub, 1, constant_values=-1)
-            nb = np.stack([P[1 + dr:1 + dr + hh, 1 + dc:1 + dc + ww] for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc])
-            best = np.full((hh, ww), -1, np.int64)
-            best_n = np.zeros((hh, ww), np.int64)
+            # Holes with at least 5 labelled 8-neighbours (the only ones that can fill).
+            n_lab = sum((P[1 + dr:1 + dr + hh, 1 + dc:1 + dc + ww] >= 0).astype(np.int8)
+                        for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc)
+            hr, hc = np.nonzero((sub < 0) & (n_lab >= 5))
+            if not len(hr):
+                break
+            nb = np.stack([P[1 + dr + hr, 1 + dc + hc] for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc])
+            best = np.full(len(hr), -1, np.int64)
+            best_n = np.zeros(len(hr), np.int64)
             for k in range(8):
                 cand = nb[k]
                 cnt = (nb == cand[None]).sum(axis=0)
                 better = (cand >= 0) & ((cnt > best_n) | ((cnt == best_n) & (cand < best)))
                 best = np.where(better, cand, best)
                 best_n = np.where(better, cnt, best_n)
-            fill = holes & (best_n >= 5)
+            fill = best_n >= 5
             if not fill.any():
                 break
-            sub[fill] = best[fill]
+            sub[hr[fill], hc[fill]] = best[fill]
     return lab, z
 
 
@@ -241,18 +244,21 @@ def silhouette_edges(labels: np.ndarray, zimg: np.ndarray, zmed: np.ndarray) -> 
     return lab[order], uv[order]
 
 
-def silhouette_incidence(labels: np.ndarray, centres: np.ndarray, K: np.ndarray, seed_radius: float) -> np.ndarray:
+def silhouette_incidence(labels: np.ndarray, centres: np.ndarray, K: np.ndarray, seed_radius: float,
+                         origin: tuple[int, int] = (0, 0)) -> np.ndarray:
     """(m,) incidence angle, radians, of each landmark on a vertical-cylinder model of the panicle.
 
     In the image rows within one seed radius of a landmark's projection the seed pixels span
     ``[u_min, u_max]``; the landmark's centre lies on a cylinder of radius ``half width - r_px`` about
     the span's mid-line, so ``sin(incidence) = |u - u_mid| / (half width - r_px)``, clipped to 1.
+    ``origin`` : (row, col) of ``labels[0, 0]`` in the image of ``K`` (a crop of it).
     """
     h, w = labels.shape
+    o_r, o_c = int(origin[0]), int(origin[1])
     seed = labels > 0
-    cols = np.arange(w)
+    cols = np.arange(w) + o_c
     any_row = seed.any(axis=1)
-    lo = np.where(any_row, np.where(seed, cols[None], w).min(axis=1), -1)
+    lo = np.where(any_row, np.where(seed, cols[None], w + o_c).min(axis=1), -1)
     hi = np.where(any_row, np.where(seed, cols[None], -1).max(axis=1), -1)
     uv, z = cam.project(centres, K)
     out = np.full(len(centres), np.pi / 2)
@@ -260,7 +266,7 @@ def silhouette_incidence(labels: np.ndarray, centres: np.ndarray, K: np.ndarray,
         if not (np.isfinite(u) and zz > 0):
             continue
         rpx = K[0, 0] * seed_radius / zz
-        r0, r1 = max(int(math.floor(v - rpx)), 0), min(int(math.ceil(v + rpx)), h - 1)
+        r0, r1 = max(int(math.floor(v - rpx)) - o_r, 0), min(int(math.ceil(v + rpx)) - o_r, h - 1)
         if r1 < r0:
             continue
         ok = hi[r0:r1 + 1] >= 0
@@ -329,6 +335,72 @@ def fit_seed(points: np.ndarray, rays: np.ndarray, *, radius: float, depth_sigma
     return c, r
 
 
+def fit_seeds(points: np.ndarray, point_seed: np.ndarray, rays: np.ndarray, ray_seed: np.ndarray, n_seeds: int, *,
+              radius: float, depth_sigma: float, ray_sigma, radius_sigma: float = 0.0, huber: float = 2.0,
+              iterations: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`fit_seed` for many seeds at once: ``(centres (m, 3), radii (m,))``.
+
+    points : (p, 3) with point_seed : (p,) int in [0, m), the seed of each point; rays : (q, 3) with
+    ray_seed : (q,); ray_sigma : scalar or (m,) per seed.  Every seed needs at least one point and
+    three points and rays together.  The same Gauss-Newton as :func:`fit_seed`, seed by seed (a seed
+    stops when its step is below 1e-4 radius), with the normal equations summed per seed.
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    D = np.asarray(rays, dtype=np.float64).reshape(-1, 3)
+    sp = np.asarray(point_seed, dtype=np.int64)
+    sq = np.asarray(ray_seed, dtype=np.int64)
+    m = int(n_seeds)
+    npts = np.bincount(sp, minlength=m)
+    if m == 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    if (npts < 1).any() or (npts + np.bincount(sq, minlength=m) < 3).any():
+        raise ValueError("fit_seeds needs at least one surface point and 3 points and rays per seed")
+    srs = np.broadcast_to(np.asarray(ray_sigma, dtype=np.float64), (m,))
+    c = np.stack([np.bincount(sp, P[:, k], m) for k in range(3)], 1) / npts[:, None]
+    c = c + c / np.linalg.norm(c, axis=1, keepdims=True) * radius * 0.7
+    r = np.full(m, float(radius))
+    free = radius_sigma > 0
+    nv = 4 if free else 3
+    seg = np.concatenate([sp, sq])
+    sig = np.concatenate([np.full(len(P), float(depth_sigma)), srs[sq]])
+    J = np.empty((len(seg), 4))
+    J[:, 3] = -1.0 / sig
+    res = np.empty(len(seg))
+    active = np.ones(m, bool)
+    iu = np.triu_indices(nv)
+    for _ in range(int(iterations)):
+        d = P - c[sp]
+        n = np.sqrt(np.einsum("ij,ij->i", d, d))
+        res[:len(P)] = n - r[sp]
+        J[:len(P), :3] = d / -n[:, None]
+        if len(D):
+            cq = c[sq]
+            perp = cq - np.einsum("ij,ij->i", D, cq)[:, None] * D
+            mq = np.sqrt(np.einsum("ij,ij->i", perp, perp))
+            res[len(P):] = mq - r[sq]
+            J[len(P):, :3] = perp / mq[:, None]
+        res /= sig
+        J[:, :3] /= sig[:, None]
+        wgt = 1.0 / np.maximum(1.0, np.abs(res) / huber)
+        H = np.zeros((m, nv, nv))
+        for a_, b_ in zip(*iu):
+            H[:, a_, b_] = H[:, b_, a_] = np.bincount(seg, J[:, a_] * J[:, b_] * wgt, m)
+        g = np.stack([np.bincount(seg, J[:, k] * wgt * res, m) for k in range(nv)], 1)
+        if free:
+            H[:, 3, 3] += 1.0 / radius_sigma**2
+            g[:, 3] += (r - radius) / radius_sigma**2
+        tr = np.trace(H, axis1=1, axis2=2)
+        dx = -np.linalg.solve(H + 1e-9 * tr[:, None, None] * np.eye(nv)[None], g[..., None])[..., 0]
+        dx[~active] = 0.0
+        c = c + dx[:, :3]
+        if free:
+            r = r + dx[:, 3]
+        active &= np.einsum("ij,ij->i", dx[:, :3], dx[:, :3]) >= (1e-4 * radius) ** 2
+        if not active.any():
+            break
+    return c, r
+
+
 def frame_landmarks(points, instance, pixels, K, width: int, height: int, *, seed_radius: float,
                     config: LandmarkConfig = LandmarkConfig(), keep: np.ndarray | None = None) -> Landmarks:
     """Seed landmarks of one frame (see the module docstring).
@@ -356,41 +428,50 @@ def frame_landmarks(points, instance, pixels, K, width: int, height: int, *, see
     inst[raw > 0] = np.searchsorted(seed_ids, raw[raw > 0]) + 1
     r0 = float(seed_radius)
     Kinv = np.linalg.inv(K)
-    labels, zimg = label_image(pix, inst, P[:, 2], (int(height), int(width)), config.fill_px)
+    # Work inside the points' bounding box (a panicle fills a few per cent of a frame): outside it every
+    # pixel is background, so labels, boundaries and silhouettes there are the same as in the full image.
     inside = (pix[:, 0] >= 0) & (pix[:, 0] < height) & (pix[:, 1] >= 0) & (pix[:, 1] < width)
-    dist = np.zeros(len(P))
-    dist[inside] = boundary_distance(labels)[pix[inside, 0], pix[inside, 1]]
-    order = np.argsort(inst, kind="stable")
-    uniq, start, counts = np.unique(inst[order], return_index=True, return_counts=True)
-    groups = {int(u): order[s:s + c] for u, s, c in zip(uniq, start, counts) if u > 0}
-    zmed = np.full(int(inst.max()) + 1, np.inf)
-    for u, g in groups.items():
-        zmed[u] = np.median(P[g, 2])
-    e_lab, e_uv = silhouette_edges(labels, zimg, zmed)
-    eu, es, ec = np.unique(e_lab, return_index=True, return_counts=True)
-    edges_of = {int(u): (s, s + c) for u, s, c in zip(eu, es, ec)}
-    centres, ids = [], []
-    for u in np.unique(inst[sel]):
-        u = int(u)
-        g = groups[u]
-        inner = g[dist[g] >= config.interior_px]
-        span = edges_of.get(u)
-        if (len(g) < config.min_pixels or len(inner) < config.min_interior or span is None
-                or span[1] - span[0] < config.min_contour):
-            continue
-        uv = e_uv[span[0]:span[1]]
-        rays = np.c_[uv, np.ones(len(uv))] @ Kinv.T
-        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-        c, _ = fit_seed(P[inner], rays, radius=r0, depth_sigma=config.depth_sigma_factor * r0,
-                        ray_sigma=config.contour_sigma_px * zmed[u] / K[0, 0], radius_sigma=config.radius_sigma_factor * r0,
-                        huber=config.huber, iterations=config.fit_iterations)
-        centres.append(c)
-        ids.append(u)
-    if not centres:
+    if not inside.any():
         return empty_landmarks()
-    C = np.array(centres)
-    ids = seed_ids[np.array(ids, np.int64) - 1]
-    inc = silhouette_incidence(labels, C, K, r0)
+    pad = int(config.fill_px) + 2
+    o_r, o_c = max(int(pix[inside, 0].min()) - pad, 0), max(int(pix[inside, 1].min()) - pad, 0)
+    e_r, e_c = min(int(pix[inside, 0].max()) + pad + 1, int(height)), min(int(pix[inside, 1].max()) + pad + 1, int(width))
+    pixc = np.where(inside[:, None], pix - np.array([o_r, o_c]), -1)
+    labels, zimg = label_image(pixc, inst, P[:, 2], (e_r - o_r, e_c - o_c), config.fill_px)
+    dist = np.zeros(len(P))
+    dist[inside] = boundary_distance(labels)[pixc[inside, 0], pixc[inside, 1]]
+    # Each instance's median depth (the mean of the two middle values for an even count, as np.median).
+    order = np.lexsort((P[:, 2], inst))
+    uniq, start, counts = np.unique(inst[order], return_index=True, return_counts=True)
+    zs = P[order, 2]
+    zmed = np.full(int(inst.max()) + 1, np.inf)
+    lo, hi = start + (counts - 1) // 2, start + counts // 2
+    zmed[uniq] = np.where(counts % 2 == 1, zs[lo], 0.5 * (zs[lo] + zs[hi]))
+    zmed[0] = np.inf
+    e_lab, e_uv = silhouette_edges(labels, zimg, zmed)
+    e_uv += np.array([o_c, o_r], dtype=np.float64)
+    eu, es, ec = np.unique(e_lab, return_index=True, return_counts=True)
+    n_edges = np.zeros(len(zmed), np.int64)
+    n_edges[eu] = ec
+    n_pts = np.bincount(inst, minlength=len(zmed))
+    is_inner = (inst > 0) & (dist >= config.interior_px)
+    n_inner = np.bincount(inst[is_inner], minlength=len(zmed))
+    cand = np.unique(inst[sel])
+    cand = cand[(n_pts[cand] >= config.min_pixels) & (n_inner[cand] >= config.min_interior)
+                & (n_edges[cand] >= config.min_contour)]
+    if not len(cand):
+        return empty_landmarks()
+    slot = np.full(len(zmed), -1, np.int64)
+    slot[cand] = np.arange(len(cand))
+    pts_k = np.nonzero(is_inner & (slot[inst] >= 0))[0]
+    ray_k = np.nonzero(slot[e_lab] >= 0)[0]
+    rays = np.c_[e_uv[ray_k], np.ones(len(ray_k))] @ Kinv.T
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    C, _ = fit_seeds(P[pts_k], slot[inst[pts_k]], rays, slot[e_lab[ray_k]], len(cand), radius=r0,
+                     depth_sigma=config.depth_sigma_factor * r0, ray_sigma=config.contour_sigma_px * zmed[cand] / K[0, 0],
+                     radius_sigma=config.radius_sigma_factor * r0, huber=config.huber, iterations=config.fit_iterations)
+    ids = seed_ids[cand - 1]
+    inc = silhouette_incidence(labels, C, K, r0, origin=(o_r, o_c))
     cosi = np.cos(inc)
     ok = cosi >= config.min_cos_incidence
     C, ids, inc, cosi = C[ok], ids[ok], inc[ok], cosi[ok]
@@ -441,38 +522,59 @@ def translation_vote(a: np.ndarray, b: np.ndarray, *, radius: float, gate: float
     along it at most ``axial_radius`` (no axis: a ball of ``radius``).  Each is scored by the number of
     mutual matches under ``gate``; ties go to the shortest.  Returns ``(t (3,), score)``; ``(0, 0)``
     when there is no candidate.
+
+    Branch and bound, with the same result as scoring every candidate in order of length: a mutual
+    match of ``a + t`` and b under ``gate`` is a pair whose offset ``b_l - a_k`` lies within ``gate``
+    of t, so the number of offsets there (one ball query over all offsets) bounds a candidate's score
+    from above.  Candidates are scored by decreasing bound and the search stops at the first bound
+    below the best score (equal bounds are scored only while they could win the tie).
     """
     from scipy.spatial import cKDTree
 
     if len(a) == 0 or len(b) == 0:
         return np.zeros(3), 0
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
     tb = cKDTree(b)
     ax = None if axis is None else np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
     reach = radius if ax is None else math.hypot(radius, axial_radius)
-    cand = []
-    for k, nb in enumerate(tb.query_ball_point(a, reach)):
-        if nb:
-            cand.append(b[nb] - a[k])
-    if not cand:
+    slack = 1e-9 * gate + 1e-15  # rounding of the two ways an offset is formed
+    # Every offset within reach + gate: the candidates (within reach) and what bounds their scores.
+    near = tb.query_ball_point(a, reach + gate + slack)
+    n_near = np.fromiter((len(nb) for nb in near), np.int64, len(a))
+    if not n_near.any():
         return np.zeros(3), 0
-    cand = np.concatenate(cand)
+    offs = b[np.concatenate([nb for nb in near if nb]).astype(np.int64)] - np.repeat(a, n_near, axis=0)
+    length = np.linalg.norm(offs, axis=1)
     if ax is not None:
-        along = cand @ ax
-        across = np.linalg.norm(cand - along[:, None] * ax, axis=1)
-        cand = cand[(across <= radius) & (np.abs(along) <= axial_radius)]
-        if not len(cand):
-            return np.zeros(3), 0
-    cand = cand[np.argsort(np.linalg.norm(cand, axis=1), kind="stable")]
+        along = offs @ ax
+        across = np.linalg.norm(offs - along[:, None] * ax, axis=1)
+        is_cand = (across <= radius) & (np.abs(along) <= axial_radius)
+    else:
+        is_cand = length <= radius
+    cand = offs[is_cand]
+    if not len(cand):
+        return np.zeros(3), 0
+    cand = cand[np.argsort(length[is_cand], kind="stable")]
+    bound = cKDTree(offs).query_ball_point(cand, gate + slack, return_length=True)
+    bound = np.minimum(bound, min(len(a), len(b)))
     ta = cKDTree(a)
     idx_a = np.arange(len(a))
-    best_t, best_n = np.zeros(3), 0
-    for t in cand:
+    best_k, best_n = -1, 0
+    for k in np.lexsort((np.arange(len(cand)), -bound)):
+        if bound[k] < max(best_n, 1):
+            break
+        if bound[k] == best_n and k > best_k:
+            continue  # can at most tie with a shorter candidate
+        t = cand[k]
         da, ia = tb.query(a + t)  # mutual nearest neighbours of a + t and b, both trees built once
         _, ib = ta.query(b - t)
         n = int(np.count_nonzero((ib[ia] == idx_a) & (da < gate)))
-        if n > best_n:
-            best_t, best_n = t, n
-    return best_t, best_n
+        if n > best_n or (n == best_n and n > 0 and k < best_k):
+            best_k, best_n = int(k), n
+    if best_k < 0:
+        return np.zeros(3), 0
+    return cand[best_k], best_n
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -484,14 +586,17 @@ def _skew(v: np.ndarray) -> np.ndarray:
 def _normal_equations(T, a, b, cov_a, cov_b, huber):
     R = T[:3, :3]
     q = a @ R.T + T[:3, 3]
-    W = np.linalg.inv(np.einsum("ij,njk,lk->nil", R, cov_a, R) + cov_b)
+    W = np.linalg.inv(R @ cov_a @ R.T + cov_b)
     e = q - b
-    m = np.sqrt(np.einsum("ni,nij,nj->n", e, W, e))
+    We = (W @ e[:, :, None])[:, :, 0]
+    m = np.sqrt(np.einsum("ni,ni->n", e, We))
     wgt = 1.0 / np.maximum(1.0, m / huber)
     # Right perturbation in frame i: q = R (a + w x a + v) + t, dq/d(w, v) = R [-skew(a) | I].
-    J = np.einsum("ij,njk->nik", R, np.concatenate([-_skew(a), np.broadcast_to(np.eye(3), (len(a), 3, 3))], axis=2))
-    H = np.einsum("nia,nij,njb,n->ab", J, W, J, wgt)
-    g = np.einsum("nia,nij,nj,n->a", J, W, e, wgt)
+    J = np.concatenate([R @ -_skew(a), np.broadcast_to(R, (len(a), 3, 3))], axis=2)
+    WJ = W @ J * wgt[:, None, None]
+    H = np.tensordot(J, WJ, axes=([0, 1], [0, 1]))
+    H = 0.5 * (H + H.T)
+    g = np.tensordot(WJ, e, axes=([0, 1], [0, 1]))
     return H, g, e, m
 
 

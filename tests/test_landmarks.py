@@ -186,6 +186,63 @@ def test_mutual_matches_and_translation_vote():
     assert lmk.translation_vote(a, b, radius=0.5 * np.linalg.norm(t), gate=0.3 * R_SEED)[1] < len(a) // 2
 
 
+def _vote_reference(a, b, *, radius, gate, axis=None, axial_radius=0.0):
+    """The vote scored naively: every candidate in order of length, the first best kept."""
+    from scipy.spatial import cKDTree
+
+    cand = np.array([bl - ak for ak in a for bl in b], dtype=np.float64).reshape(-1, 3)
+    if axis is None:
+        cand = cand[np.linalg.norm(cand, axis=1) <= radius]
+    else:
+        ax = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+        along = cand @ ax
+        across = np.linalg.norm(cand - along[:, None] * ax, axis=1)
+        cand = cand[(across <= radius) & (np.abs(along) <= axial_radius)]
+    cand = cand[np.argsort(np.linalg.norm(cand, axis=1), kind="stable")]
+    best_t, best_n = np.zeros(3), 0
+    for t in cand:
+        da, ia = cKDTree(b).query(a + t)
+        _, ib = cKDTree(a).query(b - t)
+        n = int(np.count_nonzero((ib[ia] == np.arange(len(a))) & (da < gate)))
+        if n > best_n:
+            best_t, best_n = t, n
+    return best_t, best_n
+
+
+@pytest.mark.parametrize("case", range(12))
+def test_translation_vote_equals_scoring_every_candidate(case):
+    rng = np.random.default_rng(100 + case)
+    a = _cloud(rng, n=int(rng.integers(8, 40)))
+    if case % 3 == 0:  # a lattice moved by exactly one spacing: many tied candidates
+        a = np.round(a / 0.0034) * 0.0034
+        b = a + np.array([0.0034, 0.0, 0.0])
+    else:
+        b = cam.transform(cam.rigid(cam.rotation_from_rotvec(rng.normal(0, 0.02, 3)), rng.normal(0, 0.0015, 3)), a)
+        b = b[rng.permutation(len(b))[: max(3, int(0.8 * len(b)))]] + rng.normal(0, 0.0002, (max(3, int(0.8 * len(b))), 3))
+    kw = dict(radius=float(rng.uniform(0.5, 2.0)) * R_SEED, gate=float(rng.uniform(0.2, 0.6)) * R_SEED)
+    if case % 2:
+        kw.update(axis=np.array([0.0, 0.2, 1.0]), axial_radius=float(rng.uniform(0.5, 3.0)) * R_SEED)
+    t_ref, n_ref = _vote_reference(a, b, **kw)
+    t, n = lmk.translation_vote(a, b, **kw)
+    assert n == n_ref
+    np.testing.assert_array_equal(t, t_ref)
+
+
+@pytest.mark.parametrize("seed", [1009, 1032, 1102, 1155])
+def test_translation_vote_breaks_ties_like_scoring_every_candidate(seed):
+    """Clouds where a longer candidate with a higher bound ties a shorter one: the shorter must win."""
+    rng = np.random.default_rng(seed)
+    a = _cloud(rng, n=int(rng.integers(8, 40)))
+    a = np.round(a / 0.0034) * 0.0034 + rng.normal(0, 0.0004, a.shape) * (seed % 2)
+    m = max(3, int(0.7 * len(a)))
+    b = a[rng.permutation(len(a))[:m]] + np.array([0.0034, 0, 0]) + rng.normal(0, 0.0004, (m, 3))
+    kw = dict(radius=2.5 * R_SEED, gate=0.5 * R_SEED)
+    t_ref, n_ref = _vote_reference(a, b, **kw)
+    t, n = lmk.translation_vote(a, b, **kw)
+    assert n == n_ref
+    np.testing.assert_array_equal(t, t_ref)
+
+
 def _fit_cost(T, a, b, cov_a, cov_b):
     R = T[:3, :3]
     e = a @ R.T + T[:3, 3] - b
