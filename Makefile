@@ -28,6 +28,9 @@ $(STAMP): pyproject.toml constraints/overrides.txt
 	$(VPY) -m pip install -q --disable-pip-version-check "torch==2.13.0" uv
 	@# uv honours --override, which replaces pyrender's PyOpenGL==3.1.0 pin.
 	$(VENV)/bin/uv pip install -q --python $(VPY) --override constraints/overrides.txt -e ".[test,dask]"
+	@# Bytecode written once here: with PYTHONDONTWRITEBYTECODE set (as on this project's machines) every
+	@# process would otherwise recompile what it imports (sklearn + open3d: about 4 s per command).
+	@$(VPY) -m compileall -q -j 0 "$$($(VPY) -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" >/dev/null 2>&1 || true
 	@touch $(STAMP)
 
 test: setup

@@ -162,24 +162,31 @@ def seed_centres(frames: Sequence, poses: np.ndarray, *, min_points: int = 5) ->
         order = np.argsort(ids, kind="stable")
         ids, P, S = ids[order], P[order], S[order]
         uniq, start, counts = np.unique(ids, return_index=True, return_counts=True)
-        for u, s0, c in zip(uniq, start, counts):
-            if c < min_points:
-                continue
-            cap = P[s0 : s0 + c]
-            centre = np.median(cap, axis=0)
-            ray = centre / np.linalg.norm(centre)
-            lateral = (cap - centre) - np.outer((cap - centre) @ ray, ray)
-            r_est = float(np.sqrt(2.0 * np.mean(np.sum(lateral**2, axis=1))))
-            centre = centre + ray * (2.0 / 3.0) * r_est
-            rows_r.append(r_est)
-            rows_f.append(i)
-            rows_i.append(int(u))
-            rows_x.append(transform(T, centre[None])[0])
-            rows_s.append(float(S[s0]))
+        ok = counts >= min_points
+        if not ok.any():
+            continue
+        seg = np.repeat(np.arange(len(uniq)), counts)  # instance slot of each (sorted) point
+        # Per-instance median of each coordinate (mean of the two middle values for an even count).
+        lo, hi = start + (counts - 1) // 2, start + counts // 2
+        centre = np.empty((len(uniq), 3))
+        for d in range(3):
+            v = P[np.lexsort((P[:, d], seg)), d]
+            centre[:, d] = np.where(counts % 2 == 1, v[lo], 0.5 * (v[lo] + v[hi]))
+        ray = centre / np.linalg.norm(centre, axis=1, keepdims=True)
+        rel = P - centre[seg]
+        lateral = rel - np.einsum("ij,ij->i", rel, ray[seg])[:, None] * ray[seg]
+        r_est = np.sqrt(2.0 * np.bincount(seg, np.einsum("ij,ij->i", lateral, lateral), len(uniq)) / counts)
+        centre = centre + ray * ((2.0 / 3.0) * r_est)[:, None]
+        rows_r.append(r_est[ok])
+        rows_f.append(np.full(int(ok.sum()), i))
+        rows_i.append(uniq[ok].astype(np.int64))
+        rows_x.append(transform(T, centre[ok]))
+        rows_s.append(S[start[ok]])
+    cat = lambda rows, dtype: np.concatenate(rows).astype(dtype) if rows else np.zeros(0, dtype)  # noqa: E731
     return {
-        "frame": np.asarray(rows_f, dtype=np.int64),
-        "instance": np.asarray(rows_i, dtype=np.int64),
-        "xyz": np.asarray(rows_x, dtype=np.float64).reshape(-1, 3),
-        "score": np.asarray(rows_s, dtype=np.float64),
-        "radius": np.asarray(rows_r, dtype=np.float64),
+        "frame": cat(rows_f, np.int64),
+        "instance": cat(rows_i, np.int64),
+        "xyz": np.concatenate(rows_x).astype(np.float64) if rows_x else np.zeros((0, 3)),
+        "score": cat(rows_s, np.float64),
+        "radius": cat(rows_r, np.float64),
     }

@@ -61,6 +61,47 @@ def test_seed_centre_from_visible_cap_of_a_sphere():
     assert out["radius"][0] == pytest.approx(r, rel=0.1)
 
 
+def _seed_centres_reference(frames, poses, min_points=5):
+    """seed_centres seed by seed, as its docstring reads."""
+    rows = []
+    for i, (f, T) in enumerate(zip(frames, poses)):
+        P, inst, S = np.asarray(f.points, np.float64), np.asarray(f.instance), np.asarray(f.score, np.float64)
+        for u in np.unique(inst[inst > 0]):
+            k = np.nonzero(inst == u)[0]
+            if len(k) < min_points:
+                continue
+            cap = P[k]
+            centre = np.median(cap, axis=0)
+            ray = centre / np.linalg.norm(centre)
+            lateral = (cap - centre) - np.outer((cap - centre) @ ray, ray)
+            r = np.sqrt(2.0 * np.mean(np.sum(lateral**2, axis=1)))
+            rows.append((i, int(u), cam.transform(T, (centre + ray * 2.0 / 3.0 * r)[None])[0], S[k[0]], r))
+    return rows
+
+
+def test_seed_centres_match_a_seed_by_seed_reference():
+    rng = np.random.default_rng(5)
+    frames, poses = [], []
+    for i in range(4):
+        n = 3000
+        inst = rng.integers(0, 60, n) * (i != 2)  # frame 2 has no seeds
+        inst[inst == 7] = 0 if i == 1 else 7
+        pts = np.c_[rng.normal(0, 0.01, (n, 2)), rng.uniform(0.05, 0.07, n)]
+        f = _frame(pts, inst)
+        f.score = rng.uniform(0, 1, n).astype(np.float32)
+        frames.append(f)
+        poses.append(cam.small_transform(rng.normal(0, 0.3, 3), rng.normal(0, 0.1, 3)))
+    frames[3].instance[frames[3].instance == 5] = np.where(np.arange(np.sum(frames[3].instance == 5)) < 3, 5, 0)  # 3 points: dropped
+    got = seed_centres(frames, np.stack(poses))
+    want = _seed_centres_reference(frames, poses)
+    assert got["frame"].tolist() == [w[0] for w in want] and got["instance"].tolist() == [w[1] for w in want]
+    np.testing.assert_allclose(got["xyz"], np.array([w[2] for w in want]), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(got["score"], np.array([w[3] for w in want]))
+    np.testing.assert_allclose(got["radius"], np.array([w[4] for w in want]), rtol=1e-10)
+    empty = seed_centres([_frame(np.zeros((0, 3)), np.zeros(0))], np.eye(4)[None])
+    assert empty["xyz"].shape == (0, 3) and empty["frame"].dtype == np.int64
+
+
 def test_voxel_mean_matches_naive():
     from reconstruct.fuse import voxel_mean
 
