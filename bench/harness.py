@@ -31,7 +31,7 @@ import json
 import logging
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
@@ -224,6 +224,8 @@ class ReconUnit:
     base: Any
     score: Any = None
     """A metrics.score.ScoreConfig, or None to skip scoring."""
+    threads: int = 1
+    """Registration threads (more than 1 when there are fewer units than workers; no effect on the result)."""
 
     @property
     def folder(self) -> Path:
@@ -238,7 +240,7 @@ def recon_unit(u: ReconUnit) -> dict:
     frames = frame_clouds(p, u.base, cache_dir=Path(u.run) / u.panicle / "_frames")
     cfg = variant_config(u.variant, u.base)
     folder = u.folder
-    rec = reconstruct_panicle(p, frames, cfg, out_dir=None)
+    rec = reconstruct_panicle(p, frames, cfg, out_dir=None, workers=u.threads)
     row: dict[str, Any] = {"panicle": u.panicle, "variant": u.variant, "count": rec.count.count,
                            "clusters": rec.count.n_clusters,
                            "count_total": None if rec.total is None else round(float(rec.total.total), 1)}
@@ -269,6 +271,8 @@ def reconstruct_run(dataset: Path, run: Path, panicle_ids: Sequence[str], varian
     """All panicle x variant units not yet done; per-frame clouds first (one unit per panicle)."""
     units = [ReconUnit(str(dataset), str(run), pid, v, base, score) for pid in panicle_ids for v in variants]
     todo = [u for u in units if not unit_done(u.folder, score is not None)]
+    if todo and not scheduler and len(todo) < jobs:  # idle cores: each unit registers on several threads
+        todo = [replace(u, threads=jobs // len(todo)) for u in todo]
     pids = sorted({u.panicle for u in todo}, key=list(panicle_ids).index)
     # The slowest variants first, so that no worker is left with a long unit at the end.
     todo.sort(key=lambda u: VARIANT_COST.get(u.variant, 0), reverse=True)

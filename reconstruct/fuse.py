@@ -64,7 +64,11 @@ class FusedCloud:
 
 def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
     """(n,) int64 linear voxel index of each point (voxels of edge ``voxel`` metres)."""
-    keys = np.floor(np.asarray(points, dtype=np.float64) / voxel).astype(np.int64)
+    q = np.array(points, dtype=np.float64)  # a copy, then in place: the cloud can be millions of points
+    q /= voxel
+    np.floor(q, out=q)
+    keys = q.astype(np.int64)
+    del q
     keys -= keys.min(axis=0)
     dims = keys.max(axis=0) + 1
     if np.prod(dims.astype(np.float64)) >= 2**62:
@@ -86,10 +90,15 @@ def voxel_mean(points: np.ndarray, colors: np.ndarray, frame: np.ndarray, instan
     Voxels come out in increasing voxel-index order.
     """
     keys = voxel_keys(points, voxel)
-    order = np.lexsort((np.arange(len(keys)), frame, keys))  # by voxel, then frame, then input order
+    frame = np.asarray(frame)
+    if len(frame) < 2 or np.all(frame[1:] >= frame[:-1]):  # frames in input order (as fuse makes them)
+        order = np.argsort(keys, kind="stable")  # the same order as the lexsort below, one key
+    else:
+        order = np.lexsort((np.arange(len(keys)), frame, keys))  # by voxel, then frame, then input order
     k, f = keys[order], frame[order]
-    uniq, vox = np.unique(k, return_inverse=True)
-    n_vox = len(uniq)
+    new_vox = np.concatenate([[True], k[1:] != k[:-1]]) if len(k) else np.zeros(0, bool)
+    vox = np.cumsum(new_vox) - 1
+    n_vox = int(new_vox.sum())
     cnt = np.bincount(vox, minlength=n_vox).astype(np.float64)
     P = np.stack([np.bincount(vox, weights=points[order, d].astype(np.float64), minlength=n_vox) for d in range(3)], 1) / cnt[:, None]
     C = np.stack([np.bincount(vox, weights=colors[order, d].astype(np.float64), minlength=n_vox) for d in range(3)], 1) / cnt[:, None]

@@ -298,8 +298,11 @@ def gt_errors(panicle: Panicle, poses: np.ndarray, cloud: FusedCloud, *, max_poi
 
 
 def reconstruct_panicle(panicle: Panicle, frames: list[FrameCloud], config: PipelineConfig,
-                        out_dir: Path | None = None) -> Reconstruction:
-    """Register, fuse and count one panicle from its per-frame clouds; write the run layout to ``out_dir``."""
+                        out_dir: Path | None = None, *, workers: int = 1) -> Reconstruction:
+    """Register, fuse and count one panicle from its per-frame clouds; write the run layout to ``out_dir``.
+
+    ``workers``: threads for registration (:func:`reconstruct.register.register`); the result does not depend on it.
+    """
     timing: dict[str, float] = {}
     usable = _usable(frames)
     if usable.sum() < config.min_frames:
@@ -311,7 +314,7 @@ def reconstruct_panicle(panicle: Panicle, frames: list[FrameCloud], config: Pipe
     reg_frames = [make_frame(frames[i].points, frames[i].instance.astype(np.int64), frames[i].score, K, w, h, priors[i],
                              name=f"{panicle.id}/{panicle.frame_ids[i]}", pixels=frames[i].pixels) for i in idx]
     t0 = time.perf_counter()
-    reg = register(reg_frames, config.register)
+    reg = register(reg_frames, config.register, workers=workers)
     timing["register"] = time.perf_counter() - t0
     timing.update({f"register_{k}": v for k, v in reg.timings.items()})
     poses = priors.copy()

@@ -1030,10 +1030,26 @@ def landmark_pair(src: lmk.Landmarks, dst: lmk.Landmarks, T_init: np.ndarray,
     return PairResult(fit.T, fit.information, len(fit.pairs) / max(min(len(src), len(dst)), 1), fit.rmse)
 
 
-def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig()) -> Registration:
+def _map(fn, items, workers: int) -> list:
+    """``[fn(x) for x in items]``, on ``workers`` threads when > 1 (same results: each call is independent)."""
+    items = list(items)
+    if workers <= 1 or len(items) < 2:
+        return [fn(x) for x in items]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=int(workers)) as ex:
+        return list(ex.map(fn, items))
+
+
+def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig(), *, workers: int = 1) -> Registration:
     """Register all frames of one panicle (see the module docstring for the steps).
 
     frames : :class:`RegFrame` per frame, in capture order.
+    workers : threads for the per-frame landmarks and the per-edge measurements (independent NumPy /
+    SciPy work that mostly releases the GIL: registration of a paper-tier panicle 13.2 -> 8.0 s on 2
+    cores).  The result does not depend on it; the ``shift`` and ``pair`` timings are then summed over
+    threads.  ICP (``pair_method="icp"``) stays on one thread: Open3D's reductions, run from two threads
+    at once, differ in the last bit.
 
     For every edge of :func:`frame_graph` (over the prior poses): the prior
     relative pose ``inv(T_j) @ T_i`` is refined by :func:`shift_search`
@@ -1062,27 +1078,24 @@ def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig()) 
         return Registration(priors.copy(), edges, (), timings)
 
     t0 = time.perf_counter()
+    if config.pair_method != "landmarks":
+        workers = 1
     if config.pair_method == "landmarks":
-        marks = [lmk.frame_landmarks(f.points, f.instance, f.pixels, f.K, f.width, f.height, seed_radius=config.seed_radius_m,
-                                     config=config.landmarks, keep=f.score >= config.min_confidence) for f in frames]
+        marks = _map(lambda f: lmk.frame_landmarks(f.points, f.instance, f.pixels, f.K, f.width, f.height,
+                                                   seed_radius=config.seed_radius_m, config=config.landmarks,
+                                                   keep=f.score >= config.min_confidence), frames, workers)
         anchors = [m.centres for m in marks]
         measure = lambda e, T: landmark_pair(marks[e.i], marks[e.j], T, config)  # noqa: E731
     else:
         pts = [f.seed_points(config.min_confidence) if config.icp_points == "seeds" else f.points for f in frames]
-        clouds = [prepare_cloud(p, config) for p in pts]
+        clouds = _map(lambda p: prepare_cloud(p, config), pts, workers)
         anchors = [np.asarray(c.source.points) for c in clouds]
         measure = lambda e, T: icp_clouds(clouds[e.i], clouds[e.j], T, config)  # noqa: E731
     depth = [float(np.median(a[:, 2])) if len(a) else float("nan") for a in anchors]
     timings["prepare"] = time.perf_counter() - t0
 
-    shifts: list[ShiftResult | None] = []
-    inits: list[np.ndarray] = []
-    pairs: list[PairResult] = []
-    status: list[str] = []
-    constraints: list[Constraint] = []  # one per edge: measured (fused with its prior), or a fallback
-    owner: list[int] = []  # edge index of each constraint
-    chain: list[Constraint] = []  # the odometry constraints, for chaining
-    for k, e in enumerate(edges):
+    def measure_edge(e: GraphEdge):
+        """The edge's shift search, initial guess and measurement (independent of every other edge)."""
         fi, fj = frames[e.i], frames[e.j]
         t0 = time.perf_counter()
         T_j = fj.T_prior
@@ -1093,8 +1106,21 @@ def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig()) 
         T_init = cam.invert(T_j) @ fi.T_prior
         t1 = time.perf_counter()
         pr = measure(e, T_init)
-        timings["shift"] += t1 - t0
-        timings["pair"] += time.perf_counter() - t1
+        return sr, T_init, pr, t1 - t0, time.perf_counter() - t1
+
+    measured = _map(measure_edge, edges, workers)
+
+    shifts: list[ShiftResult | None] = []
+    inits: list[np.ndarray] = []
+    pairs: list[PairResult] = []
+    status: list[str] = []
+    constraints: list[Constraint] = []  # one per edge: measured (fused with its prior), or a fallback
+    owner: list[int] = []  # edge index of each constraint
+    chain: list[Constraint] = []  # the odometry constraints, for chaining
+    for k, (e, (sr, T_init, pr, dt_shift, dt_pair)) in enumerate(zip(edges, measured)):
+        fi, fj = frames[e.i], frames[e.j]
+        timings["shift"] += dt_shift
+        timings["pair"] += dt_pair
         dt, dr = correction(T_init, pr.T, anchors[e.i])
         max_rot = config.correction_factor * config.prior_error_m / depth[e.j] if np.isfinite(depth[e.j]) else 0.0
         ok = (pr.fitness >= config.min_fitness and np.all(np.isfinite(pr.information)) and pr.information.any()

@@ -102,7 +102,8 @@ def test_seed_centres_match_a_seed_by_seed_reference():
     assert empty["xyz"].shape == (0, 3) and empty["frame"].dtype == np.int64
 
 
-def test_voxel_mean_matches_naive():
+@pytest.mark.parametrize("frames_in_order", [False, True])
+def test_voxel_mean_matches_naive(frames_in_order):
     from reconstruct.fuse import voxel_mean
 
     rng = np.random.default_rng(1)
@@ -110,6 +111,8 @@ def test_voxel_mean_matches_naive():
     P = rng.uniform(0, 0.006, size=(n, 3))
     C = rng.integers(0, 256, size=(n, 3)).astype(np.uint8)
     F = rng.integers(0, 4, size=n).astype(np.int32)
+    if frames_in_order:  # as fuse() concatenates them (a faster path)
+        F = np.sort(F)
     I = rng.integers(0, 9, size=n).astype(np.int32)
     got = voxel_mean(P, C, F, I, 0.001)
     groups = {}

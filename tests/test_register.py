@@ -508,3 +508,18 @@ def test_stereo_landmark_edges_are_unbiased_where_icp_is_not(tiny_stereo_frames)
     # ICP: one sign on (nearly) every edge, and large.
     assert max(np.mean(s_icp > 0), np.mean(s_icp < 0)) >= 0.85 and np.median(np.abs(s_icp)) > 0.8
     assert np.median(np.abs(s_lm)) < 0.6 * np.median(np.abs(s_icp))
+
+
+@pytest.mark.parametrize("variant", ["ours", "no-final-opt"])
+def test_register_on_threads_gives_the_same_result(tiny_frames, variant):
+    """Landmark registration on 2 threads: the same bytes.  (ICP variants stay on one thread; Open3D's
+    ICP differs in the last bit even between two calls on one thread, so they are not compared here.)"""
+    frames, _ = tiny_frames
+    frames = frames[:6]
+    one = reg.register(frames, reg.VARIANTS[variant])
+    two = reg.register(frames, reg.VARIANTS[variant], workers=2)
+    np.testing.assert_array_equal(one.poses, two.poses)
+    assert [r.status for r in one.results] == [r.status for r in two.results]
+    for a, b in zip(one.results, two.results):
+        np.testing.assert_array_equal(a.pair.T, b.pair.T)
+        np.testing.assert_array_equal(a.T_init, b.T_init)
