@@ -203,8 +203,10 @@ def local_maxima_indices(
                 f"groups must be an (n,) integer array with n = {n}; "
                 f"got shape {g.shape}, dtype {g.dtype}"
             )
-        _, gi = np.unique(g, return_inverse=True)
-        gi = gi.astype(np.int64, copy=False)
+        gi = g.astype(np.int64, copy=False)
+        if not (gi.min() >= 0 and gi.max() < n and np.bincount(gi).all()):  # not already 0 .. k-1
+            _, gi = np.unique(g, return_inverse=True)
+            gi = gi.astype(np.int64, copy=False)
 
     # Every stage below only discards points that have another point of their
     # group within `r` at least as dense: such a point can never be a maximum.
@@ -216,16 +218,21 @@ def local_maxima_indices(
     # groups are never within r, so the searches only return candidates'
     # own group.  Same-group differences along it are exactly 0.
     tree_pts = pts if groups is None else np.column_stack([pts, gi * (4.0 * r)])
-    tree = cKDTree(tree_pts, balanced_tree=False, compact_nodes=False)
+    # Only a point at least as dense as a candidate of its group can beat one:
+    # the tree holds those points alone (a quarter of a paper-tier cloud).
+    floor = np.full(int(gi.max()) + 1, np.inf)
+    np.minimum.at(floor, gi[cand], dens[cand])
+    sub = np.flatnonzero(dens >= floor[gi])
+    tree = cKDTree(tree_pts[sub], balanced_tree=False, compact_nodes=False)
     # KD-tree searches use a slightly larger radius; membership is then decided
     # by `_beaten`, so that "within r" has one definition everywhere.
     search_r = r * (1.0 + 1e-9)
-    k = min(_PREFILTER_K, n)
+    k = min(_PREFILTER_K, sub.size)
     if k > 1:
         _, nbr = tree.query(
             tree_pts[cand], k=k, distance_upper_bound=search_r, workers=workers
         )
-        nbr = np.where(nbr < n, nbr, cand[:, None])  # missing slot -> the point itself
+        nbr = np.where(nbr < sub.size, sub[np.minimum(nbr, sub.size - 1)], cand[:, None])  # missing -> itself
         owner = np.broadcast_to(cand[:, None], nbr.shape)
         beaten = _beaten(pts, dens, gi, r, owner.ravel(), nbr.ravel()).reshape(nbr.shape)
         cand = cand[~beaten.any(axis=1)]
@@ -235,9 +242,9 @@ def local_maxima_indices(
             tree_pts[cand], search_r, workers=workers, return_sorted=False
         )
         lens = np.fromiter((len(h) for h in hits), dtype=np.int64, count=cand.size)
-        flat = np.fromiter(
+        flat = sub[np.fromiter(
             (j for h in hits for j in h), dtype=np.int64, count=int(lens.sum())
-        )
+        )]
         owner = np.repeat(cand, lens)
         not_max = np.zeros(n, dtype=bool)
         not_max[owner[_beaten(pts, dens, gi, r, owner, flat)]] = True
@@ -398,10 +405,11 @@ def gaussian_density(
         [[0], np.cumsum(np.bincount(p_lab, minlength=labels.size))]
     )
 
-    for k in range(labels.size):
+    def cluster(k: int) -> None:
+        """Fill ``dens`` for the points of cluster k."""
         a0, a1 = p_bounds[k], p_bounds[k + 1]
         if a1 == a0:
-            continue
+            return
         sel = p_order[a0:a1]
         C = c_sorted[c_bounds[k] : c_bounds[k + 1]]
         # Work relative to the cluster's first centre: mm-sized differences
@@ -412,21 +420,19 @@ def gaussian_density(
         if C.shape[0] <= _DENSE_MAX_CENTRES:
             step = max(1, _DENSE_PAIRS // C.shape[0])
             out = np.empty(P.shape[0])
-            cc = np.einsum("ij,ij->i", Cl, Cl)
+            # The exponent -|p - c|^2 / (2 sigma^2) = k (|p|^2 + |c|^2 - 2 p.c) as one matrix
+            # product of (p, |p|^2, 1) and k (-2 c, 1, |c|^2): no (m, n, 3) difference array, and
+            # exact enough at the cluster's mm scale.
+            B = np.column_stack([-2.0 * Cl, np.ones(len(Cl)), np.einsum("ij,ij->i", Cl, Cl)]) * neg_half_inv_var
+            A = np.column_stack([P, np.einsum("ij,ij->i", P, P), np.ones(len(P))])
+            lim = neg_half_inv_var * cut2  # the exponent at the cut-off
             for b0 in range(0, P.shape[0], step):
-                Pb = P[b0 : b0 + step]
-                # |p - c|^2 = |p|^2 + |c|^2 - 2 p.c: one matrix product instead of an
-                # (m, n, 3) difference array; exact enough at the cluster's mm scale.
-                d2 = Pb @ Cl.T
-                d2 *= -2.0
-                d2 += np.einsum("ij,ij->i", Pb, Pb)[:, None]
-                d2 += cc[None, :]
-                np.maximum(d2, 0.0, out=d2)
-                far = d2 > cut2
-                d2 *= neg_half_inv_var
-                np.exp(d2, out=d2)
-                d2[far] = 0.0
-                out[b0 : b0 + step] = d2.sum(axis=1)
+                e = A[b0 : b0 + step] @ B.T
+                np.minimum(e, 0.0, out=e)
+                far = e < lim
+                np.exp(e, out=e)
+                e[far] = 0.0
+                out[b0 : b0 + step] = e.sum(axis=1)
             dens[sel] = out
         else:
             c_tree = cKDTree(Cl)
@@ -443,6 +449,9 @@ def gaussian_density(
                     minlength=chunk.shape[0],
                 )
             dens[sel] = out
+
+    for k in range(labels.size):
+        cluster(k)
     return dens
 
 
