@@ -111,6 +111,7 @@ prior camera centres (Umeyama, no scale; :func:`anchor_to_priors`).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
@@ -715,6 +716,22 @@ def plane_information(points: np.ndarray, normals: np.ndarray, sigma: float, n_i
     return info
 
 
+@contextlib.contextmanager
+def _open3d_one_thread():
+    """Open3D on one thread inside the block: its ICP sums correspondences on OpenMP threads in
+    whatever order they finish, so on several threads the result differs in the last bit from run
+    to run (measured: a different pose hash in each of three processes; one thread: the same, and
+    no slower on two cores)."""
+    import open3d as o3d
+
+    prev = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(prev)
+
+
 def icp_clouds(src: Cloud, dst: Cloud, T_init: np.ndarray, config: RegisterConfig = RegisterConfig()) -> PairResult:
     """Coarse-to-fine point-to-plane ICP of ``src.source`` onto ``dst.target`` (clouds from :func:`prepare_cloud`).
 
@@ -734,10 +751,11 @@ def icp_clouds(src: Cloud, dst: Cloud, T_init: np.ndarray, config: RegisterConfi
         return PairResult(T, np.zeros((6, 6)), 0.0, float("inf"))
     est = reg.TransformationEstimationPointToPlane()
     res = None
-    for dist, iters in zip(config.icp_distances_m, config.icp_max_iterations):
-        crit = reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=int(iters))
-        res = reg.registration_icp(s, d, dist, T, est, crit)
-        T = np.asarray(res.transformation).copy()
+    with _open3d_one_thread():
+        for dist, iters in zip(config.icp_distances_m, config.icp_max_iterations):
+            crit = reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=int(iters))
+            res = reg.registration_icp(s, d, dist, T, est, crit)
+            T = np.asarray(res.transformation).copy()
     fine = config.icp_distances_m[-1]
     S = np.asarray(s.points)
     D = np.asarray(d.points)

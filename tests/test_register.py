@@ -510,15 +510,17 @@ def test_stereo_landmark_edges_are_unbiased_where_icp_is_not(tiny_stereo_frames)
     assert np.median(np.abs(s_lm)) < 0.6 * np.median(np.abs(s_icp))
 
 
-@pytest.mark.parametrize("variant", ["ours", "no-final-opt"])
+@pytest.mark.parametrize("variant", ["ours", "no-final-opt", "full-cloud-icp"])
 def test_register_on_threads_gives_the_same_result(tiny_frames, variant):
-    """Landmark registration on 2 threads: the same bytes.  (ICP variants stay on one thread; Open3D's
-    ICP differs in the last bit even between two calls on one thread, so they are not compared here.)"""
+    """Registration on 2 threads gives the same bytes as on one, and so does a second run (Open3D's
+    ICP, left on several OpenMP threads, differed in the last bit from call to call)."""
     frames, _ = tiny_frames
     frames = frames[:6]
     one = reg.register(frames, reg.VARIANTS[variant])
     two = reg.register(frames, reg.VARIANTS[variant], workers=2)
+    again = reg.register(frames, reg.VARIANTS[variant])
     np.testing.assert_array_equal(one.poses, two.poses)
+    np.testing.assert_array_equal(one.poses, again.poses)
     assert [r.status for r in one.results] == [r.status for r in two.results]
     for a, b in zip(one.results, two.results):
         np.testing.assert_array_equal(a.pair.T, b.pair.T)
