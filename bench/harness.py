@@ -443,7 +443,11 @@ def validation(noise_rows: list[dict] | None, ablation_rows: list[dict] | None) 
     Sources ``noise`` / ``ablation`` pool all panicles; ``noise-within`` /
     ``ablation-within`` are the mean over panicles of each panicle's own
     correlation (n = panicles with at least three rows), which leaves out the
-    differences between panicles' baseline scores.
+    differences between panicles' baseline scores.  ``ablation-ceiling`` is the
+    pooled correlation a metric would reach if it ranked every panicle's rows
+    perfectly while keeping each panicle's own set of scores (its values
+    re-assigned in the order of the true error, increasing for MSE, decreasing
+    for SSIM and PSNR): what the panicles' differing baselines leave attainable.
     """
     from reports.stats import spearman
 
@@ -470,6 +474,22 @@ def validation(noise_rows: list[dict] | None, ablation_rows: list[dict] | None) 
             if rhos:
                 out.append({"source": f"{source}-within", "metric": m, "against": against, "n": len(rhos),
                             "spearman": float(np.mean(rhos))})
+        if source != "ablation":
+            return
+        for m in VALIDATION_METRICS:
+            ideal: list[dict] = []
+            for rs in by.values():
+                if any(r.get(m) is None or r.get(against) is None for r in rs):
+                    break
+                vals = sorted(float(r[m]) for r in rs)
+                if "mse" not in m:
+                    vals = vals[::-1]
+                order = sorted(range(len(rs)), key=lambda i: float(rs[i][against]))
+                ideal += [{against: rs[i][against], m: v} for i, v in zip(order, vals)]
+            else:
+                if ideal:
+                    out.append({"source": "ablation-ceiling", "metric": m, "against": against, "n": len(ideal),
+                                "spearman": rho(ideal, m, against)})
 
     if noise_rows:
         groups: dict[tuple, list[dict]] = {}

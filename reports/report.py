@@ -433,7 +433,10 @@ def section_validation(run: Run, w: Writer) -> Section:
                     "SSIM/PSNR, so a trustworthy metric has the expected sign and |ρ| near 1. Rows <code>noise</code> and "
                     "<code>ablation</code> pool every panicle (panicles differ in texture, so their scores differ even at equal "
                     "error); rows <code>*-within</code> average each panicle's own correlation (n = panicles): how well the metric "
-                    "ranks reconstructions of the same capture, which is how it is used to compare pipelines.</p>")
+                    "ranks reconstructions of the same capture, which is how it is used to compare pipelines. Rows "
+                    "<code>ablation-ceiling</code> are the pooled correlation a metric would reach if it ranked every "
+                    "panicle's variants perfectly with that panicle's own scores: how much of the pooled gap is the "
+                    "panicles' differing baselines rather than the metric.</p>")
     sec.body.append(table_html(df[["source", "metric", "against", "n", "spearman", "expected sign", "agrees"]],
                                {"n": "d", "spearman": "+.3f"},
                                key=lambda r, c: f"validation.{r['source']}.{r['metric']}.{r['against']}" if c == "spearman" else None))

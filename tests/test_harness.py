@@ -131,6 +131,21 @@ def test_validation_pooled_and_within_panicle_match_scipy():
     # a score constant within each panicle has no within-panicle correlation (left out), only a pooled one
     assert ("ablation-within", "lovo_ab_mse", "trans_mm_median") not in out
     assert ("ablation", "lovo_ab_mse", "trans_mm_median") in out
+    # Ceiling: a score already in error order within each panicle reaches exactly its pooled correlation;
+    # a score constant within each panicle keeps exactly its pooled correlation.
+    assert out[("ablation-ceiling", "ab_ssim", "trans_mm_median")]["spearman"] == pytest.approx(-1.0)
+    ceil = out[("ablation-ceiling", "lovo_ab_mse", "trans_mm_median")]["spearman"]
+    assert ceil == pytest.approx(spearmanr(x, [r["lovo_ab_mse"] for r in rows])[0], abs=1e-12)
+    # ab_mse: its values re-ordered by error within each panicle, by hand
+    ideal_x, ideal_y = [], []
+    for p in sorted({r["panicle"] for r in rows}):
+        rs = [r for r in rows if r["panicle"] == p]
+        ideal_x += sorted(r["trans_mm_median"] for r in rs)
+        ideal_y += sorted(r["ab_mse"] for r in rs)
+    want = spearmanr(ideal_x, ideal_y)[0]
+    got = out[("ablation-ceiling", "ab_mse", "trans_mm_median")]
+    assert got["n"] == 30 and got["spearman"] == pytest.approx(want, abs=1e-12)
+    assert got["spearman"] >= out[("ablation", "ab_mse", "trans_mm_median")]["spearman"] - 1e-12
 
 
 def test_stereo_units_cover_every_frame_once(tiny_dataset, tmp_path):
