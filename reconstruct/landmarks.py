@@ -288,51 +288,24 @@ def fit_seed(points: np.ndarray, rays: np.ndarray, *, radius: float, depth_sigma
 
     points : (p, 3) surface points, residual ``|x - c| - r`` with standard deviation ``depth_sigma``.
     rays : (q, 3) unit directions of rays through the camera centre that graze the sphere, residual
-    ``distance(c, ray) - r`` with standard deviation ``ray_sigma`` (scalar or (q,)).
+    ``distance(c, ray) - r`` with standard deviation ``ray_sigma`` (one float).
     ``radius_sigma`` > 0 frees the radius under a Gaussian prior about ``radius``; 0 fixes it.
     Gauss-Newton with Huber weights at ``huber`` standard deviations, from the points' centroid
-    pushed back along its ray by 0.7 ``radius``.
+    pushed back along its ray by 0.7 ``radius``; stops when a step is below 1e-4 ``radius``.
+    One seed of :func:`fit_seeds`.
     """
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     D = np.asarray(rays, dtype=np.float64).reshape(-1, 3)
     if len(P) + len(D) < 3:
         raise ValueError(f"fit_seed needs at least 3 points and rays; got {len(P)} points and {len(D)} rays")
-    sr = np.broadcast_to(np.asarray(ray_sigma, dtype=np.float64), (len(D),))
-    c = P.mean(axis=0) if len(P) else D.mean(axis=0)
     if not len(P):
         raise ValueError("fit_seed needs at least one surface point to fix the depth")
-    c = c + c / np.linalg.norm(c) * radius * 0.7
-    r = float(radius)
-    free = radius_sigma > 0
-    npts, nr = len(P), len(D)
-    J = np.empty((npts + nr, 4))
-    J[:npts, 3] = -1.0 / depth_sigma
-    J[npts:, 3] = -1.0 / sr
-    res = np.empty(npts + nr)
-    for _ in range(int(iterations)):
-        d = P - c
-        n = np.sqrt(np.einsum("ij,ij->i", d, d))
-        res[:npts] = (n - r) / depth_sigma
-        J[:npts, :3] = d / (-n * depth_sigma)[:, None]
-        if nr:
-            perp = c - (D @ c)[:, None] * D
-            m = np.sqrt(np.einsum("ij,ij->i", perp, perp))
-            res[npts:] = (m - r) / sr
-            J[npts:, :3] = perp / (m * sr)[:, None]
-        wgt = 1.0 / np.maximum(1.0, np.abs(res) / huber)
-        Jw = J if free else J[:, :3]
-        H = Jw.T @ (Jw * wgt[:, None])
-        g = Jw.T @ (wgt * res)
-        if free:
-            H[3, 3] += 1.0 / radius_sigma**2
-            g[3] += (r - radius) / radius_sigma**2
-        dx = -np.linalg.solve(H + 1e-9 * np.trace(H) * np.eye(len(H)), g)
-        c = c + dx[:3]
-        if free:
-            r += float(dx[3])
-        if dx[:3] @ dx[:3] < (1e-4 * radius) ** 2:
-            break
-    return c, r
+    if np.ndim(ray_sigma):
+        raise ValueError(f"fit_seed takes one ray_sigma for all rays; got shape {np.shape(ray_sigma)}")
+    c, r = fit_seeds(P, np.zeros(len(P), np.int64), D, np.zeros(len(D), np.int64), 1, radius=radius,
+                     depth_sigma=depth_sigma, ray_sigma=float(ray_sigma), radius_sigma=radius_sigma, huber=huber,
+                     iterations=iterations)
+    return c[0], float(r[0])
 
 
 def fit_seeds(points: np.ndarray, point_seed: np.ndarray, rays: np.ndarray, ray_seed: np.ndarray, n_seeds: int, *,

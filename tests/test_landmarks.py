@@ -74,6 +74,79 @@ def test_fit_seed_recovers_a_sphere_from_a_cap_and_silhouette_rays():
         lmk.fit_seed(pts[:1], rays[:1], radius=R_SEED, depth_sigma=1e-4, ray_sigma=1e-4)
 
 
+def _fit_seed_reference(points: np.ndarray, rays: np.ndarray, *, radius: float, depth_sigma: float, ray_sigma,
+             radius_sigma: float = 0.0, huber: float = 2.0, iterations: int = 12) -> tuple[np.ndarray, float]:
+    """The per-seed Gauss-Newton loop fit_seeds batches (kept as written before batching)."""
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    D = np.asarray(rays, dtype=np.float64).reshape(-1, 3)
+    if len(P) + len(D) < 3:
+        raise ValueError(f"fit_seed needs at least 3 points and rays; got {len(P)} points and {len(D)} rays")
+    sr = np.broadcast_to(np.asarray(ray_sigma, dtype=np.float64), (len(D),))
+    c = P.mean(axis=0) if len(P) else D.mean(axis=0)
+    if not len(P):
+        raise ValueError("fit_seed needs at least one surface point to fix the depth")
+    c = c + c / np.linalg.norm(c) * radius * 0.7
+    r = float(radius)
+    free = radius_sigma > 0
+    npts, nr = len(P), len(D)
+    J = np.empty((npts + nr, 4))
+    J[:npts, 3] = -1.0 / depth_sigma
+    J[npts:, 3] = -1.0 / sr
+    res = np.empty(npts + nr)
+    for _ in range(int(iterations)):
+        d = P - c
+        n = np.sqrt(np.einsum("ij,ij->i", d, d))
+        res[:npts] = (n - r) / depth_sigma
+        J[:npts, :3] = d / (-n * depth_sigma)[:, None]
+        if nr:
+            perp = c - (D @ c)[:, None] * D
+            m = np.sqrt(np.einsum("ij,ij->i", perp, perp))
+            res[npts:] = (m - r) / sr
+            J[npts:, :3] = perp / (m * sr)[:, None]
+        wgt = 1.0 / np.maximum(1.0, np.abs(res) / huber)
+        Jw = J if free else J[:, :3]
+        H = Jw.T @ (Jw * wgt[:, None])
+        g = Jw.T @ (wgt * res)
+        if free:
+            H[3, 3] += 1.0 / radius_sigma**2
+            g[3] += (r - radius) / radius_sigma**2
+        dx = -np.linalg.solve(H + 1e-9 * np.trace(H) * np.eye(len(H)), g)
+        c = c + dx[:3]
+        if free:
+            r += float(dx[3])
+        if dx[:3] @ dx[:3] < (1e-4 * radius) ** 2:
+            break
+    return c, r
+
+
+def test_fit_seeds_matches_the_seed_by_seed_loop():
+    rng = np.random.default_rng(7)
+    pts, psd, rays, rsd, want = [], [], [], [], []
+    for k in range(25):
+        c = np.array([rng.normal(0, 0.01), rng.normal(0, 0.01), rng.uniform(0.04, 0.07)])
+        n = rng.normal(size=(int(rng.integers(5, 80)), 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        n[(n @ -c) < 0] *= -1  # the cap facing the camera
+        P = c + R_SEED * n + rng.normal(0, 1e-4, n.shape)
+        P[: max(1, len(P) // 10)] += rng.normal(0, 1e-3, (max(1, len(P) // 10), 3))  # outliers: Huber at work
+        q = int(rng.integers(0, 30))
+        D = c + rng.normal(0, R_SEED, (q, 3))
+        D /= np.linalg.norm(D, axis=1, keepdims=True)
+        pts.append(P), psd.append(np.full(len(P), k)), rays.append(D), rsd.append(np.full(q, k))
+        want.append(_fit_seed_reference(P, D, radius=R_SEED, depth_sigma=1.5e-4, ray_sigma=1e-4 * (1 + k % 3),
+                                        radius_sigma=0.25 * R_SEED if k % 2 else 0.0))
+    for free in (0, 1):  # fit_seeds takes one radius prior for all seeds: compare each half on its own
+        ks = [k for k in range(25) if k % 2 == free]
+        slot = {k: i for i, k in enumerate(ks)}
+        C, r = lmk.fit_seeds(np.concatenate([pts[k] for k in ks]), np.concatenate([[slot[k]] * len(pts[k]) for k in ks]),
+                             np.concatenate([rays[k] for k in ks]).reshape(-1, 3),
+                             np.concatenate([[slot[k]] * len(rays[k]) for k in ks]).astype(np.int64), len(ks),
+                             radius=R_SEED, depth_sigma=1.5e-4, ray_sigma=np.array([1e-4 * (1 + k % 3) for k in ks]),
+                             radius_sigma=0.25 * R_SEED if free else 0.0)
+        np.testing.assert_allclose(C, np.array([want[k][0] for k in ks]), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(r, np.array([want[k][1] for k in ks]), rtol=0, atol=1e-12)
+
+
 # ------------------------------------------------------------------ label image and silhouettes
 
 
