@@ -395,12 +395,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("reconstruct", help="stereo -> registration -> fused cloud -> seed count, per variant",
                        description="Reconstruct panicles of a dataset into RUN/<panicle>/<variant>/ (resumes finished units).")
-    r.add_argument("dataset", metavar="DATASET", help="dataset folder (format v1)")
-    r.add_argument("--out", required=True, metavar="RUN", help="run folder to write")
-    r.add_argument("--panicle", action="append", metavar="ID", help="only this panicle (repeatable)")
+    _dataset_args(r)
     r.add_argument("--variant", action="append", metavar="NAME",
                    help="ours, no-shift, no-final-opt, full-cloud-icp, arm-kinematics (repeatable or comma-separated; default ours)")
-    r.add_argument("--own-segmentation", action="store_true", help="ignore the dataset's masks/ and use the built-in segmenter")
     r.add_argument("--disparity-dir", metavar="DIR", help="precomputed disparities <DIR>/<frame_id>.npy|.pfm instead of SGBM")
     r.add_argument("--depth-dir", metavar="DIR",
                    help="per-frame depth maps <DIR>/<frame_id>.npy (metres, left camera) instead of stereo; works for monocular captures")
@@ -426,24 +423,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     n = sub.add_parser("noise", help="metric response to injected pose noise",
                        description="Perturb every camera pose, re-fuse, re-render and score, per panicle x scale x trial.")
-    n.add_argument("dataset", metavar="DATASET")
-    n.add_argument("--out", required=True, metavar="RUN")
+    _dataset_args(n)
     n.add_argument("--scales", default="0,1,2,4,8,16", help="noise scales (x 0.4 mm, x 0.0005 rad); default 0,1,2,4,8,16")
-    n.add_argument("--trials", type=int, default=1, metavar="T", help="trials per scale (default 1)")
+    n.add_argument("--trials", type=int, default=1, metavar="T",
+                   help="trials per scale (default 1; the per-panicle means in validate settle with 3)")
     n.add_argument("--seed", type=int, default=0, metavar="S", help="noise seed (default 0)")
-    n.add_argument("--panicle", action="append", metavar="ID")
-    n.add_argument("--own-segmentation", action="store_true")
     _score_args(n)
     _parallel_args(n)
     n.set_defaults(func=cmd_noise)
 
     a = sub.add_parser("ablate", help="the paper's ablation: five pipeline variants, scored",
                        description="Run the variants on every panicle; write ablation.csv and ablation_summary.csv (mean, 95 % CI).")
-    a.add_argument("dataset", metavar="DATASET")
-    a.add_argument("--out", required=True, metavar="RUN")
+    _dataset_args(a)
     a.add_argument("--variants", metavar="NAME,...", help="default: all five")
-    a.add_argument("--panicle", action="append", metavar="ID")
-    a.add_argument("--own-segmentation", action="store_true")
     _score_args(a)
     _parallel_args(a)
     a.set_defaults(func=cmd_ablate)
@@ -509,6 +501,14 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), metavar="N", help="worker processes (default 2)")
     d.set_defaults(func=cmd_demo)
     return p
+
+
+def _dataset_args(p: argparse.ArgumentParser) -> None:
+    """DATASET, --out, --panicle and --own-segmentation: the same for reconstruct, noise and ablate."""
+    p.add_argument("dataset", metavar="DATASET", help="dataset folder (format v1)")
+    p.add_argument("--out", required=True, metavar="RUN", help="run folder to write (finished units are kept and skipped)")
+    p.add_argument("--panicle", action="append", metavar="ID", help="only this panicle (repeatable)")
+    p.add_argument("--own-segmentation", action="store_true", help="ignore the dataset's masks/ and use the built-in segmenter")
 
 
 def _score_args(p: argparse.ArgumentParser) -> None:
