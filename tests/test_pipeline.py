@@ -89,6 +89,44 @@ def test_missing_right_images_exit_2(tiny_dataset, tmp_path, capsys):
     assert not (tmp_path / "run").exists() or not list((tmp_path / "run").rglob("cloud.ply"))
 
 
+def _blank_frames(ds_panicle, frame_ids, what):
+    """Overwrite the left images (``what="left"``: no valid disparity) or the seed masks (``"masks"``: no seeds)."""
+    import cv2
+
+    for fid in frame_ids:
+        path = ds_panicle / what / f"{fid}.png"
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        assert cv2.imwrite(str(path), np.zeros_like(img))
+        if what == "masks":
+            (ds_panicle / "scores" / f"{fid}.json").write_text("{}")
+
+
+def test_frames_without_depth_or_seeds_are_skipped_with_a_warning(tiny_dataset, tmp_path, caplog):
+    ds = tmp_path / "ds"
+    shutil.copytree(tiny_dataset / "p000", ds / "p000")
+    _blank_frames(ds / "p000", ["003", "011"], "left")
+    _blank_frames(ds / "p000", ["006"], "masks")
+    with caplog.at_level("WARNING"):
+        code = main(["reconstruct", str(ds), "--out", str(tmp_path / "run"), "--no-score"])
+    assert code == 0
+    text = caplog.text
+    assert "frame 003: no valid disparity; frame skipped" in text and "frame 011: no valid disparity" in text
+    assert "frame 006: no seeds in this frame" in text
+    poses = json.loads((tmp_path / "run" / "p000" / "ours" / "poses.json").read_text())
+    assert len(poses["frames"]) == 16  # every frame keeps a pose (skipped ones: their prior)
+
+
+def test_too_few_usable_frames_exit_2(tiny_dataset, tmp_path, capsys):
+    ds = tmp_path / "ds"
+    shutil.copytree(tiny_dataset / "p000", ds / "p000")
+    _blank_frames(ds / "p000", [f"{i:03d}" for i in range(3, 16)], "left")  # 3 of 16 frames left
+    code = main(["reconstruct", str(ds), "--out", str(tmp_path / "run"), "--no-score"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert "only 3 frames with valid depth" in err[0] and "p000" in err[0]
+    assert not list((tmp_path / "run").rglob("cloud.ply"))
+
+
 def test_unknown_panicle_and_variant_exit_2(tiny_dataset, tmp_path, capsys):
     assert main(["reconstruct", str(tiny_dataset), "--out", str(tmp_path / "r"), "--panicle", "nope"]) == 2
     assert main(["reconstruct", str(tiny_dataset), "--out", str(tmp_path / "r"), "--variant", "best"]) == 2
