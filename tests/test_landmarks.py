@@ -190,6 +190,49 @@ def test_silhouette_incidence_of_a_cylinder():
     centres = np.c_[(us - 60.0) / 200.0 * z, np.zeros(4), np.full(4, z)]
     inc = lmk.silhouette_incidence(labels, centres, K, R_SEED)
     np.testing.assert_allclose(inc, np.arcsin([0.0, 0.5, 1.0, 0.8]), atol=1e-9)
+    # A crop of the label image with its origin gives the same angles (frame_landmarks works on crops).
+    crop = labels[3:27, 30:100]
+    np.testing.assert_array_equal(lmk.silhouette_incidence(crop, centres, K, R_SEED, origin=(3, 30)),
+                                  lmk.silhouette_incidence(np.pad(crop, ((3, 3), (30, 20)), constant_values=-1), centres, K, R_SEED))
+
+
+def _fill_reference(lab, fill_px):
+    """Hole filling over the whole array, as label_image did before it looked only at fillable holes."""
+    lab = lab.copy()
+    hh, ww = lab.shape
+    for _ in range(fill_px):
+        holes = lab < 0
+        P = np.pad(lab, 1, constant_values=-1)
+        nb = np.stack([P[1 + dr:1 + dr + hh, 1 + dc:1 + dc + ww] for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc])
+        best = np.full((hh, ww), -1, np.int64)
+        best_n = np.zeros((hh, ww), np.int64)
+        for k in range(8):
+            cand = nb[k]
+            cnt = (nb == cand[None]).sum(axis=0)
+            better = (cand >= 0) & ((cnt > best_n) | ((cnt == best_n) & (cand < best)))
+            best = np.where(better, cand, best)
+            best_n = np.where(better, cnt, best_n)
+        fill = holes & (best_n >= 5)
+        lab[fill] = best[fill]
+    return lab
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_label_image_fill_matches_filling_the_whole_array(seed):
+    rng = np.random.default_rng(seed)
+    h, w = 40, 50
+    truth = np.full((h, w), -1, np.int64)
+    for _ in range(12):  # touching discs of a few labels, some of them non-seed (0)
+        r, c, rad = rng.integers(5, h - 5), rng.integers(5, w - 5), rng.integers(3, 8)
+        yy, xx = np.ogrid[:h, :w]
+        truth[(yy - r) ** 2 + (xx - c) ** 2 <= rad**2] = rng.integers(0, 5)
+    rows, cols = np.nonzero(truth >= 0)
+    keep = rng.random(len(rows)) > 0.3  # 30 % of the pixels without depth
+    pix = np.c_[rows[keep], cols[keep]]
+    lab, _ = lmk.label_image(pix, truth[rows[keep], cols[keep]], np.full(keep.sum(), 0.05), (h, w), fill_px=3)
+    start = np.full((h, w), -1, np.int64)
+    start[pix[:, 0], pix[:, 1]] = truth[pix[:, 0], pix[:, 1]]
+    np.testing.assert_array_equal(lab, _fill_reference(start, 3))
 
 
 # ------------------------------------------------------------------ landmarks of a frame
