@@ -476,26 +476,11 @@ class CountConfig:
     cluster the surface mask points of touching seeds merge into one density
     peak (see the sweep in tests/test_count.py's module docstring)."""
 
-    dbscan_min_samples: int | None = None
+    dbscan_min_samples: int = 3
     """DBSCAN core-point threshold, counting the point itself (as sklearn):
-    k means a seed must be detected in at least k frames within eps of each
-    other; lone detections and stray pairs become noise (dropped as spurious)
-    instead of extra one-seed clusters.  None -> derived from the number of
-    views of the capture (`resolved`): ``max(3, round(min_samples_view_fraction
-    * n_views))``, or 3 when the number of views is not known.  A seed on the
-    surface is seen by a share of the views, so with more views a true seed
-    gathers more detections while a stray or badly placed one does not."""
-
-    min_samples_view_fraction: float = 0.1
-    """Share of the capture's views behind the derived ``dbscan_min_samples``.
-    0.1 gives 3 for the tiny tier's 16 views, 5 for the small tier's 48 and 9
-    for the paper tier's 86.  Measured on two independent small-tier sets (10
-    panicles each, own segmentation, ``ours`` poses; fit of the GT count on the
-    count completed with hidden seeds, 10-split RMSE): min_samples 3 / 4 / 5 /
-    6 / 8 gave RMSE 70 / 57 / 48 / 44 / 48 seeds (R^2 0.956 / 0.970 / 0.978 /
-    0.979 / 0.977) on one set and 34 / 31 / 31 / 32 / 37 (R^2 0.963 / 0.968 /
-    0.974 / 0.980 / 0.979) on the other; the visible count itself tracked the
-    GT visible seeds better too (R^2 0.971 -> 0.973 and 0.971 -> 0.983 at 5)."""
+    3 means a seed must be detected in at least three frames within eps of
+    each other; lone detections and stray pairs become noise (dropped as
+    spurious) instead of extra one-seed clusters."""
 
     sigma_m: float | None = None
     """Standard deviation of the 3D Gaussian smoothing each centre, metres.
@@ -549,34 +534,21 @@ class CountConfig:
                 _positive(name, value)
         _positive("truncate", self.truncate)
         ms = self.dbscan_min_samples
-        if ms is not None and (isinstance(ms, bool) or not isinstance(ms, (int, np.integer)) or ms < 1):
-            raise ValueError(f"dbscan_min_samples must be an integer >= 1 or None; got {ms!r}")
-        f = self.min_samples_view_fraction
-        if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0.0 < f <= 1.0:
-            raise ValueError(f"min_samples_view_fraction must be in (0, 1]; got {f!r}")
+        if isinstance(ms, bool) or not isinstance(ms, (int, np.integer)) or ms < 1:
+            raise ValueError(f"dbscan_min_samples must be an integer >= 1; got {ms!r}")
         if isinstance(self.workers, bool) or not isinstance(self.workers, (int, np.integer)):
             raise ValueError(
                 f"workers must be an integer (-1 for all cores); got {self.workers!r}"
             )
 
-    def resolved(self, n_views: int | None = None) -> CountConfig:
-        """This config with every derived (None) value filled in; idempotent.
-
-        ``n_views``: the number of views (frames) of the capture, for the
-        derived ``dbscan_min_samples``; None -> 3.
-        """
+    def resolved(self) -> CountConfig:
+        """This config with every derived (None) length filled in; idempotent."""
         sr = float(self.seed_radius_m)
         eps = float(self.dbscan_eps_m) if self.dbscan_eps_m is not None else 0.6 * sr
-        ms = self.dbscan_min_samples
-        if ms is None:
-            if n_views is not None and (isinstance(n_views, bool) or not isinstance(n_views, (int, np.integer)) or n_views < 0):
-                raise ValueError(f"n_views must be a non-negative integer; got {n_views!r}")
-            ms = max(3, int(round(self.min_samples_view_fraction * n_views))) if n_views else 3
         return dataclasses.replace(
             self,
             seed_radius_m=sr,
             dbscan_eps_m=eps,
-            dbscan_min_samples=int(ms),
             sigma_m=float(self.sigma_m) if self.sigma_m is not None else 0.75 * sr,
             nms_radius_m=(
                 float(self.nms_radius_m) if self.nms_radius_m is not None else 1.6 * sr
@@ -646,7 +618,6 @@ def count_seeds(
     config: CountConfig | None = None,
     *,
     mask_owner: np.ndarray | None = None,
-    n_views: int | None = None,
 ) -> SeedCount:
     """Count seeds from per-frame 3D seed centres and the fused seed-mask cloud.
 
@@ -679,9 +650,6 @@ def count_seeds(
     mask_owner : (m,) int, optional
         For every mask point, the row of ``centres`` of the detection (frame,
         instance) whose mask it lies in, when the caller knows it.
-    n_views : int, optional
-        Number of views (frames) of the capture; sets the derived
-        ``dbscan_min_samples`` (see `CountConfig.min_samples_view_fraction`).
 
     Returns
     -------
@@ -697,7 +665,7 @@ def count_seeds(
 
     if config is not None and not isinstance(config, CountConfig):
         raise ValueError(f"config must be a CountConfig or None; got {type(config).__name__}")
-    cfg = (config if config is not None else CountConfig()).resolved(n_views)
+    cfg = (config if config is not None else CountConfig()).resolved()
     ctr = _as_points("centres", centres)
     mask = None if mask_points is None else _as_points("mask_points", mask_points)
     n_mask = 0 if mask is None else mask.shape[0]
@@ -1000,7 +968,7 @@ def estimate_total(
     Bins without surface points (never seen) contribute nothing, so the total
     is a lower bound where the cameras miss part of the panicle. A panicle
     whose interior is sparser than its surface is over-counted (measured:
-    1.07-1.31x on the synthetic small tier, 1.8x on a paper-tier panicle, whose
+    1.1-1.4x on the synthetic small tier, 2.1x on a paper-tier panicle, whose
     inner layers the generator thins), so the total is a predictor to
     calibrate with a linear fit on panicles of known count, as the paper does
     with its count, rather than an absolute number.

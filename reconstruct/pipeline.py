@@ -326,7 +326,7 @@ def reconstruct_panicle(panicle: Panicle, frames: list[FrameCloud], config: Pipe
     timing["fuse"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     seed_pts = cloud.points[cloud.instance > 0].astype(np.float64)
-    count = count_seeds(seeds["xyz"], seed_pts, config.count, n_views=len(panicle.frame_ids))
+    count = count_seeds(seeds["xyz"], seed_pts, config.count)
     total = estimate_total(count.sites, seed_pts, *cam.ring_axis(poses), config.total)
     timing["count"] = time.perf_counter() - t0
     perr = gt_errors(panicle, poses, cloud) if panicle.has_gt else None
@@ -387,13 +387,10 @@ def recount_folder(folder: Path, config: CountConfig | None = None, total_config
     if (folder / "seed_cloud.ply").is_file():
         cloud = read_cloud(folder / "seed_cloud.ply", require_colors=False)
         mask_points = cloud.points.astype(np.float64)
-    poses = None
-    if (folder / "poses.json").is_file():
-        poses = np.stack([f.T_world_cam for f in read_poses(folder / "poses.json")])
-    # poses.json holds every frame of the capture, as the pipeline's n_views
-    res = count_seeds(centres, mask_points, config, n_views=None if poses is None else len(poses))
+    res = count_seeds(centres, mask_points, config)
     total = None
-    if mask_points is not None and poses is not None:
+    if mask_points is not None and (folder / "poses.json").is_file():
+        poses = np.stack([f.T_world_cam for f in read_poses(folder / "poses.json")])
         total = estimate_total(res.sites, mask_points, *cam.ring_axis(poses), total_config)
     write_json(folder / "count.json", count_json(res, total))
     write_seed_sites_ply(folder / "seed_sites.ply", res.sites)

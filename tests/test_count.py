@@ -22,10 +22,7 @@ two lattices each):
     0.6    3            0.75     1.8    no            0.008   0.003      0.14   0.023
     0.6    3            0.5      1.4    yes           0.008   0.001      0.09   0.010
 
-(R = seed radius; "M + centres" is ``cloud_with_centres``.)  min_samples was
-fixed in this sweep; the default now derives it from the capture's number of
-views (a tenth, at least 3; `CountConfig.min_samples_view_fraction`), which
-the 10-20 detections per seed here correspond to.  eps = 1 R chains
+(R = seed radius; "M + centres" is ``cloud_with_centres``.)  eps = 1 R chains
 the detections of touching seeds into large clusters, and inside a cluster
 the surface mask points of touching seeds merge into one density peak (the
 contact region is near both seeds' centres); sigma 0.5 R with nms 1.2 R
@@ -533,19 +530,6 @@ def test_labels_are_sklearn_dbscan():
     want = DBSCAN(eps=0.6 * R, min_samples=3).fit_predict(centres)
     np.testing.assert_array_equal(res.labels, want)
     assert res.n_noise == int((want == -1).sum()) and res.n_clusters == want.max() + 1
-    # with the number of views: min_samples round(0.1 * 60) = 6
-    many = count_seeds(centres, None, cfg, n_views=60)
-    np.testing.assert_array_equal(many.labels, DBSCAN(eps=0.6 * R, min_samples=6).fit_predict(centres))
-    assert many.config.dbscan_min_samples == 6
-
-
-def test_more_views_ask_more_detections_of_a_seed():
-    """A seed detected in 4 frames is counted in a 16-view capture (min_samples 3) but not in a 60-view one (6)."""
-    rng = np.random.default_rng(4)
-    seeds = np.array([[0.0, 0, 0], [0.02, 0, 0]])
-    centres = np.concatenate([_observe(rng, seeds[:1], 12, 2e-4), _observe(rng, seeds[1:], 4, 2e-4)])
-    assert count_seeds(centres, None, n_views=16).count == 2
-    assert count_seeds(centres, None, n_views=60).count == 1
 
 
 @pytest.mark.parametrize(
@@ -583,11 +567,6 @@ def test_config_defaults_derive_from_seed_radius():
     assert cfg.assign_radius_m == pytest.approx(1.6 * R)
     assert cfg.dbscan_min_samples == 3
     assert cfg.resolved() == cfg  # idempotent
-    # min_samples from the number of views: a tenth of them, at least 3
-    assert [CountConfig().resolved(n).dbscan_min_samples for n in (None, 0, 16, 48, 86, 200)] == [3, 3, 3, 5, 9, 20]
-    assert CountConfig(dbscan_min_samples=4).resolved(86).dbscan_min_samples == 4  # given: kept
-    assert CountConfig(min_samples_view_fraction=0.2).resolved(48).dbscan_min_samples == 10
-    assert CountConfig().resolved(48).resolved() == CountConfig().resolved(48)
     big = CountConfig(seed_radius_m=0.002, sigma_m=0.0005).resolved()
     assert big.sigma_m == 0.0005 and big.nms_radius_m == pytest.approx(0.0032)
     assert big.assign_radius_m == pytest.approx(0.0012 + 0.002)
@@ -604,8 +583,6 @@ def test_config_defaults_derive_from_seed_radius():
         ({"dbscan_eps_m": "1mm"}, "dbscan_eps_m must be a positive"),
         ({"dbscan_min_samples": 0}, "dbscan_min_samples must be an integer >= 1"),
         ({"dbscan_min_samples": 2.5}, "dbscan_min_samples must be an integer >= 1"),
-        ({"min_samples_view_fraction": 0.0}, r"min_samples_view_fraction must be in \(0, 1\]"),
-        ({"min_samples_view_fraction": 1.5}, r"min_samples_view_fraction must be in \(0, 1\]"),
         ({"truncate": 0}, "truncate must be a positive"),
         ({"workers": 1.5}, "workers must be an integer"),
     ],
