@@ -405,11 +405,10 @@ def gaussian_density(
         [[0], np.cumsum(np.bincount(p_lab, minlength=labels.size))]
     )
 
-    def cluster(k: int) -> None:
-        """Fill ``dens`` for the points of cluster k."""
+    for k in range(labels.size):
         a0, a1 = p_bounds[k], p_bounds[k + 1]
         if a1 == a0:
-            return
+            continue
         sel = p_order[a0:a1]
         C = c_sorted[c_bounds[k] : c_bounds[k + 1]]
         # Work relative to the cluster's first centre: mm-sized differences
@@ -449,9 +448,6 @@ def gaussian_density(
                     minlength=chunk.shape[0],
                 )
             dens[sel] = out
-
-    for k in range(labels.size):
-        cluster(k)
     return dens
 
 
