@@ -1096,8 +1096,6 @@ def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig(), 
         return Registration(priors.copy(), edges, (), timings)
 
     t0 = time.perf_counter()
-    if config.pair_method != "landmarks":
-        workers = 1
     if config.pair_method == "landmarks":
         marks = _map(lambda f: lmk.frame_landmarks(f.points, f.instance, f.pixels, f.K, f.width, f.height,
                                                    seed_radius=config.seed_radius_m, config=config.landmarks,
@@ -1105,6 +1103,7 @@ def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig(), 
         anchors = [m.centres for m in marks]
         measure = lambda e, T: landmark_pair(marks[e.i], marks[e.j], T, config)  # noqa: E731
     else:
+        workers = 1  # Open3D ICP: one thread (see _open3d_one_thread)
         pts = [f.seed_points(config.min_confidence) if config.icp_points == "seeds" else f.points for f in frames]
         clouds = _map(lambda p: prepare_cloud(p, config), pts, workers)
         anchors = [np.asarray(c.source.points) for c in clouds]
