@@ -144,6 +144,21 @@ def fuse(frames: Sequence, poses: np.ndarray, config: FuseConfig | None = None) 
     return FusedCloud(P[keep], C[keep], F[keep], I[keep])
 
 
+def grouped_median(values: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(groups, medians)``: the sorted distinct ``labels`` and ``np.median`` of ``values`` over each.
+
+    values, labels : (n,) arrays.  One sort for all groups; for an even count the median is the mean of
+    the two middle values, as ``np.median`` gives it.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    g = np.asarray(labels)
+    order = np.lexsort((v, g))
+    groups, start, counts = np.unique(g[order], return_index=True, return_counts=True)
+    vs = v[order]
+    lo, hi = start + (counts - 1) // 2, start + counts // 2
+    return groups, np.where(counts % 2 == 1, vs[lo], 0.5 * (vs[lo] + vs[hi]))
+
+
 def seed_centres(frames: Sequence, poses: np.ndarray, *, min_points: int = 5) -> dict[str, np.ndarray]:
     """Per-frame 3D seed centres in the world (the rows of ``seeds.csv``).
 
@@ -175,12 +190,7 @@ def seed_centres(frames: Sequence, poses: np.ndarray, *, min_points: int = 5) ->
         if not ok.any():
             continue
         seg = np.repeat(np.arange(len(uniq)), counts)  # instance slot of each (sorted) point
-        # Per-instance median of each coordinate (mean of the two middle values for an even count).
-        lo, hi = start + (counts - 1) // 2, start + counts // 2
-        centre = np.empty((len(uniq), 3))
-        for d in range(3):
-            v = P[np.lexsort((P[:, d], seg)), d]
-            centre[:, d] = np.where(counts % 2 == 1, v[lo], 0.5 * (v[lo] + v[hi]))
+        centre = np.stack([grouped_median(P[:, d], seg)[1] for d in range(3)], axis=1)  # per-coordinate medians
         ray = centre / np.linalg.norm(centre, axis=1, keepdims=True)
         rel = P - centre[seg]
         lateral = rel - np.einsum("ij,ij->i", rel, ray[seg])[:, None] * ray[seg]

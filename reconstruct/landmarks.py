@@ -69,6 +69,7 @@ from typing import NamedTuple
 import numpy as np
 
 from reconstruct import camera as cam
+from reconstruct.fuse import grouped_median
 
 
 @dataclass(frozen=True)
@@ -413,13 +414,10 @@ def frame_landmarks(points, instance, pixels, K, width: int, height: int, *, see
     labels, zimg = label_image(pixc, inst, P[:, 2], (e_r - o_r, e_c - o_c), config.fill_px)
     dist = np.zeros(len(P))
     dist[inside] = boundary_distance(labels)[pixc[inside, 0], pixc[inside, 1]]
-    # Each instance's median depth (the mean of the two middle values for an even count, as np.median).
-    order = np.lexsort((P[:, 2], inst))
-    uniq, start, counts = np.unique(inst[order], return_index=True, return_counts=True)
-    zs = P[order, 2]
+    # Each instance's median depth.
     zmed = np.full(int(inst.max()) + 1, np.inf)
-    lo, hi = start + (counts - 1) // 2, start + counts // 2
-    zmed[uniq] = np.where(counts % 2 == 1, zs[lo], 0.5 * (zs[lo] + zs[hi]))
+    uniq, med = grouped_median(P[:, 2], inst)
+    zmed[uniq] = med
     zmed[0] = np.inf
     e_lab, e_uv = silhouette_edges(labels, zimg, zmed)
     e_uv += np.array([o_c, o_r], dtype=np.float64)

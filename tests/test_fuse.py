@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from reconstruct import camera as cam
-from reconstruct.fuse import FuseConfig, fuse, seed_centres, voxel_first
+from reconstruct.fuse import FuseConfig, fuse, grouped_median, seed_centres, voxel_first
 
 
 def test_voxel_first_matches_naive():
@@ -59,6 +59,15 @@ def test_seed_centre_from_visible_cap_of_a_sphere():
     assert out["instance"].tolist() == [7]
     assert np.linalg.norm(out["xyz"][0] - want) < 0.1 * r
     assert out["radius"][0] == pytest.approx(r, rel=0.1)
+
+
+def test_grouped_median_is_numpy_median_per_group():
+    rng = np.random.default_rng(11)
+    labels = rng.integers(-2, 40, 2000)  # odd and even group sizes, one-element groups likely
+    values = np.round(rng.normal(0, 1, 2000), 1)  # repeated values
+    groups, med = grouped_median(values, labels)
+    assert groups.tolist() == sorted(set(labels.tolist()))
+    np.testing.assert_array_equal(med, [np.median(values[labels == g]) for g in groups])
 
 
 def _seed_centres_reference(frames, poses, min_points=5):
