@@ -196,8 +196,9 @@ def _score_one(panicle, cloud_path: Path, poses_path: Path | None, out: Path, cf
     s = score_cloud(panicle, cloud.points, cloud.colors, cloud.frame, poses, cfg)
     write_text(out.with_name(out.stem + "_seeds.csv"), _seed_rows_csv(s))
     write_json(out, _score_json(s, {"cloud": str(cloud_path)}))
-    lovo = f"  (leave-one-view-out: ab-MSE {s.lovo_ab_mse:.4g}, ab-SSIM {s.lovo_ab_ssim:.4f})" if s.lovo_ab_mse is not None else ""
-    print(f"{panicle.id}: ab-MSE {s.ab_mse:.4g}  ab-SSIM {s.ab_ssim:.4f}  PSNR {s.psnr:.2f} dB  "
+    lovo = (f"  (leave-one-view-out: ab-MSE {s.lovo_ab_mse:.4g}, ab-SSIM {s.lovo_ab_ssim:.4f}, relative ab-MSE "
+            f"{s.lovo_rel_ab_mse:.4f})" if s.lovo_ab_mse is not None else "")
+    print(f"{panicle.id}: ab-MSE {s.ab_mse:.4g}  ab-SSIM {s.ab_ssim:.4f}  PSNR {s.psnr:.2f} dB  relative ab-MSE {s.rel_ab_mse:.4f}  "
           f"({s.n_seeds} seeds in {s.n_images} images){lovo} -> {out}")
 
 

@@ -200,6 +200,10 @@ def _score_json(s, extra: dict | None = None) -> dict:
     return out
 
 
+SCORE_FIELDS = ("ab_mse", "ab_ssim", "psnr", "n_seeds", "lovo_ab_mse", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse")
+"""The scores of a :class:`metrics.score.PanicleScore` that go into the noise and ablation rows."""
+
+
 def _seed_rows_csv(s) -> str:
     rows = s.seed_rows()
     buf = io.StringIO()
@@ -248,8 +252,7 @@ def recon_unit(u: ReconUnit) -> dict:
         s = score_cloud(p, rec.cloud.points, rec.cloud.colors, rec.cloud.frame, rec.poses, u.score)
         write_text(folder / "score_seeds.csv", _seed_rows_csv(s))
         write_json(folder / "score.json", _score_json(s, {"variant": u.variant}))
-        row.update(ab_mse=s.ab_mse, ab_ssim=s.ab_ssim, psnr=s.psnr, n_seeds=s.n_seeds,
-                   lovo_ab_mse=s.lovo_ab_mse, lovo_ab_ssim=s.lovo_ab_ssim)
+        row.update({k: getattr(s, k) for k in SCORE_FIELDS})
     if rec.pose_error:
         row.update(rec.pose_error)
     from reconstruct.pipeline import write_reconstruction
@@ -295,7 +298,7 @@ def read_recon_row(folder: Path, pid: str, variant: str) -> dict:
     row["count_total"] = c.get("total_estimate")
     if (folder / "score.json").is_file():
         s = json.loads((folder / "score.json").read_text())
-        for k in ("ab_mse", "ab_ssim", "psnr", "n_seeds", "lovo_ab_mse", "lovo_ab_ssim"):
+        for k in SCORE_FIELDS:
             row[k] = s.get(k)
     if (folder / "pose_error.json").is_file():
         row.update(json.loads((folder / "pose_error.json").read_text()))
@@ -342,17 +345,14 @@ def noise_unit(u: NoiseUnit) -> dict:
     poses = np.einsum("nij,njk->nik", base_poses, noise_transforms(len(frames), u.scale, u.seed, u.panicle_index, u.trial))
     cloud = fuse(frames, poses, u.base.fuse)
     s = score_cloud(p, cloud.points, cloud.colors, cloud.frame, poses, u.score)
-    row: dict[str, Any] = {"panicle": u.panicle, "scale": u.scale, "trial": u.trial,
-                           "ab_mse": s.ab_mse, "ab_ssim": s.ab_ssim, "psnr": s.psnr, "n_seeds": s.n_seeds,
-                           "lovo_ab_mse": s.lovo_ab_mse, "lovo_ab_ssim": s.lovo_ab_ssim}
+    row: dict[str, Any] = {"panicle": u.panicle, "scale": u.scale, "trial": u.trial, **{k: getattr(s, k) for k in SCORE_FIELDS}}
     if p.has_gt:
         row.update(gt_errors(p, poses, cloud, seed=u.seed))
     write_json(u.path, row)
     return row
 
 
-NOISE_COLUMNS = ("panicle", "scale", "trial", "ab_mse", "ab_ssim", "psnr", "n_seeds", "lovo_ab_mse", "lovo_ab_ssim",
-                 "trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
+NOISE_COLUMNS = ("panicle", "scale", "trial") + SCORE_FIELDS + ("trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
 
 
 def noise_run(dataset: Path, run: Path, panicle_ids: Sequence[str], scales: Sequence[float], trials: int, seed: int,
@@ -395,9 +395,8 @@ def table_csv(rows: Iterable[dict], columns: Sequence[str]) -> str:
     return buf.getvalue()
 
 
-ABLATION_COLUMNS = ("panicle", "variant", "ab_mse", "ab_ssim", "psnr", "n_seeds", "lovo_ab_mse", "lovo_ab_ssim", "count",
-                    "clusters", "gt_seed_count", "trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
-SUMMARY_METRICS = ("ab_mse", "ab_ssim", "psnr", "lovo_ab_mse", "lovo_ab_ssim", "trans_mm_median", "rot_deg_median", "chamfer_mm",
+ABLATION_COLUMNS = ("panicle", "variant") + SCORE_FIELDS + ("count", "clusters", "gt_seed_count", "trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
+SUMMARY_METRICS = ("ab_mse", "ab_ssim", "psnr", "lovo_ab_mse", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse", "trans_mm_median", "rot_deg_median", "chamfer_mm",
                    "count_error", "count_total_error")
 
 
@@ -429,7 +428,7 @@ def ablation_tables(rows: list[dict], variants: Sequence[str], gt_counts: dict[s
 # ------------------------------------------------------------------ metric validation
 
 
-VALIDATION_METRICS = ("ab_mse", "ab_ssim", "lovo_ab_mse", "lovo_ab_ssim", "psnr")
+VALIDATION_METRICS = ("ab_mse", "ab_ssim", "lovo_ab_mse", "lovo_ab_ssim", "psnr", "rel_ab_mse", "lovo_rel_ab_mse")
 TRUE_ERRORS = ("trans_mm_median", "rot_deg_median", "chamfer_mm")
 
 

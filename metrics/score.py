@@ -9,6 +9,8 @@ grayscale and min/max normalised (:mod:`metrics.patches`); then
 * ``mse_ik  = gradient_mse(α, β, circle)``   (mean |∇α - ∇β|² over the circle),
 * ``ssim_ik = laplacian_ssim(α, β, circle)`` (SSIM of the Laplacians, averaged over the circle),
 * ``psnr_ik = psnr(α, β, circle)``           (intensity PSNR, an extra),
+* ``rel_ik  = relative_gradient_mse(α, β, circle)`` (mse_ik over α's own gradient energy, an
+  extra that is comparable between captures: 1 = no better than an empty render),
 
 and the panicle's scores are the means over all its sampled seeds
 (``(1/IK) Σ_i Σ_k``, :func:`metrics.aggregate.panicle_mean`).  Across panicles
@@ -34,13 +36,13 @@ from metrics.aggregate import panicle_mean
 from metrics.patches import CONTEXT_PX, centre_pixel, cut_patch, half_size, patch_from_crop
 from metrics.render import RENDERERS, get_renderer, prepare_cloud, torch_threads
 from metrics.sampler import SamplerConfig, sample_seeds
-from metrics.scores import gradient_mse, laplacian_ssim, psnr
+from metrics.scores import gradient_energy, gradient_mse, laplacian_ssim, psnr
 
 log = logging.getLogger(__name__)
 
 SEED_COLUMNS = (
     "image", "frame_id", "seed", "u", "v", "radius", "coverage",
-    "mse", "ssim", "psnr", "lovo_mse", "lovo_ssim", "lovo_psnr",
+    "mse", "ssim", "psnr", "rel_mse", "lovo_mse", "lovo_ssim", "lovo_psnr", "lovo_rel_mse",
 )  # fmt: skip
 """Columns of :attr:`PanicleScore.seeds` (one row per sampled seed)."""
 
@@ -94,6 +96,10 @@ class PanicleScore:
     n_seeds : sampled seeds in all images.  n_images : images that contributed a seed.
     renderer, point_size : how β was rendered.
     lovo_ab_mse, lovo_ab_ssim, lovo_psnr : leave-one-view-out means, None when not requested.
+    rel_ab_mse, lovo_rel_ab_mse : means of the per-seed relative gradient error
+        (:func:`metrics.scores.relative_gradient_mse`) over the seeds whose photo patch is not flat;
+        the lovo one None when not requested.  Unlike ab_mse they do not grow with how
+        textured the photos are, so they are the scores to compare between captures.
     seeds : per-seed columns (:data:`SEED_COLUMNS`), arrays of length n_seeds; ``image`` is
         the frame's index, ``frame_id`` its id, ``seed`` the mask instance id, ``u, v`` the
         seed centroid (px), ``radius`` the circle radius (px), ``coverage`` the fraction of
@@ -112,6 +118,8 @@ class PanicleScore:
     lovo_ab_mse: float | None
     lovo_ab_ssim: float | None
     lovo_psnr: float | None
+    rel_ab_mse: float
+    lovo_rel_ab_mse: float | None
     seeds: dict[str, np.ndarray] = field(repr=False)
     config: ScoreConfig = field(repr=False, default_factory=ScoreConfig)
 
@@ -129,6 +137,8 @@ class PanicleScore:
             "lovo_ab_mse": self.lovo_ab_mse,
             "lovo_ab_ssim": self.lovo_ab_ssim,
             "lovo_psnr": self.lovo_psnr,
+            "rel_ab_mse": self.rel_ab_mse,
+            "lovo_rel_ab_mse": self.lovo_rel_ab_mse,
             "mean_coverage": float(cov.mean()) if cov.size else None,
             "panicle_id": self.panicle_id,
             "config": asdict(self.config),
@@ -168,7 +178,7 @@ def _check_inputs(panicle: Any, poses: Any, frame_ids_of_points: Any, n_points: 
 
 
 def _seed_scores(photo: np.ndarray, window_rgb: np.ndarray, window_depth: np.ndarray, seed,
-                 smooth_sigma_px: float = 0.0) -> tuple[float, float, float, float]:
+                 smooth_sigma_px: float = 0.0) -> tuple[float, float, float, float, float]:
     alpha = cut_patch(photo, (seed.u, seed.v), seed.radius_px)
     beta = patch_from_crop(window_rgb, seed.radius_px, alpha.origin)
     c = alpha.circle
@@ -179,12 +189,21 @@ def _seed_scores(photo: np.ndarray, window_rgb: np.ndarray, window_depth: np.nda
 
         a = gaussian_filter(a, smooth_sigma_px, mode="nearest", truncate=2.0)
         b = gaussian_filter(b, smooth_sigma_px, mode="nearest", truncate=2.0)
+    mse = gradient_mse(a, b, c)
+    energy = gradient_energy(a, c)
     return (
-        gradient_mse(a, b, c),
+        mse,
         laplacian_ssim(a, b, c),
         psnr(alpha.gray, beta.gray, c),
+        mse / energy if energy > 0 else math.nan,  # = relative_gradient_mse(a, b, c)
         coverage,
     )
+
+
+def _finite_mean(values: np.ndarray) -> float:
+    """Mean over the seeds where the value is defined (a flat photo patch has no relative error)."""
+    v = values[np.isfinite(values)]
+    return panicle_mean(v)
 
 
 def score_panicle(
@@ -254,14 +273,14 @@ def score_panicle(
                 renderer.render_patches(cloud, None, K, P[i], W, H, centres, halves, exclude_label=i) if lovo else None
             )
             for j, s in enumerate(seeds):
-                mse, ssim_v, psnr_v, cov = _seed_scores(photo, wins[j].rgb, wins[j].depth, s, config.smooth_sigma_px)
+                mse, ssim_v, psnr_v, rel, cov = _seed_scores(photo, wins[j].rgb, wins[j].depth, s, config.smooth_sigma_px)
                 if wins_lovo is not None:
-                    lm, ls, lp, _ = _seed_scores(photo, wins_lovo[j].rgb, wins_lovo[j].depth, s, config.smooth_sigma_px)
+                    lm, ls, lp, lr, _ = _seed_scores(photo, wins_lovo[j].rgb, wins_lovo[j].depth, s, config.smooth_sigma_px)
                 else:
-                    lm = ls = lp = math.nan
+                    lm = ls = lp = lr = math.nan
                 for col, val in zip(
                     SEED_COLUMNS,
-                    (i, fid, s.instance, s.u, s.v, s.radius_px, cov, mse, ssim_v, psnr_v, lm, ls, lp),
+                    (i, fid, s.instance, s.u, s.v, s.radius_px, cov, mse, ssim_v, psnr_v, rel, lm, ls, lp, lr),
                 ):
                     rows[col].append(val)
 
@@ -290,6 +309,8 @@ def score_panicle(
         lovo_ab_mse=panicle_mean(seeds_tab["lovo_mse"]) if lovo else None,
         lovo_ab_ssim=panicle_mean(seeds_tab["lovo_ssim"]) if lovo else None,
         lovo_psnr=panicle_mean(seeds_tab["lovo_psnr"]) if lovo else None,
+        rel_ab_mse=_finite_mean(seeds_tab["rel_mse"]),
+        lovo_rel_ab_mse=_finite_mean(seeds_tab["lovo_rel_mse"]) if lovo else None,
         seeds=seeds_tab,
         config=config,
     )

@@ -8,6 +8,12 @@ photo patch α with a render patch β, both grayscale and min/max normalised
   :func:`gradient`: ``numpy.gradient`` (central differences ``(f[i+1] - f[i-1]) / 2``
   inside, one-sided at the array border), unit pixel spacing; ``|·|²`` is the
   sum of the squared x and y differences.  N counts the pixels of the circle.
+* ``REL_ik = MSE_ik / ((1/N) Σ_pixels |∇α|²)`` — :func:`relative_gradient_mse`, an
+  extra: the gradient error relative to the photo patch's own gradient energy.
+  0 is a perfect render, 1 is no better than an empty (flat) render.  The plain
+  MSE grows with how textured a capture's seeds are (its panicle means follow the
+  photos' gradient energy with Pearson r = 0.93 over the ten small-tier
+  panicles), so only the relative error is comparable between captures.
 * ``SSIM_ik = SSIM(L(α), L(β))`` — :func:`laplacian_ssim`.  L is
   :func:`laplacian`, the 5-point stencil ``[[0, 1, 0], [1, -4, 1], [0, 1, 0]]``.
 
@@ -141,6 +147,26 @@ def gradient_mse(alpha, beta, mask=None) -> float:
     by, bx = gradient(b)
     d2 = (ax - bx) ** 2 + (ay - by) ** 2
     return float(d2[m].mean())
+
+
+def gradient_energy(img, mask=None) -> float:
+    """``mean over mask of (∂x img)² + (∂y img)²`` with :func:`gradient`: a patch's own gradient energy."""
+    a = np.asarray(img, dtype=np.float64)
+    m = _as_mask(mask, a.shape)
+    gy, gx = gradient(a)
+    return float((gx * gx + gy * gy)[m].mean())
+
+
+def relative_gradient_mse(alpha, beta, mask=None) -> float:
+    """:func:`gradient_mse` divided by the photo patch's :func:`gradient_energy` (α's, over the same mask).
+
+    Dimensionless: 0 when the gradients agree, exactly 1 when β is flat (an empty
+    render explains none of α's gradients), above 1 when β adds gradients α lacks.
+    NaN when α itself is flat over the mask (nothing to be relative to).
+    """
+    e = gradient_energy(alpha, mask)
+    mse = gradient_mse(alpha, beta, mask)
+    return mse / e if e > 0 else float("nan")
 
 
 def laplacian(img) -> np.ndarray:

@@ -39,6 +39,8 @@ METRIC_LABELS = {
     "psnr": "PSNR, dB",
     "lovo_ab_mse": "leave-one-view-out αβ-MSE",
     "lovo_ab_ssim": "leave-one-view-out αβ-SSIM",
+    "rel_ab_mse": "relative αβ-MSE (÷ photo gradient energy)",
+    "lovo_rel_ab_mse": "leave-one-view-out relative αβ-MSE",
     "trans_mm_median": "true pose error, mm (median)",
     "rot_deg_median": "true rotation error, deg (median)",
     "chamfer_mm": "Chamfer distance to GT, mm",

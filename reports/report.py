@@ -277,7 +277,7 @@ def _link(name: str) -> str:
 # ------------------------------------------------------------------ per-panicle tables
 
 
-SCORE_KEYS = ("ab_mse", "ab_ssim", "psnr", "n_seeds", "lovo_ab_mse", "lovo_ab_ssim")
+SCORE_KEYS = ("ab_mse", "ab_ssim", "psnr", "n_seeds", "lovo_ab_mse", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse")
 ERROR_KEYS = ("trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
 
 
@@ -391,7 +391,8 @@ def section_noise(run: Run, w: Writer) -> Section:
     if need:
         raise ReportError(f"{run.root / 'noise.csv'}: no column {need[0]!r}")
     metrics = [m for m in ("ab_mse", "ab_ssim", "trans_mm_median") if _has(df, m)]
-    cols = [c for c in ("ab_mse", "ab_ssim", "psnr", "lovo_ab_mse", "lovo_ab_ssim") + ERROR_KEYS if c in df.columns]
+    cols = [c for c in ("ab_mse", "ab_ssim", "psnr", "lovo_ab_mse", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse") + ERROR_KEYS
+            if c in df.columns]
     per = df.groupby(["panicle", "scale"], sort=True)[cols].mean().reset_index()
     per.insert(2, "n_trials", df.groupby(["panicle", "scale"], sort=True).size().to_numpy())
     w.csv(per, "noise_per_panicle.csv", "per panicle x scale means over trials (input; from noise.csv)")
@@ -410,7 +411,7 @@ def section_noise(run: Run, w: Writer) -> Section:
     return sec
 
 
-_EXPECTED_SIGN = {"ab_mse": 1, "lovo_ab_mse": 1, "ab_ssim": -1, "lovo_ab_ssim": -1, "psnr": -1}
+_EXPECTED_SIGN = {"ab_mse": 1, "lovo_ab_mse": 1, "ab_ssim": -1, "lovo_ab_ssim": -1, "psnr": -1, "rel_ab_mse": 1, "lovo_rel_ab_mse": 1}
 
 
 def section_validation(run: Run, w: Writer) -> Section:

@@ -15,7 +15,9 @@ from metrics import aggregate as A
 from metrics.render import get_renderer, prepare_cloud
 from metrics.sampler import SamplerConfig
 from metrics.score import SEED_COLUMNS, PanicleScore, ScoreConfig, score_panicle
-from metrics.scores import PSNR_CAP_DB, gradient_mse, laplacian, laplacian_ssim, psnr, ssim, ssim_map
+from metrics.patches import cut_patch
+from metrics.scores import (PSNR_CAP_DB, gradient_energy, gradient_mse, laplacian, laplacian_ssim, psnr,
+                            relative_gradient_mse, ssim, ssim_map)
 from reconstruct.camera import look_at, make_K, small_transform
 from reconstruct.dataset import load_panicle
 from reconstruct.io import write_json, write_png
@@ -86,6 +88,22 @@ def test_gradient_mse_matches_naive_loop():
     assert gradient_mse(a, b, mask) == pytest.approx(total / n, rel=1e-12)
     assert gradient_mse(a, a) == 0.0
     assert gradient_mse(a, a + 5.0) == pytest.approx(0.0, abs=1e-25)  # gradients ignore offsets
+
+
+def test_relative_gradient_mse():
+    rng = np.random.default_rng(5)
+    a, b = textured((20, 24), 1), textured((20, 24), 2)
+    mask = rng.random((20, 24)) > 0.3
+    # energy: the same error with an all-zero beta (np.gradient of zeros is zero)
+    assert gradient_energy(a, mask) == pytest.approx(gradient_mse(a, np.zeros_like(a), mask), rel=1e-14)
+    gy, gx = np.gradient(a)
+    assert gradient_energy(a, mask) == pytest.approx(float(np.mean((gx**2 + gy**2)[mask])), rel=1e-14)
+    assert relative_gradient_mse(a, b, mask) == pytest.approx(gradient_mse(a, b, mask) / gradient_energy(a, mask), rel=1e-14)
+    assert relative_gradient_mse(a, np.full_like(a, 0.7), mask) == pytest.approx(1.0, rel=1e-14)  # an empty render
+    assert relative_gradient_mse(a, a + 0.3, mask) == pytest.approx(0.0, abs=1e-20)
+    # dimensionless: scaling the photo's contrast and the render's by the same factor changes nothing
+    assert relative_gradient_mse(3 * a, 3 * b, mask) == pytest.approx(relative_gradient_mse(a, b, mask), rel=1e-12)
+    assert math.isnan(relative_gradient_mse(np.ones((8, 8)), a[:8, :8]))  # a flat photo: nothing to be relative to
 
 
 def test_laplacian_is_five_point_stencil():
@@ -268,6 +286,7 @@ def test_perfect_reconstruction_scores_perfectly(synthetic):
     assert (s.seeds["coverage"] > 0.5).all()
     assert s.lovo_ab_mse is None and np.isnan(s.seeds["lovo_mse"]).all()
     assert s.ab_mse == pytest.approx(A.panicle_mean(s.seeds["mse"]))
+    assert s.rel_ab_mse == 0.0 and (s.seeds["rel_mse"] == 0.0).all() and s.lovo_rel_ab_mse is None
     out = s.to_json()
     assert {"ab_mse", "ab_ssim", "n_seeds", "n_images", "renderer"} <= set(out)
     json.dumps(out)  # serialisable
@@ -317,6 +336,18 @@ def test_leave_one_view_out(synthetic):
     # without a sixth of the points every view gets holes: worse than the full cloud, never NaN
     assert s.lovo_ab_mse > s.ab_mse and s.lovo_ab_ssim < s.ab_ssim
     assert np.isfinite(s.seeds["lovo_mse"]).all()
+    # relative error per seed: the MSE over the smoothed photo patch's own gradient energy, recomputed here
+    fids = list(panicle.frame_ids)
+    for col, rel in (("mse", "rel_mse"), ("lovo_mse", "lovo_rel_mse")):
+        want = []
+        for i, u, v, r, m in zip(s.seeds["image"], s.seeds["u"], s.seeds["v"], s.seeds["radius"], s.seeds[col]):
+            alpha = cut_patch(panicle.load_left(fids[i]), (u, v), r)
+            g = ndimage.gaussian_filter(alpha.gray, CFG.smooth_sigma_px, mode="nearest", truncate=2.0)
+            gy, gx = np.gradient(g)
+            want.append(m / np.mean((gx**2 + gy**2)[alpha.circle]))
+        np.testing.assert_allclose(s.seeds[rel], want, rtol=1e-12)
+    assert s.rel_ab_mse == pytest.approx(np.mean(s.seeds["rel_mse"])) and s.lovo_rel_ab_mse == pytest.approx(np.mean(s.seeds["lovo_rel_mse"]))
+    assert s.rel_ab_mse == 0.0 < s.lovo_rel_ab_mse  # the full cloud is the photo here
     with pytest.raises(ValueError, match="leave_one_view_out needs frame_ids_of_points"):
         score_panicle(pts, cols, None, panicle, None, replace(CFG, leave_one_view_out=True))
     with pytest.raises(ValueError, match="must index the 6 frames"):
