@@ -892,12 +892,15 @@ class TotalConfig:
     shell_spacings: float = 1.0
     """Thickness of the outer shell the counted seeds are taken to fill, in
     seed spacings: one layer."""
+    cell_spacings3: float = 1.0
+    """Volume one hidden seed takes inside the shell, in seed spacings cubed:
+    neighbours one spacing apart within a layer, layers one spacing apart."""
     min_sites: int = 8
     """Fewer counted seeds than this: no spacing can be measured; the total is
     the visible count."""
 
     def __post_init__(self) -> None:
-        for name in ("height_bin_spacings", "shell_spacings"):
+        for name in ("height_bin_spacings", "shell_spacings", "cell_spacings3"):
             _positive(name, getattr(self, name))
         if not 0.0 < float(self.envelope_percentile) <= 100.0:
             raise ValueError(f"envelope_percentile must be in (0, 100]; got {self.envelope_percentile!r}")
@@ -918,11 +921,11 @@ class TotalEstimate:
     spacing_m: float
     """Median nearest-neighbour distance between the counted seed sites."""
     envelope_volume_m3: float
-    """Volume of the envelope of the seed centres."""
+    """Volume the seeds' cells fill: the envelope of the seed centres widened by half a spacing."""
     shell_volume_m3: float
-    """Volume of its outer shell, ``shell_spacings`` spacings thick."""
+    """Volume of its outer shell, ``shell_spacings`` spacings thick (the outer layer's cells)."""
     factor: float
-    """``total / visible`` (envelope volume over shell volume)."""
+    """``total / visible``."""
     note: str = ""
     """Why the total is just the visible count, when it is."""
 
@@ -945,9 +948,9 @@ def estimate_total(
     never segmented, and their share varies with the panicle's size and
     compactness (on the synthetic small tier 5 % to 37 % of all seeds). A
     count of the visible seeds alone therefore tracks the true count only as
-    far as that share is constant. This completion assumes the seed density
-    of the outer layer, where the seeds are counted, holds throughout the
-    envelope:
+    far as that share is constant. This completion keeps the counted seeds
+    for the outer layer and fills the space inside it at the packing the
+    measured spacing implies:
 
     1. the seed spacing ``d`` is the median nearest-neighbour distance of the
        counted sites, and the seed radius is ``d / 2``;
@@ -956,16 +959,30 @@ def estimate_total(
        * d`` along the axis and per angular sector, the
        ``envelope_percentile``-th percentile of the radial distance, less one
        seed radius (the envelope of the seed *centres*);
-    3. the envelope volume ``V`` and the volume ``V_shell`` of its outer shell
-       ``shell_spacings * d`` thick are summed over the bins (each a
-       cylindrical sector);
-    4. the counted seeds fill the shell, so ``total = visible * V / V_shell``.
+    3. the volume ``V`` the seeds' cells fill (that envelope widened by half
+       a spacing, the reach of a cell beyond its centre) and the volume
+       ``V_shell`` of its outer shell ``shell_spacings * d`` thick (the outer
+       layer's cells) are summed over the bins (each a cylindrical sector);
+    4. the counted seeds are the shell's; every hidden seed takes a cell of
+       ``cell_spacings3 * d**3`` inside it, so
+       ``total = visible + (V - V_shell) / (cell_spacings3 * d**3)``.
+
+    The interior term does not scale with the visible count: a loose panicle,
+    through whose gaps the cameras see (and count) seeds below the outer
+    layer, is not credited with a denser interior for it.  An earlier
+    version, ``visible * V / V_shell`` (the shell's counted density
+    throughout), did exactly that.  On three synthetic small-tier sets
+    (``panicle synth --tier small --seed 0/1/2``, own segmentation, ours) the
+    10-split RMSE of the linear fit to the true count was 70 / 34 / 55 seeds
+    with it and 57 / 28 / 55 with this one (one 2D view: 119 / 71 / 61; R²
+    0.970 / 0.977 / 0.956).  On the layered cylinders of tests/test_total.py it
+    is within 2 % of the lattice count.
 
     Bins without surface points (never seen) contribute nothing, so the total
     is a lower bound where the cameras miss part of the panicle. A panicle
-    whose interior is sparser than its surface is over-counted (measured:
-    1.1-1.4x on the synthetic small tier, 2.1x on a paper-tier panicle, whose
-    inner layers the generator thins), so the total is a predictor to
+    whose interior is sparser than the packing (the generator thins the inner
+    layers of large panicles) is over-counted, and the visible count itself
+    misses a quarter of the visible seeds, so the total is a predictor to
     calibrate with a linear fit on panicles of known count, as the paper does
     with its count, rather than an absolute number.
 
@@ -1010,12 +1027,14 @@ def estimate_total(
     _, start = np.unique(ks, return_index=True)
     env = np.array([np.percentile(part, cfg.envelope_percentile) for part in np.split(rs, start[1:])])
     env_c = np.clip(env - r_seed, 0.0, None)
-    inner = np.clip(env_c - cfg.shell_spacings * spacing, 0.0, None)
+    # The seeds' cells reach half a spacing beyond the centres; the outer layer's cells are the shell.
+    outer = env_c + 0.5 * spacing
+    inner = np.clip(outer - cfg.shell_spacings * spacing, 0.0, None)
     wedge = 0.5 * (2.0 * np.pi / cfg.sectors) * dz
-    V = float(np.sum(wedge * env_c**2))
-    V_shell = float(np.sum(wedge * (env_c**2 - inner**2)))
+    V = float(np.sum(wedge * outer**2))
+    V_shell = float(np.sum(wedge * (outer**2 - inner**2)))
     if V_shell <= 0.0:
         logger.warning("estimate_total: the envelope is thinner than one seed; the total is the visible count")
         return TotalEstimate(float(k), k, spacing, V, V_shell, 1.0, note="envelope thinner than one seed")
-    factor = V / V_shell
-    return TotalEstimate(k * factor, k, spacing, V, V_shell, factor)
+    total = k + (V - V_shell) / (cfg.cell_spacings3 * spacing**3)
+    return TotalEstimate(total, k, spacing, V, V_shell, total / k)

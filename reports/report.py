@@ -567,7 +567,8 @@ def section_counts(run: Run, w: Writer, cfg: ReportConfig, fits: list[dict]) -> 
             "Hidden interior seeds are never seen, and their share varies with the panicle's size and compactness, so the "
             "visible count tracks the total only loosely. ")
     if r_total is not None:
-        text += (f"Completed with the hidden seeds (the outer layer's seed density extended over the envelope volume, "
+        text += (f"Completed with the hidden seeds (the counted seeds as the outer layer, the envelope inside it filled "
+                 "at one seed per spacing cubed, "
                  f"<code>reconstruct.count.estimate_total</code>): R² = {num(r_total['r2'], 'count.total.r2', '.3f')}, RMSE "
                  f"{num(r_total['split_rmse'], 'count.total.split_rmse', '.4g')} seeds. ")
     text += (f"For seed weight: R² = {num(r_w['r2'], 'weight.r2', '.3f')}, RMSE "

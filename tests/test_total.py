@@ -45,7 +45,7 @@ def test_total_of_layered_cylinder_matches_lattice_count(layers_deep):
     est = estimate_total(outer, surface, [0, 0, 0.03], [0, 0, 1])
     assert est.visible == len(outer)
     assert est.spacing_m == pytest.approx(d, rel=0.02)
-    assert est.total == pytest.approx(len(allc), rel=0.12)
+    assert est.total == pytest.approx(len(allc), rel=0.03)
     # the completion only ever adds seeds, more the deeper the panicle
     assert est.factor > 1.0
 
