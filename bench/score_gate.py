@@ -2,8 +2,8 @@
 
     python -m bench.score_gate NEW_SCORE.json BASELINE_SCORE.json [--tolerance 0.05] [--update]
 
-Compares αβ-MSE (and its leave-one-view-out version; lower is better) and
-αβ-SSIM (higher is better) of a fresh ``score.json`` with a stored one; a
+Compares αβ-MSE, its leave-one-view-out and relative versions (lower is
+better) and αβ-SSIM (higher is better) of a fresh ``score.json`` with a stored one; a
 figure is worse when it moved the wrong way by more than ``tolerance`` times
 its baseline value. Measure your own run-to-run spread (``panicle score
 --score-seed S`` for a few S) and set the tolerance above it. Exit 0 when
@@ -18,8 +18,9 @@ import shutil
 import sys
 from pathlib import Path
 
-FIGURES = {"ab_mse": True, "lovo_ab_mse": True, "ab_ssim": False, "lovo_ab_ssim": False}
-"""figure -> lower is better."""
+FIGURES = {"ab_mse": True, "lovo_ab_mse": True, "ab_ssim": False, "lovo_ab_ssim": False,
+           "rel_ab_mse": True, "lovo_rel_ab_mse": True}
+"""figure -> lower is better (a figure missing from either file, as in scores made before it existed, is skipped)."""
 
 
 def compare(new: dict, base: dict, tolerance: float) -> list[tuple[str, float, float, bool]]:

@@ -96,4 +96,11 @@ def test_score_gate(tmp_path, capsys):
     new.write_text(json.dumps({"ab_mse": 0.0110, "ab_ssim": 0.20}))
     assert score_gate.main([str(new), str(base), "--tolerance", "0.05"]) == 1
     assert "ab_mse" in capsys.readouterr().out
+    # the relative error is gated too where both files have it, and skipped where the baseline predates it
+    base.write_text(json.dumps({"ab_mse": 0.010, "ab_ssim": 0.20, "lovo_rel_ab_mse": 1.00}))
+    new.write_text(json.dumps({"ab_mse": 0.010, "ab_ssim": 0.20, "lovo_rel_ab_mse": 1.08}))
+    assert score_gate.main([str(new), str(base), "--tolerance", "0.05"]) == 1
+    assert "lovo_rel_ab_mse" in capsys.readouterr().out
+    base.write_text(json.dumps({"ab_mse": 0.010, "ab_ssim": 0.20}))
+    assert score_gate.main([str(new), str(base), "--tolerance", "0.05"]) == 0
     assert score_gate.main([str(tmp_path / "missing.json"), str(base)]) == 2
