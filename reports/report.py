@@ -460,6 +460,15 @@ FIT_LABELS = {
 """What each fit in ``fits.csv`` is (response on predictor)."""
 
 
+def _total_fit(df: pd.DataFrame, name: str, cfg: ReportConfig) -> tuple[dict | None, pd.Series]:
+    """The GT count fitted on the completed count over the rows that have one (None below two), and those rows."""
+    has_t = np.isfinite(df["count_3d_total"])
+    if has_t.sum() < 2:
+        return None, has_t
+    return _fit_row(name, "count_3d_total", "gt_seed_count", df.loc[has_t, "count_3d_total"], df.loc[has_t, "gt_seed_count"],
+                    "seeds", cfg), has_t
+
+
 def _fit_row(name: str, xname: str, yname: str, x, y, unit: str, cfg: ReportConfig) -> dict:
     x, y = np.asarray(x, float), np.asarray(y, float)
     row = {"fit": name, "what": FIT_LABELS.get(name, ""), "x": xname, "y": yname, "n": int(np.sum(np.isfinite(x) & np.isfinite(y))), "slope": math.nan,
@@ -543,11 +552,8 @@ def section_counts(run: Run, w: Writer, cfg: ReportConfig, fits: list[dict]) -> 
     panels = [_panel(r_count, df["count_3d"], df["gt_seed_count"], "3D count, visible seeds (ours)", "ground-truth count",
                      "visible count → ground truth")]
     rows = [r_count]
-    has_t = np.isfinite(df["count_3d_total"])
-    r_total = None
-    if has_t.sum() >= 2:
-        r_total = _fit_row("count_3d_total_vs_gt", "count_3d_total", "gt_seed_count", df.loc[has_t, "count_3d_total"],
-                           df.loc[has_t, "gt_seed_count"], "seeds", cfg)
+    r_total, has_t = _total_fit(df, "count_3d_total_vs_gt", cfg)
+    if r_total is not None:
         rows.append(r_total)
         panels.append(_panel(r_total, df.loc[has_t, "count_3d_total"], df.loc[has_t, "gt_seed_count"],
                              "3D count with hidden seeds (ours)", "ground-truth count", "completed count → ground truth", "#ff7f0e"))
@@ -627,11 +633,7 @@ def section_2d3d(run: Run, w: Writer, cfg: ReportConfig, fits: list[dict]) -> Se
     has3 = np.isfinite(df["count_3d"])
     r3d = _fit_row("count_3d_vs_gt_2d_subset", "count_3d", "gt_seed_count", df.loc[has3, "count_3d"],
                    df.loc[has3, "gt_seed_count"], "seeds", cfg)
-    has_t = np.isfinite(df["count_3d_total"])
-    rtot = None
-    if has_t.sum() >= 2:
-        rtot = _fit_row("count_3d_total_vs_gt_2d_subset", "count_3d_total", "gt_seed_count", df.loc[has_t, "count_3d_total"],
-                        df.loc[has_t, "gt_seed_count"], "seeds", cfg)
+    rtot, has_t = _total_fit(df, "count_3d_total_vs_gt_2d_subset", cfg)
     rall = _fit_row("count_2d_all_views_vs_gt", "count_2d", "gt_seed_count", vw["count_2d"], vw["gt_seed_count"], "seeds", cfg)
     fits.extend([r2d, r3d] + ([rtot] if rtot else []) + [rall])
     # the 3D prediction marked in the spread figure: the completed count where there is one
