@@ -352,7 +352,7 @@ def section_ablation(run: Run, w: Writer) -> Section:
                              "Run <code>panicle ablate DATASET --out RUN</code>."))
         return sec
     df, source = per_panicle_results(run)
-    metrics = [m for m in ("ab_mse", "ab_ssim", "trans_mm_median") if _has(df, m)]
+    metrics = [m for m in ("ab_mse", "ab_ssim", "lovo_rel_ab_mse", "trans_mm_median") if _has(df, m)]
     have = set(df["variant"]) if "variant" in df.columns else set()
     variants = [v for v in PAPER_VARIANTS if v in have] + sorted(have - set(PAPER_VARIANTS))
     missing = [v for v in PAPER_VARIANTS if v not in have]
@@ -367,7 +367,9 @@ def section_ablation(run: Run, w: Writer) -> Section:
     files = w.figure(figures.ablation_bars(ci, variants, metrics), "ablation", "ablation bars")
     sec.body.append(
         "<p>Each pipeline variant's reconstruction scored against the photos without ground truth "
-        "(αβ-MSE: lower is better; αβ-SSIM: higher is better)"
+        "(αβ-MSE: lower is better; αβ-SSIM: higher is better"
+        + ("; leave-one-view-out relative αβ-MSE, each seed's error over its photo patch's gradient energy and so "
+           "comparable between captures: lower is better" if "lovo_rel_ab_mse" in metrics else "") + ")"
         + (", beside the <em>true</em> median camera-pose error that only synthetic data can give" if "trans_mm_median" in metrics else "")
         + ". Bars: mean over panicles; whiskers: 95 % confidence interval of that mean (Student t).</p>")
     sec.body.append(figure_html(files, "ablation bar charts",
@@ -390,7 +392,7 @@ def section_noise(run: Run, w: Writer) -> Section:
     need = [c for c in ("panicle", "scale") if c not in df.columns]
     if need:
         raise ReportError(f"{run.root / 'noise.csv'}: no column {need[0]!r}")
-    metrics = [m for m in ("ab_mse", "ab_ssim", "trans_mm_median") if _has(df, m)]
+    metrics = [m for m in ("ab_mse", "ab_ssim", "lovo_rel_ab_mse", "trans_mm_median") if _has(df, m)]
     cols = [c for c in ("ab_mse", "ab_ssim", "psnr", "lovo_ab_mse", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse") + ERROR_KEYS
             if c in df.columns]
     per = df.groupby(["panicle", "scale"], sort=True)[cols].mean().reset_index()

@@ -104,13 +104,14 @@ def make_run(run: Path, ds: Path, table: pd.DataFrame, rng, *, variants=VARIANTS
                 s = {"ab_mse": float(0.03 + 0.004 * j + rng.normal(0, 0.002)), "ab_ssim": float(0.3 - 0.03 * j + rng.normal(0, 0.01)),
                      "psnr": float(14 - j + rng.normal(0, 0.3)), "n_seeds": 8, "n_images": 4, "renderer": "numpy", "point_size": 2,
                      "lovo_ab_mse": None, "lovo_ab_ssim": None, "seed": 0, "config": {"sampler": {"k": 2, "seed": 0}}}
+                s["lovo_rel_ab_mse"] = 1.0 + 0.05 * j + 10 * (s["ab_mse"] - 0.03)  # no extra draw: the stream stays as it was
                 _write_json(f / "score.json", s)
                 seeds = pd.DataFrame({"image": np.repeat(np.arange(4), 2), "frame_id": [f"{k:03d}" for k in np.repeat(np.arange(4), 2)],
                                       "seed": np.arange(1, 9), "u": rng.uniform(26, 38, 8), "v": rng.uniform(20, 28, 8),
                                       "radius": 3.5, "coverage": 0.9, "mse": rng.uniform(0.01, 0.1, 8), "ssim": rng.uniform(-0.2, 0.6, 8),
                                       "psnr": 12.0, "lovo_mse": np.nan, "lovo_ssim": np.nan, "lovo_psnr": np.nan})
                 seeds.to_csv(f / "score_seeds.csv", index=False)
-                row.update({k: s[k] for k in ("ab_mse", "ab_ssim", "psnr", "n_seeds")})
+                row.update({k: s[k] for k in ("ab_mse", "ab_ssim", "psnr", "n_seeds", "lovo_rel_ab_mse")})
                 e = {"trans_mm_median": float(0.5 + j + rng.uniform(0, 0.3)), "trans_mm_p90": 2.0, "rot_deg_median": 0.1 * (j + 1),
                      "rot_deg_p90": 0.5, "chamfer_mm": float(0.2 + 0.1 * j)}
                 _write_json(f / "pose_error.json", e)
@@ -142,6 +143,7 @@ def make_run(run: Path, ds: Path, table: pd.DataFrame, rng, *, variants=VARIANTS
                                   "ab_ssim": 0.3 - 0.01 * s + rng.normal(0, 0.01), "psnr": 14 - 0.2 * s, "n_seeds": 8,
                                   "trans_mm_median": 0.4 * s * (1 + rng.uniform(0, 0.1)), "rot_deg_median": 0.03 * s,
                                   "chamfer_mm": 0.1 + 0.05 * s})
+                    nrows[-1]["lovo_rel_ab_mse"] = 1.0 + 0.02 * s + 10 * (nrows[-1]["ab_mse"] - 0.03)
         (run / "noise.csv").write_text(harness.table_csv(nrows, harness.NOISE_COLUMNS))
         out["noise"] = nrows
         abl_rows = harness.read_csv_rows(run / "ablation.csv") if scores else None
@@ -300,7 +302,7 @@ def test_numbers_match_reports_stats(full_report):
 
     # ablation means and CIs, over the six panicles
     for v in VARIANTS:
-        for m in ("ab_mse", "ab_ssim", "trans_mm_median"):
+        for m in ("ab_mse", "ab_ssim", "lovo_rel_ab_mse", "trans_mm_median"):
             ci = mean_ci([r[m] for r in made["rows"] if r["variant"] == v])
             assert value(page, f"variant.{v}.{m}.mean") == pytest.approx(ci.mean, rel=1e-12)
             assert value(page, f"variant.{v}.{m}.ci_low") == pytest.approx(ci.low, rel=1e-12)
@@ -309,10 +311,11 @@ def test_numbers_match_reports_stats(full_report):
     # noise: trial means per panicle, then mean and CI over panicles
     nz = pd.DataFrame(made["noise"])
     for s in (0.0, 2.0, 8.0):
-        per = nz[nz["scale"] == s].groupby("panicle")["ab_ssim"].mean().to_numpy()
-        ci = mean_ci(per)
-        assert value(page, f"scale.{s:g}.ab_ssim.mean") == pytest.approx(ci.mean, rel=1e-12)
-        assert value(page, f"scale.{s:g}.ab_ssim.ci_high") == pytest.approx(ci.high, rel=1e-12)
+        for m in ("ab_ssim", "lovo_rel_ab_mse"):
+            per = nz[nz["scale"] == s].groupby("panicle")[m].mean().to_numpy()
+            ci = mean_ci(per)
+            assert value(page, f"scale.{s:g}.{m}.mean") == pytest.approx(ci.mean, rel=1e-12)
+            assert value(page, f"scale.{s:g}.{m}.ci_high") == pytest.approx(ci.high, rel=1e-12)
 
     # validation: the run's Spearman values, unchanged
     val = pd.read_csv(tmp / "run" / "validation.csv")
