@@ -971,12 +971,14 @@ def estimate_total(
     through whose gaps the cameras see (and count) seeds below the outer
     layer, is not credited with a denser interior for it.  An earlier
     version, ``visible * V / V_shell`` (the shell's counted density
-    throughout), did exactly that.  On three synthetic small-tier sets
-    (``panicle synth --tier small --seed 0/1/2``, own segmentation, ours) the
-    10-split RMSE of the linear fit to the true count was 70 / 34 / 55 seeds
-    with it and 57 / 28 / 55 with this one (one 2D view: 119 / 71 / 61; R²
-    0.970 / 0.977 / 0.956).  On the layered cylinders of tests/test_total.py it
-    is within 2 % of the lattice count.
+    throughout), did exactly that.  On five synthetic small-tier sets
+    (``panicle synth --tier small --seed 0..4``, own segmentation, ours) the
+    10-split RMSE of the linear fit to the true count was 70 / 34 / 55 / 66 /
+    56 seeds with it and 57 / 28 / 55 / 75 / 53 with this one (one 2D view:
+    119 / 71 / 61 / 91 / 123); pooled over the 50 panicles 44.5 and 45.3 (one
+    2D view 86): as good for the fit.  The reason for this form is the
+    geometry: on the layered cylinders of tests/test_total.py it is within
+    2 % of the lattice count, the earlier one within 12 %.
 
     Bins without surface points (never seen) contribute nothing, so the total
     is a lower bound where the cameras miss part of the panicle. A panicle
