@@ -426,8 +426,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Perturb every camera pose, re-fuse, re-render and score, per panicle x scale x trial.")
     _dataset_args(n)
     n.add_argument("--scales", default="0,1,2,4,8,16", help="noise scales (x 0.4 mm, x 0.0005 rad); default 0,1,2,4,8,16")
-    n.add_argument("--trials", type=int, default=1, metavar="T",
-                   help="trials per scale (default 1; the per-panicle means in validate settle with 3)")
+    n.add_argument("--trials", type=int, default=3, metavar="T",
+                   help="trials per scale (default 3: with 1, a trial's noise draw and seed sample move the per-panicle "
+                        "means enough to cost validate's noise correlations a few hundredths)")
     n.add_argument("--seed", type=int, default=0, metavar="S", help="noise seed (default 0)")
     _score_args(n)
     _parallel_args(n)
