@@ -352,7 +352,8 @@ def noise_unit(u: NoiseUnit) -> dict:
     return row
 
 
-NOISE_COLUMNS = ("panicle", "scale", "trial") + SCORE_FIELDS + ("trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
+NOISE_COLUMNS = ("panicle", "scale", "trial") + SCORE_FIELDS + ("trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90",
+                                                              "chamfer_mm")
 
 
 def noise_run(dataset: Path, run: Path, panicle_ids: Sequence[str], scales: Sequence[float], trials: int, seed: int,
@@ -395,9 +396,10 @@ def table_csv(rows: Iterable[dict], columns: Sequence[str]) -> str:
     return buf.getvalue()
 
 
-ABLATION_COLUMNS = ("panicle", "variant") + SCORE_FIELDS + ("count", "clusters", "gt_seed_count", "trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
-SUMMARY_METRICS = ("ab_mse", "ab_ssim", "psnr", "lovo_ab_mse", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse", "trans_mm_median", "rot_deg_median", "chamfer_mm",
-                   "count_error", "count_total_error")
+ABLATION_COLUMNS = ("panicle", "variant") + SCORE_FIELDS + ("count", "clusters", "gt_seed_count", "trans_mm_median", "trans_mm_p90",
+                                                          "rot_deg_median", "rot_deg_p90", "chamfer_mm")
+SUMMARY_METRICS = ("ab_mse", "ab_ssim", "psnr", "lovo_ab_mse", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse", "trans_mm_median",
+                   "rot_deg_median", "chamfer_mm", "count_error", "count_total_error")
 
 
 def ablation_tables(rows: list[dict], variants: Sequence[str], gt_counts: dict[str, int]) -> tuple[str, str]:

@@ -36,7 +36,7 @@ from metrics.aggregate import panicle_mean
 from metrics.patches import CONTEXT_PX, centre_pixel, cut_patch, half_size, patch_from_crop
 from metrics.render import RENDERERS, get_renderer, prepare_cloud, torch_threads
 from metrics.sampler import SamplerConfig, sample_seeds
-from metrics.scores import gradient_energy, gradient_mse, laplacian_ssim, psnr
+from metrics.scores import gradient_mse, laplacian_ssim, psnr, relative_gradient_mse
 
 log = logging.getLogger(__name__)
 
@@ -189,13 +189,11 @@ def _seed_scores(photo: np.ndarray, window_rgb: np.ndarray, window_depth: np.nda
 
         a = gaussian_filter(a, smooth_sigma_px, mode="nearest", truncate=2.0)
         b = gaussian_filter(b, smooth_sigma_px, mode="nearest", truncate=2.0)
-    mse = gradient_mse(a, b, c)
-    energy = gradient_energy(a, c)
     return (
-        mse,
+        gradient_mse(a, b, c),
         laplacian_ssim(a, b, c),
         psnr(alpha.gray, beta.gray, c),
-        mse / energy if energy > 0 else math.nan,  # = relative_gradient_mse(a, b, c)
+        relative_gradient_mse(a, b, c),
         coverage,
     )
 

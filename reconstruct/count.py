@@ -967,11 +967,10 @@ def estimate_total(
        ``cell_spacings3 * d**3`` inside it, so
        ``total = visible + (V - V_shell) / (cell_spacings3 * d**3)``.
 
-    The interior term does not scale with the visible count: a loose panicle,
-    through whose gaps the cameras see (and count) seeds below the outer
-    layer, is not credited with a denser interior for it.  An earlier
-    version, ``visible * V / V_shell`` (the shell's counted density
-    throughout), did exactly that.  On five synthetic small-tier sets
+    The interior term does not scale with the visible count, so it does not
+    inherit the count's detection rate (0.65-0.81 of the visible seeds on the
+    small tier, varying by panicle).  An earlier version, ``visible * V /
+    V_shell`` (the shell's counted density throughout), did.  On five synthetic small-tier sets
     (``panicle synth --tier small --seed 0..4``, own segmentation, ours) the
     10-split RMSE of the linear fit to the true count was 70 / 34 / 55 / 66 /
     56 seeds with it and 57 / 28 / 55 / 75 / 53 with this one (one 2D view:
@@ -984,7 +983,7 @@ def estimate_total(
     is a lower bound where the cameras miss part of the panicle. A panicle
     whose interior is sparser than the packing (the generator thins the inner
     layers of large panicles) is over-counted, and the visible count itself
-    misses a quarter of the visible seeds, so the total is a predictor to
+    misses a fifth to a third of the visible seeds, so the total is a predictor to
     calibrate with a linear fit on panicles of known count, as the paper does
     with its count, rather than an absolute number.
 
@@ -1035,7 +1034,7 @@ def estimate_total(
     wedge = 0.5 * (2.0 * np.pi / cfg.sectors) * dz
     V = float(np.sum(wedge * outer**2))
     V_shell = float(np.sum(wedge * (outer**2 - inner**2)))
-    if V_shell <= 0.0:
+    if V <= V_shell:  # no room inside the outer layer
         logger.warning("estimate_total: the envelope is thinner than one seed; the total is the visible count")
         return TotalEstimate(float(k), k, spacing, V, V_shell, 1.0, note="envelope thinner than one seed")
     total = k + (V - V_shell) / (cfg.cell_spacings3 * spacing**3)

@@ -69,6 +69,19 @@ def test_total_with_too_few_sites_is_the_visible_count(caplog):
     assert "visible count" in caplog.text
 
 
+def test_total_of_an_envelope_thinner_than_one_seed_is_the_visible_count(caplog):
+    # one file of seeds along the axis, 3 mm apart, their surface within 1 mm of it: no room for a hidden seed
+    rng = np.random.default_rng(2)
+    d = 0.003
+    sites = np.stack([np.zeros(12), np.zeros(12), np.arange(12) * d], axis=1)
+    phi, rho = rng.uniform(0, 2 * np.pi, 5000), rng.uniform(0, 0.001, 5000)
+    surface = np.stack([rho * np.cos(phi), rho * np.sin(phi), rng.uniform(0, 11 * d, 5000)], axis=1)
+    with caplog.at_level(logging.WARNING):
+        est = estimate_total(sites, surface, [0, 0, 0], [0, 0, 1])
+    assert est.total == 12 and est.factor == 1.0 and "thinner than one seed" in est.note
+    assert "thinner than one seed" in caplog.text
+
+
 def test_total_rejects_bad_axis_and_config():
     with pytest.raises(ValueError, match="axis"):
         estimate_total(np.zeros((10, 3)), np.zeros((10, 3)), [0, 0, np.nan], [0, 0, 1])
