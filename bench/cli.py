@@ -38,7 +38,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
     from bench import synth
 
     try:
-        config = synth.make_config(args.tier, args.panicles, seed=args.seed)
+        config = synth.make_config(args.tier, args.panicles, seed=args.seed, lighting=args.lighting)
     except ValueError as exc:
         raise BadInput(str(exc)) from None
     out = Path(args.out)
@@ -392,6 +392,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--tier", choices=("tiny", "small", "paper"), default="tiny", help="benchmark tier (default tiny)")
     s.add_argument("--panicles", type=int, default=None, metavar="N", help="number of panicles (default: the tier's)")
     s.add_argument("--seed", type=int, default=0, metavar="S", help="master random seed (default 0)")
+    s.add_argument("--lighting", choices=("flash", "ambient"), default="flash",
+                   help="flash: a point light on the rig, shading moves with the camera (default, as the paper's "
+                        "flash stereo camera); ambient: uniform light, every view sees a surface point alike")
     s.set_defaults(func=cmd_synth)
 
     r = sub.add_parser("reconstruct", help="stereo -> registration -> fused cloud -> seed count, per variant",

@@ -9,7 +9,8 @@ Seeds close to the rachis are hidden behind outer seeds, as on real panicles.
 
 Images are rendered off-screen with pyrender/OSMesa from a calibrated,
 rectified stereo rig on a double ring of poses (about 5 cm between
-neighbours), lit by a point light at the rig ("flash").  Ground truth
+neighbours), lit by a point light at the rig ("flash"; ``SynthConfig.lighting =
+"ambient"`` lights it uniformly instead).  Ground truth
 (instance masks, depth) is ray-cast exactly with Open3D/Embree on the same
 triangles.  ``poses.json`` holds arm kinematics: the true poses corrupted by a
 fixed hand-eye calibration error plus small per-pose jitter; the truth is in
@@ -148,12 +149,26 @@ class SynthConfig:
     """Standard deviation of additive sensor noise, 8-bit grey levels."""
     light_intensity: float = 1.6
     """Flash intensity relative to the working distance squared (pyrender candela / m²)."""
+    lighting: str = "flash"
+    """``"flash"``: a point light on the rig, as on the paper's flash stereo camera, so shading moves
+    with the camera (a seed's bright side faces whichever camera took the photo).  ``"ambient"``:
+    uniform light only, so a surface point looks the same from every view and a reconstruction with
+    the true poses and depths reprojects one photo onto another exactly; for separating geometric
+    error from view-dependent appearance (``bench/metric_bias.py``)."""
+    ambient_level: float = 0.5
+    """Ambient light of ``lighting="ambient"`` (pyrender units; 0.5 gives seed pixels about the flash's brightness)."""
     seed_subdivisions: int = 2
     """Icosphere subdivisions of a seed mesh (2 = 162 vertices)."""
 
 
+LIGHTINGS = ("flash", "ambient")
+"""Valid values of :attr:`SynthConfig.lighting`."""
+
+
 def make_config(tier: str = "tiny", n_panicles: int | None = None, seed: int = 0, **overrides) -> SynthConfig:
     """A :class:`SynthConfig` for a named tier."""
+    if overrides.get("lighting", "flash") not in LIGHTINGS:
+        raise ValueError(f"unknown lighting {overrides['lighting']!r}; choose one of {', '.join(LIGHTINGS)}")
     if tier not in TIERS:
         raise ValueError(f"unknown tier {tier!r}; choose one of {', '.join(TIERS)}")
     t = TIERS[tier]
@@ -593,8 +608,13 @@ def kinematic_poses(rng: np.random.Generator, poses_true: np.ndarray, config: Sy
 # ------------------------------------------------------------------ rendering
 
 
-def render_views(mesh: SceneMesh, rig: Rig, light_intensity: float, progress: Callable[[], None] | None = None):
-    """Yield ``(left_rgb, right_rgb)`` float images in [0, 255] for each pose (pyrender/OSMesa)."""
+def render_views(mesh: SceneMesh, rig: Rig, light_intensity: float, progress: Callable[[], None] | None = None,
+                 lighting: str = "flash", ambient_level: float = 0.5):
+    """Yield ``(left_rgb, right_rgb)`` float images in [0, 255] for each pose (pyrender/OSMesa).
+
+    ``lighting="flash"``: a point light half a baseline right of the left camera (the rig centre) plus
+    a faint ambient; ``"ambient"``: ``ambient_level`` ambient light only (see :class:`SynthConfig`).
+    """
     import trimesh
 
     from metrics.gl import import_pyrender, offscreen_renderer
@@ -608,13 +628,15 @@ def render_views(mesh: SceneMesh, rig: Rig, light_intensity: float, progress: Ca
         positions=mesh.vertices.astype(np.float32), normals=np.asarray(tm.vertex_normals, dtype=np.float32),
         indices=mesh.faces.astype(np.uint32), color_0=colors.astype(np.float32), material=material, mode=4)
     pm = pyrender.Mesh([prim])
-    scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 1.0], ambient_light=[0.03, 0.03, 0.03])
+    flash_on = lighting == "flash"
+    ambient = 0.03 if flash_on else float(ambient_level)
+    scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 1.0], ambient_light=[ambient] * 3)
     scene.add(pm)
     K = rig.K
     camera = pyrender.IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, znear=0.005, zfar=5.0)
     cam_node = scene.add(camera, pose=np.eye(4))
     dist = float(np.linalg.norm(rig.poses_true[0][:3, 3][:2]))
-    light = pyrender.PointLight(color=np.ones(3), intensity=light_intensity * dist**2)
+    light = pyrender.PointLight(color=np.ones(3), intensity=light_intensity * dist**2 if flash_on else 0.0)
     light_node = scene.add(light, pose=np.eye(4))
     flip = np.diag([1.0, -1.0, -1.0, 1.0])
     for T_left in rig.poses_true:
@@ -680,7 +702,7 @@ def synth_panicle(root: Path, index: int, config: SynthConfig, progress: Callabl
     seed_px: list[float] = []
 
     for i, ((left, right), (mask, depth)) in enumerate(
-        zip(render_views(mesh, rig, config.light_intensity, progress), raycast_views(mesh, rig.K, rig.poses_true, rig.width, rig.height))
+        zip(render_views(mesh, rig, config.light_intensity, progress, config.lighting, config.ambient_level), raycast_views(mesh, rig.K, rig.poses_true, rig.width, rig.height))
     ):
         fid = ids[i]
         for side, img in (("left", left), ("right", right)):

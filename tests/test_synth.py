@@ -136,3 +136,51 @@ def test_tier_geometry_has_5cm_spacing():
     for tier in synth.TIERS.values():
         spacing = 2 * tier.ring_radius_m * np.sin(np.pi / (tier.n_views // 2))
         assert spacing == pytest.approx(0.05, rel=0.05)
+
+
+def _photo_transfer_error(p, j: int, v: int, shifts) -> dict[float, float]:
+    """Mean |grey difference| between photo j's GT seed pixels and photo v at their true reprojection + (du, 0).
+
+    The geometry is the ground truth (GT depth of frame j, true poses); only pixels that frame v's GT depth
+    shows (visible there) count.  Grey levels 0-255, bilinear sampling of photo v.
+    """
+    from scipy.ndimage import map_coordinates
+
+    from metrics.patches import luma
+
+    K = p.calib.K_left
+    G = p.load_gt_poses()
+    depth = np.where(p.load_mask(p.frame_ids[j]) > 0, p.load_gt_depth(p.frame_ids[j]), 0)
+    pts, pix = cam.backproject_depth(depth, K)
+    uv, z = cam.project_world(cam.transform(G[j], pts), K, G[v])
+    dv = p.load_gt_depth(p.frame_ids[v])
+    ui, vi = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
+    ok = (ui >= 2) & (ui < p.calib.width - 2) & (vi >= 2) & (vi < p.calib.height - 2)
+    ok[ok] &= np.abs(dv[vi[ok], ui[ok]] - z[ok]) < 2e-4
+    assert ok.sum() > 1000
+    a = luma(p.load_left(p.frame_ids[j]))[pix[ok, 0], pix[ok, 1]] * 255
+    gv = luma(p.load_left(p.frame_ids[v])) * 255
+    return {du: float(np.mean(np.abs(a - map_coordinates(gv, [uv[ok, 1], uv[ok, 0] + du], order=1)))) for du in shifts}
+
+
+def test_ambient_lighting_makes_views_photo_consistent(tmp_path, tiny_panicle):
+    """Ambient light: true geometry carries one photo onto another down to the sensor noise, best unshifted.
+
+    With the flash the same panicle's seeds look different from each view (their lit side faces the camera),
+    so even the true geometry leaves a large difference and a horizontal shift lowers it: the appearance a
+    render-based score compares is view-dependent (see ``bench/metric_bias.py``).
+    """
+    synth.synth_dataset(tmp_path / "amb", synth.make_config("tiny", 1, seed=0, lighting="ambient"))
+    amb = load_panicle(tmp_path / "amb" / "p000")
+    assert np.array_equal(amb.load_gt_depth("000"), tiny_panicle.load_gt_depth("000"))  # same geometry, other light
+    shifts = (-1.0, -0.5, 0.0, 0.5, 1.0)
+    cfg = synth.make_config("tiny")
+    noise_floor = 2 * cfg.image_noise / np.sqrt(np.pi)  # E|n1 - n2| for n1, n2 ~ N(0, sigma): 2.26 grey levels
+    for j, v in ((0, 1), (1, 0), (0, 8)):
+        e_amb = _photo_transfer_error(amb, j, v, shifts)
+        e_flash = _photo_transfer_error(tiny_panicle, j, v, shifts)
+        assert min(e_amb, key=e_amb.get) == 0.0
+        assert e_amb[0.0] < 2.0 * noise_floor
+        assert e_flash[0.0] > 5 * e_amb[0.0] and min(e_flash, key=e_flash.get) != 0.0
+    with pytest.raises(ValueError, match="lighting"):
+        synth.make_config("tiny", lighting="sun")
