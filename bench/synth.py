@@ -745,18 +745,48 @@ def synth_panicle(root: Path, index: int, config: SynthConfig, progress: Callabl
         "variety": variety.name, "shape": variety.shape, "height_m": model.height, "radius_m": model.radius,
         "n_seeds": n_seeds, "n_visible": int(seen.sum()), "seed_weight_g": weight_g,
         "label": model.label_text, "target_seeds": target, "z0_m": model.z0, "stem_radius_m": _stem_radius(model),
-        "seed_px_median": float(np.median(seed_px)) if seed_px else 0.0,
+        "seed_px_median": float(np.median(seed_px)) if seed_px else 0.0, "lighting": config.lighting,
     })
     return {"panicle_id": pid, "variety": variety.name, "gt_seed_count": n_seeds, "gt_seed_weight_g": f"{weight_g:.4f}"}
+
+
+def _check_resume(out: Path, config: SynthConfig) -> None:
+    """Refuse to add to a folder synthesised with other settings (any but the panicle count)."""
+    import json
+
+    meta = out / "synth.json"
+    if meta.is_file():
+        try:
+            old = json.loads(meta.read_text())["config"]
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ValueError(f"{meta}: unreadable ({exc}); synthesise into a new folder") from None
+        old.setdefault("lighting", "flash")  # written before lighting was a setting
+        new = {**asdict(config), "tier": asdict(config.tier)}
+
+        def show(d: dict, k: str):
+            return d[k].get("name") if k == "tier" and isinstance(d[k], dict) else d[k]
+
+        diff = [f"{k} {show(old, k)!r}, not {show(new, k)!r}" for k in new if k != "n_panicles" and k in old and old[k] != new[k]]
+        if diff:
+            raise ValueError(f"{meta}: this dataset was synthesised with other settings ({'; '.join(diff)}); "
+                             "synthesise into a new folder")
+    for done in sorted(out.glob("p*/gt/panicle.json")):
+        lighting = json.loads(done.read_text()).get("lighting", "flash")  # written before lighting was a setting
+        if lighting != config.lighting:
+            raise ValueError(f"{done}: this panicle was rendered with lighting {lighting!r}, not {config.lighting!r}; "
+                             "synthesise into a new folder")
 
 
 def synth_dataset(out: Path, config: SynthConfig, progress_factory=None) -> list[dict]:
     """Write a whole synthetic dataset (dataset v1 + gt/) to ``out``.
 
     Panicles already complete (their ``gt/panicle.json`` exists, which is
-    written last) are kept, so an interrupted run resumes.
+    written last) are kept, so an interrupted run resumes.  A folder written
+    with other settings (a finished dataset's ``synth.json``, or a kept
+    panicle's lighting) is refused with a ValueError instead of being mixed.
     """
     out = Path(out)
+    _check_resume(out, config)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     total = config.n_panicles * config.tier.n_views

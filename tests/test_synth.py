@@ -184,3 +184,26 @@ def test_ambient_lighting_makes_views_photo_consistent(tmp_path, tiny_panicle):
         assert e_flash[0.0] > 5 * e_amb[0.0] and min(e_flash, key=e_flash.get) != 0.0
     with pytest.raises(ValueError, match="lighting"):
         synth.make_config("tiny", lighting="sun")
+
+
+def test_resume_refuses_other_settings(tmp_path, tiny_dataset):
+    """Adding to a folder made with other settings fails naming the file; the same settings resume."""
+    import shutil
+
+    from bench.cli import main
+
+    data = tmp_path / "d"
+    shutil.copytree(tiny_dataset, data)
+    before = (data / "p000" / "left" / "000.png").read_bytes()
+    with pytest.raises(ValueError, match=r"synth\.json.*lighting 'flash', not 'ambient'"):
+        synth.synth_dataset(data, synth.make_config("tiny", seed=0, lighting="ambient"))
+    with pytest.raises(ValueError, match=r"seed 0, not 1"):
+        synth.synth_dataset(data, synth.make_config("tiny", seed=1))
+    assert main(["synth", str(data), "--tier", "tiny", "--lighting", "ambient"]) == 2
+    # an interrupted folder (no synth.json yet) is checked panicle by panicle
+    (data / "synth.json").unlink()
+    with pytest.raises(ValueError, match=r"p000.gt.panicle\.json: this panicle was rendered with lighting 'flash'"):
+        synth.synth_dataset(data, synth.make_config("tiny", seed=0, lighting="ambient"))
+    assert (data / "p000" / "left" / "000.png").read_bytes() == before
+    synth.synth_dataset(data, synth.make_config("tiny", seed=0))  # same settings: every panicle is kept
+    assert (data / "synth.json").is_file() and (data / "p000" / "left" / "000.png").read_bytes() == before
