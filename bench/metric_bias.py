@@ -20,6 +20,14 @@ A score that measures geometric error is best at the true poses.  The table says
 dataset and score, which poses scored best and by how much the true poses trail them.
 Depth comes from the ground truth, so stereo error plays no part: what is left is the
 score's response to pose error, and to how a surface looks from different views.
+
+Beside the scores, each row gives how the leave-one-view-out renders (every
+``--every``-th camera, splat renderer, the cloud coloured by seed id) draw the photo's
+seed pixels (``masks/``, GT depth): ``nearer_seed`` is the share drawn as another seed
+more than 0.5 mm in front of the photo's (a seed's outline fattened over its neighbour),
+``seed_behind`` the share drawn as another seed more than 0.5 mm behind (showing through
+a gap).  With exact geometry both would be 0 for a renderer that decides each pixel at
+its centre.
 """
 
 from __future__ import annotations
@@ -72,7 +80,29 @@ def perturbations(true: np.ndarray) -> list[tuple[str, np.ndarray]]:
     return out
 
 
-def measure(dataset: Path, pid: str) -> dict:
+def outline_errors(panicle, cloud, poses: np.ndarray, every: int, tol_m: float = 5e-4) -> dict[str, float]:
+    """Shares of the photos' seed pixels that leave-one-view-out renders draw as a nearer / a farther other seed."""
+    from metrics.render import get_renderer, prepare_cloud
+
+    ids = cloud.instance.astype(np.int64)
+    code = np.stack([ids & 255, (ids >> 8) & 255, (ids >> 16) & 255], axis=1).astype(np.uint8)
+    prepared = prepare_cloud(cloud.points, code, cloud.frame)
+    r = get_renderer("splat")
+    K, w, h = panicle.calib.K_left, int(panicle.calib.width), int(panicle.calib.height)
+    nearer = behind = total = 0
+    for i in range(0, len(poses), every):
+        fid = panicle.frame_ids[i]
+        mask, gt = panicle.load_mask(fid), panicle.load_gt_depth(fid)
+        im = r.render(prepared, None, K, poses[i], w, h, exclude_label=i)
+        rid = im.rgb[..., 0].astype(np.int64) | (im.rgb[..., 1].astype(np.int64) << 8) | (im.rgb[..., 2].astype(np.int64) << 16)
+        other = (mask > 0) & (im.depth > 0) & (rid > 0) & (rid != mask)
+        nearer += int((other & (im.depth < gt - tol_m)).sum())
+        behind += int((other & (im.depth > gt + tol_m)).sum())
+        total += int((mask > 0).sum())
+    return {"nearer_seed": nearer / max(total, 1), "seed_behind": behind / max(total, 1)}
+
+
+def measure(dataset: Path, pid: str, every: int = 4) -> dict:
     from metrics.score import ScoreConfig, score_panicle
     from reconstruct.dataset import load_panicle
     from reconstruct.fuse import fuse
@@ -94,7 +124,8 @@ def measure(dataset: Path, pid: str) -> dict:
         s = score_panicle(cloud.points, cloud.colors, cloud.frame, p, poses, ScoreConfig(leave_one_view_out=True))
         err = pose_errors(poses, true)["trans_mm_median"] if label != "true poses" else 0.0
         rows.append({"poses": label, "trans_mm_median": err, "points": len(cloud.points),
-                     **{k: getattr(s, k) for k in SCORES}, "seconds": time.perf_counter() - t0})
+                     **{k: getattr(s, k) for k in SCORES}, **outline_errors(p, cloud, poses, every),
+                     "seconds": time.perf_counter() - t0})
     best = {}
     for k in SCORES:
         vals = np.array([r[k] for r in rows])
@@ -108,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("datasets", nargs="+", type=Path, metavar="DATASET")
     ap.add_argument("--panicle", default="p000")
+    ap.add_argument("--every", type=int, default=4, metavar="K", help="outline statistics from every K-th camera (default 4)")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "metric_bias.json")
     args = ap.parse_args(argv)
     results = []
@@ -115,13 +147,14 @@ def main(argv: list[str] | None = None) -> int:
         if not (ds / args.panicle / "gt" / "depth").is_dir():
             print(f"{ds / args.panicle}: no gt/depth (a synthetic panicle is needed)", file=sys.stderr)
             return 2
-        r = measure(ds, args.panicle)
+        r = measure(ds, args.panicle, args.every)
         results.append(r)
         print(f"\n{ds} {args.panicle} (lighting: {r['lighting']})")
-        print(f"{'poses':>18s} {'pose err mm':>11s} {'points':>8s} " + " ".join(f"{k:>15s}" for k in SCORES))
+        print(f"{'poses':>18s} {'pose err mm':>11s} {'points':>8s} " + " ".join(f"{k:>15s}" for k in SCORES)
+              + f" {'nearer_seed':>11s} {'seed_behind':>11s}")
         for row in r["rows"]:
             print(f"{row['poses']:>18s} {row['trans_mm_median']:11.3f} {row['points']:8d} "
-                  + " ".join(f"{row[k]:15.4f}" for k in SCORES))
+                  + " ".join(f"{row[k]:15.4f}" for k in SCORES) + f" {row['nearer_seed']:11.4f} {row['seed_behind']:11.4f}")
         for k, b in r["best"].items():
             print(f"  {k}: best at {b['poses']} ({b['value']:.4f}; true poses {b['true']:.4f})")
     write_json(args.out, {"panicle": args.panicle, "results": results})
