@@ -761,7 +761,9 @@ def _check_resume(out: Path, config: SynthConfig) -> None:
         except (ValueError, KeyError, TypeError) as exc:
             raise ValueError(f"{meta}: unreadable ({exc}); synthesise into a new folder") from None
         old.setdefault("lighting", "flash")  # written before lighting was a setting
-        new = {**asdict(config), "tier": asdict(config.tier)}
+        from reconstruct.io import dumps_json
+
+        new = json.loads(dumps_json({**asdict(config), "tier": asdict(config.tier)}))  # as synth.json holds it
 
         def show(d: dict, k: str):
             return d[k].get("name") if k == "tier" and isinstance(d[k], dict) else d[k]

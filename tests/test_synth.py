@@ -200,6 +200,8 @@ def test_resume_refuses_other_settings(tmp_path, tiny_dataset):
     with pytest.raises(ValueError, match=r"seed 0, not 1"):
         synth.synth_dataset(data, synth.make_config("tiny", seed=1))
     assert main(["synth", str(data), "--tier", "tiny", "--lighting", "ambient"]) == 2
+    synth.synth_dataset(data, synth.make_config("tiny", seed=0))  # the same settings resume a finished folder
+    assert main(["synth", str(data), "--tier", "tiny"]) == 0
     # an interrupted folder (no synth.json yet) is checked panicle by panicle
     (data / "synth.json").unlink()
     with pytest.raises(ValueError, match=r"p000.gt.panicle\.json: this panicle was rendered with lighting 'flash'"):
