@@ -37,6 +37,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from metrics.score import TABLE_FIELDS
 from reconstruct.io import write_json, write_text
 
 log = logging.getLogger(__name__)
@@ -200,7 +201,7 @@ def _score_json(s, extra: dict | None = None) -> dict:
     return out
 
 
-SCORE_FIELDS = ("ab_mse", "ab_ssim", "psnr", "n_seeds", "lovo_ab_mse", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse")
+SCORE_FIELDS = TABLE_FIELDS
 """The scores of a :class:`metrics.score.PanicleScore` that go into the noise and ablation rows."""
 
 

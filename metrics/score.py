@@ -150,6 +150,10 @@ class PanicleScore:
         return [{k: cols[k][j] for k in SEED_COLUMNS} for j in range(self.n_seeds)]
 
 
+TABLE_FIELDS = ("ab_mse", "ab_ssim", "psnr", "n_seeds", "lovo_ab_mse", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse")
+"""The :class:`PanicleScore` fields that score tables carry: the noise and ablation rows and the report's tables."""
+
+
 def _check_inputs(panicle: Any, poses: Any, frame_ids_of_points: Any, n_points: int, config: ScoreConfig):
     root = getattr(panicle, "root", getattr(panicle, "id", "panicle"))
     if not getattr(panicle, "has_masks", False):

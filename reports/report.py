@@ -40,6 +40,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import pandas as pd
 
+from metrics.score import TABLE_FIELDS
 from reports import figures
 from reports.stats import linear_fit, mean_ci, split_rmse
 
@@ -277,7 +278,7 @@ def _link(name: str) -> str:
 # ------------------------------------------------------------------ per-panicle tables
 
 
-SCORE_KEYS = ("ab_mse", "ab_ssim", "psnr", "n_seeds", "lovo_ab_mse", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse")
+SCORE_KEYS = TABLE_FIELDS  # the columns bench/harness.py writes into noise.csv and ablation.csv
 ERROR_KEYS = ("trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
 
 

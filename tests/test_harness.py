@@ -174,3 +174,16 @@ def test_chunked_stereo_writes_the_same_frames(tiny_dataset, frames_run, tmp_pat
             for k in x.files:
                 np.testing.assert_array_equal(x[k], y[k])
     assert (tmp_path / "p000" / "count2d.json").read_bytes() == (frames_run / "p000" / "count2d.json").read_bytes()
+
+
+def test_score_tables_share_one_field_list():
+    """The harness's rows and the report's tables carry the same PanicleScore fields (one list, in metrics.score)."""
+    from dataclasses import fields
+
+    from bench.harness import ABLATION_COLUMNS, NOISE_COLUMNS, SCORE_FIELDS
+    from metrics.score import TABLE_FIELDS, PanicleScore
+    from reports.report import SCORE_KEYS
+
+    assert set(TABLE_FIELDS) <= {f.name for f in fields(PanicleScore)} and len(set(TABLE_FIELDS)) == len(TABLE_FIELDS)
+    assert SCORE_FIELDS is TABLE_FIELDS and SCORE_KEYS is TABLE_FIELDS
+    assert all(k in NOISE_COLUMNS and k in ABLATION_COLUMNS for k in TABLE_FIELDS)
