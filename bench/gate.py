@@ -4,7 +4,7 @@ Runs the pipeline on a fixed, seeded synthetic tier, scores and counts it,
 and compares each tracked figure with a baseline file.
 
 Figures (per panicle x variant, and ``overall`` = mean over panicles):
-``ab_mse``, ``lovo_ab_mse`` (lower is better), ``ab_ssim``, ``lovo_ab_ssim``
+``ab_mse``, ``lovo_ab_mse``, ``lovo_rel_ab_mse`` (lower is better), ``ab_ssim``, ``lovo_ab_ssim``
 (higher is better), ``trans_mm_median``, ``rot_deg_median`` (true pose error,
 lower is better) and ``count_rel_error`` (|count - GT| / GT, lower is better).
 
@@ -42,8 +42,9 @@ import numpy as np
 
 from reconstruct.io import write_json, write_text
 
-LOWER_IS_BETTER = {"ab_mse": True, "lovo_ab_mse": True, "ab_ssim": False, "lovo_ab_ssim": False,
+LOWER_IS_BETTER = {"ab_mse": True, "lovo_ab_mse": True, "lovo_rel_ab_mse": True, "ab_ssim": False, "lovo_ab_ssim": False,
                    "trans_mm_median": True, "rot_deg_median": True, "count_rel_error": True}
+"""Tracked figures.  A baseline written before a figure was tracked simply does not gate it (``compare`` walks the baseline)."""
 FIGURES = tuple(LOWER_IS_BETTER)
 K_SIGMA = 4.0
 REL_FLOOR = 0.1
@@ -149,7 +150,8 @@ def score_all(recs: dict, run_seed: int) -> dict[str, dict[str, float]]:
     for (pid, v), (p, rec, gt) in recs.items():
         s = score_panicle(rec.cloud.points, rec.cloud.colors, rec.cloud.frame, p, rec.poses, cfg)
         figs[f"{pid}/{v}"] = {
-            "ab_mse": s.ab_mse, "lovo_ab_mse": s.lovo_ab_mse, "ab_ssim": s.ab_ssim, "lovo_ab_ssim": s.lovo_ab_ssim,
+            "ab_mse": s.ab_mse, "lovo_ab_mse": s.lovo_ab_mse, "lovo_rel_ab_mse": s.lovo_rel_ab_mse,
+            "ab_ssim": s.ab_ssim, "lovo_ab_ssim": s.lovo_ab_ssim,
             "trans_mm_median": rec.pose_error["trans_mm_median"], "rot_deg_median": rec.pose_error["rot_deg_median"],
             "count_rel_error": abs(rec.count.count - gt) / gt,
         }

@@ -81,6 +81,19 @@ def test_thirty_percent_pose_error_is_caught(baseline, capsys):
     assert "trans_mm_median" in capsys.readouterr().out
 
 
+def test_relative_score_is_gated(baseline):
+    """The baseline tracks lovo_rel_ab_mse (worse when higher); a 30 % rise is flagged, its run-to-run spread is not."""
+    path, _ = baseline
+    figs = json.loads(path.read_text())["figures"]
+    b = figs["overall/ours"]["lovo_rel_ab_mse"]
+    assert b["worse_if"] == "higher" and 0.5 < b["value"] < 1.5 and b["tolerance"] < 0.3 * b["value"]
+    now = {k: {m: f["value"] for m, f in ms.items()} for k, ms in figs.items()}
+    assert not any(r["worse"] for r in gate.compare(now, json.loads(path.read_text())))
+    now["overall/ours"]["lovo_rel_ab_mse"] *= 1.3
+    worse = [(r["figure"], r["metric"]) for r in gate.compare(now, json.loads(path.read_text())) if r["worse"]]
+    assert worse == [("overall/ours", "lovo_rel_ab_mse")]
+
+
 def test_missing_baseline_exit_2(tmp_path, capsys):
     assert main(["check", "--baseline", str(tmp_path / "none.json"), "--work", str(tmp_path)]) == 2
     assert "baseline not found" in capsys.readouterr().err
