@@ -237,29 +237,25 @@ class ReconUnit:
         return Path(self.run) / self.panicle / self.variant
 
 
-def recon_unit(u: ReconUnit) -> dict:
-    """Reconstruct, count and score one panicle x variant into its folder (``run.json`` last)."""
-    from reconstruct.pipeline import frame_clouds, reconstruct_panicle, variant_config
+def recon_unit(u: ReconUnit) -> str:
+    """Reconstruct, count and score one panicle x variant into its folder (``run.json`` last); returns the folder.
+
+    The table row is read back from the files (:func:`read_recon_row`), so a resumed run and a fresh one give the
+    same tables.
+    """
+    from reconstruct.pipeline import frame_clouds, reconstruct_panicle, variant_config, write_reconstruction
 
     p = _panicle(u.dataset, u.panicle, require_right=u.base.stereo.backend == "sgbm" and u.base.depth_dir is None)
     frames = frame_clouds(p, u.base, cache_dir=Path(u.run) / u.panicle / "_frames")
     cfg = variant_config(u.variant, u.base)
     folder = u.folder
     rec = reconstruct_panicle(p, frames, cfg, out_dir=None, workers=u.threads)
-    row: dict[str, Any] = {"panicle": u.panicle, "variant": u.variant, "count": rec.count.count,
-                           "clusters": rec.count.n_clusters,
-                           "count_total": None if rec.total is None else round(float(rec.total.total), 1)}
     if u.score is not None:
         s = score_cloud(p, rec.cloud.points, rec.cloud.colors, rec.cloud.frame, rec.poses, u.score)
         write_text(folder / "score_seeds.csv", _seed_rows_csv(s))
         write_json(folder / "score.json", _score_json(s, {"variant": u.variant}))
-        row.update({k: getattr(s, k) for k in SCORE_FIELDS})
-    if rec.pose_error:
-        row.update(rec.pose_error)
-    from reconstruct.pipeline import write_reconstruction
-
     write_reconstruction(folder, p, rec, cfg)  # run.json is written last: the unit is complete
-    return row
+    return str(folder)
 
 
 def unit_done(folder: Path, need_score: bool) -> bool:
