@@ -160,6 +160,10 @@ class SynthConfig:
     seed_subdivisions: int = 2
     """Icosphere subdivisions of a seed mesh (2 = 162 vertices)."""
 
+    def __post_init__(self) -> None:
+        if self.lighting not in LIGHTINGS:
+            raise ValueError(f"unknown lighting {self.lighting!r}; choose one of {', '.join(LIGHTINGS)}")
+
 
 LIGHTINGS = ("flash", "ambient")
 """Valid values of :attr:`SynthConfig.lighting`."""
@@ -167,8 +171,6 @@ LIGHTINGS = ("flash", "ambient")
 
 def make_config(tier: str = "tiny", n_panicles: int | None = None, seed: int = 0, **overrides) -> SynthConfig:
     """A :class:`SynthConfig` for a named tier."""
-    if overrides.get("lighting", "flash") not in LIGHTINGS:
-        raise ValueError(f"unknown lighting {overrides['lighting']!r}; choose one of {', '.join(LIGHTINGS)}")
     if tier not in TIERS:
         raise ValueError(f"unknown tier {tier!r}; choose one of {', '.join(TIERS)}")
     t = TIERS[tier]

@@ -394,8 +394,7 @@ def section_noise(run: Run, w: Writer) -> Section:
     if need:
         raise ReportError(f"{run.root / 'noise.csv'}: no column {need[0]!r}")
     metrics = [m for m in ("ab_mse", "ab_ssim", "lovo_rel_ab_mse", "trans_mm_median") if _has(df, m)]
-    cols = [c for c in ("ab_mse", "ab_ssim", "psnr", "lovo_ab_mse", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse") + ERROR_KEYS
-            if c in df.columns]
+    cols = [c for c in SCORE_KEYS + ERROR_KEYS if c != "n_seeds" and c in df.columns]
     per = df.groupby(["panicle", "scale"], sort=True)[cols].mean().reset_index()
     per.insert(2, "n_trials", df.groupby(["panicle", "scale"], sort=True).size().to_numpy())
     w.csv(per, "noise_per_panicle.csv", "per panicle x scale means over trials (input; from noise.csv)")
