@@ -33,17 +33,26 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 from xml.sax.saxutils import escape
 
 import numpy as np
 
 from reconstruct.io import write_json, write_text
 
-LOWER_IS_BETTER = {"ab_mse": True, "lovo_ab_mse": True, "lovo_rel_ab_mse": True, "ab_ssim": False, "lovo_ab_ssim": False,
-                   "trans_mm_median": True, "rot_deg_median": True, "count_rel_error": True}
+LOWER_IS_BETTER = {
+    "ab_mse": True,
+    "lovo_ab_mse": True,
+    "lovo_rel_ab_mse": True,
+    "ab_ssim": False,
+    "lovo_ab_ssim": False,
+    "trans_mm_median": True,
+    "rot_deg_median": True,
+    "count_rel_error": True,
+}
 """Tracked figures.  A baseline written before a figure was tracked simply does not gate it (``compare`` walks the baseline)."""
 FIGURES = tuple(LOWER_IS_BETTER)
 K_SIGMA = 4.0
@@ -133,9 +142,13 @@ def reconstruct_all(data: Path, run: Path, config: CheckConfig) -> dict:
                 from reconstruct.fuse import fuse
                 from reconstruct.pipeline import Reconstruction, gt_errors
 
-                poses = np.einsum("nij,njk->nik", poses, noise_transforms(len(poses), config.pose_noise_scale, 99, k, 0))
+                poses = np.einsum(
+                    "nij,njk->nik", poses, noise_transforms(len(poses), config.pose_noise_scale, 99, k, 0)
+                )
                 cloud = fuse(frames, poses, base.fuse)
-                rec = Reconstruction(poses, cloud, rec.seeds, rec.count, gt_errors(p, poses, cloud), rec.timing)
+                rec = Reconstruction(
+                    poses, cloud, rec.seeds, rec.count, gt_errors(p, poses, cloud), rec.timing
+                )
             out[(pid, v)] = (p, rec, int(ds.table[pid]["gt_seed_count"]))
     return out
 
@@ -150,9 +163,13 @@ def score_all(recs: dict, run_seed: int) -> dict[str, dict[str, float]]:
     for (pid, v), (p, rec, gt) in recs.items():
         s = score_panicle(rec.cloud.points, rec.cloud.colors, rec.cloud.frame, p, rec.poses, cfg)
         figs[f"{pid}/{v}"] = {
-            "ab_mse": s.ab_mse, "lovo_ab_mse": s.lovo_ab_mse, "lovo_rel_ab_mse": s.lovo_rel_ab_mse,
-            "ab_ssim": s.ab_ssim, "lovo_ab_ssim": s.lovo_ab_ssim,
-            "trans_mm_median": rec.pose_error["trans_mm_median"], "rot_deg_median": rec.pose_error["rot_deg_median"],
+            "ab_mse": s.ab_mse,
+            "lovo_ab_mse": s.lovo_ab_mse,
+            "lovo_rel_ab_mse": s.lovo_rel_ab_mse,
+            "ab_ssim": s.ab_ssim,
+            "lovo_ab_ssim": s.lovo_ab_ssim,
+            "trans_mm_median": rec.pose_error["trans_mm_median"],
+            "rot_deg_median": rec.pose_error["rot_deg_median"],
             "count_rel_error": abs(rec.count.count - gt) / gt,
         }
     for v in sorted({k.split("/")[1] for k in figs}):
@@ -184,18 +201,33 @@ def build_baseline(samples: list[dict], config: CheckConfig, seconds: float) -> 
             vals = np.array([s[key][m] for s in samples], dtype=np.float64)
             value = float(vals.mean())
             sigma_run = float(vals.std(ddof=1)) if len(vals) > 1 else 0.0
-            per_p = np.array([samples[0][k][m] for k in panicle_keys if k.endswith("/" + variant)], dtype=np.float64)
+            per_p = np.array(
+                [samples[0][k][m] for k in panicle_keys if k.endswith("/" + variant)], dtype=np.float64
+            )
             sigma_p = float(per_p.std(ddof=1)) if len(per_p) > 1 else 0.0
             tol = K_SIGMA * sigma_run + REL_FLOOR * abs(value)
-            figures[key][m] = {"value": value, "sigma_run": sigma_run, "sigma_panicles": sigma_p,
-                               "n_panicles": int(len(per_p)), "tolerance": tol,
-                               "worse_if": "higher" if LOWER_IS_BETTER[m] else "lower"}
+            figures[key][m] = {
+                "value": value,
+                "sigma_run": sigma_run,
+                "sigma_panicles": sigma_p,
+                "n_panicles": int(len(per_p)),
+                "tolerance": tol,
+                "worse_if": "higher" if LOWER_IS_BETTER[m] else "lower",
+            }
     return {
         "format": BASELINE_VERSION,
-        "check": {"tier": config.tier, "data_seed": config.data_seed, "n_panicles": config.n_panicles,
-                  "variants": list(config.variants)},
-        "tolerance_rule": {"k_sigma": K_SIGMA, "rel_floor": REL_FLOOR, "n_run_seeds": len(samples),
-                           "formula": "tol = k_sigma * sigma_run + rel_floor * |value|"},
+        "check": {
+            "tier": config.tier,
+            "data_seed": config.data_seed,
+            "n_panicles": config.n_panicles,
+            "variants": list(config.variants),
+        },
+        "tolerance_rule": {
+            "k_sigma": K_SIGMA,
+            "rel_floor": REL_FLOOR,
+            "n_run_seeds": len(samples),
+            "formula": "tol = k_sigma * sigma_run + rel_floor * |value|",
+        },
         "seconds": seconds,
         "figures": figures,
         "provenance": provenance(config, seed=config.data_seed),
@@ -207,40 +239,72 @@ def compare(figs: dict, baseline: dict) -> list[dict]:
     out = []
     for key, ms in baseline["figures"].items():
         if key not in figs:
-            out.append({"figure": key, "metric": "*", "baseline": None, "value": None, "delta": None, "tolerance": None,
-                        "worse": True, "note": "missing from this run"})
+            out.append(
+                {
+                    "figure": key,
+                    "metric": "*",
+                    "baseline": None,
+                    "value": None,
+                    "delta": None,
+                    "tolerance": None,
+                    "worse": True,
+                    "note": "missing from this run",
+                }
+            )
             continue
         for m, b in ms.items():
             v = figs[key][m]
             bad = (v - b["value"]) if b["worse_if"] == "higher" else (b["value"] - v)
             worse = (not math.isfinite(v)) or bad > b["tolerance"]
-            out.append({"figure": key, "metric": m, "baseline": b["value"], "value": v, "delta": v - b["value"],
-                        "tolerance": b["tolerance"], "worse": bool(worse), "note": ""})
+            out.append(
+                {
+                    "figure": key,
+                    "metric": m,
+                    "baseline": b["value"],
+                    "value": v,
+                    "delta": v - b["value"],
+                    "tolerance": b["tolerance"],
+                    "worse": bool(worse),
+                    "note": "",
+                }
+            )
     return out
 
 
 def table(rows: list[dict], only_worse: bool) -> str:
     rows = [r for r in rows if r["worse"] or not only_worse]
-    lines = [f"{'figure':24s} {'metric':16s} {'baseline':>12s} {'now':>12s} {'change':>9s} {'tolerance':>10s}"]
+    lines = [
+        f"{'figure':24s} {'metric':16s} {'baseline':>12s} {'now':>12s} {'change':>9s} {'tolerance':>10s}"
+    ]
     for r in rows:
         if r["value"] is None:
-            lines.append(f"{r['figure']:24s} {r['metric']:16s} {'':>12s} {'':>12s} {'':>9s} {'':>10s}  {r['note']}")
+            lines.append(
+                f"{r['figure']:24s} {r['metric']:16s} {'':>12s} {'':>12s} {'':>9s} {'':>10s}  {r['note']}"
+            )
             continue
         rel = f"{100 * r['delta'] / abs(r['baseline']):+.1f}%" if r["baseline"] else "n/a"
-        lines.append(f"{r['figure']:24s} {r['metric']:16s} {r['baseline']:12.5g} {r['value']:12.5g} {rel:>9s} {r['tolerance']:10.3g}"
-                     + ("  WORSE" if r["worse"] else ""))
+        lines.append(
+            f"{r['figure']:24s} {r['metric']:16s} {r['baseline']:12.5g} {r['value']:12.5g} {rel:>9s} {r['tolerance']:10.3g}"
+            + ("  WORSE" if r["worse"] else "")
+        )
     return "\n".join(lines)
 
 
 def junit_xml(rows: list[dict], seconds: float) -> str:
     """A JUnit report: one test case per figure x metric, failed where worse."""
     n_fail = sum(r["worse"] for r in rows)
-    parts = [f'<?xml version="1.0" encoding="UTF-8"?>\n<testsuite name="panicle check" tests="{len(rows)}" failures="{n_fail}" time="{seconds:.1f}">']
+    parts = [
+        f'<?xml version="1.0" encoding="UTF-8"?>\n<testsuite name="panicle check" tests="{len(rows)}" failures="{n_fail}" time="{seconds:.1f}">'
+    ]
     for r in rows:
         name = escape(f"{r['figure']} {r['metric']}", {'"': "&quot;"})
         parts.append(f'  <testcase classname="panicle.check" name="{name}">')
         if r["worse"]:
-            msg = escape(r["note"] or f"{r['metric']} {r['baseline']:.5g} -> {r['value']:.5g} (tolerance {r['tolerance']:.3g})", {'"': "&quot;"})
+            msg = escape(
+                r["note"]
+                or f"{r['metric']} {r['baseline']:.5g} -> {r['value']:.5g} (tolerance {r['tolerance']:.3g})",
+                {'"': "&quot;"},
+            )
             parts.append(f'    <failure message="{msg}"/>')
         parts.append("  </testcase>")
     parts.append("</testsuite>\n")
@@ -251,7 +315,9 @@ def load_baseline(path: Path) -> dict:
     from reconstruct.dataset import DatasetError
 
     if not path.is_file():
-        raise DatasetError(f"{path}: baseline not found (create it with `panicle check --update --baseline {path}`)")
+        raise DatasetError(
+            f"{path}: baseline not found (create it with `panicle check --update --baseline {path}`)"
+        )
     try:
         b = json.loads(path.read_text())
     except json.JSONDecodeError as exc:

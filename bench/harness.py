@@ -31,9 +31,10 @@ import json
 import logging
 import os
 import sys
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -48,7 +49,13 @@ ROT_SIGMA_RAD = 0.0005
 """Rotation noise per axis at scale 1 (the paper: 0.0005 rad)."""
 DEFAULT_SCALES = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0)
 
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+_THREAD_VARS = (
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "LP_NUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+)
 
 
 # ------------------------------------------------------------------ executors
@@ -65,7 +72,9 @@ def executor(jobs: int = 1, scheduler: str | None = None):
         try:
             from dask.distributed import Client
         except ImportError:
-            raise RuntimeError("--scheduler needs dask.distributed: pip install 'dask[distributed]'") from None
+            raise RuntimeError(
+                "--scheduler needs dask.distributed: pip install 'dask[distributed]'"
+            ) from None
         client = Client(scheduler)
         try:
             yield client.get_executor()
@@ -81,7 +90,9 @@ def executor(jobs: int = 1, scheduler: str | None = None):
     for k in _THREAD_VARS:
         os.environ[k] = "1"
     try:
-        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init) as ex:
+        with cf.ProcessPoolExecutor(
+            max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init
+        ) as ex:
             yield ex
     finally:
         for k, v in saved.items():
@@ -119,8 +130,15 @@ class _InlineExecutor(cf.Executor):
         return fut
 
 
-def run_units(units: Sequence, fn: Callable, *, jobs: int = 1, scheduler: str | None = None, desc: str = "units",
-              ex: cf.Executor | None = None) -> list:
+def run_units(
+    units: Sequence,
+    fn: Callable,
+    *,
+    jobs: int = 1,
+    scheduler: str | None = None,
+    desc: str = "units",
+    ex: cf.Executor | None = None,
+) -> list:
     """Run ``fn(unit)`` for every unit (done / total with ETA on a progress bar); results in unit order.
 
     ``ex``: an open executor to reuse (a pool's workers then start once for several stages); else one is made
@@ -134,8 +152,10 @@ def run_units(units: Sequence, fn: Callable, *, jobs: int = 1, scheduler: str | 
     if not units:
         return results
     t0 = time.perf_counter()
-    with (contextlib.nullcontext(ex) if ex is not None else executor(jobs, scheduler)) as pool, \
-            tqdm(total=len(units), desc=desc, unit="unit", file=sys.stderr, disable=None) as bar:
+    with (
+        contextlib.nullcontext(ex) if ex is not None else executor(jobs, scheduler) as pool,
+        tqdm(total=len(units), desc=desc, unit="unit", file=sys.stderr, disable=None) as bar,
+    ):
         futures = {pool.submit(fn, u): k for k, u in enumerate(units)}
         for fut in cf.as_completed(futures):
             results[futures[fut]] = fut.result()
@@ -156,12 +176,13 @@ def _panicle(dataset: str, pid: str, require_right: bool = True):
 def prepare_frames(dataset: str, run: str, pid: str, base, only: Sequence[int] | None = None) -> int:
     """Per-frame clouds (cached) of one panicle, or of the frames ``only``, and the 2D count baseline
     (``count2d.json``, with the first chunk); returns the number of frames made."""
+    from reconstruct.count2d import count2d
     from reconstruct.pipeline import frame_clouds
 
-    from reconstruct.count2d import count2d
-
     p = _panicle(dataset, pid, require_right=base.stereo.backend == "sgbm" and base.depth_dir is None)
-    frames = frame_clouds(p, base, cache_dir=Path(run) / pid / "_frames", only=None if only is None else set(only))
+    frames = frame_clouds(
+        p, base, cache_dir=Path(run) / pid / "_frames", only=None if only is None else set(only)
+    )
     c2 = Path(run) / pid / "count2d.json"
     if (only is None or 0 in only) and not c2.is_file():
         write_json(c2, count2d(p, base.segment))
@@ -245,7 +266,9 @@ def recon_unit(u: ReconUnit) -> str:
     """
     from reconstruct.pipeline import frame_clouds, reconstruct_panicle, variant_config, write_reconstruction
 
-    p = _panicle(u.dataset, u.panicle, require_right=u.base.stereo.backend == "sgbm" and u.base.depth_dir is None)
+    p = _panicle(
+        u.dataset, u.panicle, require_right=u.base.stereo.backend == "sgbm" and u.base.depth_dir is None
+    )
     frames = frame_clouds(p, u.base, cache_dir=Path(u.run) / u.panicle / "_frames")
     cfg = variant_config(u.variant, u.base)
     folder = u.folder
@@ -266,8 +289,17 @@ VARIANT_COST = {"full-cloud-icp": 4, "ours": 3, "no-shift": 2, "no-final-opt": 1
 """Relative run time of the variants (the order their units are submitted in; results do not depend on it)."""
 
 
-def reconstruct_run(dataset: Path, run: Path, panicle_ids: Sequence[str], variants: Sequence[str], base, *,
-                    score=None, jobs: int = 1, scheduler: str | None = None) -> list[dict]:
+def reconstruct_run(
+    dataset: Path,
+    run: Path,
+    panicle_ids: Sequence[str],
+    variants: Sequence[str],
+    base,
+    *,
+    score=None,
+    jobs: int = 1,
+    scheduler: str | None = None,
+) -> list[dict]:
     """All panicle x variant units not yet done; per-frame clouds first (one unit per panicle)."""
     units = [ReconUnit(str(dataset), str(run), pid, v, base, score) for pid in panicle_ids for v in variants]
     todo = [u for u in units if not unit_done(u.folder, score is not None)]
@@ -311,7 +343,9 @@ def noise_transforms(n_frames: int, scale: float, seed: int, panicle_index: int,
 
     rng = np.random.default_rng(np.random.SeedSequence([seed, panicle_index, trial]))
     z = rng.standard_normal((n_frames, 6))
-    return np.stack([small_transform(zi[:3] * scale * ROT_SIGMA_RAD, zi[3:] * scale * TRANS_SIGMA_M) for zi in z])
+    return np.stack(
+        [small_transform(zi[:3] * scale * ROT_SIGMA_RAD, zi[3:] * scale * TRANS_SIGMA_M) for zi in z]
+    )
 
 
 @dataclass(frozen=True)
@@ -336,28 +370,55 @@ def noise_unit(u: NoiseUnit) -> dict:
     from reconstruct.fuse import fuse
     from reconstruct.pipeline import frame_clouds, gt_errors
 
-    p = _panicle(u.dataset, u.panicle, require_right=u.base.stereo.backend == "sgbm" and u.base.depth_dir is None)
+    p = _panicle(
+        u.dataset, u.panicle, require_right=u.base.stereo.backend == "sgbm" and u.base.depth_dir is None
+    )
     frames = frame_clouds(p, u.base, cache_dir=Path(u.run) / u.panicle / "_frames")
     base_poses = p.load_gt_poses() if p.has_gt else p.poses
-    poses = np.einsum("nij,njk->nik", base_poses, noise_transforms(len(frames), u.scale, u.seed, u.panicle_index, u.trial))
+    poses = np.einsum(
+        "nij,njk->nik", base_poses, noise_transforms(len(frames), u.scale, u.seed, u.panicle_index, u.trial)
+    )
     cloud = fuse(frames, poses, u.base.fuse)
     s = score_cloud(p, cloud.points, cloud.colors, cloud.frame, poses, u.score)
-    row: dict[str, Any] = {"panicle": u.panicle, "scale": u.scale, "trial": u.trial, **{k: getattr(s, k) for k in SCORE_FIELDS}}
+    row: dict[str, Any] = {
+        "panicle": u.panicle,
+        "scale": u.scale,
+        "trial": u.trial,
+        **{k: getattr(s, k) for k in SCORE_FIELDS},
+    }
     if p.has_gt:
         row.update(gt_errors(p, poses, cloud, seed=u.seed))
     write_json(u.path, row)
     return row
 
 
-NOISE_COLUMNS = ("panicle", "scale", "trial") + SCORE_FIELDS + ("trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90",
-                                                              "chamfer_mm")
+NOISE_COLUMNS = (
+    ("panicle", "scale", "trial")
+    + SCORE_FIELDS
+    + ("trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
+)
 
 
-def noise_run(dataset: Path, run: Path, panicle_ids: Sequence[str], scales: Sequence[float], trials: int, seed: int,
-              base, score, *, jobs: int = 1, scheduler: str | None = None) -> Path:
+def noise_run(
+    dataset: Path,
+    run: Path,
+    panicle_ids: Sequence[str],
+    scales: Sequence[float],
+    trials: int,
+    seed: int,
+    base,
+    score,
+    *,
+    jobs: int = 1,
+    scheduler: str | None = None,
+) -> Path:
     """All (panicle, scale, trial) units; then ``noise.csv`` from the unit files."""
-    units = [NoiseUnit(str(dataset), str(run), pid, k, float(s), t, seed, base, score)
-             for k, pid in enumerate(panicle_ids) for s in scales for t in range(trials)]
+    units = [
+        NoiseUnit(str(dataset), str(run), pid, k, float(s), t, seed, base, score)
+        for k, pid in enumerate(panicle_ids)
+        for s in scales
+        for t in range(trials)
+    ]
     todo = [u for u in units if not u.path.is_file()]
     pids = sorted({u.panicle for u in todo}, key=list(panicle_ids).index)
     with executor(jobs, scheduler) as ex:
@@ -393,10 +454,34 @@ def table_csv(rows: Iterable[dict], columns: Sequence[str]) -> str:
     return buf.getvalue()
 
 
-ABLATION_COLUMNS = ("panicle", "variant") + SCORE_FIELDS + ("count", "clusters", "gt_seed_count", "trans_mm_median", "trans_mm_p90",
-                                                          "rot_deg_median", "rot_deg_p90", "chamfer_mm")
-SUMMARY_METRICS = ("ab_mse", "ab_ssim", "psnr", "lovo_ab_mse", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse", "trans_mm_median",
-                   "rot_deg_median", "chamfer_mm", "count_error", "count_total_error")
+ABLATION_COLUMNS = (
+    ("panicle", "variant")
+    + SCORE_FIELDS
+    + (
+        "count",
+        "clusters",
+        "gt_seed_count",
+        "trans_mm_median",
+        "trans_mm_p90",
+        "rot_deg_median",
+        "rot_deg_p90",
+        "chamfer_mm",
+    )
+)
+SUMMARY_METRICS = (
+    "ab_mse",
+    "ab_ssim",
+    "psnr",
+    "lovo_ab_mse",
+    "lovo_ab_ssim",
+    "rel_ab_mse",
+    "lovo_rel_ab_mse",
+    "trans_mm_median",
+    "rot_deg_median",
+    "chamfer_mm",
+    "count_error",
+    "count_total_error",
+)
 
 
 def ablation_tables(rows: list[dict], variants: Sequence[str], gt_counts: dict[str, int]) -> tuple[str, str]:
@@ -420,14 +505,26 @@ def ablation_tables(rows: list[dict], variants: Sequence[str], gt_counts: dict[s
             out[f"{m}_ci_low"] = ci.low if ci else None
             out[f"{m}_ci_high"] = ci.high if ci else None
         summary.append(out)
-    cols = ["variant", "n_panicles"] + [f"{m}_{s}" for m in SUMMARY_METRICS for s in ("mean", "ci_low", "ci_high")]
-    return table_csv(rows, ABLATION_COLUMNS + ("count_error", "count_total", "count_total_error")), table_csv(summary, cols)
+    cols = ["variant", "n_panicles"] + [
+        f"{m}_{s}" for m in SUMMARY_METRICS for s in ("mean", "ci_low", "ci_high")
+    ]
+    return table_csv(rows, ABLATION_COLUMNS + ("count_error", "count_total", "count_total_error")), table_csv(
+        summary, cols
+    )
 
 
 # ------------------------------------------------------------------ metric validation
 
 
-VALIDATION_METRICS = ("ab_mse", "ab_ssim", "lovo_ab_mse", "lovo_ab_ssim", "psnr", "rel_ab_mse", "lovo_rel_ab_mse")
+VALIDATION_METRICS = (
+    "ab_mse",
+    "ab_ssim",
+    "lovo_ab_mse",
+    "lovo_ab_ssim",
+    "psnr",
+    "rel_ab_mse",
+    "lovo_rel_ab_mse",
+)
 TRUE_ERRORS = ("trans_mm_median", "rot_deg_median", "chamfer_mm")
 
 
@@ -462,7 +559,9 @@ def validation(noise_rows: list[dict] | None, ablation_rows: list[dict] | None) 
         for m in VALIDATION_METRICS:
             pooled = rho(rows, m, against)
             if pooled is not None:
-                out.append({"source": source, "metric": m, "against": against, "n": len(rows), "spearman": pooled})
+                out.append(
+                    {"source": source, "metric": m, "against": against, "n": len(rows), "spearman": pooled}
+                )
         # Within panicle: each panicle's own correlation, averaged over the panicles that have one.
         by: dict[str, list[dict]] = {}
         for r in rows:
@@ -470,8 +569,15 @@ def validation(noise_rows: list[dict] | None, ablation_rows: list[dict] | None) 
         for m in VALIDATION_METRICS:
             rhos = [v for rs in by.values() if (v := rho(rs, m, against)) is not None and np.isfinite(v)]
             if rhos:
-                out.append({"source": f"{source}-within", "metric": m, "against": against, "n": len(rhos),
-                            "spearman": float(np.mean(rhos))})
+                out.append(
+                    {
+                        "source": f"{source}-within",
+                        "metric": m,
+                        "against": against,
+                        "n": len(rhos),
+                        "spearman": float(np.mean(rhos)),
+                    }
+                )
         if source != "ablation":
             return
         for m in VALIDATION_METRICS:
@@ -486,8 +592,15 @@ def validation(noise_rows: list[dict] | None, ablation_rows: list[dict] | None) 
                 ideal += [{against: rs[i][against], m: v} for i, v in zip(order, vals)]
             else:
                 if ideal:
-                    out.append({"source": "ablation-ceiling", "metric": m, "against": against, "n": len(ideal),
-                                "spearman": rho(ideal, m, against)})
+                    out.append(
+                        {
+                            "source": "ablation-ceiling",
+                            "metric": m,
+                            "against": against,
+                            "n": len(ideal),
+                            "spearman": rho(ideal, m, against),
+                        }
+                    )
 
     if noise_rows:
         groups: dict[tuple, list[dict]] = {}
@@ -511,6 +624,7 @@ def validation(noise_rows: list[dict] | None, ablation_rows: list[dict] | None) 
 
 def read_csv_rows(path: Path) -> list[dict]:
     """Rows of a table written by :func:`table_csv`, numbers parsed back."""
+
     def conv(v: str):
         if v == "":
             return None

@@ -37,13 +37,20 @@ import shutil
 import struct
 import tempfile
 import warnings
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator
 
 import numpy as np
 
-from reconstruct.dataset import Calibration, DatasetError, load_panicle, read_calib, validate_panicle, write_poses
+from reconstruct.dataset import (
+    Calibration,
+    DatasetError,
+    load_panicle,
+    read_calib,
+    validate_panicle,
+    write_poses,
+)
 from reconstruct.io import write_json, write_png, write_text
 
 log = logging.getLogger(__name__)
@@ -114,11 +121,13 @@ class ColmapModel:
 def qvec_to_rotation(qvec) -> np.ndarray:
     """(3, 3) rotation matrix of a quaternion ``(w, x, y, z)`` (normalised first)."""
     w, x, y, z = np.asarray(qvec, dtype=np.float64) / np.linalg.norm(qvec)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def colmap_T_world_cam(image: ColmapImage, scale: float = 1.0) -> np.ndarray:
@@ -137,12 +146,15 @@ def colmap_K(camera: ColmapCamera, source: Path | str = "cameras") -> np.ndarray
         raise DatasetError(
             f"{source}: camera {camera.camera_id} uses the {camera.model} model (lens distortion); only "
             f"{' and '.join(PINHOLE_MODELS)} are imported: run `colmap image_undistorter --image_path IMAGES "
-            "--input_path MODEL --output_path UNDIST` and import UNDIST/sparse with UNDIST/images")
+            "--input_path MODEL --output_path UNDIST` and import UNDIST/sparse with UNDIST/images"
+        )
     p = camera.params
     fx, fy, cx, cy = (p[0], p[0], p[1], p[2]) if camera.model == "SIMPLE_PINHOLE" else p
     if not (fx > 0 and fy > 0) or not all(math.isfinite(v) for v in p):
         raise DatasetError(f"{source}: camera {camera.camera_id} has invalid intrinsics {list(p)}")
-    return np.array([[fx, 0.0, cx - PIXEL_CENTRE_OFFSET], [0.0, fy, cy - PIXEL_CENTRE_OFFSET], [0.0, 0.0, 1.0]])
+    return np.array(
+        [[fx, 0.0, cx - PIXEL_CENTRE_OFFSET], [0.0, fy, cy - PIXEL_CENTRE_OFFSET], [0.0, 0.0, 1.0]]
+    )
 
 
 def read_colmap_model(model_dir: Path | str) -> ColmapModel:
@@ -157,10 +169,15 @@ def read_colmap_model(model_dir: Path | str) -> ColmapModel:
         cams, imgs = model_dir / "cameras.txt", model_dir / "images.txt"
         reader_c, reader_i = _read_cameras_txt, _read_images_txt
     else:
-        inner = [d for d in (model_dir / "sparse" / "0", model_dir / "sparse", model_dir / "0")
-                 if any((d / f).is_file() for f in ("cameras.bin", "cameras.txt"))]
+        inner = [
+            d
+            for d in (model_dir / "sparse" / "0", model_dir / "sparse", model_dir / "0")
+            if any((d / f).is_file() for f in ("cameras.bin", "cameras.txt"))
+        ]
         hint = f"did you mean {inner[0]}?" if inner else "it is usually sparse/0 of a COLMAP project"
-        raise DatasetError(f"{model_dir}: not a COLMAP sparse model (no cameras.bin/images.bin or cameras.txt/images.txt; {hint})")
+        raise DatasetError(
+            f"{model_dir}: not a COLMAP sparse model (no cameras.bin/images.bin or cameras.txt/images.txt; {hint})"
+        )
     for f in (cams, imgs):
         if not f.is_file():
             raise DatasetError(f"{f}: file not found (a COLMAP model needs both {cams.name} and {imgs.name})")
@@ -168,15 +185,21 @@ def read_colmap_model(model_dir: Path | str) -> ColmapModel:
     images = reader_i(imgs)
     for im in images:
         if im.camera_id not in cameras:
-            raise DatasetError(f"{imgs}: image {im.name} uses camera {im.camera_id}, which {cams} does not define")
+            raise DatasetError(
+                f"{imgs}: image {im.name} uses camera {im.camera_id}, which {cams} does not define"
+            )
         if not all(math.isfinite(v) for v in (*im.qvec, *im.tvec)) or np.linalg.norm(im.qvec) < 1e-12:
-            raise DatasetError(f"{imgs}: image {im.name} has an invalid pose (qvec {list(im.qvec)}, tvec {list(im.tvec)})")
+            raise DatasetError(
+                f"{imgs}: image {im.name} has an invalid pose (qvec {list(im.qvec)}, tvec {list(im.tvec)})"
+            )
     if not images:
         raise DatasetError(f"{imgs}: no registered images")
     return ColmapModel(cameras, tuple(images), imgs)
 
 
-def _camera(path: Path, where: str, cid: int, model: str, width: int, height: int, params: list[float]) -> ColmapCamera:
+def _camera(
+    path: Path, where: str, cid: int, model: str, width: int, height: int, params: list[float]
+) -> ColmapCamera:
     n = _N_PARAMS.get(model)
     if n is None:
         raise DatasetError(f"{path}: {where}: unknown camera model {model!r}")
@@ -205,7 +228,9 @@ def _read_cameras_txt(path: Path) -> dict[int, ColmapCamera]:
             cid, model, w, h = int(e[0]), e[1], int(e[2]), int(e[3])
             params = [float(v) for v in e[4:]]
         except (IndexError, ValueError):
-            raise DatasetError(f"{path}: line {n}: expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...'; got {line[:60]!r}") from None
+            raise DatasetError(
+                f"{path}: line {n}: expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...'; got {line[:60]!r}"
+            ) from None
         out[cid] = _camera(path, f"line {n}", cid, model, w, h, params)
     return out
 
@@ -228,9 +253,13 @@ def _read_images_txt(path: Path) -> list[ColmapImage]:
             cid = int(e[8])
             name = " ".join(e[9:])
         except (IndexError, ValueError):
-            raise DatasetError(f"{path}: line {n}: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME'; got {line[:60]!r}") from None
+            raise DatasetError(
+                f"{path}: line {n}: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME'; got {line[:60]!r}"
+            ) from None
         if not name or len(q) != 4 or len(t) != 3:
-            raise DatasetError(f"{path}: line {n}: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME'; got {line[:60]!r}")
+            raise DatasetError(
+                f"{path}: line {n}: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME'; got {line[:60]!r}"
+            )
         out.append(ColmapImage(iid, q, t, cid, name))  # type: ignore[arg-type]
         k += 1  # the POINTS2D line that follows every image line (may be empty)
     return out
@@ -248,7 +277,9 @@ class _Reader:
         self.pos = 0
 
     def corrupt(self, what: str) -> DatasetError:
-        return DatasetError(f"{self.path}: corrupt COLMAP binary file ({what} at byte {self.pos} of {len(self.buf)})")
+        return DatasetError(
+            f"{self.path}: corrupt COLMAP binary file ({what} at byte {self.pos} of {len(self.buf)})"
+        )
 
     def read(self, fmt: str) -> tuple:
         size = struct.calcsize("<" + fmt)
@@ -262,7 +293,7 @@ class _Reader:
         end = self.buf.find(b"\x00", self.pos)
         if end < 0:
             raise self.corrupt("unterminated image name")
-        raw = self.buf[self.pos:end]
+        raw = self.buf[self.pos : end]
         self.pos = end + 1
         try:
             return raw.decode("utf-8")
@@ -461,7 +492,9 @@ def import_colmap(
     if not (scale > 0 and math.isfinite(scale)):
         raise DatasetError(f"--scale must be a positive number of metres per model unit; got {scale!r}")
     if (rig is None) != (right_dir is None):
-        raise DatasetError("a stereo import needs both --rig CALIB.json and --right-images DIR (or neither, for monocular)")
+        raise DatasetError(
+            "a stereo import needs both --rig CALIB.json and --right-images DIR (or neither, for monocular)"
+        )
     model = read_colmap_model(model_dir)
     cams_file = model.source.with_name("cameras" + model.source.suffix)
     used = sorted({im.camera_id for im in model.images})
@@ -473,7 +506,8 @@ def import_colmap(
             raise DatasetError(
                 f"{cams_file}: the images use {len(used)} cameras with different intrinsics (camera {c0} and camera {cid}); "
                 "a panicle has one camera matrix: run COLMAP with one shared camera "
-                "(feature_extractor --ImageReader.single_camera 1) or import each camera's images separately")
+                "(feature_extractor --ImageReader.single_camera 1) or import each camera's images separately"
+            )
     height, width = sizes[c0]
     if not images_dir.is_dir():
         raise DatasetError(f"{images_dir}: images folder not found")
@@ -483,25 +517,37 @@ def import_colmap(
     seen: dict[str, str] = {}
     for im, fid in zip(images, ids):
         if fid in seen:
-            raise DatasetError(f"{model.source}: images {seen[fid]} and {im.name} give the same frame id {fid!r}; "
-                               "file stems must be unique")
+            raise DatasetError(
+                f"{model.source}: images {seen[fid]} and {im.name} give the same frame id {fid!r}; "
+                "file stems must be unique"
+            )
         seen[fid] = im.name
     sources = []
     for im in images:
         src = _find_image(images_dir, im.name)
         if src is None:
-            raise DatasetError(f"{images_dir / im.name}: image {im.name} of {model.source} not found in {images_dir}")
+            raise DatasetError(
+                f"{images_dir / im.name}: image {im.name} of {model.source} not found in {images_dir}"
+            )
         sources.append(src)
 
     if rig is not None:
         calib = read_calib(Path(rig))
         if calib.monocular:
-            raise DatasetError(f"{rig}: --rig needs a stereo calibration (K_right and T_left_right); this one is monocular")
+            raise DatasetError(
+                f"{rig}: --rig needs a stereo calibration (K_right and T_left_right); this one is monocular"
+            )
         if (calib.height, calib.width) != (height, width):
-            raise DatasetError(f"{rig}: rig images are {calib.width}x{calib.height}, {cams_file} says {width}x{height}")
+            raise DatasetError(
+                f"{rig}: rig images are {calib.width}x{calib.height}, {cams_file} says {width}x{height}"
+            )
         if not np.allclose(calib.K_left, Ks[c0], rtol=0.02, atol=2.0):
-            log.warning("%s: K_left differs from the COLMAP camera's (%s vs %s); using the rig's", rig,
-                        np.round(calib.K_left, 2).tolist(), np.round(Ks[c0], 2).tolist())
+            log.warning(
+                "%s: K_left differs from the COLMAP camera's (%s vs %s); using the rig's",
+                rig,
+                np.round(calib.K_left, 2).tolist(),
+                np.round(Ks[c0], 2).tolist(),
+            )
         right_dir = Path(right_dir)  # type: ignore[arg-type]
         if not right_dir.is_dir():
             raise DatasetError(f"{right_dir}: right images folder not found")
@@ -509,14 +555,20 @@ def import_colmap(
         for im in images:
             src = _find_image(right_dir, Path(im.name).name)
             if src is None:
-                raise DatasetError(f"{right_dir / Path(im.name).name}: no right image for {im.name} (right images are named like the left ones)")
+                raise DatasetError(
+                    f"{right_dir / Path(im.name).name}: no right image for {im.name} (right images are named like the left ones)"
+                )
             rights.append(src)
     else:
         calib = Calibration(width=width, height=height, K_left=Ks[c0], K_right=None, T_left_right=None)
         rights = []
 
     registered = {s.resolve() for s in sources}
-    skipped = sum(1 for p in images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.resolve() not in registered)
+    skipped = sum(
+        1
+        for p in images_dir.iterdir()
+        if p.suffix.lower() in IMAGE_SUFFIXES and p.resolve() not in registered
+    )
     poses = np.stack([colmap_T_world_cam(im, scale) for im in images])
     bar = progress_factory(len(ids) * (2 if rights else 1)) if progress_factory else None
     with _staged_folder(out) as tmp, _closing(bar):
@@ -529,8 +581,18 @@ def import_colmap(
                 if bar is not None:
                     bar.update(1)
         write_json(tmp / "calib.json", calib.to_json())
-        write_poses(tmp / "poses.json", ids, poses, extra={
-            "source": {"colmap_model": str(model_dir.resolve()), "images": str(images_dir.resolve()), "scale_m_per_unit": scale}})
+        write_poses(
+            tmp / "poses.json",
+            ids,
+            poses,
+            extra={
+                "source": {
+                    "colmap_model": str(model_dir.resolve()),
+                    "images": str(images_dir.resolve()),
+                    "scale_m_per_unit": scale,
+                }
+            },
+        )
         problems = validate_panicle(tmp, require_right=bool(rights))
         if problems:
             raise DatasetError(problems[0].replace(str(tmp), str(out)))
@@ -574,7 +636,9 @@ def _choose_category(path: Path, categories: list, wanted: str | None) -> tuple[
     listing = ", ".join(f"{name} ({cid})" for cid, name in cats) or "none"
     if wanted is None:
         if len(cats) != 1:
-            raise DatasetError(f"{path}: {len(cats)} categories ({listing}); choose the seed category with --category NAME_OR_ID")
+            raise DatasetError(
+                f"{path}: {len(cats)} categories ({listing}); choose the seed category with --category NAME_OR_ID"
+            )
         return cats[0]
     by_name = [c for c in cats if c[1] == wanted]
     if by_name:
@@ -594,7 +658,9 @@ def _decode(seg, h: int, w: int, where: str, mask_utils) -> np.ndarray:
         rle = mask_utils.merge(mask_utils.frPyObjects(polys, h, w))
     elif isinstance(seg, dict) and "counts" in seg and "size" in seg:
         if [int(v) for v in seg["size"]] != [h, w]:
-            raise DatasetError(f"{where}: RLE size {seg['size']} differs from the image size [{h}, {w}] (height, width)")
+            raise DatasetError(
+                f"{where}: RLE size {seg['size']} differs from the image size [{h}, {w}] (height, width)"
+            )
         if isinstance(seg["counts"], list):
             if sum(int(c) for c in seg["counts"]) != h * w:
                 raise DatasetError(f"{where}: uncompressed RLE counts do not sum to {h}x{w} pixels")
@@ -612,7 +678,9 @@ def _decode_segmentation(seg, h: int, w: int, where: str, mask_utils) -> np.ndar
     try:
         with warnings.catch_warnings():
             # pycocotools 2.0.x under numpy 2 warns "__array__ implementation doesn't accept a copy keyword"
-            warnings.filterwarnings("ignore", message=r"__array__ implementation", category=DeprecationWarning)
+            warnings.filterwarnings(
+                "ignore", message=r"__array__ implementation", category=DeprecationWarning
+            )
             m = _decode(seg, h, w, where, mask_utils)
     except DatasetError:
         raise
@@ -658,9 +726,13 @@ def import_coco(
         data = json.loads(annotations.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise DatasetError(f"{annotations}: corrupt JSON ({exc})") from None
-    if not isinstance(data, dict) or not all(isinstance(data.get(k), list) for k in ("images", "annotations")):
-        raise DatasetError(f"{annotations}: expected a COCO instances file: an object with 'images', 'annotations' and "
-                           "'categories' lists (a bare results list has no file names to match frames by)")
+    if not isinstance(data, dict) or not all(
+        isinstance(data.get(k), list) for k in ("images", "annotations")
+    ):
+        raise DatasetError(
+            f"{annotations}: expected a COCO instances file: an object with 'images', 'annotations' and "
+            "'categories' lists (a bare results list has no file names to match frames by)"
+        )
     categories = data.get("categories")
     if not isinstance(categories, list) or not categories:  # tolerated: take the ids the annotations use
         ids = sorted({a.get("category_id") for a in data["annotations"] if isinstance(a, dict)}, key=str)
@@ -677,13 +749,19 @@ def import_coco(
         fid = Path(name.replace("\\", "/")).stem
         if fid not in frames:
             examples = ", ".join(sorted(frames)[:3])
-            raise DatasetError(f"{annotations}: image {name!r} (id {im['id']}) matches no frame of {panicle_dir / 'poses.json'} "
-                               f"(images are matched by file-name stem; frame ids are {examples}, ...)")
+            raise DatasetError(
+                f"{annotations}: image {name!r} (id {im['id']}) matches no frame of {panicle_dir / 'poses.json'} "
+                f"(images are matched by file-name stem; frame ids are {examples}, ...)"
+            )
         if fid in frame_image:
-            raise DatasetError(f"{annotations}: images {frame_image[fid]!r} and {name!r} both match frame {fid}")
+            raise DatasetError(
+                f"{annotations}: images {frame_image[fid]!r} and {name!r} both match frame {fid}"
+            )
         if ("width" in im and im["width"] != w) or ("height" in im and im["height"] != h):
-            raise DatasetError(f"{annotations}: image {name!r} is {im.get('width')}x{im.get('height')}, "
-                               f"{panicle_dir / 'calib.json'} says {w}x{h}")
+            raise DatasetError(
+                f"{annotations}: image {name!r} is {im.get('width')}x{im.get('height')}, "
+                f"{panicle_dir / 'calib.json'} says {w}x{h}"
+            )
         image_frame[im["id"]] = fid
         frame_image[fid] = name
 
@@ -691,11 +769,15 @@ def import_coco(
     crowd = 0
     for n, ann in enumerate(data["annotations"]):
         if not isinstance(ann, dict) or "image_id" not in ann or "category_id" not in ann:
-            raise DatasetError(f"{annotations}: annotations[{n}] needs 'image_id', 'category_id' and 'segmentation'")
+            raise DatasetError(
+                f"{annotations}: annotations[{n}] needs 'image_id', 'category_id' and 'segmentation'"
+            )
         if ann["category_id"] != cat_id:
             continue
         if ann["image_id"] not in image_frame:
-            raise DatasetError(f"{annotations}: annotations[{n}] refers to image id {ann['image_id']}, which 'images' does not list")
+            raise DatasetError(
+                f"{annotations}: annotations[{n}] refers to image id {ann['image_id']}, which 'images' does not list"
+            )
         if ann.get("iscrowd"):
             crowd += 1
             continue
@@ -705,7 +787,9 @@ def import_coco(
 
     masks_dir, scores_dir = panicle_dir / "masks", panicle_dir / "scores"
     if not replace and (masks_dir.exists() or scores_dir.exists()):
-        raise DatasetError(f"{masks_dir}: the panicle already has masks/ or scores/; give --replace to replace them")
+        raise DatasetError(
+            f"{masks_dir}: the panicle already has masks/ or scores/; give --replace to replace them"
+        )
     stage = Path(tempfile.mkdtemp(prefix=".coco-importing-", dir=panicle_dir))
     total = 0
     empty: list[str] = []
@@ -716,14 +800,20 @@ def import_coco(
         for fid in panicle.frame_ids:
             anns = per_frame[fid]
             if len(anns) > np.iinfo(np.uint16).max:
-                raise DatasetError(f"{annotations}: image {frame_image[fid]!r} has {len(anns)} instances; a uint16 mask holds 65535")
+                raise DatasetError(
+                    f"{annotations}: image {frame_image[fid]!r} has {len(anns)} instances; a uint16 mask holds 65535"
+                )
             mask = np.zeros((h, w), dtype=np.uint16)
             scores: dict[str, float] = {}
             for k, ann in enumerate(anns, start=1):
                 where = f"{annotations}: annotations[{ann['_index']}] (id {ann.get('id')}, image {frame_image[fid]!r})"
                 m = _decode_segmentation(ann["segmentation"], h, w, where, mask_utils)
                 score = ann.get("score", 1.0)
-                if not isinstance(score, (int, float)) or isinstance(score, bool) or not (0.0 <= score <= 1.0):
+                if (
+                    not isinstance(score, (int, float))
+                    or isinstance(score, bool)
+                    or not (0.0 <= score <= 1.0)
+                ):
                     raise DatasetError(f"{where}: score {score!r} is not a confidence in [0, 1]")
                 mask[m] = k
                 scores[str(k)] = float(score)
@@ -740,7 +830,12 @@ def import_coco(
         if bar is not None:
             bar.close()
     if empty:
-        log.info("%d of %d frames have no %s annotations (all-zero masks)", len(empty), len(panicle.frame_ids), cat_name)
+        log.info(
+            "%d of %d frames have no %s annotations (all-zero masks)",
+            len(empty),
+            len(panicle.frame_ids),
+            cat_name,
+        )
     return CocoImport(panicle_dir, cat_name, total, tuple(empty), crowd)
 
 

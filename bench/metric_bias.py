@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,8 +61,11 @@ def gt_frame_clouds(panicle) -> list:
         pts, pix = cam.backproject_depth(panicle.load_gt_depth(fid), K)
         rgb = panicle.load_left(fid)
         inst = panicle.load_mask(fid)[pix[:, 0], pix[:, 1]].astype(np.int32)
-        out.append(FrameCloud(pts.astype(np.float32), rgb[pix[:, 0], pix[:, 1]], pix, i, inst,
-                              (inst > 0).astype(np.float32)))
+        out.append(
+            FrameCloud(
+                pts.astype(np.float32), rgb[pix[:, 0], pix[:, 1]], pix, i, inst, (inst > 0).astype(np.float32)
+            )
+        )
     return out
 
 
@@ -74,9 +76,16 @@ def perturbations(true: np.ndarray) -> list[tuple[str, np.ndarray]]:
 
     out = [("true poses", true)]
     for d in AXIAL_MM:
-        out.append((f"axial {d:+.1f} mm", np.einsum("nab,bc->nac", true, rigid(None, np.array([0.0, 0.0, d / 1000.0])))))
+        out.append(
+            (
+                f"axial {d:+.1f} mm",
+                np.einsum("nab,bc->nac", true, rigid(None, np.array([0.0, 0.0, d / 1000.0]))),
+            )
+        )
     for s in NOISE_SCALES:
-        out.append((f"noise scale {s:g}", np.einsum("nab,nbc->nac", true, noise_transforms(len(true), s, 0, 0, 0))))
+        out.append(
+            (f"noise scale {s:g}", np.einsum("nab,nbc->nac", true, noise_transforms(len(true), s, 0, 0, 0)))
+        )
     return out
 
 
@@ -94,7 +103,11 @@ def outline_errors(panicle, cloud, poses: np.ndarray, every: int, tol_m: float =
         fid = panicle.frame_ids[i]
         mask, gt = panicle.load_mask(fid), panicle.load_gt_depth(fid)
         im = r.render(prepared, None, K, poses[i], w, h, exclude_label=i)
-        rid = im.rgb[..., 0].astype(np.int64) | (im.rgb[..., 1].astype(np.int64) << 8) | (im.rgb[..., 2].astype(np.int64) << 16)
+        rid = (
+            im.rgb[..., 0].astype(np.int64)
+            | (im.rgb[..., 1].astype(np.int64) << 8)
+            | (im.rgb[..., 2].astype(np.int64) << 16)
+        )
         other = (mask > 0) & (im.depth > 0) & (rid > 0) & (rid != mask)
         nearer += int((other & (im.depth < gt - tol_m)).sum())
         behind += int((other & (im.depth > gt + tol_m)).sum())
@@ -121,17 +134,30 @@ def measure(dataset: Path, pid: str, every: int = 4) -> dict:
     for label, poses in perturbations(true):
         t0 = time.perf_counter()
         cloud = fuse(frames, poses)
-        s = score_panicle(cloud.points, cloud.colors, cloud.frame, p, poses, ScoreConfig(leave_one_view_out=True))
+        s = score_panicle(
+            cloud.points, cloud.colors, cloud.frame, p, poses, ScoreConfig(leave_one_view_out=True)
+        )
         err = pose_errors(poses, true)["trans_mm_median"] if label != "true poses" else 0.0
-        rows.append({"poses": label, "trans_mm_median": err, "points": len(cloud.points),
-                     **{k: getattr(s, k) for k in SCORES}, **outline_errors(p, cloud, poses, every),
-                     "seconds": time.perf_counter() - t0})
+        rows.append(
+            {
+                "poses": label,
+                "trans_mm_median": err,
+                "points": len(cloud.points),
+                **{k: getattr(s, k) for k in SCORES},
+                **outline_errors(p, cloud, poses, every),
+                "seconds": time.perf_counter() - t0,
+            }
+        )
     best = {}
     for k in SCORES:
         vals = np.array([r[k] for r in rows])
         i = int(np.argmax(vals) if k in HIGHER_IS_BETTER else np.argmin(vals))
-        best[k] = {"poses": rows[i]["poses"], "value": float(vals[i]), "true": float(vals[0]),
-                   "true_is_best": i == 0}
+        best[k] = {
+            "poses": rows[i]["poses"],
+            "value": float(vals[i]),
+            "true": float(vals[0]),
+            "true_is_best": i == 0,
+        }
     return {"dataset": str(dataset), "panicle": pid, "lighting": lighting, "rows": rows, "best": best}
 
 
@@ -139,7 +165,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("datasets", nargs="+", type=Path, metavar="DATASET")
     ap.add_argument("--panicle", default="p000")
-    ap.add_argument("--every", type=int, default=4, metavar="K", help="outline statistics from every K-th camera (default 4)")
+    ap.add_argument(
+        "--every",
+        type=int,
+        default=4,
+        metavar="K",
+        help="outline statistics from every K-th camera (default 4)",
+    )
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "metric_bias.json")
     args = ap.parse_args(argv)
     results = []
@@ -150,11 +182,17 @@ def main(argv: list[str] | None = None) -> int:
         r = measure(ds, args.panicle, args.every)
         results.append(r)
         print(f"\n{ds} {args.panicle} (lighting: {r['lighting']})")
-        print(f"{'poses':>18s} {'pose err mm':>11s} {'points':>8s} " + " ".join(f"{k:>15s}" for k in SCORES)
-              + f" {'nearer_seed':>11s} {'seed_behind':>11s}")
+        print(
+            f"{'poses':>18s} {'pose err mm':>11s} {'points':>8s} "
+            + " ".join(f"{k:>15s}" for k in SCORES)
+            + f" {'nearer_seed':>11s} {'seed_behind':>11s}"
+        )
         for row in r["rows"]:
-            print(f"{row['poses']:>18s} {row['trans_mm_median']:11.3f} {row['points']:8d} "
-                  + " ".join(f"{row[k]:15.4f}" for k in SCORES) + f" {row['nearer_seed']:11.4f} {row['seed_behind']:11.4f}")
+            print(
+                f"{row['poses']:>18s} {row['trans_mm_median']:11.3f} {row['points']:8d} "
+                + " ".join(f"{row[k]:15.4f}" for k in SCORES)
+                + f" {row['nearer_seed']:11.4f} {row['seed_behind']:11.4f}"
+            )
         for k, b in r["best"].items():
             print(f"  {k}: best at {b['poses']} ({b['value']:.4f}; true poses {b['true']:.4f})")
     write_json(args.out, {"panicle": args.panicle, "results": results})

@@ -81,26 +81,53 @@ def main() -> None:
             t1 = time.perf_counter()
             total = count_mod.estimate_total(res.sites, mask, *axis)
             t2 = time.perf_counter()
-            rows.append({"call": "first (with sklearn import)" if k == 0 else f"repeat {k}", "count_s": t1 - t0,
-                         "total_s": t2 - t1, "count": res.count, "total": round(float(total.total), 1),
-                         **{f"{n.strip('_')}_s": steps.get(n, 0.0) for n in STEPS}})
+            rows.append(
+                {
+                    "call": "first (with sklearn import)" if k == 0 else f"repeat {k}",
+                    "count_s": t1 - t0,
+                    "total_s": t2 - t1,
+                    "count": res.count,
+                    "total": round(float(total.total), 1),
+                    **{f"{n.strip('_')}_s": steps.get(n, 0.0) for n in STEPS},
+                }
+            )
     finally:
         for name, fn in originals.items():
             setattr(count_mod, name, fn)
     if len({r["count"] for r in rows}) != 1:
         raise SystemExit(f"counts differ between calls: {[r['count'] for r in rows]}")
-    print(f"{len(centres)} seed centres, {len(mask)} seed-mask points, count {rows[0]['count']}, "
-          f"completed {rows[0]['total']}")
+    print(
+        f"{len(centres)} seed centres, {len(mask)} seed-mask points, count {rows[0]['count']}, "
+        f"completed {rows[0]['total']}"
+    )
     print(f"{'call':28s} {'count s':>8s} {'assign':>7s} {'density':>8s} {'maxima':>7s} {'total s':>8s}")
     for r in rows:
-        print(f"{r['call']:28s} {r['count_s']:8.2f} {r['assign_to_nearest_s']:7.2f} {r['gaussian_density_s']:8.2f} "
-              f"{r['local_maxima_indices_s']:7.2f} {r['total_s']:8.2f}")
+        print(
+            f"{r['call']:28s} {r['count_s']:8.2f} {r['assign_to_nearest_s']:7.2f} {r['gaussian_density_s']:8.2f} "
+            f"{r['local_maxima_indices_s']:7.2f} {r['total_s']:8.2f}"
+        )
     rep = [r["count_s"] for r in rows[1:]] or [rows[0]["count_s"]]
-    summary = {"median_s": statistics.median(rep), "min_s": min(rep), "max_s": max(rep), "first_s": rows[0]["count_s"]}
-    print(f"count_seeds after the first call: median {summary['median_s']:.2f} s "
-          f"(min {summary['min_s']:.2f}, max {summary['max_s']:.2f}); first call {summary['first_s']:.2f} s")
-    write_json(Path(args.out), {"folder": str(args.folder), "n_centres": len(centres), "n_mask_points": len(mask),
-                                "cpu_count": os.cpu_count(), "rows": rows, **summary})
+    summary = {
+        "median_s": statistics.median(rep),
+        "min_s": min(rep),
+        "max_s": max(rep),
+        "first_s": rows[0]["count_s"],
+    }
+    print(
+        f"count_seeds after the first call: median {summary['median_s']:.2f} s "
+        f"(min {summary['min_s']:.2f}, max {summary['max_s']:.2f}); first call {summary['first_s']:.2f} s"
+    )
+    write_json(
+        Path(args.out),
+        {
+            "folder": str(args.folder),
+            "n_centres": len(centres),
+            "n_mask_points": len(mask),
+            "cpu_count": os.cpu_count(),
+            "rows": rows,
+            **summary,
+        },
+    )
     print(f"wrote {args.out}")
 
 

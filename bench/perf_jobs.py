@@ -36,10 +36,24 @@ sys.path.insert(0, str(ROOT))
 from reconstruct.io import write_json  # noqa: E402
 
 
-def run_once(dataset: Path, panicles: list[str], variants: str, jobs: int, workdir: Path) -> tuple[float, bytes]:
+def run_once(
+    dataset: Path, panicles: list[str], variants: str, jobs: int, workdir: Path
+) -> tuple[float, bytes]:
     out = workdir / f"jobs{jobs}"
-    cmd = [sys.executable, "-m", "bench.cli", "ablate", str(dataset), "--out", str(out), "--own-segmentation",
-           "--variants", variants, "--jobs", str(jobs)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "bench.cli",
+        "ablate",
+        str(dataset),
+        "--out",
+        str(out),
+        "--own-segmentation",
+        "--variants",
+        variants,
+        "--jobs",
+        str(jobs),
+    ]
     for p in panicles:
         cmd += ["--panicle", p]
     env = dict(os.environ, PYOPENGL_PLATFORM="osmesa", TQDM_DISABLE="1")
@@ -97,9 +111,19 @@ def main() -> None:
     for r in rows:
         r["speedup"] = t1 / r["wall_s"]
         r["hardware_ceiling"] = ceiling[r["jobs"]]
-        print(f"{r['jobs']:4d} {r['wall_s']:8.1f} {r['speedup']:8.2f}x {r['hardware_ceiling']:15.2f}x {str(r['same_table']):>11s}")
-    write_json(Path(args.out), {"dataset": str(args.dataset), "panicles": pids, "variants": args.variants,
-                                "cpu_count": os.cpu_count(), "rows": rows})
+        print(
+            f"{r['jobs']:4d} {r['wall_s']:8.1f} {r['speedup']:8.2f}x {r['hardware_ceiling']:15.2f}x {str(r['same_table']):>11s}"
+        )
+    write_json(
+        Path(args.out),
+        {
+            "dataset": str(args.dataset),
+            "panicles": pids,
+            "variants": args.variants,
+            "cpu_count": os.cpu_count(),
+            "rows": rows,
+        },
+    )
     print(f"wrote {args.out}")
 
 

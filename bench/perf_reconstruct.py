@@ -45,8 +45,22 @@ def main() -> None:
     pid = args.panicle or sorted(p.name for p in args.dataset.iterdir() if p.is_dir())[0]
     with tempfile.TemporaryDirectory(prefix="perf_reconstruct_") as tmp:
         run = Path(tmp) / "run"
-        cmd = [sys.executable, "-m", "bench.cli", "reconstruct", str(args.dataset), "--out", str(run), "--panicle", pid,
-               "--variant", args.variant, "--jobs", str(args.jobs), "--no-score"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "bench.cli",
+            "reconstruct",
+            str(args.dataset),
+            "--out",
+            str(run),
+            "--panicle",
+            pid,
+            "--variant",
+            args.variant,
+            "--jobs",
+            str(args.jobs),
+            "--no-score",
+        ]
         env = dict(os.environ, PYOPENGL_PLATFORM="osmesa", TQDM_DISABLE="1")
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
@@ -68,9 +82,21 @@ def main() -> None:
         print(f"{'  ' + k:28s} {v:7.1f}")
     if pose_error:
         print(f"median camera-centre error {pose_error['trans_mm_median']:.3f} mm")
-    write_json(Path(args.out), {"dataset": str(args.dataset), "panicle": pid, "variant": args.variant, "jobs": args.jobs,
-                                "cpu_count": os.cpu_count(), "n_frames": n_frames, "wall_s": wall, "stages_s": stages,
-                                "timing_s": timing, "pose_error": pose_error})
+    write_json(
+        Path(args.out),
+        {
+            "dataset": str(args.dataset),
+            "panicle": pid,
+            "variant": args.variant,
+            "jobs": args.jobs,
+            "cpu_count": os.cpu_count(),
+            "n_frames": n_frames,
+            "wall_s": wall,
+            "stages_s": stages,
+            "timing_s": timing,
+            "pose_error": pose_error,
+        },
+    )
     print(f"wrote {args.out}")
 
 

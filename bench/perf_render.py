@@ -91,7 +91,9 @@ def timed(fn, reps: int) -> tuple[float, list[float]]:
 def bench_renderers(sizes: list[int], reps: int, names: list[str], splat_threads: list[int]) -> list[dict]:
     rows = []
     T = ring_poses()[0]
-    centres = np.stack([np.full(10, WIDTH // 2) + np.arange(10) * 7 - 35, np.linspace(200, 880, 10)], axis=1).astype(int)
+    centres = np.stack(
+        [np.full(10, WIDTH // 2) + np.arange(10) * 7 - 35, np.linspace(200, 880, 10)], axis=1
+    ).astype(int)
     for n in sizes:
         pts, cols, _ = panicle_cloud(n)
         for name in names:
@@ -108,10 +110,20 @@ def bench_renderers(sizes: list[int], reps: int, names: list[str], splat_threads
                         row = {"renderer": name, "torch_threads": threads, "points": n, "point_size": k,
                                "ms_median": med * 1e3, "ms_all": [t * 1e3 for t in times], "prepare_s": prep}  # fmt: skip
                         if name == "splat":
-                            pm, _ = timed(lambda: r.render_patches(cloud, None, K_BENCH, T, WIDTH, HEIGHT, centres, 20), reps)
+                            pm, _ = timed(
+                                lambda: r.render_patches(cloud, None, K_BENCH, T, WIDTH, HEIGHT, centres, 20),
+                                reps,
+                            )
                             row["patches10_ms_median"] = pm * 1e3
                     rows.append(row)
-                    log.info("%s%s n=%d k=%d: %.1f ms", name, f" ({threads} threads)" if threads else "", n, k, med * 1e3)
+                    log.info(
+                        "%s%s n=%d k=%d: %.1f ms",
+                        name,
+                        f" ({threads} threads)" if threads else "",
+                        n,
+                        k,
+                        med * 1e3,
+                    )
     return rows
 
 
@@ -163,14 +175,21 @@ def make_panicle(n: int) -> tuple[MemoryPanicle, np.ndarray, np.ndarray, np.ndar
         scores[fid] = {int(i): 0.9 for i in np.unique(masks[fid]) if i}
     calib = Calibration(WIDTH, HEIGHT, K_BENCH, K_BENCH, np.eye(4))
     frame_of_point = np.random.default_rng(2).integers(0, VIEWS, n)
-    return MemoryPanicle("bench", "<memory>", calib, tuple(frames), left, masks, scores), pts, cols, frame_of_point
+    return (
+        MemoryPanicle("bench", "<memory>", calib, tuple(frames), left, masks, scores),
+        pts,
+        cols,
+        frame_of_point,
+    )
 
 
 def write_panicle(p: MemoryPanicle, root: Path) -> Path:
     calib = {"width": WIDTH, "height": HEIGHT, "K_left": K_BENCH, "K_right": K_BENCH,
              "T_left_right": [[1, 0, 0, 0.05], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}  # fmt: skip
     write_json(root / "calib.json", calib)
-    write_json(root / "poses.json", {"frames": [{"id": f.id, "T_world_cam": f.T_world_cam} for f in p.frames]})
+    write_json(
+        root / "poses.json", {"frames": [{"id": f.id, "T_world_cam": f.T_world_cam} for f in p.frames]}
+    )
     for f in p.frames:
         write_png(root / "left" / f"{f.id}.png", p.left[f.id])
         write_png(root / "masks" / f"{f.id}.png", p.masks[f.id].astype(np.uint16))
@@ -208,29 +227,50 @@ def print_tables(render_rows: list[dict], score_rows: list[dict]) -> None:
     sizes = sorted({r["points"] for r in render_rows})
     cols = []  # (label, renderer, threads)
     for r in render_rows:
-        key = (r["renderer"] + (f" {r['torch_threads']}t" if r["torch_threads"] else ""), r["renderer"], r["torch_threads"])
+        key = (
+            r["renderer"] + (f" {r['torch_threads']}t" if r["torch_threads"] else ""),
+            r["renderer"],
+            r["torch_threads"],
+        )
         if key not in cols:
             cols.append(key)
     print(f"\nms per camera, {WIDTH}x{HEIGHT}, median (point size 1 / 3); splat Nt = N torch threads")
-    print(f"{'points':>10} " + " ".join(f"{c[0]:>17}" for c in cols) + f" {'splat 10 patches':>17} {'osmesa/splat':>14}")
+    print(
+        f"{'points':>10} "
+        + " ".join(f"{c[0]:>17}" for c in cols)
+        + f" {'splat 10 patches':>17} {'osmesa/splat':>14}"
+    )
     for n in sizes:
-        get = {(r["renderer"], r["torch_threads"], r["point_size"]): r for r in render_rows if r["points"] == n}
+        get = {
+            (r["renderer"], r["torch_threads"], r["point_size"]): r for r in render_rows if r["points"] == n
+        }
         cells = []
         for _, name, th in cols:
             a, b = get.get((name, th, 1)), get.get((name, th, 3))
             cells.append(f"{a['ms_median']:7.1f} / {b['ms_median']:7.1f}" if a and b else f"{'-':>17}")
-        fastest = min((th for _, nm, th in cols if nm == "splat"), default=None, key=lambda t: get[("splat", t, 1)]["ms_median"])
+        fastest = min(
+            (th for _, nm, th in cols if nm == "splat"),
+            default=None,
+            key=lambda t: get[("splat", t, 1)]["ms_median"],
+        )
         patches = ratio = ""
         if fastest is not None:
             patches = " / ".join(f"{get['splat', fastest, k]['patches10_ms_median']:5.1f}" for k in (1, 3))
             if ("osmesa", None, 1) in get:
-                ratio = " / ".join(f"{get['osmesa', None, k]['ms_median'] / get['splat', fastest, k]['ms_median']:5.1f}x" for k in (1, 3))
+                ratio = " / ".join(
+                    f"{get['osmesa', None, k]['ms_median'] / get['splat', fastest, k]['ms_median']:5.1f}x"
+                    for k in (1, 3)
+                )
         print(f"{n:>10} " + " ".join(cells) + f" {patches:>17} {ratio:>14}")
     if score_rows:
-        print(f"\nscore one panicle: {score_rows[0]['views']} views, K = 10, {score_rows[0]['points']} points")
+        print(
+            f"\nscore one panicle: {score_rows[0]['views']} views, K = 10, {score_rows[0]['points']} points"
+        )
         for r in score_rows:
             lovo = " + LOVO" if r["lovo"] else ""
-            print(f"  {r['renderer']:>6} size {r['point_size']}{lovo:<7} from {r['source']:<18} {r['seconds']:6.2f} s  ({r['n_seeds']} seeds)")
+            print(
+                f"  {r['renderer']:>6} size {r['point_size']}{lovo:<7} from {r['source']:<18} {r['seconds']:6.2f} s  ({r['n_seeds']} seeds)"
+            )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -238,8 +278,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", default="100000,1000000,3000000", help="cloud sizes, comma separated")
     ap.add_argument("--reps", type=int, default=5, help="timed renders per case (median reported)")
     ap.add_argument("--renderers", default=",".join(RENDERERS), help="renderers to time")
-    ap.add_argument("--splat-threads", default="1,2", help="torch intra-op thread counts to time the splat renderer with")
-    ap.add_argument("--score-points", type=int, default=1_000_000, help="cloud size for the panicle score (0 = skip)")
+    ap.add_argument(
+        "--splat-threads", default="1,2", help="torch intra-op thread counts to time the splat renderer with"
+    )
+    ap.add_argument(
+        "--score-points", type=int, default=1_000_000, help="cloud size for the panicle score (0 = skip)"
+    )
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "perf_render.json"))
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
@@ -251,7 +295,9 @@ def main(argv: list[str] | None = None) -> int:
     names = [n for n in args.renderers.split(",") if n]
     sizes = [int(float(s)) for s in args.sizes.split(",") if s]
     load_before = os.getloadavg()
-    render_rows = bench_renderers(sizes, args.reps, names, [int(t) for t in args.splat_threads.split(",") if t])
+    render_rows = bench_renderers(
+        sizes, args.reps, names, [int(t) for t in args.splat_threads.split(",") if t]
+    )
     score_rows = bench_score(args.score_points, names) if args.score_points else []
     print_tables(render_rows, score_rows)
     result = {
@@ -259,9 +305,14 @@ def main(argv: list[str] | None = None) -> int:
         "image": [WIDTH, HEIGHT],
         "reps": args.reps,
         "torch_threads_score": ScoreConfig().torch_threads,
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "processor": platform.processor(),
-                    "loadavg_before": load_before, "loadavg_after": os.getloadavg(),
-                    "cuda": torch.cuda.is_available()},  # fmt: skip
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "processor": platform.processor(),
+            "loadavg_before": load_before,
+            "loadavg_after": os.getloadavg(),
+            "cuda": torch.cuda.is_available(),
+        },  # fmt: skip
         "versions": versions(),
         "git_commit": git_commit(),
         "render": render_rows,

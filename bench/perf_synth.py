@@ -36,10 +36,18 @@ def visible_fraction(tier: synth.Tier, variety: synth.Variety, seed: int) -> tup
     mesh = synth.build_scene_mesh(rng, model)
     rig = synth.make_rig(tier, model)
     seen = np.zeros(len(model.seeds_xyz), dtype=bool)
-    for (mask, _), T in zip(synth.raycast_views(mesh, rig.K, rig.poses_true, rig.width, rig.height), rig.poses_true):
+    for (mask, _), T in zip(
+        synth.raycast_views(mesh, rig.K, rig.poses_true, rig.width, rig.height), rig.poses_true
+    ):
         uv, _ = cam.project_world(model.seeds_xyz, rig.K, T)
         px = np.rint(uv)
-        ok = np.isfinite(px).all(1) & (px[:, 0] >= 0) & (px[:, 0] < rig.width) & (px[:, 1] >= 0) & (px[:, 1] < rig.height)
+        ok = (
+            np.isfinite(px).all(1)
+            & (px[:, 0] >= 0)
+            & (px[:, 0] < rig.width)
+            & (px[:, 1] >= 0)
+            & (px[:, 1] < rig.height)
+        )
         idx = np.nonzero(ok)[0]
         hit = mask[px[idx, 1].astype(int), px[idx, 0].astype(int)] == idx + 1
         seen[idx[hit]] = True
@@ -58,7 +66,9 @@ def main() -> None:
     print(f"{'variety':10s} {'shape':12s} {'seeds':>6s} {'visible':>8s}")
     for k, v in enumerate(synth.VARIETIES):
         n, frac = visible_fraction(tier, v, seed=k)
-        rows.append({"variety": v.name, "shape": v.shape, "packing": v.packing, "seeds": n, "visible_fraction": frac})
+        rows.append(
+            {"variety": v.name, "shape": v.shape, "packing": v.packing, "seeds": n, "visible_fraction": frac}
+        )
         print(f"{v.name:10s} {v.shape:12s} {n:6d} {frac:8.3f}")
     with tempfile.TemporaryDirectory() as tmp:
         cfg = synth.make_config(args.time_tier, args.time_panicles, seed=0)
@@ -66,8 +76,17 @@ def main() -> None:
         synth.synth_dataset(Path(tmp) / "d", cfg)
         dt = time.perf_counter() - t0
     print(f"synth {args.time_tier} ({cfg.n_panicles} panicles): {dt:.1f} s")
-    write_json(args.out, {"visibility_tier": args.tier, "visibility": rows, "synth_tier": args.time_tier,
-                          "synth_panicles": cfg.n_panicles, "synth_seconds": dt, "cores": os.cpu_count()})
+    write_json(
+        args.out,
+        {
+            "visibility_tier": args.tier,
+            "visibility": rows,
+            "synth_tier": args.time_tier,
+            "synth_panicles": cfg.n_panicles,
+            "synth_seconds": dt,
+            "cores": os.cpu_count(),
+        },
+    )
 
 
 if __name__ == "__main__":

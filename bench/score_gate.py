@@ -18,8 +18,14 @@ import shutil
 import sys
 from pathlib import Path
 
-FIGURES = {"ab_mse": True, "lovo_ab_mse": True, "ab_ssim": False, "lovo_ab_ssim": False,
-           "rel_ab_mse": True, "lovo_rel_ab_mse": True}
+FIGURES = {
+    "ab_mse": True,
+    "lovo_ab_mse": True,
+    "ab_ssim": False,
+    "lovo_ab_ssim": False,
+    "rel_ab_mse": True,
+    "lovo_rel_ab_mse": True,
+}
 """figure -> lower is better (a figure missing from either file, as in scores made before it existed, is skipped)."""
 
 

@@ -25,9 +25,9 @@ from __future__ import annotations
 import csv
 import io
 import logging
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -237,7 +237,9 @@ def _orthonormal_frame(direction: np.ndarray) -> np.ndarray:
     return np.stack([a, b, d])
 
 
-def _shell_profile(shape: str, R: float, H: float, inset: float, nz: int = 400) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _shell_profile(
+    shape: str, R: float, H: float, inset: float, nz: int = 400
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Surface of revolution ``inset`` inside the envelope: (z_rel (nz,), rho (nz,), cumulative area (nz,))."""
     h = np.linspace(0.0, 1.0, nz)
     rho = np.clip(_envelope(shape, h) * R - inset, 0.0, None)
@@ -291,7 +293,11 @@ def build_panicle(rng: np.random.Generator, tier: Tier, variety: Variety, target
         a_i = (np.arange(count) + rng.uniform(0.3, 0.7, count)) / count * area[-1]
         hz = np.interp(a_i, area, h)
         rz = np.interp(hz, h, rho)
-        phi = np.arange(count) * golden + rng.uniform(0, 2 * np.pi) + rng.normal(0, 0.1 * r_seed, count) / np.maximum(rz, r_seed)
+        phi = (
+            np.arange(count) * golden
+            + rng.uniform(0, 2 * np.pi)
+            + rng.normal(0, 0.1 * r_seed, count) / np.maximum(rz, r_seed)
+        )
         keep = rz >= 1.2 * r_seed
         p = np.stack([rz * np.cos(phi), rz * np.sin(phi), z0 + hz * H], axis=1)[keep]
         p = _relax_layer(p, spacing, h, rho, z0, H)
@@ -305,7 +311,7 @@ def build_panicle(rng: np.random.Generator, tier: Tier, variety: Variety, target
     if len(accepted) > target_seeds:
         # Too many: thin the innermost layers (random seeds), never the outer surface.
         order = np.lexsort((rng.uniform(size=len(accepted)), -cand_layer[accepted]))
-        accepted = np.sort(accepted[order[len(accepted) - target_seeds:]])
+        accepted = np.sort(accepted[order[len(accepted) - target_seeds :]])
     xyz = cand[accepted]
     radius = radii_all[accepted]
     # Primary branches along a golden-angle spiral, from the rachis to the envelope.
@@ -323,7 +329,9 @@ def build_panicle(rng: np.random.Generator, tier: Tier, variety: Variety, target
         branches.append((base, base + out * (env - 0.5 * r_seed) / np.cos(elev)))
     # Spikelets point outward and upward from the rachis.
     radial = xyz[:, :2] / np.linalg.norm(xyz[:, :2], axis=1, keepdims=True)
-    dirs = np.concatenate([radial * 0.85, np.full((len(xyz), 1), 0.5)], axis=1) + rng.normal(0, 0.25, size=(len(xyz), 3))
+    dirs = np.concatenate([radial * 0.85, np.full((len(xyz), 1), 0.5)], axis=1) + rng.normal(
+        0, 0.25, size=(len(xyz), 3)
+    )
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     n = len(xyz)
     # Ellipsoid axes: long axis along the spikelet direction, c = 1.25 a, equal volume.
@@ -358,7 +366,9 @@ def build_panicle(rng: np.random.Generator, tier: Tier, variety: Variety, target
     return PanicleModel(variety, xyz, axes, radius, mass, rgb, branches, husks, H, R, z0, 0.6 * H, label)
 
 
-def _relax_layer(p: np.ndarray, spacing: float, h: np.ndarray, rho: np.ndarray, z0: float, H: float, iters: int = 40) -> np.ndarray:
+def _relax_layer(
+    p: np.ndarray, spacing: float, h: np.ndarray, rho: np.ndarray, z0: float, H: float, iters: int = 40
+) -> np.ndarray:
     """Push points on a layer apart until neighbours are about ``spacing`` apart.
 
     A few steps of pairwise repulsion (each pair closer than ``spacing`` moves
@@ -432,7 +442,9 @@ def _icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(s.vertices, dtype=np.float64), np.asarray(s.faces, dtype=np.int64)
 
 
-def _smooth_vertex_noise(rng: np.random.Generator, n: int, faces: np.ndarray, n_vert: int, steps: int = 1) -> np.ndarray:
+def _smooth_vertex_noise(
+    rng: np.random.Generator, n: int, faces: np.ndarray, n_vert: int, steps: int = 1
+) -> np.ndarray:
     """(n, n_vert) per-seed vertex noise, smoothed over the mesh by averaging with neighbours."""
     noise = rng.normal(0, 1, size=(n, n_vert))
     if steps:
@@ -448,7 +460,9 @@ def _smooth_vertex_noise(rng: np.random.Generator, n: int, faces: np.ndarray, n_
     return noise
 
 
-def _cylinder(p0: np.ndarray, p1: np.ndarray, radius: float, sections: int = 8) -> tuple[np.ndarray, np.ndarray]:
+def _cylinder(
+    p0: np.ndarray, p1: np.ndarray, radius: float, sections: int = 8
+) -> tuple[np.ndarray, np.ndarray]:
     """Open cylinder mesh between two points."""
     d = p1 - p0
     f = _orthonormal_frame(d)
@@ -479,7 +493,10 @@ def build_scene_mesh(rng: np.random.Generator, model: PanicleModel, subdivisions
     """Triangulate every part of the panicle; seeds get smooth per-vertex texture."""
     sv, sf = _icosphere(subdivisions)
     n = len(model.seeds_xyz)
-    verts = [np.einsum("vk,nkj->nvj", sv, model.seeds_axes).reshape(-1, 3) + np.repeat(model.seeds_xyz, len(sv), axis=0)]
+    verts = [
+        np.einsum("vk,nkj->nvj", sv, model.seeds_axes).reshape(-1, 3)
+        + np.repeat(model.seeds_xyz, len(sv), axis=0)
+    ]
     faces = [(sf[None] + (np.arange(n) * len(sv))[:, None, None]).reshape(-1, 3)]
     owner = [np.repeat(np.arange(1, n + 1), len(sf))]
     # Seed texture: smooth mottling plus a darker attachment pole (the hilum side).
@@ -517,7 +534,9 @@ def build_scene_mesh(rng: np.random.Generator, model: PanicleModel, subdivisions
     if model.label_text is not None:
         lv, lf, lc = _label_mesh(model)
         add(lv, lf, lc)
-    return SceneMesh(np.concatenate(verts), np.concatenate(faces), np.concatenate(colors), np.concatenate(owner))
+    return SceneMesh(
+        np.concatenate(verts), np.concatenate(faces), np.concatenate(colors), np.concatenate(owner)
+    )
 
 
 def _stem_radius(model: PanicleModel) -> float:
@@ -533,9 +552,13 @@ def _label_mesh(model: PanicleModel) -> tuple[np.ndarray, np.ndarray, np.ndarray
     h = min(0.25 * model.stem_length, 6 * stem_r * 2)
     nu, nv = 48, 32
     bitmap = np.full((nv, nu), 235, dtype=np.uint8)
-    cv2.putText(bitmap, model.label_text, (nu // 2 - 9, nv - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.9, 20, 2, cv2.LINE_AA)
+    cv2.putText(
+        bitmap, model.label_text, (nu // 2 - 9, nv - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.9, 20, 2, cv2.LINE_AA
+    )
     ang = np.linspace(-np.pi / 2, np.pi / 2, nu)
-    zs = np.linspace(model.z0 - 0.3 * model.stem_length + h / 2, model.z0 - 0.3 * model.stem_length - h / 2, nv)
+    zs = np.linspace(
+        model.z0 - 0.3 * model.stem_length + h / 2, model.z0 - 0.3 * model.stem_length - h / 2, nv
+    )
     A, Z = np.meshgrid(ang, zs)
     v = np.stack([stem_r * np.cos(A), stem_r * np.sin(A), Z], axis=-1).reshape(-1, 3)
     idx = np.arange(nu * nv).reshape(nv, nu)
@@ -586,7 +609,9 @@ def make_rig(tier: Tier, model: PanicleModel) -> Rig:
     return Rig(K, tier.width, tier.height, b, np.stack(poses))
 
 
-def kinematic_poses(rng: np.random.Generator, poses_true: np.ndarray, config: SynthConfig) -> tuple[np.ndarray, np.ndarray]:
+def kinematic_poses(
+    rng: np.random.Generator, poses_true: np.ndarray, config: SynthConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """Arm-kinematics poses: ``T_kin = T_true @ E @ J_i``.
 
     E is a fixed hand-eye error (a rotation of exactly ``hand_eye_rot_rad``
@@ -602,7 +627,9 @@ def kinematic_poses(rng: np.random.Generator, poses_true: np.ndarray, config: Sy
     E = cam.small_transform(axis * config.hand_eye_rot_rad, tdir * config.hand_eye_trans_m)
     out = []
     for T in poses_true:
-        J = cam.small_transform(rng.normal(0, config.jitter_rot_rad, 3), rng.normal(0, config.jitter_trans_m, 3))
+        J = cam.small_transform(
+            rng.normal(0, config.jitter_rot_rad, 3), rng.normal(0, config.jitter_trans_m, 3)
+        )
         out.append(T @ E @ J)
     return np.stack(out), E
 
@@ -610,8 +637,14 @@ def kinematic_poses(rng: np.random.Generator, poses_true: np.ndarray, config: Sy
 # ------------------------------------------------------------------ rendering
 
 
-def render_views(mesh: SceneMesh, rig: Rig, light_intensity: float, progress: Callable[[], None] | None = None,
-                 lighting: str = "flash", ambient_level: float = 0.5):
+def render_views(
+    mesh: SceneMesh,
+    rig: Rig,
+    light_intensity: float,
+    progress: Callable[[], None] | None = None,
+    lighting: str = "flash",
+    ambient_level: float = 0.5,
+):
     """Yield ``(left_rgb, right_rgb)`` float images in [0, 255] for each pose (pyrender/OSMesa).
 
     ``lighting="flash"``: a point light half a baseline right of the left camera (the rig centre) plus
@@ -627,8 +660,13 @@ def render_views(mesh: SceneMesh, rig: Rig, light_intensity: float, progress: Ca
     colors = np.concatenate([np.clip(mesh.colors, 0, 255) / 255.0, np.ones((len(mesh.colors), 1))], axis=1)
     material = pyrender.MetallicRoughnessMaterial(metallicFactor=0.0, roughnessFactor=0.6, alphaMode="OPAQUE")
     prim = pyrender.Primitive(
-        positions=mesh.vertices.astype(np.float32), normals=np.asarray(tm.vertex_normals, dtype=np.float32),
-        indices=mesh.faces.astype(np.uint32), color_0=colors.astype(np.float32), material=material, mode=4)
+        positions=mesh.vertices.astype(np.float32),
+        normals=np.asarray(tm.vertex_normals, dtype=np.float32),
+        indices=mesh.faces.astype(np.uint32),
+        color_0=colors.astype(np.float32),
+        material=material,
+        mode=4,
+    )
     pm = pyrender.Mesh([prim])
     flash_on = lighting == "flash"
     ambient = 0.03 if flash_on else float(ambient_level)
@@ -661,7 +699,9 @@ def raycast_views(mesh: SceneMesh, K: np.ndarray, poses: np.ndarray, width: int,
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    scene.add_triangles(
+        o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32))
+    )
     u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
     d_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
     owner_ext = np.concatenate([mesh.owner, [0]])
@@ -685,12 +725,18 @@ def frame_id(i: int) -> str:
     return f"{i:03d}"
 
 
-def synth_panicle(root: Path, index: int, config: SynthConfig, progress: Callable[[], None] | None = None) -> dict:
+def synth_panicle(
+    root: Path, index: int, config: SynthConfig, progress: Callable[[], None] | None = None
+) -> dict:
     """Generate panicle ``index`` into ``root/<panicle_id>``; returns its panicles.csv row."""
     ss = np.random.SeedSequence([config.seed, index])
     rng_geom, rng_tex, rng_pose, rng_noise = (np.random.default_rng(s) for s in ss.spawn(4))
     tier = config.tier
-    variety = VARIETIES[index % len(VARIETIES)] if tier.name == "paper" else VARIETIES[int(rng_geom.integers(len(VARIETIES)))]
+    variety = (
+        VARIETIES[index % len(VARIETIES)]
+        if tier.name == "paper"
+        else VARIETIES[int(rng_geom.integers(len(VARIETIES)))]
+    )
     target = int(rng_geom.integers(tier.seeds_range[0], tier.seeds_range[1] + 1))
     model = build_panicle(rng_geom, tier, variety, target)
     mesh = build_scene_mesh(rng_tex, model, config.seed_subdivisions)
@@ -704,7 +750,10 @@ def synth_panicle(root: Path, index: int, config: SynthConfig, progress: Callabl
     seed_px: list[float] = []
 
     for i, ((left, right), (mask, depth)) in enumerate(
-        zip(render_views(mesh, rig, config.light_intensity, progress, config.lighting, config.ambient_level), raycast_views(mesh, rig.K, rig.poses_true, rig.width, rig.height))
+        zip(
+            render_views(mesh, rig, config.light_intensity, progress, config.lighting, config.ambient_level),
+            raycast_views(mesh, rig.K, rig.poses_true, rig.width, rig.height),
+        )
     ):
         fid = ids[i]
         for side, img in (("left", left), ("right", right)):
@@ -714,13 +763,23 @@ def synth_panicle(root: Path, index: int, config: SynthConfig, progress: Callabl
         present, areas = np.unique(mask, return_counts=True)
         areas = areas[present > 0]
         present = present[present > 0]
-        seed_px.extend((2.0 * np.sqrt(areas[areas >= 0.5 * np.percentile(areas, 90)] / np.pi)).tolist() if len(areas) else [])
+        seed_px.extend(
+            (2.0 * np.sqrt(areas[areas >= 0.5 * np.percentile(areas, 90)] / np.pi)).tolist()
+            if len(areas)
+            else []
+        )
         write_json(out / "scores" / f"{fid}.json", {str(int(k)): 1.0 for k in present})
         write_npy(out / "gt" / "depth" / f"{fid}.npy", depth)
         # A seed is visible when its centre's own pixel shows it in some left image.
         uv, z = cam.project_world(model.seeds_xyz, rig.K, rig.poses_true[i])
         px = np.rint(uv)
-        ok = np.isfinite(px).all(axis=1) & (px[:, 0] >= 0) & (px[:, 0] < rig.width) & (px[:, 1] >= 0) & (px[:, 1] < rig.height)
+        ok = (
+            np.isfinite(px).all(axis=1)
+            & (px[:, 0] >= 0)
+            & (px[:, 0] < rig.width)
+            & (px[:, 1] >= 0)
+            & (px[:, 1] < rig.height)
+        )
         sid = np.nonzero(ok)[0]
         hit = mask[px[sid, 1].astype(int), px[sid, 0].astype(int)] == sid + 1
         seen[sid[hit] + 1] = True
@@ -740,16 +799,43 @@ def synth_panicle(root: Path, index: int, config: SynthConfig, progress: Callabl
     w.writerow(["seed_id", "x", "y", "z", "radius", "mass_mg", "visible"])
     for k in range(n_seeds):
         x, y, zz = model.seeds_xyz[k]
-        w.writerow([k + 1, repr(float(x)), repr(float(y)), repr(float(zz)), repr(float(model.seeds_radius[k])), f"{model.seeds_mass_mg[k]:.4f}", int(seen[k + 1])])
+        w.writerow(
+            [
+                k + 1,
+                repr(float(x)),
+                repr(float(y)),
+                repr(float(zz)),
+                repr(float(model.seeds_radius[k])),
+                f"{model.seeds_mass_mg[k]:.4f}",
+                int(seen[k + 1]),
+            ]
+        )
     write_text(out / "gt" / "seeds.csv", buf.getvalue())
     weight_g = float(np.round(model.seeds_mass_mg.sum() / 1000.0, 4))
-    write_json(out / "gt" / "panicle.json", {
-        "variety": variety.name, "shape": variety.shape, "height_m": model.height, "radius_m": model.radius,
-        "n_seeds": n_seeds, "n_visible": int(seen.sum()), "seed_weight_g": weight_g,
-        "label": model.label_text, "target_seeds": target, "z0_m": model.z0, "stem_radius_m": _stem_radius(model),
-        "seed_px_median": float(np.median(seed_px)) if seed_px else 0.0, "lighting": config.lighting,
-    })
-    return {"panicle_id": pid, "variety": variety.name, "gt_seed_count": n_seeds, "gt_seed_weight_g": f"{weight_g:.4f}"}
+    write_json(
+        out / "gt" / "panicle.json",
+        {
+            "variety": variety.name,
+            "shape": variety.shape,
+            "height_m": model.height,
+            "radius_m": model.radius,
+            "n_seeds": n_seeds,
+            "n_visible": int(seen.sum()),
+            "seed_weight_g": weight_g,
+            "label": model.label_text,
+            "target_seeds": target,
+            "z0_m": model.z0,
+            "stem_radius_m": _stem_radius(model),
+            "seed_px_median": float(np.median(seed_px)) if seed_px else 0.0,
+            "lighting": config.lighting,
+        },
+    )
+    return {
+        "panicle_id": pid,
+        "variety": variety.name,
+        "gt_seed_count": n_seeds,
+        "gt_seed_weight_g": f"{weight_g:.4f}",
+    }
 
 
 def _check_resume(out: Path, config: SynthConfig) -> None:
@@ -765,20 +851,32 @@ def _check_resume(out: Path, config: SynthConfig) -> None:
         old.setdefault("lighting", "flash")  # written before lighting was a setting
         from reconstruct.io import dumps_json
 
-        new = json.loads(dumps_json({**asdict(config), "tier": asdict(config.tier)}))  # as synth.json holds it
+        new = json.loads(
+            dumps_json({**asdict(config), "tier": asdict(config.tier)})
+        )  # as synth.json holds it
 
         def show(d: dict, k: str):
             return d[k].get("name") if k == "tier" and isinstance(d[k], dict) else d[k]
 
-        diff = [f"{k} {show(old, k)!r}, not {show(new, k)!r}" for k in new if k != "n_panicles" and k in old and old[k] != new[k]]
+        diff = [
+            f"{k} {show(old, k)!r}, not {show(new, k)!r}"
+            for k in new
+            if k != "n_panicles" and k in old and old[k] != new[k]
+        ]
         if diff:
-            raise ValueError(f"{meta}: this dataset was synthesised with other settings ({'; '.join(diff)}); "
-                             "synthesise into a new folder")
+            raise ValueError(
+                f"{meta}: this dataset was synthesised with other settings ({'; '.join(diff)}); "
+                "synthesise into a new folder"
+            )
     for done in sorted(out.glob("p*/gt/panicle.json")):
-        lighting = json.loads(done.read_text()).get("lighting", "flash")  # written before lighting was a setting
+        lighting = json.loads(done.read_text()).get(
+            "lighting", "flash"
+        )  # written before lighting was a setting
         if lighting != config.lighting:
-            raise ValueError(f"{done}: this panicle was rendered with lighting {lighting!r}, not {config.lighting!r}; "
-                             "synthesise into a new folder")
+            raise ValueError(
+                f"{done}: this panicle was rendered with lighting {lighting!r}, not {config.lighting!r}; "
+                "synthesise into a new folder"
+            )
 
 
 def synth_dataset(out: Path, config: SynthConfig, progress_factory=None) -> list[dict]:
@@ -802,7 +900,14 @@ def synth_dataset(out: Path, config: SynthConfig, progress_factory=None) -> list
             import json
 
             info = json.loads(done.read_text())
-            rows.append({"panicle_id": pid, "variety": info["variety"], "gt_seed_count": info["n_seeds"], "gt_seed_weight_g": f"{info['seed_weight_g']:.4f}"})
+            rows.append(
+                {
+                    "panicle_id": pid,
+                    "variety": info["variety"],
+                    "gt_seed_count": info["n_seeds"],
+                    "gt_seed_weight_g": f"{info['seed_weight_g']:.4f}",
+                }
+            )
             if bar:
                 bar.update(config.tier.n_views)
             continue
@@ -810,10 +915,15 @@ def synth_dataset(out: Path, config: SynthConfig, progress_factory=None) -> list
     if bar:
         bar.close()
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=["panicle_id", "variety", "gt_seed_count", "gt_seed_weight_g"], lineterminator="\n")
+    w = csv.DictWriter(
+        buf, fieldnames=["panicle_id", "variety", "gt_seed_count", "gt_seed_weight_g"], lineterminator="\n"
+    )
     w.writeheader()
     w.writerows(rows)
     write_text(out / "panicles.csv", buf.getvalue())
     tier = asdict(config.tier)
-    write_json(out / "synth.json", {"format_version": 1, "generator": "panicle-bench synth", "config": {**asdict(config), "tier": tier}})
+    write_json(
+        out / "synth.json",
+        {"format_version": 1, "generator": "panicle-bench synth", "config": {**asdict(config), "tier": tier}},
+    )
     return rows

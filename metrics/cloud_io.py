@@ -114,7 +114,11 @@ def _read_npz(path: Path):
             keys = set(z.files)
             if "points" not in keys:
                 raise CloudError(f"{path}: no 'points' array (has {sorted(keys)})")
-            return z["points"], (z["colors"] if "colors" in keys else None), (z["frame"] if "frame" in keys else None)
+            return (
+                z["points"],
+                (z["colors"] if "colors" in keys else None),
+                (z["frame"] if "frame" in keys else None),
+            )
     except CloudError:
         raise
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
@@ -151,7 +155,9 @@ def _read_ply(path: Path):
         raise CloudError(f"{path}: corrupt PLY header (not ASCII)") from None
     body = raw[m.end() :]
     fmt = None
-    elements: list[tuple[str, int, list[tuple[str, str | None, str]]]] = []  # name, count, [(name, list_count_type, type)]
+    elements: list[
+        tuple[str, int, list[tuple[str, str | None, str]]]
+    ] = []  # name, count, [(name, list_count_type, type)]
     for line in header[1:]:
         parts = line.split()
         if not parts or parts[0] in ("comment", "obj_info"):
@@ -194,14 +200,18 @@ def _read_ply(path: Path):
         offset = 0
         for name, n_e, pr in elements[:vi]:
             if any(lt is not None for _, lt, _ in pr):
-                raise CloudError(f"{path}: cannot skip list properties of element {name!r} before the vertices")
+                raise CloudError(
+                    f"{path}: cannot skip list properties of element {name!r} before the vertices"
+                )
             offset += n_e * sum(np.dtype(PLY_TYPES[t]).itemsize for _, _, t in pr)
         if any(lt is not None for _, lt, _ in props):
             raise CloudError(f"{path}: list properties in the vertex element are not supported")
         dtype = np.dtype([(name, order + PLY_TYPES[t]) for name, _, t in props])
         need = offset + count * dtype.itemsize
         if len(body) < need:
-            raise CloudError(f"{path}: corrupt PLY (truncated: {len(body)} bytes of data, header needs {need})")
+            raise CloudError(
+                f"{path}: corrupt PLY (truncated: {len(body)} bytes of data, header needs {need})"
+            )
         arr = np.frombuffer(body, dtype=dtype, count=count, offset=offset)
         get = lambda name: arr[name]  # noqa: E731
     pts = np.stack([get("x"), get("y"), get("z")], axis=1).astype(np.float64)
@@ -266,7 +276,12 @@ def write_ply(path: str | os.PathLike, points, colors, frame=None) -> None:
     arr["red"], arr["green"], arr["blue"] = cloud.colors[:, 0], cloud.colors[:, 1], cloud.colors[:, 2]
     if cloud.frame is not None:
         arr["frame"] = cloud.frame
-    header = ["ply", "format binary_little_endian 1.0", "comment panicle-bench cloud (metres)", f"element vertex {n}"]
+    header = [
+        "ply",
+        "format binary_little_endian 1.0",
+        "comment panicle-bench cloud (metres)",
+        f"element vertex {n}",
+    ]
     header += ["property float x", "property float y", "property float z"]
     header += ["property uchar red", "property uchar green", "property uchar blue"]
     if cloud.frame is not None:

@@ -67,8 +67,9 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -150,12 +151,16 @@ def check_colors(colors: Any, n: int, *, what: str = "colors") -> np.ndarray:
         return arr
     if np.issubdtype(arr.dtype, np.floating):
         if arr.size and not (np.all(np.isfinite(arr)) and arr.min() >= 0.0 and arr.max() <= 1.0):
-            raise ValueError(f"float {what} must lie in [0, 1]; got range [{np.nanmin(arr):.3g}, {np.nanmax(arr):.3g}]")
+            raise ValueError(
+                f"float {what} must lie in [0, 1]; got range [{np.nanmin(arr):.3g}, {np.nanmax(arr):.3g}]"
+            )
         return np.rint(arr * 255.0).astype(np.uint8)
     raise ValueError(f"{what} must be uint8 or float in [0, 1]; got dtype {arr.dtype}")
 
 
-def check_camera(K: Any, T_world_cam: Any, width: Any, height: Any) -> tuple[np.ndarray, np.ndarray, int, int]:
+def check_camera(
+    K: Any, T_world_cam: Any, width: Any, height: Any
+) -> tuple[np.ndarray, np.ndarray, int, int]:
     """Validate a zero-skew pinhole K (3, 3), a rigid pose (4, 4) and a positive image size."""
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3) or not np.all(np.isfinite(K)):
@@ -202,7 +207,9 @@ def prepare_cloud(points: Any, colors: Any, labels: Any = None) -> PreparedCloud
     if labels is not None:
         lab = np.asarray(labels)
         if lab.shape != (pts.shape[0],) or not np.issubdtype(lab.dtype, np.integer):
-            raise ValueError(f"labels must be ({pts.shape[0]},) integers (one per point); got {lab.dtype} {_shape(lab)}")
+            raise ValueError(
+                f"labels must be ({pts.shape[0]},) integers (one per point); got {lab.dtype} {_shape(lab)}"
+            )
         lab = lab.astype(np.int64)
     return PreparedCloud(pts, check_colors(colors, pts.shape[0]), lab)
 
@@ -212,7 +219,9 @@ def _without_label(cloud: PreparedCloud, label: int | None) -> PreparedCloud:
     if label is None:
         return cloud
     if cloud.labels is None:
-        raise ValueError("exclude_label needs a cloud prepared with labels (prepare_cloud(points, colors, labels))")
+        raise ValueError(
+            "exclude_label needs a cloud prepared with labels (prepare_cloud(points, colors, labels))"
+        )
     keep = cloud.labels != int(label)
     return PreparedCloud(cloud.points[keep], cloud.colors[keep], cloud.labels[keep])
 
@@ -368,7 +377,12 @@ class NumpyRenderer(Renderer):
         zf = z[idx]
         u = K[0, 0] * pc[idx, 0] / zf + K[0, 2]
         v = K[1, 1] * pc[idx, 1] / zf + K[1, 2]
-        inside = (np.floor(u + 0.5) >= 0) & (np.floor(u + 0.5) < w) & (np.floor(v + 0.5) >= 0) & (np.floor(v + 0.5) < h)
+        inside = (
+            (np.floor(u + 0.5) >= 0)
+            & (np.floor(u + 0.5) < w)
+            & (np.floor(v + 0.5) >= 0)
+            & (np.floor(v + 0.5) < h)
+        )
         idx, zf, u, v = idx[inside], zf[inside], u[inside], v[inside]
         au = np.floor(u + k / 2.0).astype(np.int64)  # last covered column
         av = np.floor(v + k / 2.0).astype(np.int64)  # last covered row
@@ -472,7 +486,9 @@ class _SplatData:
     xyz: Any  # torch (3, n) float32, points - origin, Morton order
     keys: Any  # torch (n,) int64 work buffer; low 32 bits = original point index
     packed: Any  # torch (n + 1,) int32 RGBA bytes; slot 0 = empty (black), slot i + 1 = point i
-    corners: np.ndarray  # (m, 8, 3) float64 corners of the bounding box of each block of SPLAT_BLOCK points (relative)
+    corners: (
+        np.ndarray
+    )  # (m, 8, 3) float64 corners of the bounding box of each block of SPLAT_BLOCK points (relative)
     labels: Any  # torch (n,) int64 labels in Morton order, or None
 
 
@@ -496,9 +512,13 @@ class SplatRenderer(Renderer):
         try:
             dev = torch.device(device)
         except (RuntimeError, TypeError) as exc:
-            raise ValueError(f"device must be a torch device such as 'cpu' or 'cuda'; got {device!r} ({exc})") from None
+            raise ValueError(
+                f"device must be a torch device such as 'cpu' or 'cuda'; got {device!r} ({exc})"
+            ) from None
         if dev.type == "cuda" and not torch.cuda.is_available():
-            raise ValueError(f"device {device!r} requested but torch.cuda.is_available() is False (CPU torch build or no GPU)")
+            raise ValueError(
+                f"device {device!r} requested but torch.cuda.is_available() is False (CPU torch build or no GPU)"
+            )
         self.device = dev
 
     def __repr__(self) -> str:
@@ -531,8 +551,12 @@ class SplatRenderer(Renderer):
                 xyz=torch.from_numpy(np.ascontiguousarray(rel.T)).to(self.device),
                 keys=torch.from_numpy(keys.reshape(-1)).view(torch.int64).to(self.device),
                 packed=torch.from_numpy(rgba.view(np.int32).reshape(-1)).to(self.device),
-                corners=_box_corners(blocks.min(axis=1).astype(np.float64), blocks.max(axis=1).astype(np.float64)),
-                labels=None if cloud.labels is None else torch.from_numpy(cloud.labels[order]).to(self.device),
+                corners=_box_corners(
+                    blocks.min(axis=1).astype(np.float64), blocks.max(axis=1).astype(np.float64)
+                ),
+                labels=None
+                if cloud.labels is None
+                else torch.from_numpy(cloud.labels[order]).to(self.device),
             )
             cloud.cache[key] = data
         return data
@@ -653,12 +677,16 @@ class SplatRenderer(Renderer):
             return Render(rgb, depth)
         keep = inside | straddle
         sel = None if keep.mean() > 0.9 else self._block_points(data, np.flatnonzero(keep))
-        ((x0, x1, y0, y1), win) = next(iter(zip([box], self._render_boxes(data, K, T, w, h, [box], sel, None))))
+        ((x0, x1, y0, y1), win) = next(
+            iter(zip([box], self._render_boxes(data, K, T, w, h, [box], sel, None)))
+        )
         rgb[y0 : y1 + 1, x0 : x1 + 1] = win.rgb
         depth[y0 : y1 + 1, x0 : x1 + 1] = win.depth
         return Render(rgb, depth)
 
-    def _render_boxes(self, data: _SplatData, K, T, w: int, h: int, boxes, sel, exclude_label) -> list[Render]:
+    def _render_boxes(
+        self, data: _SplatData, K, T, w: int, h: int, boxes, sel, exclude_label
+    ) -> list[Render]:
         """Render pixel boxes (x0, x1, y0, y1 inclusive, inside the image) from the points ``sel`` (None = all).
 
         One key buffer spans the anchors that can reach any box (the last covered pixel of a
@@ -715,7 +743,11 @@ class SplatRenderer(Renderer):
         for (x, y), s in zip(c.tolist(), hs.tolist()):
             boxes.append((max(x - s, 0), min(x + s, w - 1), max(y - s, 0), min(y + s, h - 1)))
         live = [b for b in boxes if b[0] <= b[1] and b[2] <= b[3]]
-        wins = iter(self._render_boxes(data, K, T, w, h, live, self._cull(data, K, T, live), exclude_label) if live else [])
+        wins = iter(
+            self._render_boxes(data, K, T, w, h, live, self._cull(data, K, T, live), exclude_label)
+            if live
+            else []
+        )
         out = []
         for (x, y), s, (x0, x1, y0, y1) in zip(c.tolist(), hs.tolist(), boxes):
             side = 2 * s + 1
@@ -834,7 +866,10 @@ class OsmesaRenderer(Renderer):
         """The cloud's pyrender point mesh, built once per process (pyrender re-uploads it as needed)."""
         cached = cloud.cache.get("osmesa")
         if cached is None or cached[0] != os.getpid():
-            cached = (os.getpid(), pyrender.Mesh.from_points(cloud.points.astype(np.float32), colors=cloud.colors))
+            cached = (
+                os.getpid(),
+                pyrender.Mesh.from_points(cloud.points.astype(np.float32), colors=cloud.colors),
+            )
             cloud.cache["osmesa"] = cached
         return cached[1]
 

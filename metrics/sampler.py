@@ -26,8 +26,9 @@ is ~40 % of them).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -68,7 +69,9 @@ class SamplerConfig:
         if not 0.0 <= self.min_confidence <= 1.0:
             raise ValueError(f"min_confidence must be in [0, 1]; got {self.min_confidence!r}")
         if not 0.0 < self.band_frac <= 0.5:
-            raise ValueError(f"band_frac must be in (0, 0.5] (fraction of the image width); got {self.band_frac!r}")
+            raise ValueError(
+                f"band_frac must be in (0, 0.5] (fraction of the image width); got {self.band_frac!r}"
+            )
         if not self.patch_radius_scale > 0:
             raise ValueError(f"patch_radius_scale must be > 0; got {self.patch_radius_scale!r}")
         if not 0 < self.min_radius_px <= self.max_radius_px:
@@ -148,7 +151,9 @@ def slab_columns(width: int, config: SamplerConfig) -> tuple[int, int]:
     return max(0, int(math.floor(width / 2.0 - grow))), min(width, int(math.ceil(width / 2.0 + grow)) + 1)
 
 
-def _candidate_table(mask: np.ndarray, scores: Mapping[int, float], config: SamplerConfig) -> tuple[np.ndarray, ...]:
+def _candidate_table(
+    mask: np.ndarray, scores: Mapping[int, float], config: SamplerConfig
+) -> tuple[np.ndarray, ...]:
     """Columns (ids, u, v, radius, area, confidence) of the instances that pass λ's filters, by id."""
     m = np.asarray(mask)
     if m.ndim != 2:
@@ -158,10 +163,16 @@ def _candidate_table(mask: np.ndarray, scores: Mapping[int, float], config: Samp
     ids, area, cu, cv = instance_stats(m[:, c0:c1])
     cu = cu + c0
     conf = np.array([float(scores.get(i, 0.0)) for i in ids.tolist()])
-    radius = np.clip(config.patch_radius_scale * np.sqrt(area / np.pi), config.min_radius_px, config.max_radius_px)
+    radius = np.clip(
+        config.patch_radius_scale * np.sqrt(area / np.pi), config.min_radius_px, config.max_radius_px
+    )
     s = np.ceil(radius).astype(np.int64) + CONTEXT_PX  # patch half size, as metrics.patches.half_size
     x, y = np.floor(cu + 0.5).astype(np.int64), np.floor(cv + 0.5).astype(np.int64)
-    ok = (conf >= config.min_confidence) & (area >= config.min_area_px) & (np.abs(cu - w / 2.0) <= config.band_frac * w)
+    ok = (
+        (conf >= config.min_confidence)
+        & (area >= config.min_area_px)
+        & (np.abs(cu - w / 2.0) <= config.band_frac * w)
+    )
     ok &= (x - s >= 0) & (y - s >= 0) & (x + s < w) & (y + s < h)
     cut = [m[:, c0]] if c0 > 0 else []
     if c1 < w:
@@ -173,7 +184,10 @@ def _candidate_table(mask: np.ndarray, scores: Mapping[int, float], config: Samp
 
 def _samples(table: tuple[np.ndarray, ...], rows) -> list[SeedSample]:
     ids, cu, cv, radius, area, conf = table
-    return [SeedSample(int(ids[j]), float(cu[j]), float(cv[j]), float(radius[j]), int(area[j]), float(conf[j])) for j in rows]
+    return [
+        SeedSample(int(ids[j]), float(cu[j]), float(cv[j]), float(radius[j]), int(area[j]), float(conf[j]))
+        for j in rows
+    ]
 
 
 def candidates(mask: np.ndarray, scores: Mapping[int, float], config: SamplerConfig) -> list[SeedSample]:
@@ -187,7 +201,9 @@ def candidates(mask: np.ndarray, scores: Mapping[int, float], config: SamplerCon
     return _samples(table, range(table[0].size))
 
 
-def sample_seeds(mask: np.ndarray, scores: Mapping[int, float], config: SamplerConfig, rng_key: int) -> list[SeedSample]:
+def sample_seeds(
+    mask: np.ndarray, scores: Mapping[int, float], config: SamplerConfig, rng_key: int
+) -> list[SeedSample]:
     """λ: up to ``config.k`` seeds of one image, deterministic in ``(config.seed, rng_key)``.
 
     Parameters

@@ -150,7 +150,16 @@ class PanicleScore:
         return [{k: cols[k][j] for k in SEED_COLUMNS} for j in range(self.n_seeds)]
 
 
-TABLE_FIELDS = ("ab_mse", "ab_ssim", "psnr", "n_seeds", "lovo_ab_mse", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse")
+TABLE_FIELDS = (
+    "ab_mse",
+    "ab_ssim",
+    "psnr",
+    "n_seeds",
+    "lovo_ab_mse",
+    "lovo_ab_ssim",
+    "rel_ab_mse",
+    "lovo_rel_ab_mse",
+)
 """The :class:`PanicleScore` fields that score tables carry: the noise and ablation rows and the report's tables."""
 
 
@@ -164,7 +173,9 @@ def _check_inputs(panicle: Any, poses: Any, frame_ids_of_points: Any, n_points: 
     n_frames = len(panicle.frames)
     P = panicle.poses if poses is None else np.asarray(poses, dtype=np.float64)
     if P.shape != (n_frames, 4, 4):
-        raise ValueError(f"poses must be ({n_frames}, 4, 4), one camera-to-world pose per frame of {root}; got {P.shape}")
+        raise ValueError(
+            f"poses must be ({n_frames}, 4, 4), one camera-to-world pose per frame of {root}; got {P.shape}"
+        )
     if not np.all(np.isfinite(P)):
         raise ValueError(f"poses for {root} contain NaN or inf")
     labels = None
@@ -175,14 +186,19 @@ def _check_inputs(panicle: Any, poses: Any, frame_ids_of_points: Any, n_points: 
                 f"frame_ids_of_points must be ({n_points},) integers (frame index per point); got {labels.dtype} {labels.shape}"
             )
         if labels.size and (labels.min() < 0 or labels.max() >= n_frames):
-            raise ValueError(f"frame_ids_of_points must index the {n_frames} frames of {root}; got range [{labels.min()}, {labels.max()}]")
+            raise ValueError(
+                f"frame_ids_of_points must index the {n_frames} frames of {root}; got range [{labels.min()}, {labels.max()}]"
+            )
     elif config.leave_one_view_out:
-        raise ValueError("leave_one_view_out needs frame_ids_of_points (the source frame index of every point)")
+        raise ValueError(
+            "leave_one_view_out needs frame_ids_of_points (the source frame index of every point)"
+        )
     return P, labels
 
 
-def _seed_scores(photo: np.ndarray, window_rgb: np.ndarray, window_depth: np.ndarray, seed,
-                 smooth_sigma_px: float = 0.0) -> tuple[float, float, float, float, float]:
+def _seed_scores(
+    photo: np.ndarray, window_rgb: np.ndarray, window_depth: np.ndarray, seed, smooth_sigma_px: float = 0.0
+) -> tuple[float, float, float, float, float]:
     alpha = cut_patch(photo, (seed.u, seed.v), seed.radius_px)
     beta = patch_from_crop(window_rgb, seed.radius_px, alpha.origin)
     c = alpha.circle
@@ -272,17 +288,39 @@ def score_panicle(
             halves = np.array([half_size(s.radius_px) for s in seeds], dtype=np.int64)
             wins = renderer.render_patches(cloud, None, K, P[i], W, H, centres, halves)
             wins_lovo = (
-                renderer.render_patches(cloud, None, K, P[i], W, H, centres, halves, exclude_label=i) if lovo else None
+                renderer.render_patches(cloud, None, K, P[i], W, H, centres, halves, exclude_label=i)
+                if lovo
+                else None
             )
             for j, s in enumerate(seeds):
-                mse, ssim_v, psnr_v, rel, cov = _seed_scores(photo, wins[j].rgb, wins[j].depth, s, config.smooth_sigma_px)
+                mse, ssim_v, psnr_v, rel, cov = _seed_scores(
+                    photo, wins[j].rgb, wins[j].depth, s, config.smooth_sigma_px
+                )
                 if wins_lovo is not None:
-                    lm, ls, lp, lr, _ = _seed_scores(photo, wins_lovo[j].rgb, wins_lovo[j].depth, s, config.smooth_sigma_px)
+                    lm, ls, lp, lr, _ = _seed_scores(
+                        photo, wins_lovo[j].rgb, wins_lovo[j].depth, s, config.smooth_sigma_px
+                    )
                 else:
                     lm = ls = lp = lr = math.nan
                 for col, val in zip(
                     SEED_COLUMNS,
-                    (i, fid, s.instance, s.u, s.v, s.radius_px, cov, mse, ssim_v, psnr_v, rel, lm, ls, lp, lr),
+                    (
+                        i,
+                        fid,
+                        s.instance,
+                        s.u,
+                        s.v,
+                        s.radius_px,
+                        cov,
+                        mse,
+                        ssim_v,
+                        psnr_v,
+                        rel,
+                        lm,
+                        ls,
+                        lp,
+                        lr,
+                    ),
                 ):
                     rows[col].append(val)
 

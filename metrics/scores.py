@@ -90,7 +90,9 @@ def ssim_map(a, b, *, data_range: float | None = None) -> np.ndarray:
     a, b = _as_pair(a, b)
     side = 2 * SSIM_HALF_WINDOW + 1
     if min(a.shape) < side:
-        raise ValueError(f"SSIM needs images of at least {side}x{side} pixels (Gaussian window σ {SSIM_SIGMA}); got {a.shape}")
+        raise ValueError(
+            f"SSIM needs images of at least {side}x{side} pixels (Gaussian window σ {SSIM_SIGMA}); got {a.shape}"
+        )
     L = _data_range(a, b) if data_range is None else float(data_range)
     if not L > 0:
         raise ValueError(f"data_range must be > 0; got {L} (both images constant and equal?)")
@@ -200,7 +202,9 @@ def laplacian_ssim(alpha, beta, mask=None, *, data_range: float | None = None) -
     inner[p:-p, p:-p] = True
     sel = m & inner
     if not sel.any():
-        raise ValueError(f"mask has no pixel at least {p} px from the patch border; add context around the circle")
+        raise ValueError(
+            f"mask has no pixel at least {p} px from the patch border; add context around the circle"
+        )
     return float(full[sel].mean())
 
 
@@ -217,4 +221,3 @@ def psnr(alpha, beta, mask=None, *, data_range: float = 1.0) -> float:
     mse = float(((a - b) ** 2)[m].mean())
     floor = float(data_range) ** 2 * 10.0 ** (-PSNR_CAP_DB / 10.0)
     return float(10.0 * np.log10(float(data_range) ** 2 / max(mse, floor)))
-

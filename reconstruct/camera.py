@@ -108,7 +108,9 @@ def project(points_cam: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return uv, z
 
 
-def project_world(points_world: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def project_world(
+    points_world: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Project (n, 3) world points into a camera with pose ``T_world_cam``."""
     return project(transform(invert(T_world_cam), points_world), K)
 

@@ -78,8 +78,7 @@ def _as_points(name: str, a: object, *, dims: int = 3) -> np.ndarray:
     arr = np.asarray(a)
     if arr.ndim != 2 or arr.shape[1] != dims:
         raise ValueError(
-            f"{name} must be an (n, {dims}) array of coordinates in metres; "
-            f"got shape {arr.shape}"
+            f"{name} must be an (n, {dims}) array of coordinates in metres; got shape {arr.shape}"
         )
     if arr.dtype.kind not in "fiu":
         raise ValueError(f"{name} must be a numeric (float) array; got dtype {arr.dtype}")
@@ -98,8 +97,7 @@ def _as_density(density: object, n: int) -> np.ndarray:
     arr = np.asarray(density)
     if arr.ndim != 1 or arr.shape[0] != n:
         raise ValueError(
-            f"density must be a 1-D array with one value per point (n = {n}); "
-            f"got shape {arr.shape}"
+            f"density must be a 1-D array with one value per point (n = {n}); got shape {arr.shape}"
         )
     if arr.dtype.kind not in "fiu":
         raise ValueError(f"density must be numeric; got dtype {arr.dtype}")
@@ -107,9 +105,7 @@ def _as_density(density: object, n: int) -> np.ndarray:
     bad = ~np.isfinite(arr)
     if bad.any():
         rows = np.flatnonzero(bad)
-        raise ValueError(
-            f"density has {rows.size} NaN or inf value(s) (first at index {rows[0]})"
-        )
+        raise ValueError(f"density has {rows.size} NaN or inf value(s) (first at index {rows[0]})")
     return arr
 
 
@@ -200,8 +196,7 @@ def local_maxima_indices(
         g = np.asarray(groups)
         if g.shape != (n,) or g.dtype.kind not in "iu":
             raise ValueError(
-                f"groups must be an (n,) integer array with n = {n}; "
-                f"got shape {g.shape}, dtype {g.dtype}"
+                f"groups must be an (n,) integer array with n = {n}; got shape {g.shape}, dtype {g.dtype}"
             )
         gi = g.astype(np.int64, copy=False)
         if not (gi.min() >= 0 and gi.max() < n and np.bincount(gi).all()):  # not already 0 .. k-1
@@ -229,22 +224,16 @@ def local_maxima_indices(
     search_r = r * (1.0 + 1e-9)
     k = min(_PREFILTER_K, sub.size)
     if k > 1:
-        _, nbr = tree.query(
-            tree_pts[cand], k=k, distance_upper_bound=search_r, workers=workers
-        )
+        _, nbr = tree.query(tree_pts[cand], k=k, distance_upper_bound=search_r, workers=workers)
         nbr = np.where(nbr < sub.size, sub[np.minimum(nbr, sub.size - 1)], cand[:, None])  # missing -> itself
         owner = np.broadcast_to(cand[:, None], nbr.shape)
         beaten = _beaten(pts, dens, gi, r, owner.ravel(), nbr.ravel()).reshape(nbr.shape)
         cand = cand[~beaten.any(axis=1)]
     if cand.size:
         # Exact pass over all neighbours.
-        hits = tree.query_ball_point(
-            tree_pts[cand], search_r, workers=workers, return_sorted=False
-        )
+        hits = tree.query_ball_point(tree_pts[cand], search_r, workers=workers, return_sorted=False)
         lens = np.fromiter((len(h) for h in hits), dtype=np.int64, count=cand.size)
-        flat = sub[np.fromiter(
-            (j for h in hits for j in h), dtype=np.int64, count=int(lens.sum())
-        )]
+        flat = sub[np.fromiter((j for h in hits for j in h), dtype=np.int64, count=int(lens.sum()))]
         owner = np.repeat(cand, lens)
         not_max = np.zeros(n, dtype=bool)
         not_max[owner[_beaten(pts, dens, gi, r, owner, flat)]] = True
@@ -268,9 +257,7 @@ def _beaten(
     return within & (j != i) & (groups[j] == groups[i]) & (dens[j] >= dens[i])
 
 
-def _grid_prefilter(
-    pts: np.ndarray, dens: np.ndarray, groups: np.ndarray, radius: float
-) -> np.ndarray:
+def _grid_prefilter(pts: np.ndarray, dens: np.ndarray, groups: np.ndarray, radius: float) -> np.ndarray:
     """Boolean mask of the points that may still be local maxima.
 
     Cubic cells of side ``h < radius / sqrt(3)`` have a diagonal below the
@@ -401,9 +388,7 @@ def gaussian_density(
     # Stable, so each cluster's points keep input order; 16-bit labels sort by radix (O(n)).
     p_key = p_lab.astype(np.int16) if labels.size <= np.iinfo(np.int16).max else p_lab
     p_order = p_idx[np.argsort(p_key, kind="stable")]
-    p_bounds = np.concatenate(
-        [[0], np.cumsum(np.bincount(p_lab, minlength=labels.size))]
-    )
+    p_bounds = np.concatenate([[0], np.cumsum(np.bincount(p_lab, minlength=labels.size))])
 
     for k in range(labels.size):
         a0, a1 = p_bounds[k], p_bounds[k + 1]
@@ -422,7 +407,10 @@ def gaussian_density(
             # The exponent -|p - c|^2 / (2 sigma^2) = k (|p|^2 + |c|^2 - 2 p.c) as one matrix
             # product of (p, |p|^2, 1) and k (-2 c, 1, |c|^2): no (m, n, 3) difference array, and
             # exact enough at the cluster's mm scale.
-            B = np.column_stack([-2.0 * Cl, np.ones(len(Cl)), np.einsum("ij,ij->i", Cl, Cl)]) * neg_half_inv_var
+            B = (
+                np.column_stack([-2.0 * Cl, np.ones(len(Cl)), np.einsum("ij,ij->i", Cl, Cl)])
+                * neg_half_inv_var
+            )
             A = np.column_stack([P, np.einsum("ij,ij->i", P, P), np.ones(len(P))])
             lim = neg_half_inv_var * cut2  # the exponent at the cut-off
             for b0 in range(0, P.shape[0], step):
@@ -438,9 +426,7 @@ def gaussian_density(
             out = np.empty(P.shape[0])
             for b0 in range(0, P.shape[0], _SPARSE_CHUNK):
                 chunk = P[b0 : b0 + _SPARSE_CHUNK]
-                pairs = cKDTree(chunk).sparse_distance_matrix(
-                    c_tree, cut, output_type="ndarray"
-                )
+                pairs = cKDTree(chunk).sparse_distance_matrix(c_tree, cut, output_type="ndarray")
                 d = pairs["v"]
                 out[b0 : b0 + chunk.shape[0]] = np.bincount(
                     pairs["i"],
@@ -533,9 +519,7 @@ class CountConfig:
         if isinstance(ms, bool) or not isinstance(ms, (int, np.integer)) or ms < 1:
             raise ValueError(f"dbscan_min_samples must be an integer >= 1; got {ms!r}")
         if isinstance(self.workers, bool) or not isinstance(self.workers, (int, np.integer)):
-            raise ValueError(
-                f"workers must be an integer (-1 for all cores); got {self.workers!r}"
-            )
+            raise ValueError(f"workers must be an integer (-1 for all cores); got {self.workers!r}")
 
     def resolved(self) -> CountConfig:
         """This config with every derived (None) length filled in; idempotent."""
@@ -546,12 +530,8 @@ class CountConfig:
             seed_radius_m=sr,
             dbscan_eps_m=eps,
             sigma_m=float(self.sigma_m) if self.sigma_m is not None else 0.75 * sr,
-            nms_radius_m=(
-                float(self.nms_radius_m) if self.nms_radius_m is not None else 1.6 * sr
-            ),
-            assign_radius_m=(
-                float(self.assign_radius_m) if self.assign_radius_m is not None else eps + sr
-            ),
+            nms_radius_m=(float(self.nms_radius_m) if self.nms_radius_m is not None else 1.6 * sr),
+            assign_radius_m=(float(self.assign_radius_m) if self.assign_radius_m is not None else eps + sr),
         )
 
     def to_dict(self) -> dict[str, float | int | bool]:
@@ -715,8 +695,7 @@ def count_seeds(
     n_clusters = int(labels.max()) + 1 if labels.size else 0
     if n_clusters == 0:
         logger.warning(
-            "count_seeds: all %d centres are DBSCAN noise (eps %.4g m, min_samples %d); "
-            "the count is 0",
+            "count_seeds: all %d centres are DBSCAN noise (eps %.4g m, min_samples %d); the count is 0",
             n,
             cfg.dbscan_eps_m,
             cfg.dbscan_min_samples,
@@ -736,14 +715,10 @@ def count_seeds(
     elif owner is not None:
         m_idx = np.flatnonzero(labels[owner] >= 0)
         m_lab = labels[owner[m_idx]]
-        m_dens = gaussian_density(
-            mask[m_idx], m_lab, kc, kl, cfg.sigma_m, truncate=cfg.truncate
-        )
+        m_dens = gaussian_density(mask[m_idx], m_lab, kc, kl, cfg.sigma_m, truncate=cfg.truncate)
     else:
         m_idx, m_lab = _assign_to_nearest(mask, kc, kl, cfg)
-        m_dens = gaussian_density(
-            mask[m_idx], m_lab, kc, kl, cfg.sigma_m, truncate=cfg.truncate
-        )
+        m_dens = gaussian_density(mask[m_idx], m_lab, kc, kl, cfg.sigma_m, truncate=cfg.truncate)
     n_assigned = int(m_idx.size)
     has_mask = np.zeros(n_clusters, dtype=bool)
     has_mask[m_lab] = True
@@ -752,9 +727,7 @@ def count_seeds(
     M_lab = np.concatenate([m_lab, kl[fill]])
     c_dens = gaussian_density(kc[fill], kl[fill], kc, kl, cfg.sigma_m, truncate=cfg.truncate)
     dens = np.concatenate([m_dens, c_dens])
-    idx = local_maxima_indices(
-        M, dens, cfg.nms_radius_m, groups=M_lab, workers=cfg.workers
-    )
+    idx = local_maxima_indices(M, dens, cfg.nms_radius_m, groups=M_lab, workers=cfg.workers)
     site_lab = M_lab[idx]
 
     per_cluster = np.bincount(site_lab, minlength=n_clusters)
@@ -930,9 +903,15 @@ class TotalEstimate:
     """Why the total is just the visible count, when it is."""
 
     def to_json_dict(self) -> dict[str, object]:
-        return {"total": float(self.total), "visible": int(self.visible), "factor": float(self.factor),
-                "spacing_m": float(self.spacing_m), "envelope_volume_m3": float(self.envelope_volume_m3),
-                "shell_volume_m3": float(self.shell_volume_m3), "note": self.note}
+        return {
+            "total": float(self.total),
+            "visible": int(self.visible),
+            "factor": float(self.factor),
+            "spacing_m": float(self.spacing_m),
+            "envelope_volume_m3": float(self.envelope_volume_m3),
+            "shell_volume_m3": float(self.shell_volume_m3),
+            "note": self.note,
+        }
 
 
 def estimate_total(
@@ -1004,7 +983,9 @@ def estimate_total(
     c = np.asarray(axis_point, dtype=np.float64).reshape(3)
     a = np.asarray(axis_dir, dtype=np.float64).reshape(3)
     if not (np.isfinite(c).all() and np.isfinite(a).all()) or np.linalg.norm(a) == 0:
-        raise ValueError(f"axis_point and axis_dir must be finite with a non-zero direction; got {c.tolist()}, {a.tolist()}")
+        raise ValueError(
+            f"axis_point and axis_dir must be finite with a non-zero direction; got {c.tolist()}, {a.tolist()}"
+        )
     a = a / np.linalg.norm(a)
     k = S.shape[0]
     if k < cfg.min_sites or M.shape[0] == 0:
@@ -1035,7 +1016,9 @@ def estimate_total(
     V = float(np.sum(wedge * outer**2))
     V_shell = float(np.sum(wedge * (outer**2 - inner**2)))
     if V <= V_shell:  # no room inside the outer layer
-        logger.warning("estimate_total: the envelope is thinner than one seed; the total is the visible count")
+        logger.warning(
+            "estimate_total: the envelope is thinner than one seed; the total is the visible count"
+        )
         return TotalEstimate(float(k), k, spacing, V, V_shell, 1.0, note="envelope thinner than one seed")
     total = k + (V - V_shell) / (cfg.cell_spacings3 * spacing**3)
     return TotalEstimate(total, k, spacing, V, V_shell, total / k)

@@ -88,9 +88,11 @@ class Calibration:
 
 def monocular_problem(calib_path: Path) -> str:
     """The one line saying that stereo reconstruction needs a stereo calibration."""
-    return (f"{calib_path}: monocular calibration (T_left_right is null): stereo reconstruction needs a right camera; "
-            "add right/<id>.png and the rig's K_right and T_left_right (metres), give per-frame depth maps with "
-            "`panicle reconstruct --depth-dir DIR`, or score a cloud made elsewhere with `panicle score --cloud FILE --panicle DATASET/ID`")
+    return (
+        f"{calib_path}: monocular calibration (T_left_right is null): stereo reconstruction needs a right camera; "
+        "add right/<id>.png and the rig's K_right and T_left_right (metres), give per-frame depth maps with "
+        "`panicle reconstruct --depth-dir DIR`, or score a cloud made elsewhere with `panicle score --cloud FILE --panicle DATASET/ID`"
+    )
 
 
 @dataclass(frozen=True)
@@ -179,7 +181,9 @@ class Panicle:
         except (OSError, ValueError) as exc:
             raise DatasetError(f"{path}: cannot read depth ({exc})") from None
         if d.shape != (self.calib.height, self.calib.width):
-            raise DatasetError(f"{path}: depth is {d.shape}, image is {(self.calib.height, self.calib.width)}")
+            raise DatasetError(
+                f"{path}: depth is {d.shape}, image is {(self.calib.height, self.calib.width)}"
+            )
         return d
 
 
@@ -239,20 +243,26 @@ def read_calib(path: Path) -> Calibration:
         raise DatasetError(f"{path}: width and height must be positive integers; got {w!r}, {h!r}")
     Kl = _matrix(data["K_left"], (3, 3), path, "K_left")
     if not monocular and data["K_right"] is None:
-        raise DatasetError(f"{path}: K_right is null but T_left_right is not; a monocular capture has both null")
+        raise DatasetError(
+            f"{path}: K_right is null but T_left_right is not; a monocular capture has both null"
+        )
     Kr = None if monocular else _matrix(data["K_right"], (3, 3), path, "K_right")
     for name, K in (("K_left", Kl), ("K_right", Kr)):
         if K is None:
             continue
         if K[0, 0] <= 0 or K[1, 1] <= 0 or np.any(K[2] != [0, 0, 1]) or K[1, 0] != 0 or K[2, 0] != 0:
-            raise DatasetError(f"{path}: {name} is not a pinhole camera matrix [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0")
+            raise DatasetError(
+                f"{path}: {name} is not a pinhole camera matrix [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0"
+            )
     if monocular:
         return Calibration(width=w, height=h, K_left=Kl, K_right=None, T_left_right=None)
     T = _matrix(data["T_left_right"], (4, 4), path, "T_left_right")
     if rigidity_error(T) > RIGID_TOL:
         raise DatasetError(f"{path}: T_left_right is not a rigid transform (rotation not orthonormal)")
     if np.linalg.norm(T[:3, 3]) <= 1e-6:
-        raise DatasetError(f"{path}: T_left_right has a zero baseline; stereo depth needs two distinct cameras")
+        raise DatasetError(
+            f"{path}: T_left_right has a zero baseline; stereo depth needs two distinct cameras"
+        )
     return Calibration(width=w, height=h, K_left=Kl, K_right=Kr, T_left_right=T)
 
 
@@ -280,7 +290,9 @@ def read_poses(path: Path) -> tuple[Frame, ...]:
             raise DatasetError(f"{path}: frame {fid}: T_world_cam contains NaN or inf")
         err = rigidity_error(T)
         if err > RIGID_TOL:
-            raise DatasetError(f"{path}: frame {fid}: T_world_cam is not rigid (deviation {err:.2g} from a rotation + translation)")
+            raise DatasetError(
+                f"{path}: frame {fid}: T_world_cam is not rigid (deviation {err:.2g} from a rotation + translation)"
+            )
         frames.append(Frame(fid, T))
     if not frames:
         raise DatasetError(f"{path}: no frames")
@@ -289,7 +301,12 @@ def read_poses(path: Path) -> tuple[Frame, ...]:
 
 def write_poses(path: Path, frame_ids: list[str], poses: np.ndarray, extra: dict | None = None) -> None:
     """Write a poses file (same schema as ``poses.json``), atomically."""
-    obj: dict = {"frames": [{"id": fid, "T_world_cam": np.asarray(T, dtype=np.float64).tolist()} for fid, T in zip(frame_ids, poses)]}
+    obj: dict = {
+        "frames": [
+            {"id": fid, "T_world_cam": np.asarray(T, dtype=np.float64).tolist()}
+            for fid, T in zip(frame_ids, poses)
+        ]
+    }
     if extra:
         obj.update(extra)
     write_json(path, obj)
@@ -332,7 +349,9 @@ def read_image(path: Path, *, expect: tuple[int, int] | None = None, color: bool
     if color:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     if expect is not None and img.shape[:2] != tuple(expect):
-        raise DatasetError(f"{path}: image is {img.shape[1]}x{img.shape[0]}, calib.json says {expect[1]}x{expect[0]}")
+        raise DatasetError(
+            f"{path}: image is {img.shape[1]}x{img.shape[0]}, calib.json says {expect[1]}x{expect[0]}"
+        )
     return img
 
 
@@ -342,9 +361,13 @@ def read_mask(path: Path, *, expect: tuple[int, int] | None = None) -> np.ndarra
 
     img = _decode_png(path, cv2.IMREAD_UNCHANGED)
     if img.ndim != 2:
-        raise DatasetError(f"{path}: a mask must be a single-channel PNG of instance ids; got {img.shape[2]} channels")
+        raise DatasetError(
+            f"{path}: a mask must be a single-channel PNG of instance ids; got {img.shape[2]} channels"
+        )
     if expect is not None and img.shape != tuple(expect):
-        raise DatasetError(f"{path}: mask is {img.shape[1]}x{img.shape[0]}, its image is {expect[1]}x{expect[0]}")
+        raise DatasetError(
+            f"{path}: mask is {img.shape[1]}x{img.shape[0]}, its image is {expect[1]}x{expect[0]}"
+        )
     return img.astype(np.int64)
 
 
@@ -381,7 +404,9 @@ def read_seeds_csv(path: Path) -> dict[str, np.ndarray]:
     try:
         return {
             "seed_id": np.array([int(r["seed_id"]) for r in rows], dtype=np.int64),
-            "xyz": np.array([[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows], dtype=np.float64).reshape(-1, 3),
+            "xyz": np.array(
+                [[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows], dtype=np.float64
+            ).reshape(-1, 3),
             "radius": np.array([float(r["radius"]) for r in rows], dtype=np.float64),
             "mass_mg": np.array([float(r["mass_mg"]) for r in rows], dtype=np.float64),
             "visible": np.array([int(r["visible"]) for r in rows], dtype=bool),
@@ -439,7 +464,9 @@ def validate_panicle(path: Path, *, require_right: bool = True) -> list[str]:
                 problems.append(str(exc))
                 continue
             if calib is not None and hw != (calib.height, calib.width):
-                problems.append(f"{img}: image is {hw[1]}x{hw[0]}, calib.json says {calib.width}x{calib.height}")
+                problems.append(
+                    f"{img}: image is {hw[1]}x{hw[0]}, calib.json says {calib.width}x{calib.height}"
+                )
         on_disk = sorted(p.stem for p in folder.glob("*.png"))
         if required and len(on_disk) != len(ids):
             problems.append(f"{folder}: {len(on_disk)} images but {path / 'poses.json'} has {len(ids)} poses")

@@ -22,8 +22,8 @@ Two ways to reduce a voxel (``FuseConfig.mode``):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -84,7 +84,9 @@ def voxel_first(points: np.ndarray, voxel: float) -> np.ndarray:
     return np.sort(first)
 
 
-def voxel_mean(points: np.ndarray, colors: np.ndarray, frame: np.ndarray, instance: np.ndarray, voxel: float) -> FusedCloud:
+def voxel_mean(
+    points: np.ndarray, colors: np.ndarray, frame: np.ndarray, instance: np.ndarray, voxel: float
+) -> FusedCloud:
     """Mean position and colour per voxel; majority frame (ties: lower index) and its first instance.
 
     Voxels come out in increasing voxel-index order.
@@ -100,8 +102,26 @@ def voxel_mean(points: np.ndarray, colors: np.ndarray, frame: np.ndarray, instan
     vox = np.cumsum(new_vox) - 1
     n_vox = int(new_vox.sum())
     cnt = np.bincount(vox, minlength=n_vox).astype(np.float64)
-    P = np.stack([np.bincount(vox, weights=points[order, d].astype(np.float64), minlength=n_vox) for d in range(3)], 1) / cnt[:, None]
-    C = np.stack([np.bincount(vox, weights=colors[order, d].astype(np.float64), minlength=n_vox) for d in range(3)], 1) / cnt[:, None]
+    P = (
+        np.stack(
+            [
+                np.bincount(vox, weights=points[order, d].astype(np.float64), minlength=n_vox)
+                for d in range(3)
+            ],
+            1,
+        )
+        / cnt[:, None]
+    )
+    C = (
+        np.stack(
+            [
+                np.bincount(vox, weights=colors[order, d].astype(np.float64), minlength=n_vox)
+                for d in range(3)
+            ],
+            1,
+        )
+        / cnt[:, None]
+    )
     # runs of equal (voxel, frame): their length is that frame's share of the voxel
     start = np.concatenate([[True], (k[1:] != k[:-1]) | (f[1:] != f[:-1])])
     run_idx = np.nonzero(start)[0]
@@ -111,8 +131,12 @@ def voxel_mean(points: np.ndarray, colors: np.ndarray, frame: np.ndarray, instan
     best = np.lexsort((np.arange(len(run_idx)), -run_len, run_vox))
     first_of_vox = np.concatenate([[True], run_vox[best][1:] != run_vox[best][:-1]])
     chosen = run_idx[best[first_of_vox]]
-    return FusedCloud(P.astype(np.float32), np.clip(np.rint(C), 0, 255).astype(np.uint8),
-                      f[chosen].astype(np.int32), instance[order][chosen].astype(np.int32))
+    return FusedCloud(
+        P.astype(np.float32),
+        np.clip(np.rint(C), 0, 255).astype(np.uint8),
+        f[chosen].astype(np.int32),
+        instance[order][chosen].astype(np.int32),
+    )
 
 
 def fuse(frames: Sequence, poses: np.ndarray, config: FuseConfig | None = None) -> FusedCloud:
@@ -190,7 +214,9 @@ def seed_centres(frames: Sequence, poses: np.ndarray, *, min_points: int = 5) ->
         if not ok.any():
             continue
         seg = np.repeat(np.arange(len(uniq)), counts)  # instance slot of each (sorted) point
-        centre = np.stack([grouped_median(P[:, d], seg)[1] for d in range(3)], axis=1)  # per-coordinate medians
+        centre = np.stack(
+            [grouped_median(P[:, d], seg)[1] for d in range(3)], axis=1
+        )  # per-coordinate medians
         ray = centre / np.linalg.norm(centre, axis=1, keepdims=True)
         rel = P - centre[seg]
         lateral = rel - np.einsum("ij,ij->i", rel, ray[seg])[:, None] * ray[seg]

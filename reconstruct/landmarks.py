@@ -106,12 +106,24 @@ class LandmarkConfig:
 
     def __post_init__(self) -> None:
         if self.min_pixels < 4 or self.min_interior < 1 or self.min_contour < 3:
-            raise ValueError(f"need min_pixels >= 4, min_interior >= 1, min_contour >= 3; got "
-                             f"{self.min_pixels}, {self.min_interior}, {self.min_contour}")
+            raise ValueError(
+                f"need min_pixels >= 4, min_interior >= 1, min_contour >= 3; got "
+                f"{self.min_pixels}, {self.min_interior}, {self.min_contour}"
+            )
         if not 0.0 <= self.min_cos_incidence < 1.0:
             raise ValueError(f"min_cos_incidence must be in [0, 1); got {self.min_cos_incidence}")
-        if min(self.depth_sigma_factor, self.contour_sigma_px, self.lateral_sigma_factor, self.along_sigma_factor) <= 0:
-            raise ValueError("depth_sigma_factor, contour_sigma_px, lateral_sigma_factor and along_sigma_factor must be > 0")
+        if (
+            min(
+                self.depth_sigma_factor,
+                self.contour_sigma_px,
+                self.lateral_sigma_factor,
+                self.along_sigma_factor,
+            )
+            <= 0
+        ):
+            raise ValueError(
+                "depth_sigma_factor, contour_sigma_px, lateral_sigma_factor and along_sigma_factor must be > 0"
+            )
 
 
 @dataclass(frozen=True)
@@ -150,8 +162,9 @@ def pixels_from_points(points: np.ndarray, K: np.ndarray) -> np.ndarray:
     return rc
 
 
-def label_image(pixels: np.ndarray, instance: np.ndarray, depth: np.ndarray, shape: tuple[int, int],
-                fill_px: int = 2) -> tuple[np.ndarray, np.ndarray]:
+def label_image(
+    pixels: np.ndarray, instance: np.ndarray, depth: np.ndarray, shape: tuple[int, int], fill_px: int = 2
+) -> tuple[np.ndarray, np.ndarray]:
     """``(labels, z)`` images of one frame from its points.
 
     pixels : (n, 2) int (row, col); instance : (n,) int, 0 = not a seed; depth : (n,) z, metres;
@@ -179,8 +192,12 @@ def label_image(pixels: np.ndarray, instance: np.ndarray, depth: np.ndarray, sha
         for _ in range(m):
             P = np.pad(sub, 1, constant_values=-1)
             # Holes with at least 5 labelled 8-neighbours (the only ones that can fill).
-            n_lab = sum((P[1 + dr:1 + dr + hh, 1 + dc:1 + dc + ww] >= 0).astype(np.int8)
-                        for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc)
+            n_lab = sum(
+                (P[1 + dr : 1 + dr + hh, 1 + dc : 1 + dc + ww] >= 0).astype(np.int8)
+                for dr in (-1, 0, 1)
+                for dc in (-1, 0, 1)
+                if dr or dc
+            )
             hr, hc = np.nonzero((sub < 0) & (n_lab >= 5))
             if not len(hr):
                 break
@@ -228,13 +245,13 @@ def silhouette_edges(labels: np.ndarray, zimg: np.ndarray, zmed: np.ndarray) -> 
     zu = np.where(seed, zmed[np.maximum(labels, 0)], np.inf)
     out_l, out_uv = [], []
     for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-        nb = P[1 + dr:1 + dr + h, 1 + dc:1 + dc + w]
+        nb = P[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
         edge = seed & (nb != labels)
         zn = np.full((h, w), np.inf)
         on_seed = edge & (nb > 0)
         zn[on_seed] = zmed[nb[on_seed]]
         other = edge & (nb == 0)
-        zz = Z[1 + dr:1 + dr + h, 1 + dc:1 + dc + w]
+        zz = Z[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
         zn[other] = np.where(np.isfinite(zz[other]), zz[other], np.inf)
         rows, cols = np.nonzero(edge & (zn > zu))
         out_l.append(labels[rows, cols])
@@ -245,8 +262,13 @@ def silhouette_edges(labels: np.ndarray, zimg: np.ndarray, zmed: np.ndarray) -> 
     return lab[order], uv[order]
 
 
-def silhouette_incidence(labels: np.ndarray, centres: np.ndarray, K: np.ndarray, seed_radius: float,
-                         origin: tuple[int, int] = (0, 0)) -> np.ndarray:
+def silhouette_incidence(
+    labels: np.ndarray,
+    centres: np.ndarray,
+    K: np.ndarray,
+    seed_radius: float,
+    origin: tuple[int, int] = (0, 0),
+) -> np.ndarray:
     """(m,) incidence angle, radians, of each landmark on a vertical-cylinder model of the panicle.
 
     In the image rows within one seed radius of a landmark's projection the seed pixels span
@@ -270,10 +292,10 @@ def silhouette_incidence(labels: np.ndarray, centres: np.ndarray, K: np.ndarray,
         r0, r1 = max(int(math.floor(v - rpx)) - o_r, 0), min(int(math.ceil(v + rpx)) - o_r, h - 1)
         if r1 < r0:
             continue
-        ok = hi[r0:r1 + 1] >= 0
+        ok = hi[r0 : r1 + 1] >= 0
         if not ok.any():
             continue
-        a, b = lo[r0:r1 + 1][ok].min(), hi[r0:r1 + 1][ok].max()
+        a, b = lo[r0 : r1 + 1][ok].min(), hi[r0 : r1 + 1][ok].max()
         half = 0.5 * (b - a + 1) - rpx
         s = abs(u - 0.5 * (a + b)) / max(half, 1e-9)
         out[k] = math.asin(min(s, 1.0))
@@ -283,8 +305,17 @@ def silhouette_incidence(labels: np.ndarray, centres: np.ndarray, K: np.ndarray,
 # ------------------------------------------------------------------ per-seed fit
 
 
-def fit_seed(points: np.ndarray, rays: np.ndarray, *, radius: float, depth_sigma: float, ray_sigma,
-             radius_sigma: float = 0.0, huber: float = 2.0, iterations: int = 12) -> tuple[np.ndarray, float]:
+def fit_seed(
+    points: np.ndarray,
+    rays: np.ndarray,
+    *,
+    radius: float,
+    depth_sigma: float,
+    ray_sigma,
+    radius_sigma: float = 0.0,
+    huber: float = 2.0,
+    iterations: int = 12,
+) -> tuple[np.ndarray, float]:
     """Sphere ``(centre (3,), radius)`` from surface points and silhouette rays, camera frame, metres.
 
     points : (p, 3) surface points, residual ``|x - c| - r`` with standard deviation ``depth_sigma``.
@@ -303,15 +334,36 @@ def fit_seed(points: np.ndarray, rays: np.ndarray, *, radius: float, depth_sigma
         raise ValueError("fit_seed needs at least one surface point to fix the depth")
     if np.ndim(ray_sigma):
         raise ValueError(f"fit_seed takes one ray_sigma for all rays; got shape {np.shape(ray_sigma)}")
-    c, r = fit_seeds(P, np.zeros(len(P), np.int64), D, np.zeros(len(D), np.int64), 1, radius=radius,
-                     depth_sigma=depth_sigma, ray_sigma=float(ray_sigma), radius_sigma=radius_sigma, huber=huber,
-                     iterations=iterations)
+    c, r = fit_seeds(
+        P,
+        np.zeros(len(P), np.int64),
+        D,
+        np.zeros(len(D), np.int64),
+        1,
+        radius=radius,
+        depth_sigma=depth_sigma,
+        ray_sigma=float(ray_sigma),
+        radius_sigma=radius_sigma,
+        huber=huber,
+        iterations=iterations,
+    )
     return c[0], float(r[0])
 
 
-def fit_seeds(points: np.ndarray, point_seed: np.ndarray, rays: np.ndarray, ray_seed: np.ndarray, n_seeds: int, *,
-              radius: float, depth_sigma: float, ray_sigma, radius_sigma: float = 0.0, huber: float = 2.0,
-              iterations: int = 12) -> tuple[np.ndarray, np.ndarray]:
+def fit_seeds(
+    points: np.ndarray,
+    point_seed: np.ndarray,
+    rays: np.ndarray,
+    ray_seed: np.ndarray,
+    n_seeds: int,
+    *,
+    radius: float,
+    depth_sigma: float,
+    ray_sigma,
+    radius_sigma: float = 0.0,
+    huber: float = 2.0,
+    iterations: int = 12,
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`fit_seed` for many seeds at once: ``(centres (m, 3), radii (m,))``.
 
     points : (p, 3) with point_seed : (p,) int in [0, m), the seed of each point; rays : (q, 3) with
@@ -345,14 +397,14 @@ def fit_seeds(points: np.ndarray, point_seed: np.ndarray, rays: np.ndarray, ray_
     for _ in range(int(iterations)):
         d = P - c[sp]
         n = np.sqrt(np.einsum("ij,ij->i", d, d))
-        res[:len(P)] = n - r[sp]
-        J[:len(P), :3] = d / -n[:, None]
+        res[: len(P)] = n - r[sp]
+        J[: len(P), :3] = d / -n[:, None]
         if len(D):
             cq = c[sq]
             perp = cq - np.einsum("ij,ij->i", D, cq)[:, None] * D
             mq = np.sqrt(np.einsum("ij,ij->i", perp, perp))
-            res[len(P):] = mq - r[sq]
-            J[len(P):, :3] = perp / mq[:, None]
+            res[len(P) :] = mq - r[sq]
+            J[len(P) :, :3] = perp / mq[:, None]
         res /= sig
         J[:, :3] /= sig[:, None]
         wgt = 1.0 / np.maximum(1.0, np.abs(res) / huber)
@@ -375,8 +427,18 @@ def fit_seeds(points: np.ndarray, point_seed: np.ndarray, rays: np.ndarray, ray_
     return c, r
 
 
-def frame_landmarks(points, instance, pixels, K, width: int, height: int, *, seed_radius: float,
-                    config: LandmarkConfig = LandmarkConfig(), keep: np.ndarray | None = None) -> Landmarks:
+def frame_landmarks(
+    points,
+    instance,
+    pixels,
+    K,
+    width: int,
+    height: int,
+    *,
+    seed_radius: float,
+    config: LandmarkConfig = LandmarkConfig(),
+    keep: np.ndarray | None = None,
+) -> Landmarks:
     """Seed landmarks of one frame (see the module docstring).
 
     points : (n, 3) camera frame, metres; instance : (n,) int, 0 = not a seed; pixels : (n, 2) int
@@ -409,7 +471,10 @@ def frame_landmarks(points, instance, pixels, K, width: int, height: int, *, see
         return empty_landmarks()
     pad = int(config.fill_px) + 2
     o_r, o_c = max(int(pix[inside, 0].min()) - pad, 0), max(int(pix[inside, 1].min()) - pad, 0)
-    e_r, e_c = min(int(pix[inside, 0].max()) + pad + 1, int(height)), min(int(pix[inside, 1].max()) + pad + 1, int(width))
+    e_r, e_c = (
+        min(int(pix[inside, 0].max()) + pad + 1, int(height)),
+        min(int(pix[inside, 1].max()) + pad + 1, int(width)),
+    )
     pixc = np.where(inside[:, None], pix - np.array([o_r, o_c]), -1)
     labels, zimg = label_image(pixc, inst, P[:, 2], (e_r - o_r, e_c - o_c), config.fill_px)
     dist = np.zeros(len(P))
@@ -428,8 +493,11 @@ def frame_landmarks(points, instance, pixels, K, width: int, height: int, *, see
     is_inner = (inst > 0) & (dist >= config.interior_px)
     n_inner = np.bincount(inst[is_inner], minlength=len(zmed))
     cand = np.unique(inst[sel])
-    cand = cand[(n_pts[cand] >= config.min_pixels) & (n_inner[cand] >= config.min_interior)
-                & (n_edges[cand] >= config.min_contour)]
+    cand = cand[
+        (n_pts[cand] >= config.min_pixels)
+        & (n_inner[cand] >= config.min_interior)
+        & (n_edges[cand] >= config.min_contour)
+    ]
     if not len(cand):
         return empty_landmarks()
     slot = np.full(len(zmed), -1, np.int64)
@@ -438,9 +506,19 @@ def frame_landmarks(points, instance, pixels, K, width: int, height: int, *, see
     ray_k = np.nonzero(slot[e_lab] >= 0)[0]
     rays = np.c_[e_uv[ray_k], np.ones(len(ray_k))] @ Kinv.T
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    C, _ = fit_seeds(P[pts_k], slot[inst[pts_k]], rays, slot[e_lab[ray_k]], len(cand), radius=r0,
-                     depth_sigma=config.depth_sigma_factor * r0, ray_sigma=config.contour_sigma_px * zmed[cand] / K[0, 0],
-                     radius_sigma=config.radius_sigma_factor * r0, huber=config.huber, iterations=config.fit_iterations)
+    C, _ = fit_seeds(
+        P[pts_k],
+        slot[inst[pts_k]],
+        rays,
+        slot[e_lab[ray_k]],
+        len(cand),
+        radius=r0,
+        depth_sigma=config.depth_sigma_factor * r0,
+        ray_sigma=config.contour_sigma_px * zmed[cand] / K[0, 0],
+        radius_sigma=config.radius_sigma_factor * r0,
+        huber=config.huber,
+        iterations=config.fit_iterations,
+    )
     ids = seed_ids[cand - 1]
     inc = silhouette_incidence(labels, C, K, r0, origin=(o_r, o_c))
     cosi = np.cos(inc)
@@ -449,7 +527,9 @@ def frame_landmarks(points, instance, pixels, K, width: int, height: int, *, see
     ray = C / np.linalg.norm(C, axis=1, keepdims=True)
     s_l = config.lateral_sigma_factor * r0 / cosi
     s_a = config.along_sigma_factor * r0 / cosi
-    cov = s_l[:, None, None] ** 2 * np.eye(3)[None] + (s_a**2 - s_l**2)[:, None, None] * np.einsum("ni,nj->nij", ray, ray)
+    cov = s_l[:, None, None] ** 2 * np.eye(3)[None] + (s_a**2 - s_l**2)[:, None, None] * np.einsum(
+        "ni,nj->nij", ray, ray
+    )
     return Landmarks(C, ids, cov, inc)
 
 
@@ -485,8 +565,15 @@ def mutual_matches(a: np.ndarray, b: np.ndarray, gate: float) -> np.ndarray:
     return np.c_[k, ia[k]].astype(np.int64)
 
 
-def translation_vote(a: np.ndarray, b: np.ndarray, *, radius: float, gate: float, axis: np.ndarray | None = None,
-                     axial_radius: float = 0.0) -> tuple[np.ndarray, int]:
+def translation_vote(
+    a: np.ndarray,
+    b: np.ndarray,
+    *,
+    radius: float,
+    gate: float,
+    axis: np.ndarray | None = None,
+    axial_radius: float = 0.0,
+) -> tuple[np.ndarray, int]:
     """The translation t that brings the most points of ``a + t`` within ``gate`` of a point of b.
 
     Candidates are the offsets ``b_l - a_k`` whose component across ``axis`` is at most ``radius`` and
@@ -550,8 +637,14 @@ def translation_vote(a: np.ndarray, b: np.ndarray, *, radius: float, gate: float
 
 def _skew(v: np.ndarray) -> np.ndarray:
     z = np.zeros(len(v))
-    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1),
-                     np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
+    return np.stack(
+        [
+            np.stack([z, -v[:, 2], v[:, 1]], 1),
+            np.stack([v[:, 2], z, -v[:, 0]], 1),
+            np.stack([-v[:, 1], v[:, 0], z], 1),
+        ],
+        1,
+    )
 
 
 def _normal_equations(T, a, b, cov_a, cov_b, huber):
@@ -585,8 +678,16 @@ class RigidFit(NamedTuple):
     mahalanobis: np.ndarray
 
 
-def rigid_fit(a: np.ndarray, b: np.ndarray, cov_a: np.ndarray, cov_b: np.ndarray, T_init: np.ndarray, *,
-              huber: float = 2.0, iterations: int = 10) -> RigidFit:
+def rigid_fit(
+    a: np.ndarray,
+    b: np.ndarray,
+    cov_a: np.ndarray,
+    cov_b: np.ndarray,
+    T_init: np.ndarray,
+    *,
+    huber: float = 2.0,
+    iterations: int = 10,
+) -> RigidFit:
     """Anisotropic, Huber-weighted rigid fit ``b ≈ T @ a`` (Gauss-Newton on SE(3) from ``T_init``).
 
     a, b : (k, 3) matched points; cov_a, cov_b : (k, 3, 3) their covariances (the residual of pair k
@@ -603,8 +704,17 @@ def rigid_fit(a: np.ndarray, b: np.ndarray, cov_a: np.ndarray, cov_b: np.ndarray
     return RigidFit(T, H, e, m)
 
 
-def register_landmarks(la: Landmarks, lb: Landmarks, T_init: np.ndarray, *, vote_radius: float, gates: tuple[float, ...],
-                       vote_depth: float = 0.0, huber: float = 2.0, min_matches: int = 8) -> LandmarkFit | None:
+def register_landmarks(
+    la: Landmarks,
+    lb: Landmarks,
+    T_init: np.ndarray,
+    *,
+    vote_radius: float,
+    gates: tuple[float, ...],
+    vote_depth: float = 0.0,
+    huber: float = 2.0,
+    min_matches: int = 8,
+) -> LandmarkFit | None:
     """Match frame i's landmarks ``la`` to frame j's ``lb`` and fit ``T`` (i -> j); None when too few match.
 
     The translation vote (:func:`translation_vote`: ``vote_radius`` across frame j's optical axis,
@@ -615,8 +725,14 @@ def register_landmarks(la: Landmarks, lb: Landmarks, T_init: np.ndarray, *, vote
     if len(la) < min_matches or len(lb) < min_matches:
         return None
     if vote_radius > 0:
-        t, n = translation_vote(cam.transform(T, la.centres), lb.centres, radius=vote_radius, gate=gates[0],
-                                axis=np.array([0.0, 0.0, 1.0]), axial_radius=max(vote_depth, vote_radius))
+        t, n = translation_vote(
+            cam.transform(T, la.centres),
+            lb.centres,
+            radius=vote_radius,
+            gate=gates[0],
+            axis=np.array([0.0, 0.0, 1.0]),
+            axial_radius=max(vote_depth, vote_radius),
+        )
         if n < min_matches:
             return None
         T = cam.rigid(None, t) @ T

@@ -18,9 +18,9 @@ import functools
 import io
 import logging
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -79,7 +79,11 @@ def _register_overrides(reg: RegisterConfig) -> dict:
     """Fields of ``reg`` that differ from the default and are not variant switches."""
     switches = {"enabled", "use_shift_search", "use_pose_graph", "icp_points", "pair_method"}
     default = RegisterConfig()
-    return {k: getattr(reg, k) for k in reg.__dataclass_fields__ if k not in switches and getattr(reg, k) != getattr(default, k)}
+    return {
+        k: getattr(reg, k)
+        for k in reg.__dataclass_fields__
+        if k not in switches and getattr(reg, k) != getattr(default, k)
+    }
 
 
 # ------------------------------------------------------------------ working distance
@@ -96,7 +100,9 @@ def depth_range(poses: np.ndarray, *, rel_margin: float = 0.35) -> tuple[float, 
     z = np.array([(cam.invert(T)[:3, :3] @ c + cam.invert(T)[:3, 3])[2] for T in poses])
     z = z[z > 0]
     if len(z) == 0:
-        raise ValueError("no camera looks towards the common scene centre; check the poses' convention (camera-to-world, OpenCV)")
+        raise ValueError(
+            "no camera looks towards the common scene centre; check the poses' convention (camera-to-world, OpenCV)"
+        )
     return float(z.min() * (1 - rel_margin)), float(z.max() * (1 + rel_margin))
 
 
@@ -106,14 +112,27 @@ def depth_range(poses: np.ndarray, *, rel_margin: float = 0.35) -> tuple[float, 
 def _save_frame(path: Path, fc: FrameCloud) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
-            np.savez(fh, points=fc.points, colors=fc.colors, pixels=fc.pixels, frame=np.int64(fc.frame),
-                     instance=fc.instance, score=fc.score)
+            np.savez(
+                fh,
+                points=fc.points,
+                colors=fc.colors,
+                pixels=fc.pixels,
+                frame=np.int64(fc.frame),
+                instance=fc.instance,
+                score=fc.score,
+            )
 
 
 def _load_frame(path: Path) -> FrameCloud:
     with np.load(path) as z:
-        return FrameCloud(points=z["points"], colors=z["colors"], pixels=z["pixels"], frame=int(z["frame"]),
-                          instance=z["instance"], score=z["score"])
+        return FrameCloud(
+            points=z["points"],
+            colors=z["colors"],
+            pixels=z["pixels"],
+            frame=int(z["frame"]),
+            instance=z["instance"],
+            score=z["score"],
+        )
 
 
 def load_depth(folder: Path, frame_id: str, shape: tuple[int, int]) -> np.ndarray:
@@ -126,21 +145,38 @@ def load_depth(folder: Path, frame_id: str, shape: tuple[int, int]) -> np.ndarra
     except (OSError, ValueError) as exc:
         raise DatasetError(f"{path}: cannot read depth map ({exc})") from None
     if d.shape != tuple(shape):
-        raise DatasetError(f"{path}: depth map is {d.shape[1] if d.ndim > 1 else '?'}x{d.shape[0]}, its image is {shape[1]}x{shape[0]}")
+        raise DatasetError(
+            f"{path}: depth map is {d.shape[1] if d.ndim > 1 else '?'}x{d.shape[0]}, its image is {shape[1]}x{shape[0]}"
+        )
     return np.where(np.isfinite(d) & (d > 0), d, 0.0)
 
 
-def depth_frame_cloud(left: np.ndarray, depth: np.ndarray, K: np.ndarray, *, frame_index: int,
-                      mask: np.ndarray | None = None, scores: dict[int, float] | None = None) -> FrameCloud:
+def depth_frame_cloud(
+    left: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    *,
+    frame_index: int,
+    mask: np.ndarray | None = None,
+    scores: dict[int, float] | None = None,
+) -> FrameCloud:
     """A :class:`FrameCloud` from a depth map of the left image (no stereo)."""
     pts, pix = cam.backproject_depth(depth, K)
     r, c = pix[:, 0], pix[:, 1]
     inst = mask[r, c].astype(np.int32) if mask is not None else np.zeros(len(pts), np.int32)
     table = scores or {}
-    score = np.array([table.get(int(i), 1.0 if scores is None else 0.0) if i else 0.0 for i in inst], dtype=np.float32)
+    score = np.array(
+        [table.get(int(i), 1.0 if scores is None else 0.0) if i else 0.0 for i in inst], dtype=np.float32
+    )
     colors = left[r, c] if left.ndim == 3 else np.repeat(left[r, c][:, None], 3, axis=1)
-    return FrameCloud(points=pts.astype(np.float32), colors=colors.astype(np.uint8), pixels=pix.astype(np.int64),
-                      frame=int(frame_index), instance=inst, score=score)
+    return FrameCloud(
+        points=pts.astype(np.float32),
+        colors=colors.astype(np.uint8),
+        pixels=pix.astype(np.int64),
+        frame=int(frame_index),
+        instance=inst,
+        score=score,
+    )
 
 
 def frames_key(config: PipelineConfig) -> str:
@@ -150,13 +186,26 @@ def frames_key(config: PipelineConfig) -> str:
 
     from reconstruct.provenance import config_dict
 
-    text = json.dumps({"stereo": config_dict(config.stereo), "segment": config_dict(config.segment),
-                       "fit_depth_range": config.fit_depth_range, "depth_dir": str(config.depth_dir)}, sort_keys=True, default=str)
+    text = json.dumps(
+        {
+            "stereo": config_dict(config.stereo),
+            "segment": config_dict(config.segment),
+            "fit_depth_range": config.fit_depth_range,
+            "depth_dir": str(config.depth_dir),
+        },
+        sort_keys=True,
+        default=str,
+    )
     return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
-def frame_clouds(panicle: Panicle, config: PipelineConfig, cache_dir: Path | None = None,
-                 progress: Callable[[], None] | None = None, only: Sequence[int] | None = None) -> list[FrameCloud]:
+def frame_clouds(
+    panicle: Panicle,
+    config: PipelineConfig,
+    cache_dir: Path | None = None,
+    progress: Callable[[], None] | None = None,
+    only: Sequence[int] | None = None,
+) -> list[FrameCloud]:
     """Stereo clouds of every frame (left camera frame), from the cache when present.
 
     The cache lives in ``cache_dir/<frames_key(config)>/<frame id>.npz``, so
@@ -183,18 +232,38 @@ def frame_clouds(panicle: Panicle, config: PipelineConfig, cache_dir: Path | Non
         if path is not None and path.is_file():
             out.append(_load_frame(path))
         else:
-            if not panicle.right_path(fid).is_file() and stereo.backend == "sgbm" and config.depth_dir is None:
-                raise DatasetError(f"{panicle.right_path(fid)}: missing right image; stereo needs both images "
-                                   "(or give --disparity-dir with precomputed disparities)")
+            if (
+                not panicle.right_path(fid).is_file()
+                and stereo.backend == "sgbm"
+                and config.depth_dir is None
+            ):
+                raise DatasetError(
+                    f"{panicle.right_path(fid)}: missing right image; stereo needs both images "
+                    "(or give --disparity-dir with precomputed disparities)"
+                )
             seg = frame_instances(panicle, fid, config.segment)
             left = panicle.load_left(fid)
             if config.depth_dir is not None:
-                fc = depth_frame_cloud(left, load_depth(Path(config.depth_dir), fid, left.shape[:2]), panicle.calib.K_left,
-                                       frame_index=i, mask=seg.mask, scores=seg.scores)
+                fc = depth_frame_cloud(
+                    left,
+                    load_depth(Path(config.depth_dir), fid, left.shape[:2]),
+                    panicle.calib.K_left,
+                    frame_index=i,
+                    mask=seg.mask,
+                    scores=seg.scores,
+                )
             else:
                 right = panicle.load_right(fid) if stereo.backend == "sgbm" else left
-                fc = frame_cloud(left, right, panicle.calib, frame_index=i, mask=seg.mask, scores=seg.scores,
-                                 config=stereo, frame_id=fid)
+                fc = frame_cloud(
+                    left,
+                    right,
+                    panicle.calib,
+                    frame_index=i,
+                    mask=seg.mask,
+                    scores=seg.scores,
+                    config=stereo,
+                    frame_id=fid,
+                )
             if path is not None:
                 _save_frame(path, fc)
             out.append(fc)
@@ -236,7 +305,9 @@ def seeds_csv_text(seeds: dict, frame_ids: list[str]) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["frame", "instance", "x", "y", "z", "score"])
     for f, i, (x, y, z), s in zip(seeds["frame"], seeds["instance"], seeds["xyz"], seeds["score"]):
-        w.writerow([frame_ids[int(f)], int(i), repr(float(x)), repr(float(y)), repr(float(z)), f"{float(s):.6g}"])
+        w.writerow(
+            [frame_ids[int(f)], int(i), repr(float(x)), repr(float(y)), repr(float(z)), f"{float(s):.6g}"]
+        )
     return buf.getvalue()
 
 
@@ -268,7 +339,9 @@ def _gt_seed_surface(root: str) -> np.ndarray:
     return G
 
 
-def gt_errors(panicle: Panicle, poses: np.ndarray, cloud: FusedCloud, *, max_points: int = 200_000, seed: int = 0) -> dict:
+def gt_errors(
+    panicle: Panicle, poses: np.ndarray, cloud: FusedCloud, *, max_points: int = 200_000, seed: int = 0
+) -> dict:
     """Pose error against ``gt/poses_true.json`` and the cloud's Chamfer distance to the GT seed surfaces.
 
     The GT seed surface is every GT-depth pixel inside a GT seed mask,
@@ -297,8 +370,14 @@ def gt_errors(panicle: Panicle, poses: np.ndarray, cloud: FusedCloud, *, max_poi
     return err
 
 
-def reconstruct_panicle(panicle: Panicle, frames: list[FrameCloud], config: PipelineConfig,
-                        out_dir: Path | None = None, *, workers: int = 1) -> Reconstruction:
+def reconstruct_panicle(
+    panicle: Panicle,
+    frames: list[FrameCloud],
+    config: PipelineConfig,
+    out_dir: Path | None = None,
+    *,
+    workers: int = 1,
+) -> Reconstruction:
     """Register, fuse and count one panicle from its per-frame clouds; write the run layout to ``out_dir``.
 
     ``workers``: threads for registration (:func:`reconstruct.register.register`); the result does not depend on it.
@@ -306,13 +385,27 @@ def reconstruct_panicle(panicle: Panicle, frames: list[FrameCloud], config: Pipe
     timing: dict[str, float] = {}
     usable = _usable(frames)
     if usable.sum() < config.min_frames:
-        raise DatasetError(f"{panicle.root}: only {int(usable.sum())} frames with valid depth; "
-                           f"reconstruction needs at least {config.min_frames}")
+        raise DatasetError(
+            f"{panicle.root}: only {int(usable.sum())} frames with valid depth; "
+            f"reconstruction needs at least {config.min_frames}"
+        )
     K, w, h = panicle.calib.K_left, panicle.calib.width, panicle.calib.height
     priors = panicle.poses
     idx = np.nonzero(usable)[0]
-    reg_frames = [make_frame(frames[i].points, frames[i].instance.astype(np.int64), frames[i].score, K, w, h, priors[i],
-                             name=f"{panicle.id}/{panicle.frame_ids[i]}", pixels=frames[i].pixels) for i in idx]
+    reg_frames = [
+        make_frame(
+            frames[i].points,
+            frames[i].instance.astype(np.int64),
+            frames[i].score,
+            K,
+            w,
+            h,
+            priors[i],
+            name=f"{panicle.id}/{panicle.frame_ids[i]}",
+            pixels=frames[i].pixels,
+        )
+        for i in idx
+    ]
     t0 = time.perf_counter()
     reg = register(reg_frames, config.register, workers=workers)
     timing["register"] = time.perf_counter() - t0
@@ -336,7 +429,9 @@ def reconstruct_panicle(panicle: Panicle, frames: list[FrameCloud], config: Pipe
     return rec
 
 
-def write_reconstruction(out_dir: Path, panicle: Panicle, rec: Reconstruction, config: PipelineConfig) -> None:
+def write_reconstruction(
+    out_dir: Path, panicle: Panicle, rec: Reconstruction, config: PipelineConfig
+) -> None:
     """The run layout of DESIGN.md for one panicle x variant (``run.json`` last: it marks completion)."""
     from metrics.cloud_io import write_ply
 
@@ -345,14 +440,26 @@ def write_reconstruction(out_dir: Path, panicle: Panicle, rec: Reconstruction, c
     write_poses(out_dir / "poses.json", panicle.frame_ids, rec.poses)
     write_text(out_dir / "seeds.csv", seeds_csv_text(rec.seeds, panicle.frame_ids))
     seed_pts = rec.cloud.instance > 0
-    write_ply(out_dir / "seed_cloud.ply", rec.cloud.points[seed_pts], rec.cloud.colors[seed_pts], rec.cloud.frame[seed_pts])
+    write_ply(
+        out_dir / "seed_cloud.ply",
+        rec.cloud.points[seed_pts],
+        rec.cloud.colors[seed_pts],
+        rec.cloud.frame[seed_pts],
+    )
     write_json(out_dir / "count.json", count_json(rec.count, rec.total))
     write_seed_sites_ply(out_dir / "seed_sites.ply", rec.count.sites)
     if rec.pose_error is not None:
         write_json(out_dir / "pose_error.json", rec.pose_error)
     write_json(out_dir / "timing.json", rec.timing)
-    write_json(out_dir / "run.json", {"panicle": panicle.id, "dataset": str(panicle.root.parent), "variant": config.variant,
-                                      **provenance(config)})
+    write_json(
+        out_dir / "run.json",
+        {
+            "panicle": panicle.id,
+            "dataset": str(panicle.root.parent),
+            "variant": config.variant,
+            **provenance(config),
+        },
+    )
 
 
 def count_json(count, total=None) -> dict:
@@ -369,7 +476,9 @@ def read_seeds_csv(path: Path) -> np.ndarray:
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
     try:
-        return np.array([[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows], dtype=np.float64).reshape(-1, 3)
+        return np.array(
+            [[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows], dtype=np.float64
+        ).reshape(-1, 3)
     except (KeyError, ValueError) as exc:
         raise DatasetError(f"{path}: expected columns frame,instance,x,y,z,score ({exc})") from None
 

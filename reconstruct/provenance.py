@@ -31,8 +31,16 @@ def package_version() -> str:
 def git_commit() -> str:
     """Commit of the source tree (with ``-dirty`` when it has local changes), or ``unknown``."""
     try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=_ROOT, capture_output=True, text=True, timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=_ROOT, capture_output=True, text=True, timeout=5).stdout.strip()
+        sha = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=_ROOT, capture_output=True, text=True, timeout=5, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=_ROOT,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
         return sha + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -63,7 +71,9 @@ def config_dict(config: Any) -> Any:
     return config
 
 
-def provenance(config: Any = None, seed: int | None = None, *, with_date: bool = True, **extra: Any) -> dict[str, Any]:
+def provenance(
+    config: Any = None, seed: int | None = None, *, with_date: bool = True, **extra: Any
+) -> dict[str, Any]:
     """The provenance block written beside results.
 
     ``with_date=False`` leaves out the wall-clock date, for files whose bytes
@@ -71,7 +81,7 @@ def provenance(config: Any = None, seed: int | None = None, *, with_date: bool =
     """
     out: dict[str, Any] = {"version": package_version(), "git_commit": git_commit()}
     if with_date:
-        out["date"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+        out["date"] = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     return {
         **out,
         "seed": seed,

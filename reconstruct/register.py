@@ -282,26 +282,40 @@ class RegisterConfig:
             raise ValueError(f"icp_points must be 'seeds' or 'full'; got {self.icp_points!r}")
         if self.node_init not in ("odometry", "priors"):
             raise ValueError(f"node_init must be 'odometry' or 'priors'; got {self.node_init!r}")
-        if len(self.icp_distance_factors) == 0 or len(self.icp_distance_factors) != len(self.icp_max_iterations):
+        if len(self.icp_distance_factors) == 0 or len(self.icp_distance_factors) != len(
+            self.icp_max_iterations
+        ):
             raise ValueError(
                 f"icp_distance_factors and icp_max_iterations need the same non-zero length; "
-                f"got {len(self.icp_distance_factors)} and {len(self.icp_max_iterations)}")
+                f"got {len(self.icp_distance_factors)} and {len(self.icp_max_iterations)}"
+            )
         if not 0.0 <= self.min_confidence <= 1.0:
             raise ValueError(f"min_confidence must be in [0, 1]; got {self.min_confidence}")
         if self.seed_radius_m <= 0 or self.voxel_factor < 0:
-            raise ValueError(f"seed_radius_m must be > 0 and voxel_factor >= 0; got {self.seed_radius_m}, {self.voxel_factor}")
+            raise ValueError(
+                f"seed_radius_m must be > 0 and voxel_factor >= 0; got {self.seed_radius_m}, {self.voxel_factor}"
+            )
         if self.max_points < 3 or self.max_target_points < self.max_points:
-            raise ValueError(f"need 3 <= max_points <= max_target_points; got {self.max_points}, {self.max_target_points}")
+            raise ValueError(
+                f"need 3 <= max_points <= max_target_points; got {self.max_points}, {self.max_target_points}"
+            )
         if self.k_nearest < 0:
             raise ValueError(f"k_nearest must be >= 0; got {self.k_nearest}")
         if self.pair_method not in ("landmarks", "icp"):
             raise ValueError(f"pair_method must be 'landmarks' or 'icp'; got {self.pair_method!r}")
         if len(self.match_gate_factors) == 0 or min(self.match_gate_factors) <= 0:
-            raise ValueError(f"match_gate_factors must be positive and non-empty; got {self.match_gate_factors}")
+            raise ValueError(
+                f"match_gate_factors must be positive and non-empty; got {self.match_gate_factors}"
+            )
         if self.min_matches < 3:
             raise ValueError(f"min_matches must be >= 3; got {self.min_matches}")
-        if min(self.prior_error_m, self.prior_rotation_error_rad, self.prior_jitter_m, self.prior_jitter_rad) < 0:
-            raise ValueError("prior_error_m, prior_rotation_error_rad, prior_jitter_m and prior_jitter_rad must be >= 0")
+        if (
+            min(self.prior_error_m, self.prior_rotation_error_rad, self.prior_jitter_m, self.prior_jitter_rad)
+            < 0
+        ):
+            raise ValueError(
+                "prior_error_m, prior_rotation_error_rad, prior_jitter_m and prior_jitter_rad must be >= 0"
+            )
 
 
 VARIANTS: dict[str, RegisterConfig] = {
@@ -348,7 +362,9 @@ class RegFrame:
         return self.points[keep]
 
 
-def make_frame(points, instance, score, K, width: int, height: int, T_prior, *, pixels=None, name: str = "frame") -> RegFrame:
+def make_frame(
+    points, instance, score, K, width: int, height: int, T_prior, *, pixels=None, name: str = "frame"
+) -> RegFrame:
     """Validate and convert one frame's arrays into a :class:`RegFrame`.
 
     ``pixels`` : optional (n, 2) int ``(row, col)`` of each point in the left image (a stereo
@@ -362,7 +378,9 @@ def make_frame(points, instance, score, K, width: int, height: int, T_prior, *, 
     n = len(pts)
     inst = np.asarray(instance)
     if inst.shape != (n,) or not np.issubdtype(inst.dtype, np.integer):
-        raise ValueError(f"{name}: instance must be (n,) = ({n},) integers; got shape {inst.shape}, dtype {inst.dtype}")
+        raise ValueError(
+            f"{name}: instance must be (n,) = ({n},) integers; got shape {inst.shape}, dtype {inst.dtype}"
+        )
     sc = np.asarray(score, dtype=np.float64)
     if sc.shape != (n,):
         raise ValueError(f"{name}: score must be (n,) = ({n},); got shape {sc.shape}")
@@ -372,7 +390,9 @@ def make_frame(points, instance, score, K, width: int, height: int, T_prior, *, 
     T = np.asarray(T_prior, dtype=np.float64)
     err = cam.rigidity_error(T)
     if err > 1e-5:
-        raise ValueError(f"{name}: T_prior must be a rigid (4, 4) transform; got shape {T.shape}, rigidity error {err:.2g}")
+        raise ValueError(
+            f"{name}: T_prior must be a rigid (4, 4) transform; got shape {T.shape}, rigidity error {err:.2g}"
+        )
     if not np.all(np.isfinite(pts)):
         raise ValueError(f"{name}: points contain NaN or inf; drop invalid points before registration")
     if int(width) <= 0 or int(height) <= 0:
@@ -381,13 +401,17 @@ def make_frame(points, instance, score, K, width: int, height: int, T_prior, *, 
     if pixels is not None:
         pix = np.asarray(pixels)
         if pix.shape != (n, 2) or not np.issubdtype(pix.dtype, np.integer):
-            raise ValueError(f"{name}: pixels must be (n, 2) = ({n}, 2) integer (row, col); "
-                             f"got shape {pix.shape}, dtype {pix.dtype}")
+            raise ValueError(
+                f"{name}: pixels must be (n, 2) = ({n}, 2) integer (row, col); "
+                f"got shape {pix.shape}, dtype {pix.dtype}"
+            )
         pix = pix.astype(np.int64)
     return RegFrame(pts, inst.astype(np.int64), sc, K, int(width), int(height), T, pix)
 
 
-def frame_from_depth(depth, mask, scores: dict[int, float] | None, K, T_prior, *, name: str = "frame") -> RegFrame:
+def frame_from_depth(
+    depth, mask, scores: dict[int, float] | None, K, T_prior, *, name: str = "frame"
+) -> RegFrame:
     """A :class:`RegFrame` from a depth image and a seed instance mask of the same camera.
 
     depth : (h, w) float, z metres, 0 or NaN = no data.  mask : (h, w) int instance ids, 0 = background.
@@ -396,7 +420,9 @@ def frame_from_depth(depth, mask, scores: dict[int, float] | None, K, T_prior, *
     depth = np.asarray(depth)
     mask = np.asarray(mask)
     if depth.ndim != 2 or depth.shape != mask.shape:
-        raise ValueError(f"{name}: depth and mask must be (h, w) images of one size; got {depth.shape} and {mask.shape}")
+        raise ValueError(
+            f"{name}: depth and mask must be (h, w) images of one size; got {depth.shape} and {mask.shape}"
+        )
     pts, px = cam.backproject_depth(depth, np.asarray(K, dtype=np.float64))  # px: (n, 2) (row, col)
     inst = mask[px[:, 0], px[:, 1]].astype(np.int64)
     if scores is None:
@@ -425,7 +451,9 @@ class GraphEdge(NamedTuple):
     kind: str
 
 
-def frame_graph(poses: np.ndarray, *, k_nearest: int = 4, odometry_factor: float = 1.75, loop_factor: float = 2.5) -> list[GraphEdge]:
+def frame_graph(
+    poses: np.ndarray, *, k_nearest: int = 4, odometry_factor: float = 1.75, loop_factor: float = 2.5
+) -> list[GraphEdge]:
     """Edges between frames, derived from the prior camera centres only.
 
     * Odometry (certain): consecutive frames ``(i, i + 1)`` whose centres are
@@ -560,7 +588,13 @@ class ShiftResult(NamedTuple):
     pixel_m: float
 
 
-def splat_mask(points_world: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray, origin: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
+def splat_mask(
+    points_world: np.ndarray,
+    K: np.ndarray,
+    T_world_cam: np.ndarray,
+    origin: tuple[int, int],
+    shape: tuple[int, int],
+) -> np.ndarray:
     """(h, w) bool mask of the pixels hit by world points in camera ``T_world_cam``.
 
     The mask covers image pixels ``[origin[0], origin[0] + h) x [origin[1], origin[1] + w)``
@@ -576,7 +610,9 @@ def splat_mask(points_world: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
     return out
 
 
-def shift_search(frame_i: RegFrame, frame_j: RegFrame, config: RegisterConfig = RegisterConfig()) -> ShiftResult:
+def shift_search(
+    frame_i: RegFrame, frame_j: RegFrame, config: RegisterConfig = RegisterConfig()
+) -> ShiftResult:
     """Refine the prior relative pose of two neighbouring frames by maximising seed-mask IoU.
 
     Each frame's seed points (score >= ``config.min_confidence``, from its own
@@ -630,11 +666,23 @@ def shift_search(frame_i: RegFrame, frame_j: RegFrame, config: RegisterConfig = 
     if config.shift_close_px > 0:
         from scipy import ndimage
 
-        masks = [ndimage.binary_closing(mk, structure=np.ones((3, 3), bool), iterations=config.shift_close_px) for mk in masks]
+        masks = [
+            ndimage.binary_closing(mk, structure=np.ones((3, 3), bool), iterations=config.shift_close_px)
+            for mk in masks
+        ]
     ms = mask_shift(masks[0], masks[1], radius)
     delta_cam = np.array([ms.du * z_med / Kv[0, 0], ms.dv * z_med / Kv[1, 1], 0.0])
     delta_world = T_v[:3, :3] @ delta_cam
-    return ShiftResult(ms.du, ms.dv, ms.iou_before, ms.iou_after, cam.rigid(None, -delta_world), int(radius), z_med, z_med / Kv[0, 0])
+    return ShiftResult(
+        ms.du,
+        ms.dv,
+        ms.iou_before,
+        ms.iou_after,
+        cam.rigid(None, -delta_world),
+        int(radius),
+        z_med,
+        z_med / Kv[0, 0],
+    )
 
 
 # ------------------------------------------------------------------ ICP
@@ -692,11 +740,15 @@ def prepare_cloud(points: np.ndarray, config: RegisterConfig = RegisterConfig())
         pcd = pcd.voxel_down_sample(config.voxel_m)
     pcd = _subset(pcd, config.max_target_points, 0)
     if len(pcd.points):
-        pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=config.normal_radius_m, max_nn=config.normal_max_nn))
+        pcd.estimate_normals(
+            o3d.geometry.KDTreeSearchParamHybrid(radius=config.normal_radius_m, max_nn=config.normal_max_nn)
+        )
     return Cloud(pcd, _subset(pcd, config.max_points, 1))
 
 
-def plane_information(points: np.ndarray, normals: np.ndarray, sigma: float, n_independent: float | None = None) -> np.ndarray:
+def plane_information(
+    points: np.ndarray, normals: np.ndarray, sigma: float, n_independent: float | None = None
+) -> np.ndarray:
     """(6, 6) Gauss-Newton information of point-to-plane residuals, Open3D pose-graph convention.
 
     points : (k, 3) matched source points and normals : (k, 3) their targets' normals, both in the source
@@ -732,7 +784,9 @@ def _open3d_one_thread():
         o3d.utility.set_max_threads(prev)
 
 
-def icp_clouds(src: Cloud, dst: Cloud, T_init: np.ndarray, config: RegisterConfig = RegisterConfig()) -> PairResult:
+def icp_clouds(
+    src: Cloud, dst: Cloud, T_init: np.ndarray, config: RegisterConfig = RegisterConfig()
+) -> PairResult:
     """Coarse-to-fine point-to-plane ICP of ``src.source`` onto ``dst.target`` (clouds from :func:`prepare_cloud`).
 
     The information is :func:`plane_information` of the final correspondences (source points with a
@@ -753,7 +807,9 @@ def icp_clouds(src: Cloud, dst: Cloud, T_init: np.ndarray, config: RegisterConfi
     res = None
     with _open3d_one_thread():
         for dist, iters in zip(config.icp_distances_m, config.icp_max_iterations):
-            crit = reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=int(iters))
+            crit = reg.ICPConvergenceCriteria(
+                relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=int(iters)
+            )
             res = reg.registration_icp(s, d, dist, T, est, crit)
             T = np.asarray(res.transformation).copy()
     fine = config.icp_distances_m[-1]
@@ -773,7 +829,9 @@ def icp_clouds(src: Cloud, dst: Cloud, T_init: np.ndarray, config: RegisterConfi
     return PairResult(T, info, float(res.fitness), float(res.inlier_rmse))
 
 
-def pairwise_icp(src_pts: np.ndarray, dst_pts: np.ndarray, T_init: np.ndarray, config: RegisterConfig = RegisterConfig()) -> PairResult:
+def pairwise_icp(
+    src_pts: np.ndarray, dst_pts: np.ndarray, T_init: np.ndarray, config: RegisterConfig = RegisterConfig()
+) -> PairResult:
     """Point-to-plane ICP of two point sets, each in its own camera frame.
 
     src_pts, dst_pts : (n, 3) / (m, 3) float, metres (e.g. high-confidence seed points).
@@ -818,9 +876,15 @@ class GraphResult(NamedTuple):
     kept: tuple[bool, ...]
 
 
-def optimize_pose_graph(init_poses: np.ndarray, constraints: list[Constraint], *, max_correspondence_distance: float,
-                        edge_prune_threshold: float = 0.25, preference_loop_closure: float = 1.0,
-                        max_iterations: int = 100) -> GraphResult:
+def optimize_pose_graph(
+    init_poses: np.ndarray,
+    constraints: list[Constraint],
+    *,
+    max_correspondence_distance: float,
+    edge_prune_threshold: float = 0.25,
+    preference_loop_closure: float = 1.0,
+    max_iterations: int = 100,
+) -> GraphResult:
     """Levenberg-Marquardt pose-graph optimisation (Open3D), node 0 fixed.
 
     init_poses : (n, 4, 4) initial camera-to-world node poses.  Certain
@@ -841,11 +905,21 @@ def optimize_pose_graph(init_poses: np.ndarray, constraints: list[Constraint], *
     for c in constraints:
         if not (0 <= c.i < n and 0 <= c.j < n) or c.i == c.j:
             raise ValueError(f"constraint ({c.i}, {c.j}) does not join two distinct nodes of 0..{n - 1}")
-        pg.edges.append(reg.PoseGraphEdge(c.i, c.j, np.asarray(c.T, dtype=np.float64), np.asarray(c.information, dtype=np.float64),
-                                          uncertain=bool(c.uncertain)))
-    option = reg.GlobalOptimizationOption(max_correspondence_distance=float(max_correspondence_distance),
-                                          edge_prune_threshold=float(edge_prune_threshold),
-                                          preference_loop_closure=float(preference_loop_closure), reference_node=0)
+        pg.edges.append(
+            reg.PoseGraphEdge(
+                c.i,
+                c.j,
+                np.asarray(c.T, dtype=np.float64),
+                np.asarray(c.information, dtype=np.float64),
+                uncertain=bool(c.uncertain),
+            )
+        )
+    option = reg.GlobalOptimizationOption(
+        max_correspondence_distance=float(max_correspondence_distance),
+        edge_prune_threshold=float(edge_prune_threshold),
+        preference_loop_closure=float(preference_loop_closure),
+        reference_node=0,
+    )
     criteria = reg.GlobalOptimizationConvergenceCriteria()
     criteria.max_iteration = int(max_iterations)
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
@@ -878,7 +952,9 @@ def chain_poses(n: int, constraints: list[Constraint], T0: np.ndarray) -> np.nda
                 queue.append(b)
     missing = [k for k, p in enumerate(poses) if p is None]
     if missing:
-        raise ValueError(f"odometry constraints do not reach frames {missing[:5]}{'...' if len(missing) > 5 else ''}")
+        raise ValueError(
+            f"odometry constraints do not reach frames {missing[:5]}{'...' if len(missing) > 5 else ''}"
+        )
     return np.stack(poses)
 
 
@@ -912,7 +988,9 @@ def pose_errors(est: np.ndarray, true: np.ndarray) -> dict[str, float]:
     est = np.asarray(est, dtype=np.float64)
     true = np.asarray(true, dtype=np.float64)
     if est.shape != true.shape or est.ndim != 3 or est.shape[1:] != (4, 4) or len(est) < 3:
-        raise ValueError(f"est and true must be (n, 4, 4) of one shape with n >= 3; got {est.shape} and {true.shape}")
+        raise ValueError(
+            f"est and true must be (n, 4, 4) of one shape with n >= 3; got {est.shape} and {true.shape}"
+        )
     A = cam.umeyama(est[:, :3, 3], true[:, :3, 3])
     aligned = np.einsum("ab,nbc->nac", A, est)
     d = np.array([cam.pose_difference(a, t) for a, t in zip(aligned, true)])
@@ -980,7 +1058,9 @@ class Registration(NamedTuple):
     timings: dict[str, float]
 
 
-def prior_information(T_i: np.ndarray, T_j: np.ndarray, config: RegisterConfig = RegisterConfig()) -> np.ndarray:
+def prior_information(
+    T_i: np.ndarray, T_j: np.ndarray, config: RegisterConfig = RegisterConfig()
+) -> np.ndarray:
     """(6, 6) information of the prior relative pose ``inv(T_j) @ T_i`` (Open3D pose-graph convention).
 
     Error model of arm-kinematics poses ``T_true @ E @ J``: a constant hand-eye error E (rotation
@@ -996,14 +1076,17 @@ def prior_information(T_i: np.ndarray, T_j: np.ndarray, config: RegisterConfig =
     f = 2.0 * math.sin(0.5 * beta)
     # The hand-eye terms bound an error vector's norm; spread over three axes (1 / sqrt(3)).
     s_r = f * config.prior_rotation_error_rad / math.sqrt(3.0) + math.sqrt(2.0) * config.prior_jitter_rad
-    s_t = (f * config.prior_error_m + config.prior_rotation_error_rad * float(np.linalg.norm(T_ij[:3, 3]))) / math.sqrt(3.0) \
-        + math.sqrt(2.0) * config.prior_jitter_m
+    s_t = (
+        f * config.prior_error_m + config.prior_rotation_error_rad * float(np.linalg.norm(T_ij[:3, 3]))
+    ) / math.sqrt(3.0) + math.sqrt(2.0) * config.prior_jitter_m
     s_r = max(s_r, 1e-9)
     s_t = max(s_t, 1e-12)
     return np.diag([1.0 / s_r**2] * 3 + [1.0 / s_t**2] * 3)
 
 
-def fuse_relative(T_a: np.ndarray, info_a: np.ndarray, T_b: np.ndarray, info_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def fuse_relative(
+    T_a: np.ndarray, info_a: np.ndarray, T_b: np.ndarray, info_b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Information-weighted mean of two measurements of one relative pose, linearised at ``T_a``.
 
     T_a, T_b : (4, 4); info_a, info_b : (6, 6) Open3D pose-graph convention.  With
@@ -1018,7 +1101,9 @@ def fuse_relative(T_a: np.ndarray, info_a: np.ndarray, T_b: np.ndarray, info_b: 
     return T_a @ cam.small_transform(dx[:3], dx[3:]), H
 
 
-def line_process_distance(constraints: list[Constraint], chi2: float, preference_loop_closure: float = 1.0) -> float:
+def line_process_distance(
+    constraints: list[Constraint], chi2: float, preference_loop_closure: float = 1.0
+) -> float:
     """The ``max_correspondence_distance`` that makes Open3D's line-process constant mu equal ``chi2``.
 
     Open3D sets ``mu = preference_loop_closure * d^2 * mean(information[5, 5])`` over all edges (with its
@@ -1034,15 +1119,24 @@ def line_process_distance(constraints: list[Constraint], chi2: float, preference
     return math.sqrt(chi2 / (preference_loop_closure * mean55))
 
 
-def landmark_pair(src: lmk.Landmarks, dst: lmk.Landmarks, T_init: np.ndarray,
-                  config: RegisterConfig = RegisterConfig()) -> PairResult:
+def landmark_pair(
+    src: lmk.Landmarks, dst: lmk.Landmarks, T_init: np.ndarray, config: RegisterConfig = RegisterConfig()
+) -> PairResult:
     """An edge's :class:`PairResult` from seed landmarks (:func:`reconstruct.landmarks.register_landmarks`).
 
     ``fitness`` is the fraction of the smaller landmark set that matched, ``rmse`` the inliers' RMS
     distance; a failed match (fewer than ``min_matches``) returns ``T_init`` with zero information.
     """
-    fit = lmk.register_landmarks(src, dst, T_init, vote_radius=config.vote_radius_m, gates=config.match_gates_m,
-                                 vote_depth=config.vote_depth_m, huber=config.landmarks.huber, min_matches=config.min_matches)
+    fit = lmk.register_landmarks(
+        src,
+        dst,
+        T_init,
+        vote_radius=config.vote_radius_m,
+        gates=config.match_gates_m,
+        vote_depth=config.vote_depth_m,
+        huber=config.landmarks.huber,
+        min_matches=config.min_matches,
+    )
     if fit is None:
         return PairResult(np.asarray(T_init, dtype=np.float64).copy(), np.zeros((6, 6)), 0.0, float("inf"))
     return PairResult(fit.T, fit.information, len(fit.pairs) / max(min(len(src), len(dst)), 1), fit.rmse)
@@ -1059,7 +1153,9 @@ def _map(fn, items, workers: int) -> list:
         return list(ex.map(fn, items))
 
 
-def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig(), *, workers: int = 1) -> Registration:
+def register(
+    frames: list[RegFrame], config: RegisterConfig = RegisterConfig(), *, workers: int = 1
+) -> Registration:
     """Register all frames of one panicle (see the module docstring for the steps).
 
     frames : :class:`RegFrame` per frame, in capture order.
@@ -1089,7 +1185,14 @@ def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig(), 
     if not frames:
         raise ValueError("register needs at least one frame; got none")
     priors = np.stack([f.T_prior for f in frames])
-    edges = tuple(frame_graph(priors, k_nearest=config.k_nearest, odometry_factor=config.odometry_factor, loop_factor=config.loop_factor))
+    edges = tuple(
+        frame_graph(
+            priors,
+            k_nearest=config.k_nearest,
+            odometry_factor=config.odometry_factor,
+            loop_factor=config.loop_factor,
+        )
+    )
     timings = {"prepare": 0.0, "shift": 0.0, "pair": 0.0, "graph": 0.0}
     if not config.enabled or len(frames) < 2:
         timings["total"] = time.perf_counter() - t_start
@@ -1097,14 +1200,28 @@ def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig(), 
 
     t0 = time.perf_counter()
     if config.pair_method == "landmarks":
-        marks = _map(lambda f: lmk.frame_landmarks(f.points, f.instance, f.pixels, f.K, f.width, f.height,
-                                                   seed_radius=config.seed_radius_m, config=config.landmarks,
-                                                   keep=f.score >= config.min_confidence), frames, workers)
+        marks = _map(
+            lambda f: lmk.frame_landmarks(
+                f.points,
+                f.instance,
+                f.pixels,
+                f.K,
+                f.width,
+                f.height,
+                seed_radius=config.seed_radius_m,
+                config=config.landmarks,
+                keep=f.score >= config.min_confidence,
+            ),
+            frames,
+            workers,
+        )
         anchors = [m.centres for m in marks]
         measure = lambda e, T: landmark_pair(marks[e.i], marks[e.j], T, config)  # noqa: E731
     else:
         workers = 1  # Open3D ICP: one thread (see _open3d_one_thread)
-        pts = [f.seed_points(config.min_confidence) if config.icp_points == "seeds" else f.points for f in frames]
+        pts = [
+            f.seed_points(config.min_confidence) if config.icp_points == "seeds" else f.points for f in frames
+        ]
         clouds = _map(lambda p: prepare_cloud(p, config), pts, workers)
         anchors = [np.asarray(c.source.points) for c in clouds]
         measure = lambda e, T: icp_clouds(clouds[e.i], clouds[e.j], T, config)  # noqa: E731
@@ -1139,9 +1256,16 @@ def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig(), 
         timings["shift"] += dt_shift
         timings["pair"] += dt_pair
         dt, dr = correction(T_init, pr.T, anchors[e.i])
-        max_rot = config.correction_factor * config.prior_error_m / depth[e.j] if np.isfinite(depth[e.j]) else 0.0
-        ok = (pr.fitness >= config.min_fitness and np.all(np.isfinite(pr.information)) and pr.information.any()
-              and dt <= config.correction_factor * config.prior_error_m and dr <= max_rot)
+        max_rot = (
+            config.correction_factor * config.prior_error_m / depth[e.j] if np.isfinite(depth[e.j]) else 0.0
+        )
+        ok = (
+            pr.fitness >= config.min_fitness
+            and np.all(np.isfinite(pr.information))
+            and pr.information.any()
+            and dt <= config.correction_factor * config.prior_error_m
+            and dr <= max_rot
+        )
         T_prior = cam.invert(fj.T_prior) @ fi.T_prior
         info_prior = prior_information(fi.T_prior, fj.T_prior, config)
         c = None
@@ -1172,12 +1296,16 @@ def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig(), 
     kept = [False] * len(edges)
     if config.use_pose_graph:
         init = chained if config.node_init == "odometry" else priors
-        gr = optimize_pose_graph(init, constraints,
-                                 max_correspondence_distance=line_process_distance(constraints, config.loop_prune_chi2,
-                                                                                   config.preference_loop_closure),
-                                 edge_prune_threshold=config.edge_prune_threshold,
-                                 preference_loop_closure=config.preference_loop_closure,
-                                 max_iterations=config.graph_max_iterations)
+        gr = optimize_pose_graph(
+            init,
+            constraints,
+            max_correspondence_distance=line_process_distance(
+                constraints, config.loop_prune_chi2, config.preference_loop_closure
+            ),
+            edge_prune_threshold=config.edge_prune_threshold,
+            preference_loop_closure=config.preference_loop_closure,
+            max_iterations=config.graph_max_iterations,
+        )
         poses = gr.poses
         for k, flag in zip(owner, gr.kept):
             kept[k] = bool(flag) and status[k] == "accepted"
@@ -1188,11 +1316,21 @@ def register(frames: list[RegFrame], config: RegisterConfig = RegisterConfig(), 
     poses = anchor_to_priors(poses, priors)
     timings["graph"] = time.perf_counter() - t0
 
-    results = tuple(EdgeResult(e, s, T, p, st, kp) for e, s, T, p, st, kp in zip(edges, shifts, inits, pairs, status, kept))
+    results = tuple(
+        EdgeResult(e, s, T, p, st, kp)
+        for e, s, T, p, st, kp in zip(edges, shifts, inits, pairs, status, kept)
+    )
     timings["total"] = time.perf_counter() - t_start
-    log.info("registered %d frames (%s): %d edges, %d accepted, %d fallback, %d rejected, in %.2f s", len(frames),
-             config.pair_method, len(edges), status.count("accepted"), status.count("fallback"), status.count("rejected"),
-             timings["total"])
+    log.info(
+        "registered %d frames (%s): %d edges, %d accepted, %d fallback, %d rejected, in %.2f s",
+        len(frames),
+        config.pair_method,
+        len(edges),
+        status.count("accepted"),
+        status.count("fallback"),
+        status.count("rejected"),
+        timings["total"],
+    )
     return Registration(poses, edges, results, timings)
 
 
@@ -1204,9 +1342,37 @@ def variant(name: str) -> RegisterConfig:
 
 
 __all__ = [
-    "SEED_RADIUS_M", "RegisterConfig", "VARIANTS", "variant", "RegFrame", "make_frame", "frame_from_depth",
-    "GraphEdge", "frame_graph", "MaskShift", "mask_shift", "ShiftResult", "splat_mask", "shift_search",
-    "PairResult", "Cloud", "prepare_cloud", "plane_information", "icp_clouds", "pairwise_icp", "landmark_pair",
-    "Constraint", "GraphResult", "optimize_pose_graph", "chain_poses", "anchor_to_priors", "prior_information",
-    "line_process_distance", "pose_errors", "correction", "EdgeResult", "Registration", "register",
+    "SEED_RADIUS_M",
+    "RegisterConfig",
+    "VARIANTS",
+    "variant",
+    "RegFrame",
+    "make_frame",
+    "frame_from_depth",
+    "GraphEdge",
+    "frame_graph",
+    "MaskShift",
+    "mask_shift",
+    "ShiftResult",
+    "splat_mask",
+    "shift_search",
+    "PairResult",
+    "Cloud",
+    "prepare_cloud",
+    "plane_information",
+    "icp_clouds",
+    "pairwise_icp",
+    "landmark_pair",
+    "Constraint",
+    "GraphResult",
+    "optimize_pose_graph",
+    "chain_poses",
+    "anchor_to_priors",
+    "prior_information",
+    "line_process_distance",
+    "pose_errors",
+    "correction",
+    "EdgeResult",
+    "Registration",
+    "register",
 ]

@@ -51,7 +51,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-
 # ------------------------------------------------------------------ config
 
 
@@ -102,11 +101,15 @@ class SegmentConfig:
             raise ValueError(f"SegmentConfig.seed_radius_px must be > 0 or None; got {self.seed_radius_px}")
         lo, hi = self.radius_search_px
         if not 1 <= lo < hi:
-            raise ValueError(f"SegmentConfig.radius_search_px must be (lo, hi) with 1 <= lo < hi; got {self.radius_search_px}")
+            raise ValueError(
+                f"SegmentConfig.radius_search_px must be (lo, hi) with 1 <= lo < hi; got {self.radius_search_px}"
+            )
         if not 0 < self.core_rel < 1:
             raise ValueError(f"SegmentConfig.core_rel must be in (0, 1); got {self.core_rel}")
         if not 0 <= self.min_area_frac < self.max_area_frac:
-            raise ValueError(f"SegmentConfig needs 0 <= min_area_frac < max_area_frac; got {self.min_area_frac}, {self.max_area_frac}")
+            raise ValueError(
+                f"SegmentConfig needs 0 <= min_area_frac < max_area_frac; got {self.min_area_frac}, {self.max_area_frac}"
+            )
         if not 0 <= self.min_score <= 1:
             raise ValueError(f"SegmentConfig.min_score must be in [0, 1]; got {self.min_score}")
 
@@ -169,7 +172,9 @@ def estimate_seed_radius(image: np.ndarray, config: SegmentConfig | None = None)
     ys, xs = np.nonzero(V >= config.background_level)
     lo, hi = config.radius_search_px
     if len(ys) < np.pi * lo**2:
-        raise ValueError(f"estimate_seed_radius: the image has no foreground (no pixel >= background_level {config.background_level})")
+        raise ValueError(
+            f"estimate_seed_radius: the image has no foreground (no pixel >= background_level {config.background_level})"
+        )
     m = hi + 1
     V = V[max(ys.min() - m, 0) : ys.max() + m + 1, max(xs.min() - m, 0) : xs.max() + m + 1]
     radii = np.arange(lo - 1, hi + 2)
@@ -193,7 +198,9 @@ def _relabel(labels: np.ndarray, keep: np.ndarray) -> np.ndarray:
     return lut[labels]
 
 
-def instance_scores(labels: np.ndarray, brightness: np.ndarray, seed_radius_px: float, *, expected_area_frac: float = 0.75) -> dict[int, float]:
+def instance_scores(
+    labels: np.ndarray, brightness: np.ndarray, seed_radius_px: float, *, expected_area_frac: float = 0.75
+) -> dict[int, float]:
     """Shape/contrast confidence in [0, 1] of each instance.
 
     The geometric mean of four terms, each in [0, 1], from per-instance pixel
@@ -249,7 +256,7 @@ def instance_scores(labels: np.ndarray, brightness: np.ndarray, seed_radius_px: 
         rim = np.where(ring_cnt > 0, ring_sum / np.maximum(ring_cnt, 1), 0.0)
         contrast = np.where(inside > 0, 1.0 - rim / inside, 0.0)
         a0 = expected_area_frac * np.pi * seed_radius_px**2
-        s_area = np.exp(-np.log(np.maximum(cnt, 1) / a0) ** 2 / (2 * 0.5**2))
+        s_area = np.exp(-(np.log(np.maximum(cnt, 1) / a0) ** 2) / (2 * 0.5**2))
     s_fill = np.clip((fill - 0.7) / 0.2, 0.0, 1.0)
     s_ell = np.clip((ratio - 0.3) / 0.4, 0.0, 1.0)
     s_con = np.clip(contrast / 0.3, 0.0, 1.0)
@@ -300,7 +307,12 @@ def segment_seeds(image_rgb: np.ndarray, config: SegmentConfig | None = None) ->
     elev = dist / r + config.brightness_weight * Vs / np.maximum(local_max, 1.0)
     elev = cv2.GaussianBlur(elev.astype(np.float32), (0, 0), max(0.5, 0.15 * r))
     comps, _n = ndi.label(core)
-    peaks = peak_local_max(elev, min_distance=max(1, int(round(config.peak_distance_frac * r))), labels=comps, exclude_border=False)
+    peaks = peak_local_max(
+        elev,
+        min_distance=max(1, int(round(config.peak_distance_frac * r))),
+        labels=comps,
+        exclude_border=False,
+    )
     markers = np.zeros((h, w), dtype=np.int32)
     markers[peaks[:, 0], peaks[:, 1]] = np.arange(1, len(peaks) + 1, dtype=np.int32)
     labels = watershed(-elev, markers, mask=core)
@@ -332,14 +344,17 @@ def frame_instances(panicle, frame_id: str, config: SegmentConfig | None = None)
     if config.use_dataset_masks and panicle.mask_path(frame_id).is_file():
         mask = panicle.load_mask(frame_id)
         if mask.size and mask.max() > np.iinfo(np.int32).max:
-            raise ValueError(f"{panicle.mask_path(frame_id)}: instance id {int(mask.max())} does not fit int32")
+            raise ValueError(
+                f"{panicle.mask_path(frame_id)}: instance id {int(mask.max())} does not fit int32"
+            )
         scores = panicle.load_scores(frame_id)
         ids = np.unique(mask)
         missing = [int(i) for i in ids if i != 0 and int(i) not in scores]
         if missing:
             raise ValueError(
                 f"{panicle.scores_path(frame_id)}: no confidence for instance {missing[0]} of {panicle.mask_path(frame_id)}"
-                + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
+                + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else "")
+            )
         present = {int(i) for i in ids if i != 0}
         return Segmentation(mask.astype(np.int32), {k: float(v) for k, v in scores.items() if k in present})
     return segment_seeds(panicle.load_left(frame_id), config)
@@ -361,7 +376,9 @@ class PrecisionRecall(NamedTuple):
     """Number of ground-truth instances counted."""
 
 
-def instance_iou(pred_mask: np.ndarray, gt_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def instance_iou(
+    pred_mask: np.ndarray, gt_mask: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """IoU of every overlapping (prediction, ground truth) pair, from a contingency table.
 
     Returns ``(pred_ids (p,), pred_areas (p,), gt_ids (g,), gt_areas (g,), iou (p, g) float64)``
@@ -390,7 +407,9 @@ def instance_iou(pred_mask: np.ndarray, gt_mask: np.ndarray) -> tuple[np.ndarray
     return pid, parea, gid, garea, iou
 
 
-def instance_precision_recall(pred_mask: np.ndarray, gt_mask: np.ndarray, iou: float = 0.5, *, min_gt_area: int = 0) -> PrecisionRecall:
+def instance_precision_recall(
+    pred_mask: np.ndarray, gt_mask: np.ndarray, iou: float = 0.5, *, min_gt_area: int = 0
+) -> PrecisionRecall:
     """Instance precision and recall with one-to-one matching at ``IoU >= iou``.
 
     Pairs with IoU >= ``iou`` are matched one-to-one maximising the number of

@@ -151,31 +151,42 @@ class StereoConfig:
         if self.mode not in SGBM_MODES:
             raise ValueError(f"StereoConfig.mode must be one of {SGBM_MODES}; got {self.mode!r}")
         if self.num_disparities <= 0 or self.num_disparities % 16:
-            raise ValueError(f"StereoConfig.num_disparities must be a positive multiple of 16; got {self.num_disparities}")
+            raise ValueError(
+                f"StereoConfig.num_disparities must be a positive multiple of 16; got {self.num_disparities}"
+            )
         if self.block_size < 1 or self.block_size % 2 == 0:
             raise ValueError(f"StereoConfig.block_size must be odd and >= 1; got {self.block_size}")
         if not 0 < self.p1_per_block_pixel < self.p2_per_block_pixel:
             raise ValueError(
-                f"StereoConfig needs 0 < p1_per_block_pixel < p2_per_block_pixel; got {self.p1_per_block_pixel}, {self.p2_per_block_pixel}")
+                f"StereoConfig needs 0 < p1_per_block_pixel < p2_per_block_pixel; got {self.p1_per_block_pixel}, {self.p2_per_block_pixel}"
+            )
         if self.lr_check_px is not None and not self.lr_check_px >= 0:
             raise ValueError(f"StereoConfig.lr_check_px must be >= 0 or None; got {self.lr_check_px}")
         if self.stride < 1:
             raise ValueError(f"StereoConfig.stride must be >= 1; got {self.stride}")
-        if self.roi_margin_px is not None and (isinstance(self.roi_margin_px, bool) or self.roi_margin_px < 0):
+        if self.roi_margin_px is not None and (
+            isinstance(self.roi_margin_px, bool) or self.roi_margin_px < 0
+        ):
             raise ValueError(f"StereoConfig.roi_margin_px must be >= 0 or None; got {self.roi_margin_px}")
         if self.depth_range_m is not None:
             zn, zf = self.depth_range_m
             if not 0 < zn < zf:
-                raise ValueError(f"StereoConfig.depth_range_m must be (z_near, z_far) with 0 < z_near < z_far; got {self.depth_range_m}")
+                raise ValueError(
+                    f"StereoConfig.depth_range_m must be (z_near, z_far) with 0 < z_near < z_far; got {self.depth_range_m}"
+                )
         if self.backend == "precomputed" and self.disparity_dir is None:
-            raise ValueError("StereoConfig(backend='precomputed') needs disparity_dir, the folder of <frame_id>.npy/.pfm files")
+            raise ValueError(
+                "StereoConfig(backend='precomputed') needs disparity_dir, the folder of <frame_id>.npy/.pfm files"
+            )
 
     @property
     def max_disparity(self) -> int:
         """One past the largest searched disparity, pixels."""
         return self.min_disparity + self.num_disparities
 
-    def for_calibration(self, calib: Calibration, depth_range_m: tuple[float, float], *, margin_px: int = 4) -> StereoConfig:
+    def for_calibration(
+        self, calib: Calibration, depth_range_m: tuple[float, float], *, margin_px: int = 4
+    ) -> StereoConfig:
         """A copy whose disparity range covers depths ``depth_range_m = (z_near, z_far)`` metres on this rig.
 
         The range is that of the rectified pair (:func:`rectified_calibration`);
@@ -186,7 +197,9 @@ class StereoConfig:
         return replace(self, min_disparity=lo, num_disparities=n, depth_range_m=None, max_depth_m=far)
 
 
-def disparity_range(calib: Calibration, z_near: float, z_far: float, *, margin_px: int = 4) -> tuple[int, int]:
+def disparity_range(
+    calib: Calibration, z_near: float, z_far: float, *, margin_px: int = 4
+) -> tuple[int, int]:
     """``(min_disparity, num_disparities)`` covering depths ``[z_near, z_far]`` metres.
 
     Disparity is ``fx * b / z`` (pixels); the range is widened by ``margin_px``
@@ -196,7 +209,9 @@ def disparity_range(calib: Calibration, z_near: float, z_far: float, *, margin_p
     (24, 16); small: about (86, 32).
     """
     if not 0 < z_near < z_far:
-        raise ValueError(f"disparity_range needs 0 < z_near < z_far (metres); got z_near={z_near}, z_far={z_far}")
+        raise ValueError(
+            f"disparity_range needs 0 < z_near < z_far (metres); got z_near={z_near}, z_far={z_far}"
+        )
     fb = _fx_baseline(calib)
     d_hi = fb / z_near
     d_lo = fb / z_far
@@ -240,7 +255,9 @@ def _check_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.nda
 
 def _check_calib_size(shape: tuple[int, ...], calib: Calibration, what: str) -> None:
     if tuple(shape[:2]) != (calib.height, calib.width):
-        raise ValueError(f"{what} is {shape[1]}x{shape[0]} (w x h) but the calibration is {calib.width}x{calib.height}")
+        raise ValueError(
+            f"{what} is {shape[1]}x{shape[0]} (w x h) but the calibration is {calib.width}x{calib.height}"
+        )
 
 
 # ------------------------------------------------------------------ disparity
@@ -324,10 +341,14 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, config: StereoConfig 
     """
     config = config or StereoConfig()
     if config.backend != "sgbm":
-        raise ValueError(f"compute_disparity runs SGBM; backend {config.backend!r} disparities are read with load_disparity")
+        raise ValueError(
+            f"compute_disparity runs SGBM; backend {config.backend!r} disparities are read with load_disparity"
+        )
     if config.depth_range_m is not None:
-        raise ValueError("compute_disparity has no calibration to turn depth_range_m into disparities; "
-                         "use StereoConfig.for_calibration(calib, depth_range_m) or frame_cloud")
+        raise ValueError(
+            "compute_disparity has no calibration to turn depth_range_m into disparities; "
+            "use StereoConfig.for_calibration(calib, depth_range_m) or frame_cloud"
+        )
     left, right = _check_pair(left, right)
     channels = 1 if left.ndim == 2 else 3
     matcher = _sgbm(config, channels)
@@ -335,7 +356,9 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, config: StereoConfig 
     if config.lr_check_px is None:
         return disp
     # Right image's disparity: SGBM on the mirrored pair (mirrored right as the reference).
-    disp_r = _match(matcher, right[:, ::-1].copy(), left[:, ::-1].copy(), config.min_disparity, config.num_disparities)[:, ::-1]
+    disp_r = _match(
+        matcher, right[:, ::-1].copy(), left[:, ::-1].copy(), config.min_disparity, config.num_disparities
+    )[:, ::-1]
     return lr_check(disp, disp_r, config.lr_check_px)
 
 
@@ -344,7 +367,9 @@ def _bright(left: np.ndarray, min_intensity: int) -> np.ndarray:
     return (left if left.ndim == 2 else left.max(axis=2)) >= min_intensity
 
 
-def _disparity_in_roi(left: np.ndarray, right: np.ndarray, config: StereoConfig, bright: np.ndarray | None) -> np.ndarray:
+def _disparity_in_roi(
+    left: np.ndarray, right: np.ndarray, config: StereoConfig, bright: np.ndarray | None
+) -> np.ndarray:
     """`compute_disparity` of the whole pair, or of the window ``config.roi_margin_px`` selects around
     ``bright`` (`_bright` of ``left``; None without an intensity threshold) with NaN outside."""
     m = config.roi_margin_px
@@ -360,7 +385,9 @@ def _disparity_in_roi(left: np.ndarray, right: np.ndarray, config: StereoConfig,
     # Left pixels of the box match right columns down to x - (min_disparity + num_disparities).
     c0 = max(0, cols[0] - m - max(0, config.min_disparity + config.num_disparities))
     c1 = min(w, cols[-1] + m + 1)
-    sub = compute_disparity(np.ascontiguousarray(left[r0:r1, c0:c1]), np.ascontiguousarray(right[r0:r1, c0:c1]), config)
+    sub = compute_disparity(
+        np.ascontiguousarray(left[r0:r1, c0:c1]), np.ascontiguousarray(right[r0:r1, c0:c1]), config
+    )
     out[r0:r1, c0:c1] = sub
     return out
 
@@ -378,7 +405,9 @@ def lr_check(disp_left: np.ndarray, disp_right: np.ndarray, tol_px: float) -> np
     disp_left = np.asarray(disp_left, dtype=np.float32)
     disp_right = np.asarray(disp_right, dtype=np.float32)
     if disp_left.shape != disp_right.shape or disp_left.ndim != 2:
-        raise ValueError(f"lr_check needs two (h, w) disparities of one shape; got {disp_left.shape} and {disp_right.shape}")
+        raise ValueError(
+            f"lr_check needs two (h, w) disparities of one shape; got {disp_left.shape} and {disp_right.shape}"
+        )
     h, w = disp_left.shape
     out = disp_left.copy()
     valid = np.isfinite(out)
@@ -403,8 +432,10 @@ def depth_from_disparity(disp: np.ndarray, calib: Calibration) -> np.ndarray:
     """
     _check_baseline(calib)
     if not is_rectified(calib):
-        raise ValueError("depth_from_disparity needs a rectified calibration (K_left == K_right, baseline along x); "
-                         "pass rectify_pair(...).calib or rectified_calibration(calib)")
+        raise ValueError(
+            "depth_from_disparity needs a rectified calibration (K_left == K_right, baseline along x); "
+            "pass rectify_pair(...).calib or rectified_calibration(calib)"
+        )
     fb = _fx_baseline(calib)
     disp = np.asarray(disp, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -436,7 +467,9 @@ def load_disparity(folder: str | Path, frame_id: str, shape: tuple[int, int]) ->
         d = read_pfm(pfm)
         path = pfm
     else:
-        raise ValueError(f"{npy}: no precomputed disparity for frame {frame_id} (looked for {npy.name} and {pfm.name} in {folder})")
+        raise ValueError(
+            f"{npy}: no precomputed disparity for frame {frame_id} (looked for {npy.name} and {pfm.name} in {folder})"
+        )
     if d.ndim == 3 and d.shape[2] == 1:
         d = d[..., 0]
     if d.shape != tuple(shape):
@@ -539,17 +572,31 @@ def _rectify_geometry(calib: Calibration) -> _Geometry:
     Kl = np.asarray(calib.K_left, dtype=np.float64)
     Kr = np.asarray(calib.K_right, dtype=np.float64)
     R1, R2, P1, P2, _Q, _roi1, _roi2 = cv2.stereoRectify(
-        Kl, np.zeros(5), Kr, np.zeros(5), size, T_rl[:3, :3], T_rl[:3, 3].reshape(3, 1),
-        flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+        Kl,
+        np.zeros(5),
+        Kr,
+        np.zeros(5),
+        size,
+        T_rl[:3, :3],
+        T_rl[:3, 3].reshape(3, 1),
+        flags=cv2.CALIB_ZERO_DISPARITY,
+        alpha=0,
+    )
     if abs(P2[1, 3]) > abs(P2[0, 3]):
-        raise ValueError("rectify_pair: the rig is vertical (baseline mostly along y); only horizontal rigs are supported")
+        raise ValueError(
+            "rectify_pair: the rig is vertical (baseline mostly along y); only horizontal rigs are supported"
+        )
     if P2[0, 3] >= 0:
-        raise ValueError("rectify_pair: the right camera is left of the left camera (baseline along -x); "
-                         "swap the images and invert T_left_right")
+        raise ValueError(
+            "rectify_pair: the right camera is left of the left camera (baseline along -x); "
+            "swap the images and invert T_left_right"
+        )
     K_new = np.asarray(P1[:3, :3], dtype=np.float64).copy()
     T_new = np.eye(4)
     T_new[0, 3] = -float(P2[0, 3]) / float(P2[0, 0])
-    calib_r = Calibration(width=calib.width, height=calib.height, K_left=K_new, K_right=K_new.copy(), T_left_right=T_new)
+    calib_r = Calibration(
+        width=calib.width, height=calib.height, K_left=K_new, K_right=K_new.copy(), T_left_right=T_new
+    )
     return _Geometry(calib_r, R1, R2, P1, P2)
 
 
@@ -580,8 +627,12 @@ def rectify_pair(left: np.ndarray, right: np.ndarray, calib: Calibration) -> Rec
         return Rectified(left, right, calib, np.eye(3), None)
     geo = _rectify_geometry(calib)
     size = (int(calib.width), int(calib.height))
-    m1l, m2l = cv2.initUndistortRectifyMap(np.asarray(calib.K_left, dtype=np.float64), np.zeros(5), geo.R1, geo.P1, size, cv2.CV_32FC1)
-    m1r, m2r = cv2.initUndistortRectifyMap(np.asarray(calib.K_right, dtype=np.float64), np.zeros(5), geo.R2, geo.P2, size, cv2.CV_32FC1)
+    m1l, m2l = cv2.initUndistortRectifyMap(
+        np.asarray(calib.K_left, dtype=np.float64), np.zeros(5), geo.R1, geo.P1, size, cv2.CV_32FC1
+    )
+    m1r, m2r = cv2.initUndistortRectifyMap(
+        np.asarray(calib.K_right, dtype=np.float64), np.zeros(5), geo.R2, geo.P2, size, cv2.CV_32FC1
+    )
     lr = cv2.remap(left, m1l, m2l, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     rr = cv2.remap(right, m1r, m2r, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     return Rectified(lr, rr, geo.calib, np.asarray(geo.R1, dtype=np.float64).T, (m1l, m2l))
@@ -687,7 +738,9 @@ def frame_cloud(
             disp[~np.isfinite(disp) | (disp <= 0)] = np.nan
     elif config.backend == "precomputed":
         if frame_id is None:
-            raise ValueError("frame_cloud with backend='precomputed' needs frame_id (the <frame_id>.npy file stem) or disparity")
+            raise ValueError(
+                "frame_cloud with backend='precomputed' needs frame_id (the <frame_id>.npy file stem) or disparity"
+            )
         disp = load_disparity(config.disparity_dir, frame_id, (h, w))
     else:
         disp = _disparity_in_roi(rect.left, rect.right, config, bright)

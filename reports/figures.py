@@ -12,8 +12,8 @@ Conventions: counts in seeds, weights in grams, pose errors in millimetres,
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import matplotlib
 
@@ -89,8 +89,16 @@ def noise_response(ci: pd.DataFrame, metrics: Sequence[str]) -> Figure:
     for ax, m in zip(axes[0], metrics):
         t = ci[ci["metric"] == m].sort_values("scale")
         x, mean = t["scale"].to_numpy(float), t["mean"].to_numpy(float)
-        ax.errorbar(x, mean, yerr=_yerr(mean, t["ci_low"].to_numpy(float), t["ci_high"].to_numpy(float)),
-                    fmt="o-", color=_ORANGE if m.startswith("trans") else _BLUE, capsize=3, lw=1.2, ms=4)
+        ax.errorbar(
+            x,
+            mean,
+            yerr=_yerr(mean, t["ci_low"].to_numpy(float), t["ci_high"].to_numpy(float)),
+            fmt="o-",
+            color=_ORANGE if m.startswith("trans") else _BLUE,
+            capsize=3,
+            lw=1.2,
+            ms=4,
+        )
         ax.set_xlabel("noise scale (σ = scale × 0.4 mm, × 0.0005 rad)")
         ax.set_ylabel(METRIC_LABELS.get(m, m))
         ax.set_xticks(x)
@@ -110,10 +118,19 @@ def ablation_bars(ci: pd.DataFrame, variants: Sequence[str], metrics: Sequence[s
         t = ci[ci["metric"] == m].set_index("variant").reindex(list(variants))
         mean = t["mean"].to_numpy(float)
         x = np.arange(len(variants))
-        colors = [_ORANGE if m.startswith("trans") else (_BLUE if v == "ours" else "#9ecae1") for v in variants]
+        colors = [
+            _ORANGE if m.startswith("trans") else (_BLUE if v == "ours" else "#9ecae1") for v in variants
+        ]
         ax.bar(x, np.nan_to_num(mean), color=colors, edgecolor="black", lw=0.5)
-        ax.errorbar(x, np.nan_to_num(mean), yerr=_yerr(mean, t["ci_low"].to_numpy(float), t["ci_high"].to_numpy(float)),
-                    fmt="none", ecolor="black", capsize=3, lw=1)
+        ax.errorbar(
+            x,
+            np.nan_to_num(mean),
+            yerr=_yerr(mean, t["ci_low"].to_numpy(float), t["ci_high"].to_numpy(float)),
+            fmt="none",
+            ecolor="black",
+            capsize=3,
+            lw=1,
+        )
         for xi, mi in zip(x, mean):
             if not np.isfinite(mi):
                 ax.text(xi, 0, "n/a", ha="center", va="bottom", fontsize=7, color=_GREY)
@@ -124,8 +141,21 @@ def ablation_bars(ci: pd.DataFrame, variants: Sequence[str], metrics: Sequence[s
     return fig
 
 
-def _fit_panel(ax, x, y, slope: float, intercept: float, r2: float, rmse: float, unit: str, *,
-               xlabel: str, ylabel: str, title: str, color: str = _BLUE) -> None:
+def _fit_panel(
+    ax,
+    x,
+    y,
+    slope: float,
+    intercept: float,
+    r2: float,
+    rmse: float,
+    unit: str,
+    *,
+    xlabel: str,
+    ylabel: str,
+    title: str,
+    color: str = _BLUE,
+) -> None:
     x, y = np.asarray(x, float), np.asarray(y, float)
     ax.scatter(x, y, s=16, color=color, edgecolor="white", lw=0.4, zorder=3)
     if np.isfinite(slope) and len(x):
@@ -147,8 +177,20 @@ def fit_panels(panels: Sequence[dict]) -> Figure:
     """
     fig, axes = plt.subplots(1, len(panels), figsize=(3.9 * len(panels), 3.5), squeeze=False)
     for ax, p in zip(axes[0], panels):
-        _fit_panel(ax, p["x"], p["y"], p["slope"], p["intercept"], p["r2"], p["rmse"], p["unit"], xlabel=p["xlabel"],
-                   ylabel=p["ylabel"], title=p["title"], color=p.get("color", _BLUE))
+        _fit_panel(
+            ax,
+            p["x"],
+            p["y"],
+            p["slope"],
+            p["intercept"],
+            p["r2"],
+            p["rmse"],
+            p["unit"],
+            xlabel=p["xlabel"],
+            ylabel=p["ylabel"],
+            title=p["title"],
+            color=p.get("color", _BLUE),
+        )
     fig.tight_layout()
     return fig
 
@@ -165,7 +207,14 @@ def view_spread(views: pd.DataFrame, three_d: pd.DataFrame | None = None) -> Fig
     for k, pid in enumerate(order):
         v = views.loc[views["panicle"] == pid, "extrapolated_pct_of_gt"].to_numpy(float)
         ax.plot([k, k], [v.min(), v.max()], color=_BLUE, lw=2, alpha=0.5, solid_capstyle="round")
-        ax.scatter(np.full(len(v), k), v, s=14, color=_BLUE, zorder=3, label="2D view, extrapolated" if k == 0 else None)
+        ax.scatter(
+            np.full(len(v), k),
+            v,
+            s=14,
+            color=_BLUE,
+            zorder=3,
+            label="2D view, extrapolated" if k == 0 else None,
+        )
     if three_d is not None and len(three_d):
         t = three_d.set_index("panicle").reindex(order)["predicted_pct_of_gt"].to_numpy(float)
         ax.scatter(np.arange(len(order)), t, marker="x", s=26, color=_RED, zorder=4, label="3D count, fitted")
@@ -188,7 +237,9 @@ def seed_patches(rows: Sequence[dict]) -> Figure:
     """
     cols = ["photo", "render", "alpha", "beta"]
     heads = ["photo", "render (cloud.ply)", "α (normalised luma)", "β (normalised luma)"]
-    fig, axes = plt.subplots(len(rows), len(cols), figsize=(1.45 * len(cols) + 1.8, 1.5 * len(rows)), squeeze=False)
+    fig, axes = plt.subplots(
+        len(rows), len(cols), figsize=(1.45 * len(cols) + 1.8, 1.5 * len(rows)), squeeze=False
+    )
     for i, r in enumerate(rows):
         for j, c in enumerate(cols):
             ax = axes[i][j]
@@ -199,7 +250,16 @@ def seed_patches(rows: Sequence[dict]) -> Figure:
                 s.set_color("0.7")
             img = r.get(c)
             if img is None:
-                ax.text(0.5, 0.5, "not\navailable", ha="center", va="center", fontsize=7, color=_GREY, transform=ax.transAxes)
+                ax.text(
+                    0.5,
+                    0.5,
+                    "not\navailable",
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    color=_GREY,
+                    transform=ax.transAxes,
+                )
             elif img.ndim == 2:
                 ax.imshow(np.clip(img, 0, 1), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
             else:
@@ -227,8 +287,16 @@ def cloud_views(views: Sequence[dict]) -> Figure:
         ax.scatter(xy[:, 0], xy[:, 1], s=0.6, c=col, marker=".", lw=0, rasterized=True)
         if v.get("sites") is not None and len(v["sites"]):
             s = np.asarray(v["sites"]) * 1000.0
-            ax.scatter(s[:, 0], s[:, 1], s=7, facecolor="none", edgecolor=_RED, lw=0.6, rasterized=True,
-                       label=f"{len(s)} counted seed sites")
+            ax.scatter(
+                s[:, 0],
+                s[:, 1],
+                s=7,
+                facecolor="none",
+                edgecolor=_RED,
+                lw=0.6,
+                rasterized=True,
+                label=f"{len(s)} counted seed sites",
+            )
             ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), fontsize=7.5, frameon=False)
         ax.set_aspect("equal")
         ax.set_xlabel("mm")

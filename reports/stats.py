@@ -65,7 +65,9 @@ def split_rmse(x, y, *, n_splits: int = 10, test_fraction: float = 0.25, seed: i
     n = len(x)
     n_test = max(1, int(round(test_fraction * n)))
     if n - n_test < 2:
-        raise ValueError(f"split_rmse needs at least {n_test + 2} points for a {test_fraction:.0%} test split; got {n}")
+        raise ValueError(
+            f"split_rmse needs at least {n_test + 2} points for a {test_fraction:.0%} test split; got {n}"
+        )
     rng = np.random.default_rng(seed)
     rmses = []
     for _ in range(n_splits):

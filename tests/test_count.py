@@ -99,9 +99,7 @@ def _reference_count(centres, mask, cfg: CountConfig):
 
     Returns (per-cluster list of site arrays, labels)."""
     cfg = cfg.resolved()
-    labels = DBSCAN(eps=cfg.dbscan_eps_m, min_samples=cfg.dbscan_min_samples).fit_predict(
-        centres
-    )
+    labels = DBSCAN(eps=cfg.dbscan_eps_m, min_samples=cfg.dbscan_min_samples).fit_predict(centres)
     keep = labels >= 0
     kc, kl = centres[keep], labels[keep]
     n_clusters = labels.max() + 1
@@ -303,7 +301,7 @@ def test_gaussian_density_matches_brute_force(n_centres):
     rng = np.random.default_rng(n_centres)
     C = rng.normal(0, 2e-3, (n_centres, 3)) + [0.3, 0.1, 1.0]
     c_lab = rng.integers(0, 2, n_centres)
-    c_lab[:n_centres - 2] = 0  # one big cluster, one small
+    c_lab[: n_centres - 2] = 0  # one big cluster, one small
     P = rng.normal(0, 3e-3, (500, 3)) + [0.3, 0.1, 1.0]
     p_lab = rng.choice([0, 1, 5], 500)  # label 5 has no centres -> density 0
     sigma = 1e-3

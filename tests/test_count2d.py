@@ -31,7 +31,9 @@ def test_fully_inside_and_counts():
 
 def test_count2d_on_tiny(tiny_panicle):
     out = count2d(tiny_panicle)
-    gt = {fid: len(set(np.unique(tiny_panicle.load_mask(fid)).tolist()) - {0}) for fid in tiny_panicle.frame_ids}
+    gt = {
+        fid: len(set(np.unique(tiny_panicle.load_mask(fid)).tolist()) - {0}) for fid in tiny_panicle.frame_ids
+    }
     assert out["per_image"] == gt  # dataset masks, every score 1.0
     assert len(out["views_90"]) == 4 and len(set(out["views_90"])) == 4
     az = np.array(out["azimuth_deg"]) % 360

@@ -127,7 +127,9 @@ def test_validate_collects_every_problem(panicle_copy):
 def test_duplicate_frame_id(tmp_path):
     path = tmp_path / "poses.json"
     T = np.eye(4).tolist()
-    path.write_text(json.dumps({"frames": [{"id": "000", "T_world_cam": T}, {"id": "000", "T_world_cam": T}]}))
+    path.write_text(
+        json.dumps({"frames": [{"id": "000", "T_world_cam": T}, {"id": "000", "T_world_cam": T}]})
+    )
     with pytest.raises(DatasetError, match="appears twice"):
         read_poses(path)
 

@@ -26,8 +26,12 @@ def test_voxel_first_matches_naive():
 
 def _frame(points, instance, colors=None):
     n = len(points)
-    return SimpleNamespace(points=np.asarray(points, np.float32), colors=np.zeros((n, 3), np.uint8) if colors is None else colors,
-                           instance=np.asarray(instance, np.int32), score=np.ones(n, np.float32))
+    return SimpleNamespace(
+        points=np.asarray(points, np.float32),
+        colors=np.zeros((n, 3), np.uint8) if colors is None else colors,
+        instance=np.asarray(instance, np.int32),
+        score=np.ones(n, np.float32),
+    )
 
 
 def test_fuse_transforms_and_keeps_frame_ids():
@@ -100,7 +104,9 @@ def test_seed_centres_match_a_seed_by_seed_reference():
         f.score = rng.uniform(0, 1, n).astype(np.float32)
         frames.append(f)
         poses.append(cam.small_transform(rng.normal(0, 0.3, 3), rng.normal(0, 0.1, 3)))
-    frames[3].instance[frames[3].instance == 5] = np.where(np.arange(np.sum(frames[3].instance == 5)) < 3, 5, 0)  # 3 points: dropped
+    frames[3].instance[frames[3].instance == 5] = np.where(
+        np.arange(np.sum(frames[3].instance == 5)) < 3, 5, 0
+    )  # 3 points: dropped
     got = seed_centres(frames, np.stack(poses))
     want = _seed_centres_reference(frames, poses)
     assert got["frame"].tolist() == [w[0] for w in want] and got["instance"].tolist() == [w[1] for w in want]

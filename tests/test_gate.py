@@ -14,8 +14,20 @@ from reconstruct.pipeline import PipelineConfig
 
 def _baseline(value=1.0, sigma=0.0, worse_if="higher"):
     tol = gate.K_SIGMA * sigma + gate.REL_FLOOR * value
-    return {"format": 1, "check": {}, "figures": {"overall/ours": {"trans_mm_median": {
-        "value": value, "sigma_run": sigma, "tolerance": tol, "worse_if": worse_if}}}}
+    return {
+        "format": 1,
+        "check": {},
+        "figures": {
+            "overall/ours": {
+                "trans_mm_median": {
+                    "value": value,
+                    "sigma_run": sigma,
+                    "tolerance": tol,
+                    "worse_if": worse_if,
+                }
+            }
+        },
+    }
 
 
 @pytest.mark.parametrize("now, worse", [(1.05, False), (1.11, True), (0.5, False)])
@@ -49,7 +61,23 @@ def test_junit_counts_failures():
 def baseline(tmp_path_factory):
     work = tmp_path_factory.mktemp("gate")
     path = work / "base.json"
-    assert main(["check", "--update", "--baseline", str(path), "--work", str(work), "--panicles", "1", "--run-seeds", "3"]) == 0
+    assert (
+        main(
+            [
+                "check",
+                "--update",
+                "--baseline",
+                str(path),
+                "--work",
+                str(work),
+                "--panicles",
+                "1",
+                "--run-seeds",
+                "3",
+            ]
+        )
+        == 0
+    )
     return path, work
 
 
@@ -64,7 +92,19 @@ def test_unchanged_pipeline_passes(baseline, run_seed):
 def test_degraded_pipeline_fails_naming_the_figure(baseline, tmp_path, capsys):
     path, work = baseline
     junit = tmp_path / "gate.xml"
-    code = main(["check", "--baseline", str(path), "--work", str(work), "--set", "register.enabled=false", "--junit", str(junit)])
+    code = main(
+        [
+            "check",
+            "--baseline",
+            str(path),
+            "--work",
+            str(work),
+            "--set",
+            "register.enabled=false",
+            "--junit",
+            str(junit),
+        ]
+    )
     out = capsys.readouterr().out
     assert code == 1
     assert "trans_mm_median" in out and "WORSE" in out
@@ -90,7 +130,9 @@ def test_relative_score_is_gated(baseline):
     now = {k: {m: f["value"] for m, f in ms.items()} for k, ms in figs.items()}
     assert not any(r["worse"] for r in gate.compare(now, json.loads(path.read_text())))
     now["overall/ours"]["lovo_rel_ab_mse"] *= 1.3
-    worse = [(r["figure"], r["metric"]) for r in gate.compare(now, json.loads(path.read_text())) if r["worse"]]
+    worse = [
+        (r["figure"], r["metric"]) for r in gate.compare(now, json.loads(path.read_text())) if r["worse"]
+    ]
     assert worse == [("overall/ours", "lovo_rel_ab_mse")]
 
 

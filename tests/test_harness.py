@@ -31,7 +31,9 @@ def test_noise_scales_share_directions_and_scale_zero_is_identity():
     a = harness.noise_transforms(5, 1.0, 3, 0, 0)
     b = harness.noise_transforms(5, 2.0, 3, 0, 0)
     np.testing.assert_allclose(b[:, :3, 3], 2 * a[:, :3, 3])
-    np.testing.assert_array_equal(harness.noise_transforms(5, 0.0, 3, 0, 0), np.broadcast_to(np.eye(4), (5, 4, 4)))
+    np.testing.assert_array_equal(
+        harness.noise_transforms(5, 0.0, 3, 0, 0), np.broadcast_to(np.eye(4), (5, 4, 4))
+    )
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +53,9 @@ def test_scale_zero_reproduces_the_unperturbed_score(tiny_dataset, frames_run):
     from reconstruct.pipeline import PipelineConfig, frame_clouds
 
     base, score = PipelineConfig(), ScoreConfig()
-    row = harness.noise_unit(harness.NoiseUnit(str(tiny_dataset), str(frames_run), "p000", 0, 0.0, 0, 0, base, score))
+    row = harness.noise_unit(
+        harness.NoiseUnit(str(tiny_dataset), str(frames_run), "p000", 0, 0.0, 0, 0, base, score)
+    )
     p = load_panicle(tiny_dataset / "p000")
     frames = frame_clouds(p, base, cache_dir=frames_run / "p000" / "_frames")
     true = p.load_gt_poses()
@@ -72,10 +76,18 @@ def test_killed_noise_run_resumes_to_the_same_table(tiny_dataset, frames_run, tm
     for d in (ref, killed):
         shutil.copytree(frames_run / "p000" / "_frames", d / "p000" / "_frames")
     env = {**os.environ, "PYOPENGL_PLATFORM": "osmesa"}
-    subprocess.run(_cli("noise", str(tiny_dataset), "--out", str(ref), *args), check=True, env=env, capture_output=True)
-    proc = subprocess.Popen(_cli("noise", str(tiny_dataset), "--out", str(killed), *args), env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    subprocess.run(
+        _cli("noise", str(tiny_dataset), "--out", str(ref), *args), check=True, env=env, capture_output=True
+    )
+    proc = subprocess.Popen(
+        _cli("noise", str(tiny_dataset), "--out", str(killed), *args),
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     deadline = time.time() + 300
+
     def finished():
         return [p for p in (killed / "noise").rglob("*.json") if not p.name.startswith(".")]
 
@@ -85,7 +97,12 @@ def test_killed_noise_run_resumes_to_the_same_table(tiny_dataset, frames_run, tm
     proc.wait()
     assert 2 <= len(finished()) < 6, "the kill should land mid-way"
     assert not (killed / "noise.csv").exists()
-    subprocess.run(_cli("noise", str(tiny_dataset), "--out", str(killed), *args), check=True, env=env, capture_output=True)
+    subprocess.run(
+        _cli("noise", str(tiny_dataset), "--out", str(killed), *args),
+        check=True,
+        env=env,
+        capture_output=True,
+    )
     assert (killed / "noise.csv").read_bytes() == (ref / "noise.csv").read_bytes()
 
 
@@ -94,7 +111,9 @@ def test_units_run_on_a_dask_cluster():
     import math
 
     distributed = pytest.importorskip("dask.distributed")
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+    ) as cluster:
         out = harness.run_units([4.0, 9.0, 16.0, 25.0], math.sqrt, scheduler=cluster.scheduler_address)
     assert out == [2.0, 3.0, 4.0, 5.0]
 
@@ -115,16 +134,32 @@ def test_validation_pooled_and_within_panicle_match_scipy():
         base = rng.uniform(0.005, 0.02)  # each panicle's own baseline score
         for v in range(5):
             err = 0.2 + 0.3 * v + rng.normal(0, 0.05)
-            rows.append({"panicle": f"p{k}", "variant": str(v), "trans_mm_median": err, "rot_deg_median": err, "chamfer_mm": err,
-                         "ab_mse": base + 0.001 * err + rng.normal(0, 0.0005), "ab_ssim": -err, "lovo_ab_mse": base,
-                         "lovo_ab_ssim": -base, "psnr": -err})
+            rows.append(
+                {
+                    "panicle": f"p{k}",
+                    "variant": str(v),
+                    "trans_mm_median": err,
+                    "rot_deg_median": err,
+                    "chamfer_mm": err,
+                    "ab_mse": base + 0.001 * err + rng.normal(0, 0.0005),
+                    "ab_ssim": -err,
+                    "lovo_ab_mse": base,
+                    "lovo_ab_ssim": -base,
+                    "psnr": -err,
+                }
+            )
     out = {(r["source"], r["metric"], r["against"]): r for r in harness.validation(None, rows)}
     x = [r["trans_mm_median"] for r in rows]
     y = [r["ab_mse"] for r in rows]
     got = out[("ablation", "ab_mse", "trans_mm_median")]
     assert got["n"] == 30 and got["spearman"] == pytest.approx(spearmanr(x, y)[0], abs=1e-12)
-    per = [spearmanr([r["trans_mm_median"] for r in rows if r["panicle"] == p], [r["ab_mse"] for r in rows if r["panicle"] == p])[0]
-           for p in sorted({r["panicle"] for r in rows})]
+    per = [
+        spearmanr(
+            [r["trans_mm_median"] for r in rows if r["panicle"] == p],
+            [r["ab_mse"] for r in rows if r["panicle"] == p],
+        )[0]
+        for p in sorted({r["panicle"] for r in rows})
+    ]
     within = out[("ablation-within", "ab_mse", "trans_mm_median")]
     assert within["n"] == 6 and within["spearman"] == pytest.approx(np.mean(per), abs=1e-12)
     assert out[("ablation-within", "ab_ssim", "trans_mm_median")]["spearman"] == pytest.approx(-1.0)
@@ -168,12 +203,16 @@ def test_chunked_stereo_writes_the_same_frames(tiny_dataset, frames_run, tmp_pat
         harness.prepare_frames(*u)
     whole = sorted((frames_run / "p000" / "_frames").rglob("*.npz"))
     parts = sorted((tmp_path / "p000" / "_frames").rglob("*.npz"))
-    assert [p.relative_to(frames_run / "p000") for p in whole] == [p.relative_to(tmp_path / "p000") for p in parts]
+    assert [p.relative_to(frames_run / "p000") for p in whole] == [
+        p.relative_to(tmp_path / "p000") for p in parts
+    ]
     for a, b in zip(whole, parts):
         with np.load(a) as x, np.load(b) as y:
             for k in x.files:
                 np.testing.assert_array_equal(x[k], y[k])
-    assert (tmp_path / "p000" / "count2d.json").read_bytes() == (frames_run / "p000" / "count2d.json").read_bytes()
+    assert (tmp_path / "p000" / "count2d.json").read_bytes() == (
+        frames_run / "p000" / "count2d.json"
+    ).read_bytes()
 
 
 def test_score_tables_share_one_field_list():
@@ -184,6 +223,8 @@ def test_score_tables_share_one_field_list():
     from metrics.score import TABLE_FIELDS, PanicleScore
     from reports.report import SCORE_KEYS
 
-    assert set(TABLE_FIELDS) <= {f.name for f in fields(PanicleScore)} and len(set(TABLE_FIELDS)) == len(TABLE_FIELDS)
+    assert set(TABLE_FIELDS) <= {f.name for f in fields(PanicleScore)} and len(set(TABLE_FIELDS)) == len(
+        TABLE_FIELDS
+    )
     assert SCORE_FIELDS is TABLE_FIELDS and SCORE_KEYS is TABLE_FIELDS
     assert all(k in NOISE_COLUMNS and k in ABLATION_COLUMNS for k in TABLE_FIELDS)

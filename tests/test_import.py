@@ -66,11 +66,17 @@ def write_colmap_text(folder: Path, width, height, model, params, images) -> Pat
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "cameras.txt").write_text(
         "# Camera list with one line of data per camera:\n#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
-        f"1 {model} {width} {height} " + " ".join(repr(float(p)) for p in params) + "\n")
-    lines = ["# Image list with two lines of data per image:", "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
-             "#   POINTS2D[] as (X, Y, POINT3D_ID)"]
+        f"1 {model} {width} {height} " + " ".join(repr(float(p)) for p in params) + "\n"
+    )
+    lines = [
+        "# Image list with two lines of data per image:",
+        "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
+        "#   POINTS2D[] as (X, Y, POINT3D_ID)",
+    ]
     for k, (iid, q, t, name) in enumerate(images):
-        lines.append(" ".join([str(iid), *(repr(float(v)) for v in q), *(repr(float(v)) for v in t), "1", name]))
+        lines.append(
+            " ".join([str(iid), *(repr(float(v)) for v in q), *(repr(float(v)) for v in t), "1", name])
+        )
         lines.append("12.5 7.25 -1 3.0 4.0 17" if k % 2 else "")  # some images with keypoints, some without
     (folder / "images.txt").write_text("\n".join(lines) + "\n")
     (folder / "points3D.txt").write_text("# 3D point list\n")
@@ -118,7 +124,7 @@ def polygons(m: np.ndarray, up: int = 4) -> list[list[float]]:
     traced on a ``up``-times upsampled mask, so they lie within 0.5 / up px of the edges."""
     rows, cols = np.nonzero(m)
     r0, c0 = rows.min(), cols.min()
-    crop = m[r0:rows.max() + 1, c0:cols.max() + 1].astype(np.uint8)
+    crop = m[r0 : rows.max() + 1, c0 : cols.max() + 1].astype(np.uint8)
     big = np.pad(np.kron(crop, np.ones((up, up), np.uint8)), 1)
     contours, _ = cv2.findContours(big, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     offset = np.array([c0, r0], dtype=np.float64)
@@ -133,8 +139,14 @@ def write_coco(path: Path, panicle, *, style: str, skip_frames=(), omit_scores=F
     for k, fid in enumerate(panicle.frame_ids):
         if fid in skip_frames:
             continue
-        images.append({"id": 100 + k, "file_name": f"frames/{fid}.jpg", "width": panicle.calib.width,
-                       "height": panicle.calib.height})
+        images.append(
+            {
+                "id": 100 + k,
+                "file_name": f"frames/{fid}.jpg",
+                "width": panicle.calib.width,
+                "height": panicle.calib.height,
+            }
+        )
         mask, scores = panicle.load_mask(fid), panicle.load_scores(fid)
         for j, iid in enumerate(i for i in np.unique(mask) if i):
             m = mask == iid
@@ -144,14 +156,23 @@ def write_coco(path: Path, panicle, *, style: str, skip_frames=(), omit_scores=F
                     continue
             else:
                 seg = compressed_rle(m) if j % 2 else uncompressed_rle(m)
-            ann = {"id": len(anns) + 1, "image_id": 100 + k, "category_id": 7, "segmentation": seg, "iscrowd": 0,
-                   "area": int(m.sum())}
+            ann = {
+                "id": len(anns) + 1,
+                "image_id": 100 + k,
+                "category_id": 7,
+                "segmentation": seg,
+                "iscrowd": 0,
+                "area": int(m.sum()),
+            }
             if not omit_scores:
                 ann["score"] = scores[int(iid)]
             anns.append(ann)
             written.setdefault(fid, []).append(int(iid))
-    obj = {"images": images, "annotations": anns,
-           "categories": [{"id": 3, "name": "panicle"}, {"id": 7, "name": "seed"}]}
+    obj = {
+        "images": images,
+        "annotations": anns,
+        "categories": [{"id": 3, "name": "panicle"}, {"id": 7, "name": "seed"}],
+    }
     path.write_text(json.dumps(obj))
     return dict(obj, _written=written)
 
@@ -215,9 +236,13 @@ def test_jpeg_images_become_png(source, tmp_path):
     jpg = tmp_path / "jpg"
     jpg.mkdir()
     for fid in ids:
-        cv2.imwrite(str(jpg / f"{fid}.jpg"), cv2.imread(str(p.left_path(fid))), [cv2.IMWRITE_JPEG_QUALITY, 98])
+        cv2.imwrite(
+            str(jpg / f"{fid}.jpg"), cv2.imread(str(p.left_path(fid))), [cv2.IMWRITE_JPEG_QUALITY, 98]
+        )
     params, images = colmap_entries(p.calib, ids, p.poses[:3], ext=".jpg", model="SIMPLE_PINHOLE")
-    model = write_colmap_binary(tmp_path / "m", p.calib.width, p.calib.height, "SIMPLE_PINHOLE", params, images)
+    model = write_colmap_binary(
+        tmp_path / "m", p.calib.width, p.calib.height, "SIMPLE_PINHOLE", params, images
+    )
     (jpg / "not_registered.jpg").write_bytes((jpg / f"{ids[0]}.jpg").read_bytes())
     assert main(["import", "colmap", str(model), str(jpg), "--out", str(tmp_path / "ds" / "x")]) == 0
     got = load_panicle(tmp_path / "ds" / "x", require_right=False)
@@ -243,7 +268,19 @@ def test_closed_form_convention(tmp_path, fmt, model):
     writer(tmp_path / "model", 101, 81, model, params, images)
     (tmp_path / "img").mkdir()
     cv2.imwrite(str(tmp_path / "img" / "view.png"), np.zeros((81, 101, 3), np.uint8))
-    assert main(["import", "colmap", str(tmp_path / "model"), str(tmp_path / "img"), "--out", str(tmp_path / "d" / "p")]) == 0
+    assert (
+        main(
+            [
+                "import",
+                "colmap",
+                str(tmp_path / "model"),
+                str(tmp_path / "img"),
+                "--out",
+                str(tmp_path / "d" / "p"),
+            ]
+        )
+        == 0
+    )
     p = load_panicle(tmp_path / "d" / "p", require_right=False)
     assert p.frame_ids == ["view"]
     T = p.poses[0]
@@ -257,8 +294,23 @@ def test_closed_form_convention(tmp_path, fmt, model):
 def test_stereo_import_with_rig(source, roundtrip, tmp_path):
     model = roundtrip["base"] / "colmap_txt" / "sparse" / "0"
     dest = tmp_path / "stereo" / "p000"
-    assert main(["import", "colmap", str(model), str(source / "left"), "--out", str(dest),
-                 "--rig", str(source / "calib.json"), "--right-images", str(source / "right")]) == 0
+    assert (
+        main(
+            [
+                "import",
+                "colmap",
+                str(model),
+                str(source / "left"),
+                "--out",
+                str(dest),
+                "--rig",
+                str(source / "calib.json"),
+                "--right-images",
+                str(source / "right"),
+            ]
+        )
+        == 0
+    )
     got = load_panicle(dest)  # right images required
     src = read_calib(source / "calib.json")
     assert not got.calib.monocular and got.has_right
@@ -268,10 +320,26 @@ def test_stereo_import_with_rig(source, roundtrip, tmp_path):
 
 def test_scale_multiplies_camera_centres(roundtrip, tmp_path, source):
     model = roundtrip["base"] / "colmap_bin" / "sparse" / "0"
-    assert main(["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "s" / "p"), "--scale", "0.5"]) == 0
+    assert (
+        main(
+            [
+                "import",
+                "colmap",
+                str(model),
+                str(source / "left"),
+                "--out",
+                str(tmp_path / "s" / "p"),
+                "--scale",
+                "0.5",
+            ]
+        )
+        == 0
+    )
     got = read_poses(tmp_path / "s" / "p" / "poses.json")
     src = load_panicle(source).poses
-    np.testing.assert_allclose(np.stack([f.T_world_cam for f in got])[:, :3, 3], 0.5 * src[:, :3, 3], atol=1e-9)
+    np.testing.assert_allclose(
+        np.stack([f.T_world_cam for f in got])[:, :3, 3], 0.5 * src[:, :3, 3], atol=1e-9
+    )
 
 
 # ------------------------------------------------------------------ COCO
@@ -297,8 +365,12 @@ def test_coco_polygons_default_score_and_empty_frames(source, roundtrip, tmp_pat
     shutil.copytree(roundtrip["bin"], dest)
     p = load_panicle(source)
     skip = (p.frame_ids[0],)
-    written = write_coco(tmp_path / "poly.json", p, style="poly", skip_frames=skip, omit_scores=True)["_written"]
-    assert main(["import", "coco", str(tmp_path / "poly.json"), "--dataset", str(dest), "--category", "7"]) == 0
+    written = write_coco(tmp_path / "poly.json", p, style="poly", skip_frames=skip, omit_scores=True)[
+        "_written"
+    ]
+    assert (
+        main(["import", "coco", str(tmp_path / "poly.json"), "--dataset", str(dest), "--category", "7"]) == 0
+    )
     got = load_panicle(dest, require_right=False)
     assert not got.load_mask(skip[0]).any() and got.load_scores(skip[0]) == {}
     ious = []
@@ -329,7 +401,10 @@ def test_same_score_as_original(roundtrip, tmp_path):
     write_ply(cloud, np.concatenate(pts), np.concatenate(cols), np.concatenate(frame))
     scores = []
     for panicle, name in ((roundtrip["source"], "a.json"), (roundtrip["txt"], "b.json")):
-        assert main(["score", "--cloud", str(cloud), "--panicle", str(panicle), "--out", str(tmp_path / name)]) == 0
+        assert (
+            main(["score", "--cloud", str(cloud), "--panicle", str(panicle), "--out", str(tmp_path / name)])
+            == 0
+        )
         scores.append(json.loads((tmp_path / name).read_text()))
     a, b = scores
     assert a["n_seeds"] > 0
@@ -357,7 +432,9 @@ def test_monocular_calib_round_trip_and_checks(tmp_path):
 def test_reconstruct_refuses_monocular(roundtrip, tmp_path, capsys, extra):
     extra = [str(tmp_path) if a == "DISP" else a for a in extra]
     capsys.readouterr()
-    code = main(["reconstruct", str(roundtrip["bin"].parent), "--out", str(tmp_path / "run"), "--no-score", *extra])
+    code = main(
+        ["reconstruct", str(roundtrip["bin"].parent), "--out", str(tmp_path / "run"), "--no-score", *extra]
+    )
     err = capsys.readouterr().err.strip()
     assert code == 2 and "\n" not in err
     assert "monocular calibration" in err and "panicle score" in err
@@ -385,26 +462,42 @@ def _tiny_model(tmp_path: Path, source: Path, model="PINHOLE", fmt="txt", n=2) -
 @pytest.mark.parametrize("fmt", ["txt", "bin"])
 def test_radial_camera_model_refused(source, tmp_path, capsys, fmt):
     model = _tiny_model(tmp_path, source, model="SIMPLE_RADIAL", fmt=fmt)
-    _bad(capsys, ["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
-         "SIMPLE_RADIAL", tmp_path / "new")
-    _bad(capsys, ["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
-         "colmap image_undistorter", tmp_path / "new")
+    _bad(
+        capsys,
+        ["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
+        "SIMPLE_RADIAL",
+        tmp_path / "new",
+    )
+    _bad(
+        capsys,
+        ["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
+        "colmap image_undistorter",
+        tmp_path / "new",
+    )
 
 
 def test_unknown_camera_model(source, tmp_path, capsys):
     model = _tiny_model(tmp_path, source)
     text = (model / "cameras.txt").read_text().replace(" PINHOLE ", " FANCY_LENS ")
     (model / "cameras.txt").write_text(text)
-    _bad(capsys, ["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
-         "unknown camera model 'FANCY_LENS'", tmp_path / "new")
+    _bad(
+        capsys,
+        ["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
+        "unknown camera model 'FANCY_LENS'",
+        tmp_path / "new",
+    )
 
 
 def test_image_names_matching_no_file(source, tmp_path, capsys):
     model = _tiny_model(tmp_path, source)
     text = (model / "images.txt").read_text().replace("001.png", "IMG_0001.JPG")
     (model / "images.txt").write_text(text)
-    _bad(capsys, ["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
-         "IMG_0001.JPG", tmp_path / "new")
+    _bad(
+        capsys,
+        ["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
+        "IMG_0001.JPG",
+        tmp_path / "new",
+    )
 
 
 @pytest.mark.parametrize("cut", [5, -3, "model_id", "trailing"])
@@ -418,8 +511,12 @@ def test_corrupt_cameras_bin(source, tmp_path, capsys, cut):
     else:
         raw = raw[:cut]
     (model / "cameras.bin").write_bytes(raw)
-    _bad(capsys, ["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
-         "corrupt COLMAP binary file", tmp_path / "new")
+    _bad(
+        capsys,
+        ["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
+        "corrupt COLMAP binary file",
+        tmp_path / "new",
+    )
 
 
 def test_failure_while_writing_leaves_nothing(source, tmp_path, capsys):
@@ -438,7 +535,9 @@ def test_existing_output_refused(source, tmp_path, capsys):
     model = _tiny_model(tmp_path, source)
     (tmp_path / "ds" / "p").mkdir(parents=True)
     capsys.readouterr()
-    assert main(["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "ds" / "p")]) == 2
+    assert (
+        main(["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "ds" / "p")]) == 2
+    )
     assert "already exists" in capsys.readouterr().err
 
 
@@ -448,11 +547,20 @@ def test_coco_image_matching_no_frame(roundtrip, source, tmp_path, capsys):
     obj = write_coco(tmp_path / "a.json", load_panicle(source), style="rle")
     obj["images"][2]["file_name"] = "frames/IMG_9999.jpg"
     (tmp_path / "a.json").write_text(json.dumps(obj))
-    _bad(capsys, ["import", "coco", str(tmp_path / "a.json"), "--dataset", str(dest), "--category", "seed"],
-         "IMG_9999.jpg", dest / "masks")
+    _bad(
+        capsys,
+        ["import", "coco", str(tmp_path / "a.json"), "--dataset", str(dest), "--category", "seed"],
+        "IMG_9999.jpg",
+        dest / "masks",
+    )
     assert sorted(q.name for q in dest.iterdir()) == ["calib.json", "left", "poses.json"]
     # several categories and none chosen: one line listing them
-    _bad(capsys, ["import", "coco", str(tmp_path / "a.json"), "--dataset", str(dest)], "seed (7)", dest / "masks")
+    _bad(
+        capsys,
+        ["import", "coco", str(tmp_path / "a.json"), "--dataset", str(dest)],
+        "seed (7)",
+        dest / "masks",
+    )
 
 
 def test_coco_refuses_to_overwrite_masks_without_replace(roundtrip, tmp_path, capsys):

@@ -14,7 +14,9 @@ R_SEED = 0.00165
 # ------------------------------------------------------------------ a naive ray-cast scene (the oracle)
 
 
-def _sphere_scene(rng, *, n_rings=7, per_ring=9, cyl_radius=0.008, distance=0.05, f=180.0, size=(120, 160), jitter=0.0002):
+def _sphere_scene(
+    rng, *, n_rings=7, per_ring=9, cyl_radius=0.008, distance=0.05, f=180.0, size=(120, 160), jitter=0.0002
+):
     """Spheres of radius R_SEED on the camera-facing half of a vertical cylinder, ray-cast per pixel.
 
     Returns (points (n, 3), instance (n,), pixels (n, 2), K, width, height, centres (s, 3) camera frame,
@@ -64,18 +66,31 @@ def test_fit_seed_recovers_a_sphere_from_a_cap_and_silhouette_rays():
     phis = np.linspace(0, 2 * np.pi, 40, endpoint=False)
     rays = np.cos(half) * a + np.sin(half) * (np.cos(phis)[:, None] * e1 + np.sin(phis)[:, None] * e2)
     for radius_sigma in (0.0, 0.25 * R_SEED):
-        c, r = lmk.fit_seed(pts, rays, radius=R_SEED, depth_sigma=1e-4, ray_sigma=1e-4, radius_sigma=radius_sigma)
+        c, r = lmk.fit_seed(
+            pts, rays, radius=R_SEED, depth_sigma=1e-4, ray_sigma=1e-4, radius_sigma=radius_sigma
+        )
         np.testing.assert_allclose(c, c_true, atol=1e-8)
         assert r == pytest.approx(R_SEED, abs=1e-8)
     # A radius prior 10 % off: free, the exact data win; fixed, the centre moves to keep the wrong radius.
-    c, r = lmk.fit_seed(pts, rays, radius=1.1 * R_SEED, depth_sigma=1e-5, ray_sigma=1e-5, radius_sigma=0.25 * R_SEED)
+    c, r = lmk.fit_seed(
+        pts, rays, radius=1.1 * R_SEED, depth_sigma=1e-5, ray_sigma=1e-5, radius_sigma=0.25 * R_SEED
+    )
     assert r == pytest.approx(R_SEED, rel=1e-3) and np.linalg.norm(c - c_true) < 2e-6
     with pytest.raises(ValueError, match="at least 3 points and rays; got 1 points and 1 rays"):
         lmk.fit_seed(pts[:1], rays[:1], radius=R_SEED, depth_sigma=1e-4, ray_sigma=1e-4)
 
 
-def _fit_seed_reference(points: np.ndarray, rays: np.ndarray, *, radius: float, depth_sigma: float, ray_sigma,
-             radius_sigma: float = 0.0, huber: float = 2.0, iterations: int = 12) -> tuple[np.ndarray, float]:
+def _fit_seed_reference(
+    points: np.ndarray,
+    rays: np.ndarray,
+    *,
+    radius: float,
+    depth_sigma: float,
+    ray_sigma,
+    radius_sigma: float = 0.0,
+    huber: float = 2.0,
+    iterations: int = 12,
+) -> tuple[np.ndarray, float]:
     """The per-seed Gauss-Newton loop fit_seeds batches (kept as written before batching)."""
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     D = np.asarray(rays, dtype=np.float64).reshape(-1, 3)
@@ -133,16 +148,30 @@ def test_fit_seeds_matches_the_seed_by_seed_loop():
         D = c + rng.normal(0, R_SEED, (q, 3))
         D /= np.linalg.norm(D, axis=1, keepdims=True)
         pts.append(P), psd.append(np.full(len(P), k)), rays.append(D), rsd.append(np.full(q, k))
-        want.append(_fit_seed_reference(P, D, radius=R_SEED, depth_sigma=1.5e-4, ray_sigma=1e-4 * (1 + k % 3),
-                                        radius_sigma=0.25 * R_SEED if k % 2 else 0.0))
+        want.append(
+            _fit_seed_reference(
+                P,
+                D,
+                radius=R_SEED,
+                depth_sigma=1.5e-4,
+                ray_sigma=1e-4 * (1 + k % 3),
+                radius_sigma=0.25 * R_SEED if k % 2 else 0.0,
+            )
+        )
     for free in (0, 1):  # fit_seeds takes one radius prior for all seeds: compare each half on its own
         ks = [k for k in range(25) if k % 2 == free]
         slot = {k: i for i, k in enumerate(ks)}
-        C, r = lmk.fit_seeds(np.concatenate([pts[k] for k in ks]), np.concatenate([[slot[k]] * len(pts[k]) for k in ks]),
-                             np.concatenate([rays[k] for k in ks]).reshape(-1, 3),
-                             np.concatenate([[slot[k]] * len(rays[k]) for k in ks]).astype(np.int64), len(ks),
-                             radius=R_SEED, depth_sigma=1.5e-4, ray_sigma=np.array([1e-4 * (1 + k % 3) for k in ks]),
-                             radius_sigma=0.25 * R_SEED if free else 0.0)
+        C, r = lmk.fit_seeds(
+            np.concatenate([pts[k] for k in ks]),
+            np.concatenate([[slot[k]] * len(pts[k]) for k in ks]),
+            np.concatenate([rays[k] for k in ks]).reshape(-1, 3),
+            np.concatenate([[slot[k]] * len(rays[k]) for k in ks]).astype(np.int64),
+            len(ks),
+            radius=R_SEED,
+            depth_sigma=1.5e-4,
+            ray_sigma=np.array([1e-4 * (1 + k % 3) for k in ks]),
+            radius_sigma=0.25 * R_SEED if free else 0.0,
+        )
         np.testing.assert_allclose(C, np.array([want[k][0] for k in ks]), rtol=0, atol=1e-12)
         np.testing.assert_allclose(r, np.array([want[k][1] for k in ks]), rtol=0, atol=1e-12)
 
@@ -192,8 +221,10 @@ def test_silhouette_incidence_of_a_cylinder():
     np.testing.assert_allclose(inc, np.arcsin([0.0, 0.5, 1.0, 0.8]), atol=1e-9)
     # A crop of the label image with its origin gives the same angles (frame_landmarks works on crops).
     crop = labels[3:27, 30:100]
-    np.testing.assert_array_equal(lmk.silhouette_incidence(crop, centres, K, R_SEED, origin=(3, 30)),
-                                  lmk.silhouette_incidence(np.pad(crop, ((3, 3), (30, 20)), constant_values=-1), centres, K, R_SEED))
+    np.testing.assert_array_equal(
+        lmk.silhouette_incidence(crop, centres, K, R_SEED, origin=(3, 30)),
+        lmk.silhouette_incidence(np.pad(crop, ((3, 3), (30, 20)), constant_values=-1), centres, K, R_SEED),
+    )
 
 
 def _fill_reference(lab, fill_px):
@@ -203,7 +234,14 @@ def _fill_reference(lab, fill_px):
     for _ in range(fill_px):
         holes = lab < 0
         P = np.pad(lab, 1, constant_values=-1)
-        nb = np.stack([P[1 + dr:1 + dr + hh, 1 + dc:1 + dc + ww] for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc])
+        nb = np.stack(
+            [
+                P[1 + dr : 1 + dr + hh, 1 + dc : 1 + dc + ww]
+                for dr in (-1, 0, 1)
+                for dc in (-1, 0, 1)
+                if dr or dc
+            ]
+        )
         best = np.full((hh, ww), -1, np.int64)
         best_n = np.zeros((hh, ww), np.int64)
         for k in range(8):
@@ -333,8 +371,12 @@ def test_translation_vote_equals_scoring_every_candidate(case):
         a = np.round(a / 0.0034) * 0.0034
         b = a + np.array([0.0034, 0.0, 0.0])
     else:
-        b = cam.transform(cam.rigid(cam.rotation_from_rotvec(rng.normal(0, 0.02, 3)), rng.normal(0, 0.0015, 3)), a)
-        b = b[rng.permutation(len(b))[: max(3, int(0.8 * len(b)))]] + rng.normal(0, 0.0002, (max(3, int(0.8 * len(b))), 3))
+        b = cam.transform(
+            cam.rigid(cam.rotation_from_rotvec(rng.normal(0, 0.02, 3)), rng.normal(0, 0.0015, 3)), a
+        )
+        b = b[rng.permutation(len(b))[: max(3, int(0.8 * len(b)))]] + rng.normal(
+            0, 0.0002, (max(3, int(0.8 * len(b))), 3)
+        )
     kw = dict(radius=float(rng.uniform(0.5, 2.0)) * R_SEED, gate=float(rng.uniform(0.2, 0.6)) * R_SEED)
     if case % 2:
         kw.update(axis=np.array([0.0, 0.2, 1.0]), axial_radius=float(rng.uniform(0.5, 3.0)) * R_SEED)
@@ -370,7 +412,9 @@ def test_rigid_fit_recovers_motion_and_its_information_is_the_source_frame_hessi
     rng = np.random.default_rng(3)
     a = _cloud(rng)
     ray = a / np.linalg.norm(a, axis=1, keepdims=True)
-    cov = (0.05e-3) ** 2 * np.eye(3)[None] + ((0.15e-3) ** 2 - (0.05e-3) ** 2) * np.einsum("ni,nj->nij", ray, ray)
+    cov = (0.05e-3) ** 2 * np.eye(3)[None] + ((0.15e-3) ** 2 - (0.05e-3) ** 2) * np.einsum(
+        "ni,nj->nij", ray, ray
+    )
     G = cam.small_transform(np.deg2rad([5.0, -20.0, 3.0]), [0.012, 0.001, 0.004])  # a 45-deg-like neighbour
     b = cam.transform(G, a)
     T0 = cam.small_transform(np.deg2rad([0.3, 0.2, -0.1]), [0.001, -0.0005, 0.0008]) @ G
@@ -380,7 +424,11 @@ def test_rigid_fit_recovers_motion_and_its_information_is_the_source_frame_hessi
     # Convention: cost(T exp(xi)) = xi^T H xi for a perturbation xi = (rotation, translation) in frame i
     # (Open3D's pose-graph residual log(inv(T_edge) @ T_i_to_j)); a left (frame j) perturbation differs.
     # Measured: the right-perturbation cost matches to 1e-5 relative, a left one is 4-9 % off.
-    for xi in (np.array([1e-4, 0, 0, 0, 0, 0]), np.array([0, 0, 2e-4, 1e-6, -2e-6, 3e-6]), np.array([0, 0, 0, 0, 0, 5e-6])):
+    for xi in (
+        np.array([1e-4, 0, 0, 0, 0, 0]),
+        np.array([0, 0, 2e-4, 1e-6, -2e-6, 3e-6]),
+        np.array([0, 0, 0, 0, 0, 5e-6]),
+    ):
         right = _fit_cost(T @ cam.small_transform(xi[:3], xi[3:]), a, b, cov, cov)
         assert right == pytest.approx(xi @ H @ xi, rel=1e-3)
     for xi in (np.array([1e-4, 0, 0, 0, 0, 0]), np.array([0, 1e-4, 0, 0, 0, 0])):
@@ -393,7 +441,9 @@ def test_rigid_fit_information_predicts_the_scatter_of_the_fit():
     rng = np.random.default_rng(4)
     a = _cloud(rng)
     ray = a / np.linalg.norm(a, axis=1, keepdims=True)
-    cov = (0.05e-3) ** 2 * np.eye(3)[None] + ((0.15e-3) ** 2 - (0.05e-3) ** 2) * np.einsum("ni,nj->nij", ray, ray)
+    cov = (0.05e-3) ** 2 * np.eye(3)[None] + ((0.15e-3) ** 2 - (0.05e-3) ** 2) * np.einsum(
+        "ni,nj->nij", ray, ray
+    )
     L = np.linalg.cholesky(cov)
     G = cam.small_transform(np.deg2rad([0.0, -15.0, 0.0]), [0.010, 0.0, 0.002])
     xis, H = [], None
@@ -412,7 +462,9 @@ def test_register_landmarks_recovers_a_motion_from_a_poor_initial_guess():
     rng = np.random.default_rng(5)
     a = _cloud(rng)
     ray = a / np.linalg.norm(a, axis=1, keepdims=True)
-    cov = (0.08e-3) ** 2 * np.eye(3)[None] + ((0.2e-3) ** 2 - (0.08e-3) ** 2) * np.einsum("ni,nj->nij", ray, ray)
+    cov = (0.08e-3) ** 2 * np.eye(3)[None] + ((0.2e-3) ** 2 - (0.08e-3) ** 2) * np.einsum(
+        "ni,nj->nij", ray, ray
+    )
     G = cam.small_transform(np.deg2rad([2.0, 22.5, 0.0]), [-0.02, 0.001, 0.004])
     b = cam.transform(G, a) + rng.normal(0, 0.05e-3, a.shape)
     la = lmk.Landmarks(a, np.arange(len(a)), cov, np.zeros(len(a)))

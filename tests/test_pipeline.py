@@ -26,7 +26,9 @@ def test_scene_centre_closed_form():
     from reconstruct.camera import look_at
 
     target = np.array([0.01, -0.02, 0.3])
-    poses = np.stack([look_at(target + 0.2 * np.array([np.cos(a), np.sin(a), 0.1]), target) for a in np.linspace(0, 6, 7)])
+    poses = np.stack(
+        [look_at(target + 0.2 * np.array([np.cos(a), np.sin(a), 0.1]), target) for a in np.linspace(0, 6, 7)]
+    )
     np.testing.assert_allclose(scene_centre(poses), target, atol=1e-9)
     lo, hi = depth_range(poses, rel_margin=0.0)
     assert lo == pytest.approx(np.linalg.norm(0.2 * np.array([1, 0, 0.1])), rel=1e-9) == hi
@@ -35,8 +37,18 @@ def test_scene_centre_closed_form():
 @pytest.fixture(scope="module")
 def tiny_run(tiny_dataset, tmp_path_factory):
     run = tmp_path_factory.mktemp("recon") / "run"
-    code = main(["reconstruct", str(tiny_dataset), "--out", str(run), "--panicle", "p000",
-                 "--variant", ",".join(VARIANT_NAMES)])
+    code = main(
+        [
+            "reconstruct",
+            str(tiny_dataset),
+            "--out",
+            str(run),
+            "--panicle",
+            "p000",
+            "--variant",
+            ",".join(VARIANT_NAMES),
+        ]
+    )
     assert code == 0
     return run
 
@@ -47,11 +59,25 @@ def test_every_variant_writes_the_run_layout(tiny_run, tiny_dataset):
 
     for v in VARIANT_NAMES:
         d = tiny_run / "p000" / v
-        for name in ("cloud.ply", "poses.json", "seeds.csv", "count.json", "score.json", "timing.json", "run.json",
-                     "pose_error.json", "seed_sites.ply", "score_seeds.csv"):
+        for name in (
+            "cloud.ply",
+            "poses.json",
+            "seeds.csv",
+            "count.json",
+            "score.json",
+            "timing.json",
+            "run.json",
+            "pose_error.json",
+            "seed_sites.ply",
+            "score_seeds.csv",
+        ):
             assert (d / name).is_file(), f"{v}: {name} missing"
         cloud = read_cloud(d / "cloud.ply")
-        assert len(cloud.points) > 1000 and cloud.frame is not None and set(np.unique(cloud.frame)) <= set(range(16))
+        assert (
+            len(cloud.points) > 1000
+            and cloud.frame is not None
+            and set(np.unique(cloud.frame)) <= set(range(16))
+        )
         score = json.loads((d / "score.json").read_text())
         assert 0 < score["ab_mse"] and -1 <= score["ab_ssim"] <= 1 and score["n_seeds"] > 0
         run = json.loads((d / "run.json").read_text())
@@ -64,7 +90,21 @@ def test_every_variant_writes_the_run_layout(tiny_run, tiny_dataset):
 @pytest.mark.slow
 def test_rerun_skips_finished_units(tiny_run, tiny_dataset, capsys):
     before = (tiny_run / "p000" / "ours" / "run.json").stat().st_mtime_ns
-    assert main(["reconstruct", str(tiny_dataset), "--out", str(tiny_run), "--panicle", "p000", "--variant", "ours"]) == 0
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(tiny_dataset),
+                "--out",
+                str(tiny_run),
+                "--panicle",
+                "p000",
+                "--variant",
+                "ours",
+            ]
+        )
+        == 0
+    )
     assert (tiny_run / "p000" / "ours" / "run.json").stat().st_mtime_ns == before
 
 
@@ -162,8 +202,22 @@ def test_monocular_capture_reconstructs_from_depth_maps(tiny_dataset, tmp_path, 
     (ds / "p000" / "calib.json").write_text(json.dumps(calib))
     assert main(["reconstruct", str(ds), "--out", str(tmp_path / "r0"), "--no-score"]) == 2
     assert "--depth-dir" in capsys.readouterr().err
-    assert main(["reconstruct", str(ds), "--out", str(tmp_path / "r1"), "--no-score", "--variant", "ours,arm-kinematics",
-                 "--depth-dir", str(ds / "p000" / "gt" / "depth")]) == 0
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(ds),
+                "--out",
+                str(tmp_path / "r1"),
+                "--no-score",
+                "--variant",
+                "ours,arm-kinematics",
+                "--depth-dir",
+                str(ds / "p000" / "gt" / "depth"),
+            ]
+        )
+        == 0
+    )
     ours = json.loads((tmp_path / "r1" / "p000" / "ours" / "pose_error.json").read_text())
     kin = json.loads((tmp_path / "r1" / "p000" / "arm-kinematics" / "pose_error.json").read_text())
     assert ours["trans_mm_median"] < 0.2 * kin["trans_mm_median"]  # exact depth: registration works as on GT

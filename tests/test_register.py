@@ -36,7 +36,9 @@ def _ring(n, radius=0.1, z=0.0, phase=0.0):
     poses = []
     for k in range(n):
         a = 2 * np.pi * k / n + phase
-        poses.append(cam.look_at(np.array([radius * np.cos(a), radius * np.sin(a), z]), np.array([0.0, 0.0, 0.0])))
+        poses.append(
+            cam.look_at(np.array([radius * np.cos(a), radius * np.sin(a), z]), np.array([0.0, 0.0, 0.0]))
+        )
     return np.stack(poses)
 
 
@@ -57,7 +59,10 @@ def test_variants_are_configs_of_the_five_names():
     assert set(reg.VARIANTS) == {"ours", "no-shift", "no-final-opt", "full-cloud-icp", "arm-kinematics"}
     assert not reg.VARIANTS["no-shift"].use_shift_search and reg.VARIANTS["ours"].use_shift_search
     assert not reg.VARIANTS["no-final-opt"].use_pose_graph
-    assert reg.VARIANTS["full-cloud-icp"].icp_points == "full" and reg.VARIANTS["full-cloud-icp"].pair_method == "icp"
+    assert (
+        reg.VARIANTS["full-cloud-icp"].icp_points == "full"
+        and reg.VARIANTS["full-cloud-icp"].pair_method == "icp"
+    )
     assert all(reg.VARIANTS[v].pair_method == "landmarks" for v in ("ours", "no-shift", "no-final-opt"))
     assert not reg.VARIANTS["arm-kinematics"].enabled
     # Thresholds follow the one scale.
@@ -82,8 +87,19 @@ def test_config_and_frame_validation_messages():
     bad[0, 0] = 2.0
     with pytest.raises(ValueError, match="T_prior must be a rigid"):
         reg.make_frame(np.zeros((5, 3)), np.zeros(5, int), np.zeros(5), K, 100, 80, bad)
-    with pytest.raises(ValueError, match=r"pixels must be \(n, 2\) = \(5, 2\) integer \(row, col\); got shape \(5, 3\)"):
-        reg.make_frame(np.zeros((5, 3)), np.zeros(5, int), np.zeros(5), K, 100, 80, np.eye(4), pixels=np.zeros((5, 3), int))
+    with pytest.raises(
+        ValueError, match=r"pixels must be \(n, 2\) = \(5, 2\) integer \(row, col\); got shape \(5, 3\)"
+    ):
+        reg.make_frame(
+            np.zeros((5, 3)),
+            np.zeros(5, int),
+            np.zeros(5),
+            K,
+            100,
+            80,
+            np.eye(4),
+            pixels=np.zeros((5, 3), int),
+        )
     with pytest.raises(ValueError, match="pair_method must be 'landmarks' or 'icp'; got 'sift'"):
         reg.RegisterConfig(pair_method="sift")
     with pytest.raises(ValueError, match="match_gate_factors must be positive"):
@@ -125,7 +141,14 @@ def test_frame_graph_double_ring_has_ring_inter_ring_and_closure_edges():
     # Frames 11 and 12 are far apart (other side of the gap); the rings are joined by one odometry edge.
     odo = [(e.i, e.j) for e in edges if e.kind == "odometry"]
     assert len(odo) == 23
-    assert len(reg.chain_poses(24, [reg.Constraint(i, j, np.eye(4), np.eye(6), False) for i, j in odo], np.eye(4))) == 24
+    assert (
+        len(
+            reg.chain_poses(
+                24, [reg.Constraint(i, j, np.eye(4), np.eye(6), False) for i, j in odo], np.eye(4)
+            )
+        )
+        == 24
+    )
 
 
 def test_frame_graph_is_connected_for_any_frame_order():
@@ -148,7 +171,9 @@ def test_mask_shift_finds_known_pixel_shift():
         a |= (yy - cy) ** 2 + (xx - cx) ** 2 <= r * r
     du, dv = 7, -4
     b = np.zeros_like(a)
-    b[max(dv, 0):90 + min(dv, 0), max(du, 0):120 + min(du, 0)] = a[max(-dv, 0):90 - max(dv, 0), max(-du, 0):120 - max(du, 0)]
+    b[max(dv, 0) : 90 + min(dv, 0), max(du, 0) : 120 + min(du, 0)] = a[
+        max(-dv, 0) : 90 - max(dv, 0), max(-du, 0) : 120 - max(du, 0)
+    ]
     res = reg.mask_shift(a, b, radius=10)
     assert (res.du, res.dv) == (du, dv)
     assert res.iou_after > 0.95 > res.iou_before
@@ -168,7 +193,9 @@ def test_shift_search_recovers_lateral_prior_offset():
     for T_true, T_prior in ((T_i, T_i), (T_j, cam.rigid(None, offset) @ T_j)):
         pts_w = _sphere_surface_points(rng, centres, SEED_R, 400, T_true[:3, 3])
         pts_c = cam.transform(cam.invert(T_true), pts_w)
-        frames.append(reg.make_frame(pts_c, np.ones(len(pts_c), int), np.ones(len(pts_c)), K, 320, 240, T_prior))
+        frames.append(
+            reg.make_frame(pts_c, np.ones(len(pts_c), int), np.ones(len(pts_c)), K, 320, 240, T_prior)
+        )
     res = reg.shift_search(frames[0], frames[1], reg.RegisterConfig())
     px = res.pixel_m  # metres per virtual pixel at the seeds' depth
     assert res.du == pytest.approx(0.0013 / px, abs=1.0)
@@ -189,10 +216,14 @@ def test_icp_recovers_known_small_motion_of_seed_cloud():
     # Two independent samplings of the same visible seed surfaces.
     a_w = _sphere_surface_points(rng, centres, SEED_R, 600, eye)
     b_w = _sphere_surface_points(rng, centres, SEED_R, 600, eye)
-    G = cam.small_transform(np.deg2rad(0.5) * np.array([0.3, -0.8, 0.52]) / np.linalg.norm([0.3, -0.8, 0.52]),
-                            np.array([0.0006, -0.0005, 0.0006]))  # ~1 mm, 0.5 deg
+    G = cam.small_transform(
+        np.deg2rad(0.5) * np.array([0.3, -0.8, 0.52]) / np.linalg.norm([0.3, -0.8, 0.52]),
+        np.array([0.0006, -0.0005, 0.0006]),
+    )  # ~1 mm, 0.5 deg
     dst = cam.transform(cam.invert(T_cam), b_w)  # target camera frame
-    src = cam.transform(cam.invert(G), cam.transform(cam.invert(T_cam), a_w))  # source frame = target moved by G
+    src = cam.transform(
+        cam.invert(G), cam.transform(cam.invert(T_cam), a_w)
+    )  # source frame = target moved by G
     start = _motion_error(np.eye(4), G)
     assert start[0] > 0.0009 and start[1] > 0.49
     res = reg.pairwise_icp(src, dst, np.eye(4), reg.RegisterConfig())
@@ -236,7 +267,11 @@ def test_pose_graph_returns_truth_on_noise_free_ring():
         init[k] = cam.small_transform(rng.normal(0, 0.01, 3), rng.normal(0, 0.003, 3)) @ truth[k]
     cons = _ring_constraints(truth, loops=((0, 11), (0, 6), (3, 9)))
     # A wrong loop closure (5 mm off): uncertain, so the line process prunes it.
-    cons.append(reg.Constraint(2, 8, cam.rigid(None, [0.005, 0.0, 0.0]) @ _rel(truth[2], truth[8]), np.eye(6) * 1e4, True))
+    cons.append(
+        reg.Constraint(
+            2, 8, cam.rigid(None, [0.005, 0.0, 0.0]) @ _rel(truth[2], truth[8]), np.eye(6) * 1e4, True
+        )
+    )
     res = reg.optimize_pose_graph(init, cons, max_correspondence_distance=0.0007)
     assert res.kept == (True,) * (len(cons) - 1) + (False,)
     for P, T in zip(res.poses, truth):
@@ -291,8 +326,13 @@ def test_prior_information_is_a_conservative_model_of_the_kinematic_error():
         xs = []
         for _ in range(2000):
             ax, td = rng.normal(size=3), rng.normal(size=3)
-            E = cam.small_transform(ax / np.linalg.norm(ax) * np.radians(0.3), td / np.linalg.norm(td) * 0.003)
-            J = [cam.small_transform(rng.normal(0, np.radians(0.03), 3), rng.normal(0, 0.0003, 3)) for _ in range(2)]
+            E = cam.small_transform(
+                ax / np.linalg.norm(ax) * np.radians(0.3), td / np.linalg.norm(td) * 0.003
+            )
+            J = [
+                cam.small_transform(rng.normal(0, np.radians(0.03), 3), rng.normal(0, 0.0003, 3))
+                for _ in range(2)
+            ]
             D = cam.invert(_rel(Ti @ E @ J[0], Tj @ E @ J[1])) @ _rel(Ti, Tj)  # Open3D's edge residual
             xs.append(np.r_[cam.rotvec_from_rotation(D[:3, :3]), D[:3, 3]])
         rms = np.sqrt(np.mean(np.square(xs), axis=0))
@@ -301,7 +341,9 @@ def test_prior_information_is_a_conservative_model_of_the_kinematic_error():
         assert sigma[0] < 2 * rms[:3].max() and sigma[3] < 2 * rms[3:].max()
     # More hand-eye error, less information.
     loose = dataclasses.replace(cfg, prior_error_m=0.006)
-    assert np.all(np.diag(reg.prior_information(Ti, Tj, loose))[3:] < np.diag(reg.prior_information(Ti, Tj, cfg))[3:])
+    assert np.all(
+        np.diag(reg.prior_information(Ti, Tj, loose))[3:] < np.diag(reg.prior_information(Ti, Tj, cfg))[3:]
+    )
 
 
 def test_fuse_relative_weights_by_information():
@@ -317,8 +359,10 @@ def test_fuse_relative_weights_by_information():
 
 
 def test_line_process_distance_sets_mu_to_the_chi2_level():
-    cons = [reg.Constraint(0, 1, np.eye(4), np.diag([1.0] * 5 + [4e6]), False),
-            reg.Constraint(1, 2, np.eye(4), np.diag([1.0] * 5 + [16e6]), True)]
+    cons = [
+        reg.Constraint(0, 1, np.eye(4), np.diag([1.0] * 5 + [4e6]), False),
+        reg.Constraint(1, 2, np.eye(4), np.diag([1.0] * 5 + [16e6]), True),
+    ]
     d = reg.line_process_distance(cons, 50.0, preference_loop_closure=2.0)
     assert 2.0 * d**2 * np.mean([4e6, 16e6]) == pytest.approx(50.0)
     assert reg.line_process_distance([], 50.0) == 0.0
@@ -337,7 +381,9 @@ def test_pose_errors_are_invariant_to_a_global_rigid_motion():
     rot = np.stack([T @ cam.small_transform([0.0, np.deg2rad(0.2), 0.0], [0, 0, 0]) for T in truth])
     e = reg.pose_errors(rot, truth)
     assert e["trans_mm_median"] < 1e-6
-    assert e["rot_deg_median"] == pytest.approx(0.2, abs=1e-6) and e["rot_deg_p90"] == pytest.approx(0.2, abs=1e-6)
+    assert e["rot_deg_median"] == pytest.approx(0.2, abs=1e-6) and e["rot_deg_p90"] == pytest.approx(
+        0.2, abs=1e-6
+    )
     with pytest.raises(ValueError, match="n >= 3"):
         reg.pose_errors(truth[:2], truth[:2])
 
@@ -355,8 +401,12 @@ def test_anchor_to_priors_removes_global_motion():
 @pytest.fixture(scope="module")
 def tiny_frames(tiny_panicle):
     p = tiny_panicle
-    frames = [reg.frame_from_depth(p.load_gt_depth(fid), p.load_mask(fid), p.load_scores(fid), p.calib.K_left, T, name=fid)
-              for fid, T in zip(p.frame_ids, p.poses)]
+    frames = [
+        reg.frame_from_depth(
+            p.load_gt_depth(fid), p.load_mask(fid), p.load_scores(fid), p.calib.K_left, T, name=fid
+        )
+        for fid, T in zip(p.frame_ids, p.poses)
+    ]
     return frames, p.load_gt_poses()
 
 
@@ -453,8 +503,20 @@ def tiny_stereo_frames(tiny_panicle):
 
     p = tiny_panicle
     clouds = frame_clouds(p, PipelineConfig())
-    frames = [reg.make_frame(c.points, c.instance.astype(np.int64), c.score, p.calib.K_left, p.calib.width, p.calib.height, T,
-                             pixels=c.pixels, name=fid) for c, fid, T in zip(clouds, p.frame_ids, p.poses)]
+    frames = [
+        reg.make_frame(
+            c.points,
+            c.instance.astype(np.int64),
+            c.score,
+            p.calib.K_left,
+            p.calib.width,
+            p.calib.height,
+            T,
+            pixels=c.pixels,
+            name=fid,
+        )
+        for c, fid, T in zip(clouds, p.frame_ids, p.poses)
+    ]
     return frames, p.load_gt_poses()
 
 
@@ -469,8 +531,10 @@ def test_register_tiny_stereo_ours_beats_the_ablations(tiny_stereo_frames):
     """
     frames, truth = tiny_stereo_frames
     arm = reg.pose_errors(np.stack([f.T_prior for f in frames]), truth)
-    e = {name: reg.pose_errors(reg.register(frames, reg.VARIANTS[name]).poses, truth)
-         for name in ("ours", "no-final-opt", "full-cloud-icp")}
+    e = {
+        name: reg.pose_errors(reg.register(frames, reg.VARIANTS[name]).poses, truth)
+        for name in ("ours", "no-final-opt", "full-cloud-icp")
+    }
     assert arm["trans_mm_median"] > 1.0
     assert e["ours"]["trans_mm_median"] <= arm["trans_mm_median"] / 10
     assert e["ours"]["trans_mm_p90"] <= arm["trans_mm_p90"] / 10
@@ -494,7 +558,9 @@ def test_stereo_landmark_edges_are_unbiased_where_icp_is_not(tiny_stereo_frames)
     fr = [frames[k] for k in sub]
     tr = truth[sub]
     lm = reg.register(fr, dataclasses.replace(reg.VARIANTS["ours"], use_prior_edges=False))
-    icp = reg.register(fr, dataclasses.replace(reg.VARIANTS["ours"], pair_method="icp", use_prior_edges=False))
+    icp = reg.register(
+        fr, dataclasses.replace(reg.VARIANTS["ours"], pair_method="icp", use_prior_edges=False)
+    )
 
     def spin(r):
         # Rotation error about the world z axis (the panicle's) of frame j placed by the measured edge.

@@ -144,7 +144,9 @@ def test_point_size_3_covers_3x3(name):
     r = get_renderer(name, point_size=3)
     pt = np.array([[0.0, 0.0, 1.0]])  # projects to (cx, cy) = (79.3, 60.2) -> pixel (79, 60)
     rgb, depth = r.render(pt, np.array([[9, 8, 7]], np.uint8), K, np.eye(4), W, H)
-    assert np.array_equal(np.argwhere(depth > 0), np.argwhere(np.pad(np.ones((3, 3)), ((59, H - 62), (78, W - 81))) > 0))
+    assert np.array_equal(
+        np.argwhere(depth > 0), np.argwhere(np.pad(np.ones((3, 3)), ((59, H - 62), (78, W - 81))) > 0)
+    )
     assert (rgb[59:62, 78:81] == [9, 8, 7]).all()
 
 
@@ -178,7 +180,11 @@ def test_hidden_and_clipped_points_not_drawn(name):
         [
             [0.0, 0.0, -1.0],  # behind the camera
             [0.0, 0.0, R.NEAR_M / 2],  # in front of the near plane
-            [(-0.6 - K[0, 2]) / K[0, 0], 0.0, 1.0],  # centre left of pixel 0: clipped even though size 5 would reach it
+            [
+                (-0.6 - K[0, 2]) / K[0, 0],
+                0.0,
+                1.0,
+            ],  # centre left of pixel 0: clipped even though size 5 would reach it
             [(W - 0.4 - K[0, 2]) / K[0, 0], 0.0, 1.0],  # centre right of the last column
         ]
     )
@@ -280,7 +286,15 @@ def test_splat_single_windows_at_the_border(k):
     r = get_renderer("splat", point_size=k)
     cloud = prepare_cloud(pts, cols)
     full = r.render(cloud, None, K, np.eye(4), W, H)
-    for x, y, s in [(0, 0, 4), (W - 1, H - 1, 4), (W // 2, 0, 3), (0, H // 2, 2), (W // 2, H // 2, 6), (3, 3, 2), (W - 4, H - 4, 2)]:
+    for x, y, s in [
+        (0, 0, 4),
+        (W - 1, H - 1, 4),
+        (W // 2, 0, 3),
+        (0, H // 2, 2),
+        (W // 2, H // 2, 6),
+        (3, 3, 2),
+        (W - 4, H - 4, 2),
+    ]:
         (win,) = r.render_patches(cloud, None, K, np.eye(4), W, H, [[x, y]], s)
         ref = R._crop(full, x, y, s)
         assert np.array_equal(win.depth, ref.depth) and np.array_equal(win.rgb, ref.rgb), (x, y, s)
@@ -379,10 +393,16 @@ def test_ply_roundtrip_binary(tmp_path):
     frame = rng.integers(0, 85, 100)
     write_ply(tmp_path / "c.ply", pts, cols, frame)
     c = read_cloud(tmp_path / "c.ply")
-    assert np.allclose(c.points, pts, atol=1e-6) and np.array_equal(c.colors, cols) and np.array_equal(c.frame, frame)
+    assert (
+        np.allclose(c.points, pts, atol=1e-6)
+        and np.array_equal(c.colors, cols)
+        and np.array_equal(c.frame, frame)
+    )
     write_ply(tmp_path / "d.ply", pts, cols)
     assert read_cloud(tmp_path / "d.ply").frame is None
-    write_ply(tmp_path / "e.ply", np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), np.zeros(0, np.int32))
+    write_ply(
+        tmp_path / "e.ply", np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), np.zeros(0, np.int32)
+    )
     e = read_cloud(tmp_path / "e.ply", allow_empty=True)
     assert e.points.shape == (0, 3) and e.frame.shape == (0,)
     with pytest.raises(CloudError, match="no points"):

@@ -61,17 +61,37 @@ def make_dataset(root: Path, rng) -> pd.DataFrame:
 
     ids = [f"q{i:02d}" for i in range(N_PANICLES)]
     gt = 1000 + 300 * np.arange(N_PANICLES) + rng.integers(-40, 40, N_PANICLES)
-    table = pd.DataFrame({"panicle_id": ids, "variety": ["a", "b"] * (N_PANICLES // 2), "gt_seed_count": gt,
-                          "gt_seed_weight_g": np.round(gt * 0.025 + rng.normal(0, 1.0, N_PANICLES), 3)})
+    table = pd.DataFrame(
+        {
+            "panicle_id": ids,
+            "variety": ["a", "b"] * (N_PANICLES // 2),
+            "gt_seed_count": gt,
+            "gt_seed_weight_g": np.round(gt * 0.025 + rng.normal(0, 1.0, N_PANICLES), 3),
+        }
+    )
     root.mkdir(parents=True)
     table.to_csv(root / "panicles.csv", index=False)
-    _write_json(root / "synth.json", {"format_version": 1, "config": {"tier": {"name": "tiny", "n_views": 4, "width": W, "height": H},
-                                                                      "n_panicles": N_PANICLES, "seed": 7}})
+    _write_json(
+        root / "synth.json",
+        {
+            "format_version": 1,
+            "config": {
+                "tier": {"name": "tiny", "n_views": 4, "width": W, "height": H},
+                "n_panicles": N_PANICLES,
+                "seed": 7,
+            },
+        },
+    )
     poses = _ring_poses()
     for pid in ids:
-        _write_json(root / pid / "calib.json", {"width": W, "height": H, "K_left": K, "K_right": K,
-                                                "T_left_right": np.eye(4).tolist()})
-        _write_json(root / pid / "poses.json", {"frames": [{"id": f"{k:03d}", "T_world_cam": T.tolist()} for k, T in enumerate(poses)]})
+        _write_json(
+            root / pid / "calib.json",
+            {"width": W, "height": H, "K_left": K, "K_right": K, "T_left_right": np.eye(4).tolist()},
+        )
+        _write_json(
+            root / pid / "poses.json",
+            {"frames": [{"id": f"{k:03d}", "T_world_cam": T.tolist()} for k, T in enumerate(poses)]},
+        )
         (root / pid / "left").mkdir()
         for k in range(4):
             img = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
@@ -79,8 +99,9 @@ def make_dataset(root: Path, rng) -> pd.DataFrame:
     return table
 
 
-def make_run(run: Path, ds: Path, table: pd.DataFrame, rng, *, variants=VARIANTS, noise=True, count2d=True,
-             scores=True) -> dict:
+def make_run(
+    run: Path, ds: Path, table: pd.DataFrame, rng, *, variants=VARIANTS, noise=True, count2d=True, scores=True
+) -> dict:
     """Write RUN/<pid>/<variant>/ files, count2d.json, and (optionally) ablation, noise and validation tables."""
     from metrics.cloud_io import write_ply
     from reconstruct.count import write_seed_sites_ply
@@ -93,40 +114,93 @@ def make_run(run: Path, ds: Path, table: pd.DataFrame, rng, *, variants=VARIANTS
             f = run / pid / v
             f.mkdir(parents=True)
             pts = rng.normal(0, 0.01, (400, 3)) * [1, 1, 2.5]
-            write_ply(f / "cloud.ply", pts, rng.integers(60, 255, (400, 3), dtype=np.uint8), np.repeat(np.arange(4), 100))
+            write_ply(
+                f / "cloud.ply",
+                pts,
+                rng.integers(60, 255, (400, 3), dtype=np.uint8),
+                np.repeat(np.arange(4), 100),
+            )
             write_seed_sites_ply(f / "seed_sites.ply", pts[:25])
-            _write_json(f / "poses.json", {"frames": [{"id": f"{k:03d}", "T_world_cam": T.tolist()} for k, T in enumerate(poses)]})
+            _write_json(
+                f / "poses.json",
+                {"frames": [{"id": f"{k:03d}", "T_world_cam": T.tolist()} for k, T in enumerate(poses)]},
+            )
             count = int(round(0.8 * gt + rng.normal(0, 30) - 40 * j))
             total = round(float(gt + rng.normal(0, 20) - 30 * j), 1)
             _write_json(f / "count.json", {"count": count, "clusters": count - 3, "total_estimate": total})
             row = {"panicle": pid, "variant": v, "count": count, "clusters": count - 3, "count_total": total}
             if scores:
-                s = {"ab_mse": float(0.03 + 0.004 * j + rng.normal(0, 0.002)), "ab_ssim": float(0.3 - 0.03 * j + rng.normal(0, 0.01)),
-                     "psnr": float(14 - j + rng.normal(0, 0.3)), "n_seeds": 8, "n_images": 4, "renderer": "numpy", "point_size": 2,
-                     "lovo_ab_mse": None, "lovo_ab_ssim": None, "seed": 0, "config": {"sampler": {"k": 2, "seed": 0}}}
-                s["lovo_rel_ab_mse"] = 1.0 + 0.05 * j + 10 * (s["ab_mse"] - 0.03)  # no extra draw: the stream stays as it was
+                s = {
+                    "ab_mse": float(0.03 + 0.004 * j + rng.normal(0, 0.002)),
+                    "ab_ssim": float(0.3 - 0.03 * j + rng.normal(0, 0.01)),
+                    "psnr": float(14 - j + rng.normal(0, 0.3)),
+                    "n_seeds": 8,
+                    "n_images": 4,
+                    "renderer": "numpy",
+                    "point_size": 2,
+                    "lovo_ab_mse": None,
+                    "lovo_ab_ssim": None,
+                    "seed": 0,
+                    "config": {"sampler": {"k": 2, "seed": 0}},
+                }
+                s["lovo_rel_ab_mse"] = (
+                    1.0 + 0.05 * j + 10 * (s["ab_mse"] - 0.03)
+                )  # no extra draw: the stream stays as it was
                 _write_json(f / "score.json", s)
-                seeds = pd.DataFrame({"image": np.repeat(np.arange(4), 2), "frame_id": [f"{k:03d}" for k in np.repeat(np.arange(4), 2)],
-                                      "seed": np.arange(1, 9), "u": rng.uniform(26, 38, 8), "v": rng.uniform(20, 28, 8),
-                                      "radius": 3.5, "coverage": 0.9, "mse": rng.uniform(0.01, 0.1, 8), "ssim": rng.uniform(-0.2, 0.6, 8),
-                                      "psnr": 12.0, "lovo_mse": np.nan, "lovo_ssim": np.nan, "lovo_psnr": np.nan})
+                seeds = pd.DataFrame(
+                    {
+                        "image": np.repeat(np.arange(4), 2),
+                        "frame_id": [f"{k:03d}" for k in np.repeat(np.arange(4), 2)],
+                        "seed": np.arange(1, 9),
+                        "u": rng.uniform(26, 38, 8),
+                        "v": rng.uniform(20, 28, 8),
+                        "radius": 3.5,
+                        "coverage": 0.9,
+                        "mse": rng.uniform(0.01, 0.1, 8),
+                        "ssim": rng.uniform(-0.2, 0.6, 8),
+                        "psnr": 12.0,
+                        "lovo_mse": np.nan,
+                        "lovo_ssim": np.nan,
+                        "lovo_psnr": np.nan,
+                    }
+                )
                 seeds.to_csv(f / "score_seeds.csv", index=False)
                 row.update({k: s[k] for k in ("ab_mse", "ab_ssim", "psnr", "n_seeds", "lovo_rel_ab_mse")})
-                e = {"trans_mm_median": float(0.5 + j + rng.uniform(0, 0.3)), "trans_mm_p90": 2.0, "rot_deg_median": 0.1 * (j + 1),
-                     "rot_deg_p90": 0.5, "chamfer_mm": float(0.2 + 0.1 * j)}
+                e = {
+                    "trans_mm_median": float(0.5 + j + rng.uniform(0, 0.3)),
+                    "trans_mm_p90": 2.0,
+                    "rot_deg_median": 0.1 * (j + 1),
+                    "rot_deg_p90": 0.5,
+                    "chamfer_mm": float(0.2 + 0.1 * j),
+                }
                 _write_json(f / "pose_error.json", e)
                 row.update(e)
             _write_json(f / "timing.json", {"register": 1.5 + j, "fuse": 0.2, "count": 0.3})
-            _write_json(f / "run.json", {"panicle": pid, "dataset": str(ds), "variant": v, "version": "0.1.0", "git_commit": "abc123",
-                                         "date": "2026-01-01T00:00:00+00:00", "seed": None,
-                                         "config": {"variant": v, "register": {"use_shift_search": v != "no-shift"}},
-                                         "versions": {"python": "3.11", "numpy": np.__version__}})
+            _write_json(
+                f / "run.json",
+                {
+                    "panicle": pid,
+                    "dataset": str(ds),
+                    "variant": v,
+                    "version": "0.1.0",
+                    "git_commit": "abc123",
+                    "date": "2026-01-01T00:00:00+00:00",
+                    "seed": None,
+                    "config": {"variant": v, "register": {"use_shift_search": v != "no-shift"}},
+                    "versions": {"python": "3.11", "numpy": np.__version__},
+                },
+            )
             rows.append(row)
         if count2d:
             counts = [int(round(0.5 * gt + rng.normal(0, 60))) for _ in range(4)]
-            c2d[pid] = {"views_90": ["000", "001", "002", "003"], "azimuth_deg": [0.0, 90.0, 180.0, -90.0], "counts_90": counts,
-                        "fully_visible_90": [True, True, True, i != 2], "all_fully_visible": i != 2,
-                        "per_image": {f"{k:03d}": c for k, c in enumerate(counts)}}
+            c2d[pid] = {
+                "views_90": ["000", "001", "002", "003"],
+                "azimuth_deg": [0.0, 90.0, 180.0, -90.0],
+                "counts_90": counts,
+                "fully_visible_90": [True, True, True, i != 2],
+                "all_fully_visible": i != 2,
+                "per_image": {f"{k:03d}": c for k, c in enumerate(counts)},
+            }
             _write_json(run / pid / "count2d.json", c2d[pid])
     out = {"rows": rows, "count2d": c2d}
     if scores:
@@ -139,16 +213,28 @@ def make_run(run: Path, ds: Path, table: pd.DataFrame, rng, *, variants=VARIANTS
         for i, pid in enumerate(table["panicle_id"]):
             for s in (0.0, 2.0, 8.0):
                 for t in range(2):
-                    nrows.append({"panicle": pid, "scale": s, "trial": t, "ab_mse": 0.03 + 0.002 * s + rng.normal(0, 0.002),
-                                  "ab_ssim": 0.3 - 0.01 * s + rng.normal(0, 0.01), "psnr": 14 - 0.2 * s, "n_seeds": 8,
-                                  "trans_mm_median": 0.4 * s * (1 + rng.uniform(0, 0.1)), "rot_deg_median": 0.03 * s,
-                                  "chamfer_mm": 0.1 + 0.05 * s})
+                    nrows.append(
+                        {
+                            "panicle": pid,
+                            "scale": s,
+                            "trial": t,
+                            "ab_mse": 0.03 + 0.002 * s + rng.normal(0, 0.002),
+                            "ab_ssim": 0.3 - 0.01 * s + rng.normal(0, 0.01),
+                            "psnr": 14 - 0.2 * s,
+                            "n_seeds": 8,
+                            "trans_mm_median": 0.4 * s * (1 + rng.uniform(0, 0.1)),
+                            "rot_deg_median": 0.03 * s,
+                            "chamfer_mm": 0.1 + 0.05 * s,
+                        }
+                    )
                     nrows[-1]["lovo_rel_ab_mse"] = 1.0 + 0.02 * s + 10 * (nrows[-1]["ab_mse"] - 0.03)
         (run / "noise.csv").write_text(harness.table_csv(nrows, harness.NOISE_COLUMNS))
         out["noise"] = nrows
         abl_rows = harness.read_csv_rows(run / "ablation.csv") if scores else None
         val = harness.validation(harness.read_csv_rows(run / "noise.csv"), abl_rows)
-        (run / "validation.csv").write_text(harness.table_csv(val, ("source", "metric", "against", "n", "spearman")))
+        (run / "validation.csv").write_text(
+            harness.table_csv(val, ("source", "metric", "against", "n", "spearman"))
+        )
     return out
 
 
@@ -203,16 +289,33 @@ def check_images_in_chromium(out: Path, tmp: Path) -> list:
     """[(src, naturalWidth)] of every <img>, from headless Chromium (a copy of the page with a tiny load script)."""
     probe = out / "_probe.html"
     text = (out / "index.html").read_text(encoding="utf-8")
-    script = ("<script>window.addEventListener('load',function(){var r=[];for(const i of document.images)"
-              "r.push([i.getAttribute('src'),i.naturalWidth]);var p=document.createElement('pre');p.id='imgcheck';"
-              "p.textContent=JSON.stringify(r);document.body.appendChild(p);});</script>")
+    script = (
+        "<script>window.addEventListener('load',function(){var r=[];for(const i of document.images)"
+        "r.push([i.getAttribute('src'),i.naturalWidth]);var p=document.createElement('pre');p.id='imgcheck';"
+        "p.textContent=JSON.stringify(r);document.body.appendChild(p);});</script>"
+    )
     probe.write_text(text.replace("</body>", script + "</body>"), encoding="utf-8")
     try:
-        res = subprocess.run([str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
-                              "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                              f"--user-data-dir={tmp / 'chromium-profile'}", "--virtual-time-budget=10000",
-                              "--allow-file-access-from-files", "--dump-dom", probe.as_uri()],
-                             capture_output=True, text=True, timeout=60)
+        res = subprocess.run(
+            [
+                str(CHROMIUM),
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                f"--user-data-dir={tmp / 'chromium-profile'}",
+                "--virtual-time-budget=10000",
+                "--allow-file-access-from-files",
+                "--dump-dom",
+                probe.as_uri(),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     finally:
         probe.unlink()
     m = re.search(r'<pre id="imgcheck">(.*?)</pre>', res.stdout, re.S)
@@ -239,13 +342,32 @@ def full_report(tmp_path_factory):
 def test_files_written_and_page_is_self_contained(full_report):
     _, _, _, out = full_report
     page = read_page(out / "index.html")
-    for stem in ("ablation", "noise_response", "count_fit", "count2d_vs_3d", "count2d_spread", "seed_patches", "cloud"):
+    for stem in (
+        "ablation",
+        "noise_response",
+        "count_fit",
+        "count2d_vs_3d",
+        "count2d_spread",
+        "seed_patches",
+        "cloud",
+    ):
         assert (out / f"{stem}.png").stat().st_size > 1000
         assert (out / f"{stem}.svg").read_text().lstrip().startswith("<?xml")
         assert f"{stem}.png" in page.srcs
-    for name in ("ablation_per_panicle.csv", "ablation_ci.csv", "noise_per_panicle.csv", "noise_ci.csv", "validation.csv",
-                 "count_fit.csv", "fits.csv", "count2d_vs_3d.csv", "count2d_views.csv", "count2d_spread.csv",
-                 "seed_patches.csv", "timing.csv"):
+    for name in (
+        "ablation_per_panicle.csv",
+        "ablation_ci.csv",
+        "noise_per_panicle.csv",
+        "noise_ci.csv",
+        "validation.csv",
+        "count_fit.csv",
+        "fits.csv",
+        "count2d_vs_3d.csv",
+        "count2d_views.csv",
+        "count2d_spread.csv",
+        "seed_patches.csv",
+        "timing.csv",
+    ):
         assert (out / name).is_file(), name
     assert page.scripts == 0
     for ref in page.srcs + [h for h in page.hrefs if not h.startswith("#")]:
@@ -287,9 +409,15 @@ def test_numbers_match_reports_stats(full_report):
     g2 = [gt[p] for p in elig]
     assert value(page, "fit.count_2d_single_vs_gt.r2") == pytest.approx(linear_fit(c2, g2).r2, rel=1e-12)
     assert value(page, "count2d.single.split_rmse") == pytest.approx(split_rmse(c2, g2), rel=1e-12)
-    assert value(page, "count2d.3d.r2") == pytest.approx(linear_fit([ours[p] for p in elig], g2).r2, rel=1e-12)
-    assert value(page, "count2d.3d_total.r2") == pytest.approx(linear_fit([tot[p] for p in elig], g2).r2, rel=1e-12)
-    assert value(page, "count2d.3d_total.split_rmse") == pytest.approx(split_rmse([tot[p] for p in elig], g2), rel=1e-12)
+    assert value(page, "count2d.3d.r2") == pytest.approx(
+        linear_fit([ours[p] for p in elig], g2).r2, rel=1e-12
+    )
+    assert value(page, "count2d.3d_total.r2") == pytest.approx(
+        linear_fit([tot[p] for p in elig], g2).r2, rel=1e-12
+    )
+    assert value(page, "count2d.3d_total.split_rmse") == pytest.approx(
+        split_rmse([tot[p] for p in elig], g2), rel=1e-12
+    )
     allx = [c for p in elig for c in made["count2d"][p]["counts_90"]]
     ally = [gt[p] for p in elig for _ in range(4)]
     fa = linear_fit(allx, ally)
@@ -320,24 +448,34 @@ def test_numbers_match_reports_stats(full_report):
     # validation: the run's Spearman values, unchanged
     val = pd.read_csv(tmp / "run" / "validation.csv")
     for r in val.itertuples():
-        assert value(page, f"validation.{r.source}.{r.metric}.{r.against}") == pytest.approx(r.spearman, rel=1e-12, nan_ok=True)
+        assert value(page, f"validation.{r.source}.{r.metric}.{r.against}") == pytest.approx(
+            r.spearman, rel=1e-12, nan_ok=True
+        )
 
 
 def test_numbers_reproducible_from_written_csvs(full_report):
     _, _, _, out = full_report
     fits = pd.read_csv(out / "fits.csv").set_index("fit")
     cf = pd.read_csv(out / "count_fit.csv")
-    assert fits.loc["count_3d_vs_gt", "r2"] == pytest.approx(linear_fit(cf["count_3d"], cf["gt_seed_count"]).r2, rel=1e-9)
+    assert fits.loc["count_3d_vs_gt", "r2"] == pytest.approx(
+        linear_fit(cf["count_3d"], cf["gt_seed_count"]).r2, rel=1e-9
+    )
     assert fits.loc["count_3d_total_vs_gt", "r2"] == pytest.approx(
-        linear_fit(cf["count_3d_total"], cf["gt_seed_count"]).r2, rel=1e-9)
+        linear_fit(cf["count_3d_total"], cf["gt_seed_count"]).r2, rel=1e-9
+    )
     assert fits.loc["count_3d_vs_weight", "split_rmse"] == pytest.approx(
-        split_rmse(cf["count_3d_total"], cf["gt_seed_weight_g"]), rel=1e-9)
+        split_rmse(cf["count_3d_total"], cf["gt_seed_weight_g"]), rel=1e-9
+    )
     vw = pd.read_csv(out / "count2d_views.csv")
-    assert fits.loc["count_2d_all_views_vs_gt", "r2"] == pytest.approx(linear_fit(vw["count_2d"], vw["gt_seed_count"]).r2, rel=1e-9)
+    assert fits.loc["count_2d_all_views_vs_gt", "r2"] == pytest.approx(
+        linear_fit(vw["count_2d"], vw["gt_seed_count"]).r2, rel=1e-9
+    )
     abl = pd.read_csv(out / "ablation_per_panicle.csv")
     ci = pd.read_csv(out / "ablation_ci.csv")
     got = ci[(ci["variant"] == "full-cloud-icp") & (ci["metric"] == "ab_mse")].iloc[0]
-    assert got["ci_low"] == pytest.approx(mean_ci(abl.loc[abl["variant"] == "full-cloud-icp", "ab_mse"]).low, rel=1e-9)
+    assert got["ci_low"] == pytest.approx(
+        mean_ci(abl.loc[abl["variant"] == "full-cloud-icp", "ab_mse"]).low, rel=1e-9
+    )
     npp = pd.read_csv(out / "noise_per_panicle.csv")
     nci = pd.read_csv(out / "noise_ci.csv")
     got = nci[(nci["scale"] == 8.0) & (nci["metric"] == "ab_mse")].iloc[0]
@@ -351,14 +489,28 @@ def test_partial_run_renders_with_notes(tmp_path):
     """Only reconstruct (ours, no scores), no noise / validation / count2d, dataset gone: notes, no broken images."""
     rng = np.random.default_rng(1)
     table = make_dataset(tmp_path / "ds", rng)
-    make_run(tmp_path / "run", tmp_path / "ds", table.iloc[:3].reset_index(drop=True), rng, variants=("ours",), noise=False,
-             count2d=False, scores=False)
+    make_run(
+        tmp_path / "run",
+        tmp_path / "ds",
+        table.iloc[:3].reset_index(drop=True),
+        rng,
+        variants=("ours",),
+        noise=False,
+        count2d=False,
+        scores=False,
+    )
     shutil.rmtree(tmp_path / "ds")
     out = tmp_path / "out"
     assert main(["report", str(tmp_path / "run"), "--out", str(out)]) == 0
     text = (out / "index.html").read_text()
-    for msg in ("No <code>noise.csv</code>", "No <code>validation.csv</code>", "No <code>&lt;panicle&gt;/count2d.json</code>",
-                "No ground-truth count", "not found here", "nothing to compare"):
+    for msg in (
+        "No <code>noise.csv</code>",
+        "No <code>validation.csv</code>",
+        "No <code>&lt;panicle&gt;/count2d.json</code>",
+        "No ground-truth count",
+        "not found here",
+        "nothing to compare",
+    ):
         assert msg in text, msg
     page = read_page(out / "index.html")
     assert page.srcs == ["cloud.png"]
@@ -375,7 +527,10 @@ def test_bad_run_folder_exits_2(tmp_path, capsys):
     assert "no results" in capsys.readouterr().err
 
 
-@pytest.mark.skipif(not CHROMIUM.is_file(), reason="headless check needs Debian's chromium at /usr/bin/chromium (apt-get install chromium)")
+@pytest.mark.skipif(
+    not CHROMIUM.is_file(),
+    reason="headless check needs Debian's chromium at /usr/bin/chromium (apt-get install chromium)",
+)
 def test_every_image_loads_in_headless_chromium(full_report):
     tmp, _, _, out = full_report
     imgs = check_images_in_chromium(out, tmp)

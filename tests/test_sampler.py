@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 
 from metrics.patches import CONTEXT_PX, circle_mask, cut_patch, half_size, luma, patch_fits, patch_from_crop
-from metrics.sampler import SamplerConfig, SeedSample, candidates, frame_rng, instance_stats, sample_seeds, seed_radius
+from metrics.sampler import (
+    SamplerConfig,
+    SeedSample,
+    candidates,
+    frame_rng,
+    instance_stats,
+    sample_seeds,
+    seed_radius,
+)
 
 
 def disc_mask(h, w, discs):
@@ -88,9 +96,16 @@ def test_candidates_apply_every_filter(field):
 def test_slab_reading_matches_full_mask_and_skips_cut_instances():
     """Only the band +- 2 max_radius_px is read; normal seeds get exactly their full-mask statistics."""
     rng = np.random.default_rng(4)
-    discs = [(i + 1, int(u), int(v), int(r)) for i, (u, v, r) in enumerate(zip(rng.uniform(20, 980, 300), rng.uniform(30, 370, 300), rng.uniform(3, 8, 300)))]
+    discs = [
+        (i + 1, int(u), int(v), int(r))
+        for i, (u, v, r) in enumerate(
+            zip(rng.uniform(20, 980, 300), rng.uniform(30, 370, 300), rng.uniform(3, 8, 300))
+        )
+    ]
     mask = disc_mask(400, 1000, discs)
-    mask[200:203, 560:736] = 999  # thin, centroid 647.5 inside the band, crosses the slab cut (last column read: 730)
+    mask[200:203, 560:736] = (
+        999  # thin, centroid 647.5 inside the band, crosses the slab cut (last column read: 730)
+    )
     scores = {i: 1.0 for i in np.unique(mask) if i}
     cfg = SamplerConfig(k=1000)
     got = candidates(mask, scores, cfg)
@@ -104,7 +119,10 @@ def test_slab_reading_matches_full_mask_and_skips_cut_instances():
     expect = [
         int(i)
         for i, (a, u, v) in full.items()
-        if i != 999 and a >= cfg.min_area_px and abs(u - 500) <= 150 and patch_fits((u, v), seed_radius(a, cfg), 1000, 400)
+        if i != 999
+        and a >= cfg.min_area_px
+        and abs(u - 500) <= 150
+        and patch_fits((u, v), seed_radius(a, cfg), 1000, 400)
     ]
     assert sorted(c.instance for c in got) == sorted(expect)
 
@@ -141,14 +159,18 @@ def test_sample_is_deterministic_and_frame_dependent(field):
     assert [s.instance for s in a] == sorted(s.instance for s in a)
     draws = {tuple(s.instance for s in sample_seeds(mask, scores, cfg, f)) for f in range(12)}
     assert len(draws) > 3  # frames draw different seeds
-    other = {tuple(s.instance for s in sample_seeds(mask, scores, replace(cfg, seed=8), f)) for f in range(12)}
+    other = {
+        tuple(s.instance for s in sample_seeds(mask, scores, replace(cfg, seed=8), f)) for f in range(12)
+    }
     assert other != draws
     # the stream is SeedSequence([seed, frame]) and nothing else (no Python hash, no global state)
     np.random.seed(123)
     cands = candidates(mask, scores, cfg)
     pick = np.sort(np.random.default_rng(np.random.SeedSequence([7, 4])).choice(len(cands), 3, replace=False))
     assert [s.instance for s in a] == [cands[j].instance for j in pick]
-    assert frame_rng(cfg, 4).integers(1 << 30) == np.random.default_rng(np.random.SeedSequence([7, 4])).integers(1 << 30)
+    assert frame_rng(cfg, 4).integers(1 << 30) == np.random.default_rng(
+        np.random.SeedSequence([7, 4])
+    ).integers(1 << 30)
 
 
 def test_fewer_candidates_than_k_returns_all(field):

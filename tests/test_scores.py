@@ -12,19 +12,30 @@ from scipy import ndimage, stats
 from skimage.metrics import structural_similarity
 
 from metrics import aggregate as A
+from metrics.patches import cut_patch
 from metrics.render import get_renderer, prepare_cloud
 from metrics.sampler import SamplerConfig
 from metrics.score import SEED_COLUMNS, PanicleScore, ScoreConfig, score_panicle
-from metrics.patches import cut_patch
-from metrics.scores import (PSNR_CAP_DB, gradient_energy, gradient_mse, laplacian, laplacian_ssim, psnr,
-                            relative_gradient_mse, ssim, ssim_map)
+from metrics.scores import (
+    PSNR_CAP_DB,
+    gradient_energy,
+    gradient_mse,
+    laplacian,
+    laplacian_ssim,
+    psnr,
+    relative_gradient_mse,
+    ssim,
+    ssim_map,
+)
 from reconstruct.camera import look_at, make_K, small_transform
 from reconstruct.dataset import load_panicle
 from reconstruct.io import write_json, write_png
 
 
 def skimage_ssim(a, b, L):
-    return structural_similarity(a, b, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=L)
+    return structural_similarity(
+        a, b, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=L
+    )
 
 
 def textured(shape=(40, 40), seed=0):
@@ -73,8 +84,16 @@ def test_gradient_mse_matches_naive_loop():
 
     def grad(f, r, c):  # central differences inside, one-sided at the border, unit spacing
         h, w = f.shape
-        gx = (f[r, c + 1] - f[r, c - 1]) / 2 if 0 < c < w - 1 else (f[r, 1] - f[r, 0] if c == 0 else f[r, -1] - f[r, -2])
-        gy = (f[r + 1, c] - f[r - 1, c]) / 2 if 0 < r < h - 1 else (f[1, c] - f[0, c] if r == 0 else f[-1, c] - f[-2, c])
+        gx = (
+            (f[r, c + 1] - f[r, c - 1]) / 2
+            if 0 < c < w - 1
+            else (f[r, 1] - f[r, 0] if c == 0 else f[r, -1] - f[r, -2])
+        )
+        gy = (
+            (f[r + 1, c] - f[r - 1, c]) / 2
+            if 0 < r < h - 1
+            else (f[1, c] - f[0, c] if r == 0 else f[-1, c] - f[-2, c])
+        )
         return gx, gy
 
     total, n = 0.0, 0
@@ -98,12 +117,20 @@ def test_relative_gradient_mse():
     assert gradient_energy(a, mask) == pytest.approx(gradient_mse(a, np.zeros_like(a), mask), rel=1e-14)
     gy, gx = np.gradient(a)
     assert gradient_energy(a, mask) == pytest.approx(float(np.mean((gx**2 + gy**2)[mask])), rel=1e-14)
-    assert relative_gradient_mse(a, b, mask) == pytest.approx(gradient_mse(a, b, mask) / gradient_energy(a, mask), rel=1e-14)
-    assert relative_gradient_mse(a, np.full_like(a, 0.7), mask) == pytest.approx(1.0, rel=1e-14)  # an empty render
+    assert relative_gradient_mse(a, b, mask) == pytest.approx(
+        gradient_mse(a, b, mask) / gradient_energy(a, mask), rel=1e-14
+    )
+    assert relative_gradient_mse(a, np.full_like(a, 0.7), mask) == pytest.approx(
+        1.0, rel=1e-14
+    )  # an empty render
     assert relative_gradient_mse(a, a + 0.3, mask) == pytest.approx(0.0, abs=1e-20)
     # dimensionless: scaling the photo's contrast and the render's by the same factor changes nothing
-    assert relative_gradient_mse(3 * a, 3 * b, mask) == pytest.approx(relative_gradient_mse(a, b, mask), rel=1e-12)
-    assert math.isnan(relative_gradient_mse(np.ones((8, 8)), a[:8, :8]))  # a flat photo: nothing to be relative to
+    assert relative_gradient_mse(3 * a, 3 * b, mask) == pytest.approx(
+        relative_gradient_mse(a, b, mask), rel=1e-12
+    )
+    assert math.isnan(
+        relative_gradient_mse(np.ones((8, 8)), a[:8, :8])
+    )  # a flat photo: nothing to be relative to
 
 
 def test_laplacian_is_five_point_stencil():
@@ -111,7 +138,9 @@ def test_laplacian_is_five_point_stencil():
     lap = laplacian(f)
     for r in range(1, 6):
         for c in range(1, 7):
-            assert lap[r, c] == pytest.approx(f[r - 1, c] + f[r + 1, c] + f[r, c - 1] + f[r, c + 1] - 4 * f[r, c])
+            assert lap[r, c] == pytest.approx(
+                f[r - 1, c] + f[r + 1, c] + f[r, c - 1] + f[r, c + 1] - 4 * f[r, c]
+            )
 
 
 def test_laplacian_ssim_without_mask_is_ssim_of_laplacians():
@@ -197,7 +226,11 @@ def test_panicle_mean_is_over_all_seeds_not_image_means():
     vals = np.array([1.0, 2.0, 3.0, 10.0, 4.0, 6.0])
     assert A.panicle_mean(vals) == pytest.approx(26 / 6)  # (1/IK) Σ_i Σ_k
     im = A.image_means(image, vals)
-    assert im.images.tolist() == [0, 1, 2] and im.means.tolist() == [2.0, 10.0, 5.0] and im.counts.tolist() == [3, 1, 2]
+    assert (
+        im.images.tolist() == [0, 1, 2]
+        and im.means.tolist() == [2.0, 10.0, 5.0]
+        and im.counts.tolist() == [3, 1, 2]
+    )
 
 
 def test_across_panicles_accepts_mappings_and_results():
@@ -259,9 +292,17 @@ def synthetic(tmp_path_factory):
     id_cloud = prepare_cloud(pts, id_rgb)
     write_json(
         root / "calib.json",
-        {"width": IMG_W, "height": IMG_H, "K_left": IMG_K, "K_right": IMG_K, "T_left_right": small_transform(np.zeros(3), [0.05, 0, 0])},
+        {
+            "width": IMG_W,
+            "height": IMG_H,
+            "K_left": IMG_K,
+            "K_right": IMG_K,
+            "T_left_right": small_transform(np.zeros(3), [0.05, 0, 0]),
+        },
     )
-    write_json(root / "poses.json", {"frames": [{"id": f"{i:03d}", "T_world_cam": T} for i, T in enumerate(poses)]})
+    write_json(
+        root / "poses.json", {"frames": [{"id": f"{i:03d}", "T_world_cam": T} for i, T in enumerate(poses)]}
+    )
     for i, T in enumerate(poses):
         fid = f"{i:03d}"
         write_png(root / "left" / f"{fid}.png", r.render(cloud, None, IMG_K, T, IMG_W, IMG_H).rgb)
@@ -311,7 +352,10 @@ def test_more_pose_noise_scores_worse(synthetic):
     mse, ssim_ = [], []
     for scale in (0, 0.5, 1, 2):
         noisy = np.stack(
-            [T @ small_transform(rng.normal(0, scale * 0.0005, 3), rng.normal(0, scale * 0.0004, 3)) for T in poses]
+            [
+                T @ small_transform(rng.normal(0, scale * 0.0005, 3), rng.normal(0, scale * 0.0004, 3))
+                for T in poses
+            ]
         )
         s = score_panicle(pts, cols, None, panicle, noisy, CFG)
         mse.append(s.ab_mse)
@@ -324,9 +368,13 @@ def test_score_is_deterministic_and_prefetch_neutral(synthetic):
     panicle, pts, cols, frames, _ = synthetic
     cfg = replace(CFG, sampler=SamplerConfig(k=4, seed=3))
     a = score_panicle(pts * 1.001, cols, frames, panicle, None, cfg)
-    b = score_panicle(pts * 1.001, cols, frames, panicle, None, replace(cfg, prefetch=False, torch_threads=None))
+    b = score_panicle(
+        pts * 1.001, cols, frames, panicle, None, replace(cfg, prefetch=False, torch_threads=None)
+    )
     assert a.ab_mse == b.ab_mse and a.ab_ssim == b.ab_ssim
-    assert all(np.array_equal(a.seeds[c], b.seeds[c]) for c in SEED_COLUMNS if c.startswith(("image", "seed", "u")))
+    assert all(
+        np.array_equal(a.seeds[c], b.seeds[c]) for c in SEED_COLUMNS if c.startswith(("image", "seed", "u"))
+    )
 
 
 def test_leave_one_view_out(synthetic):
@@ -340,13 +388,17 @@ def test_leave_one_view_out(synthetic):
     fids = list(panicle.frame_ids)
     for col, rel in (("mse", "rel_mse"), ("lovo_mse", "lovo_rel_mse")):
         want = []
-        for i, u, v, r, m in zip(s.seeds["image"], s.seeds["u"], s.seeds["v"], s.seeds["radius"], s.seeds[col]):
+        for i, u, v, r, m in zip(
+            s.seeds["image"], s.seeds["u"], s.seeds["v"], s.seeds["radius"], s.seeds[col]
+        ):
             alpha = cut_patch(panicle.load_left(fids[i]), (u, v), r)
             g = ndimage.gaussian_filter(alpha.gray, CFG.smooth_sigma_px, mode="nearest", truncate=2.0)
             gy, gx = np.gradient(g)
             want.append(m / np.mean((gx**2 + gy**2)[alpha.circle]))
         np.testing.assert_allclose(s.seeds[rel], want, rtol=1e-12)
-    assert s.rel_ab_mse == pytest.approx(np.mean(s.seeds["rel_mse"])) and s.lovo_rel_ab_mse == pytest.approx(np.mean(s.seeds["lovo_rel_mse"]))
+    assert s.rel_ab_mse == pytest.approx(np.mean(s.seeds["rel_mse"])) and s.lovo_rel_ab_mse == pytest.approx(
+        np.mean(s.seeds["lovo_rel_mse"])
+    )
     assert s.rel_ab_mse == 0.0 < s.lovo_rel_ab_mse  # the full cloud is the photo here
     with pytest.raises(ValueError, match="leave_one_view_out needs frame_ids_of_points"):
         score_panicle(pts, cols, None, panicle, None, replace(CFG, leave_one_view_out=True))

@@ -146,7 +146,9 @@ def _domes(r: float, h: int = 160, w: int = 200, seed: int = 0) -> tuple[np.ndar
 def test_touching_domes_are_split(r):
     img, gt = _domes(r)
     est = sg.estimate_seed_radius(img)
-    assert 0.8 * r < est < 1.5 * r  # a hemisphere's shading differs from a seed's; the factor is tuned on seeds
+    assert (
+        0.8 * r < est < 1.5 * r
+    )  # a hemisphere's shading differs from a seed's; the factor is tuned on seeds
     seg = sg.segment_seeds(img)
     res = sg.instance_precision_recall(seg.mask, gt)
     assert res.precision > 0.95 and res.recall > 0.95, res

@@ -41,8 +41,10 @@ def test_split_rmse_is_mean_of_test_rmses(xy):
         want.append(np.sqrt(mean_squared_error(y[te], lr.predict(x[te, None]))))
     assert got == pytest.approx(np.mean(want), rel=1e-9)
     # and a ShuffleSplit of the same sizes gives a figure of the same size
-    ss = [np.sqrt(mean_squared_error(y[te], LinearRegression().fit(x[tr, None], y[tr]).predict(x[te, None])))
-          for tr, te in ShuffleSplit(10, test_size=0.25, random_state=0).split(x)]
+    ss = [
+        np.sqrt(mean_squared_error(y[te], LinearRegression().fit(x[tr, None], y[tr]).predict(x[te, None])))
+        for tr, te in ShuffleSplit(10, test_size=0.25, random_state=0).split(x)
+    ]
     assert got == pytest.approx(np.mean(ss), rel=0.3)
     assert split_rmse(x, y, seed=5) == got  # seeded: identical
 

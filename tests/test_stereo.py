@@ -34,7 +34,9 @@ def _sample(tex: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Bilinear lookup of a (h, w) texture at float pixel coordinates (clamped)."""
     from scipy import ndimage as ndi
 
-    return ndi.map_coordinates(tex.astype(np.float64), [y.ravel(), x.ravel()], order=1, mode="nearest").reshape(x.shape)
+    return ndi.map_coordinates(
+        tex.astype(np.float64), [y.ravel(), x.ravel()], order=1, mode="nearest"
+    ).reshape(x.shape)
 
 
 # ------------------------------------------------------------------ closed forms
@@ -178,7 +180,12 @@ def test_synthetic_pair_recovers_gt_depth(tiny_panicle):
     """
     frames = tiny_panicle.frame_ids[::5]
     rel, coverage = _seed_depth_errors(tiny_panicle, frames, st.StereoConfig())
-    log.info("tiny p000: median rel err %.3f %%, p90 %.3f %%, coverage %s", 100 * np.median(rel), 100 * np.percentile(rel, 90), np.round(coverage, 3))
+    log.info(
+        "tiny p000: median rel err %.3f %%, p90 %.3f %%, coverage %s",
+        100 * np.median(rel),
+        100 * np.percentile(rel, 90),
+        np.round(coverage, 3),
+    )
     assert np.median(rel) < 0.01
     assert np.percentile(rel, 90) < 0.04
     assert coverage.min() > 0.8
@@ -224,8 +231,15 @@ def test_frame_cloud_on_synthetic_frame(tiny_panicle):
     # The dark background gives no points (min_intensity).
     assert np.all(left[r, c].max(axis=1) >= st.StereoConfig().min_intensity)
     # Subsampling and a depth cut.
-    sub = st.frame_cloud(left, right, tiny_panicle.calib, frame_index=1, mask=mask, scores=scores,
-                         config=st.StereoConfig(stride=2, max_depth_m=float(np.median(z))))
+    sub = st.frame_cloud(
+        left,
+        right,
+        tiny_panicle.calib,
+        frame_index=1,
+        mask=mask,
+        scores=scores,
+        config=st.StereoConfig(stride=2, max_depth_m=float(np.median(z))),
+    )
     assert np.all(sub.pixels % 2 == 0) and np.all(sub.points[:, 2] <= np.median(z) + 1e-6)
     assert 0 < len(sub) < n / 4 + 1
     # Without a mask every point is a non-seed with score 0.
@@ -240,8 +254,15 @@ def test_frame_cloud_needs_every_score(tiny_panicle):
     scores = {i: 1.0 for i in ids[1:]}
     disp = np.full(mask.shape, 30.0, dtype=np.float32)
     with pytest.raises(ValueError, match=f"no confidence for mask instance {ids[0]}"):
-        st.frame_cloud(tiny_panicle.load_left(fid), tiny_panicle.load_right(fid), tiny_panicle.calib,
-                       frame_index=0, mask=mask, scores=scores, disparity=disp)
+        st.frame_cloud(
+            tiny_panicle.load_left(fid),
+            tiny_panicle.load_right(fid),
+            tiny_panicle.calib,
+            frame_index=0,
+            mask=mask,
+            scores=scores,
+            disparity=disp,
+        )
 
 
 # ------------------------------------------------------------------ precomputed
@@ -270,7 +291,11 @@ def test_precomputed_backend_round_trips(tmp_path, tiny_panicle):
     c2 = st.frame_cloud(left, right, tiny_panicle.calib, frame_index=0, config=cfg, disparity=disp)
     np.testing.assert_array_equal(c1.points, c2.points)
     assert len(c1) == int(np.sum(disp > 0))
-    np.testing.assert_allclose(c1.points[:, 2], (tiny_panicle.calib.K_left[0, 0] * tiny_panicle.calib.baseline / disp[disp > 0]), rtol=1e-5)
+    np.testing.assert_allclose(
+        c1.points[:, 2],
+        (tiny_panicle.calib.K_left[0, 0] * tiny_panicle.calib.baseline / disp[disp > 0]),
+        rtol=1e-5,
+    )
 
     with pytest.raises(ValueError, match=r"007\.npy.*no precomputed disparity for frame 007"):
         st.load_disparity(tmp_path, "007", (h, w))
@@ -313,7 +338,9 @@ def _render_plane(calib: Calibration, tex: np.ndarray, z0: float, which: str) ->
     K = calib.K_left if which == "left" else calib.K_right
     T = np.eye(4) if which == "left" else calib.T_left_right
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1) @ T[:3, :3].T
+    rays = (
+        np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1) @ T[:3, :3].T
+    )
     s = (z0 - T[2, 3]) / rays[..., 2]
     X = T[0, 3] + s * rays[..., 0]
     Y = T[1, 3] + s * rays[..., 1]
@@ -434,7 +461,9 @@ def test_roi_matching_agrees_with_the_whole_image(tiny_panicle):
     left, right = tiny_panicle.load_left(fid), tiny_panicle.load_right(fid)
     cfg = st.StereoConfig()
     assert cfg.roi_margin_px is not None
-    a = st.frame_cloud(left, right, tiny_panicle.calib, frame_index=0, config=replace(cfg, roi_margin_px=None))
+    a = st.frame_cloud(
+        left, right, tiny_panicle.calib, frame_index=0, config=replace(cfg, roi_margin_px=None)
+    )
     b = st.frame_cloud(left, right, tiny_panicle.calib, frame_index=0, config=cfg)
     pa = {tuple(p): z for p, z in zip(a.pixels, a.points[:, 2])}
     pb = {tuple(p): z for p, z in zip(b.pixels, b.points[:, 2])}
@@ -445,8 +474,13 @@ def test_roi_matching_agrees_with_the_whole_image(tiny_panicle):
 
 
 def test_roi_of_a_dark_frame_is_empty():
-    calib = Calibration(width=64, height=48, K_left=cam.make_K(60, 60, 32, 24), K_right=cam.make_K(60, 60, 32, 24),
-                        T_left_right=cam.rigid(t=np.array([0.02, 0.0, 0.0])))
+    calib = Calibration(
+        width=64,
+        height=48,
+        K_left=cam.make_K(60, 60, 32, 24),
+        K_right=cam.make_K(60, 60, 32, 24),
+        T_left_right=cam.rigid(t=np.array([0.02, 0.0, 0.0])),
+    )
     dark = np.zeros((48, 64, 3), np.uint8)
     fc = st.frame_cloud(dark, dark, calib, frame_index=0, config=st.StereoConfig(num_disparities=16))
     assert len(fc.points) == 0

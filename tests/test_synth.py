@@ -47,7 +47,13 @@ def test_visible_flag_matches_masks(tiny_dataset, pid):
         mask = p.load_mask(fid)
         uv, z = cam.project_world(seeds["xyz"], p.calib.K_left, T)
         px = np.rint(uv)
-        inside = np.isfinite(px).all(1) & (px[:, 0] >= 0) & (px[:, 0] < p.calib.width) & (px[:, 1] >= 0) & (px[:, 1] < p.calib.height)
+        inside = (
+            np.isfinite(px).all(1)
+            & (px[:, 0] >= 0)
+            & (px[:, 0] < p.calib.width)
+            & (px[:, 1] >= 0)
+            & (px[:, 1] < p.calib.height)
+        )
         idx = np.nonzero(inside)[0]
         own = mask[px[idx, 1].astype(int), px[idx, 0].astype(int)] == seeds["seed_id"][idx]
         hits[idx[own]] += 1
@@ -113,7 +119,9 @@ def test_panicles_csv_agrees_with_seeds(tiny_dataset):
         with open(tiny_dataset / pid / "gt" / "seeds.csv", newline="") as fh:
             seeds = list(csv.DictReader(fh))
         assert int(row["gt_seed_count"]) == len(seeds)
-        assert float(row["gt_seed_weight_g"]) == pytest.approx(sum(float(s["mass_mg"]) for s in seeds) / 1000, abs=1e-3)
+        assert float(row["gt_seed_weight_g"]) == pytest.approx(
+            sum(float(s["mass_mg"]) for s in seeds) / 1000, abs=1e-3
+        )
         assert 20 < float(row["gt_seed_weight_g"]) * 1000 / len(seeds) < 35  # ~25 mg a seed
 
 
@@ -160,7 +168,10 @@ def _photo_transfer_error(p, j: int, v: int, shifts) -> dict[float, float]:
     assert ok.sum() > 1000
     a = luma(p.load_left(p.frame_ids[j]))[pix[ok, 0], pix[ok, 1]] * 255
     gv = luma(p.load_left(p.frame_ids[v])) * 255
-    return {du: float(np.mean(np.abs(a - map_coordinates(gv, [uv[ok, 1], uv[ok, 0] + du], order=1)))) for du in shifts}
+    return {
+        du: float(np.mean(np.abs(a - map_coordinates(gv, [uv[ok, 1], uv[ok, 0] + du], order=1))))
+        for du in shifts
+    }
 
 
 def test_ambient_lighting_makes_views_photo_consistent(tmp_path, tiny_panicle):
@@ -172,10 +183,14 @@ def test_ambient_lighting_makes_views_photo_consistent(tmp_path, tiny_panicle):
     """
     synth.synth_dataset(tmp_path / "amb", synth.make_config("tiny", 1, seed=0, lighting="ambient"))
     amb = load_panicle(tmp_path / "amb" / "p000")
-    assert np.array_equal(amb.load_gt_depth("000"), tiny_panicle.load_gt_depth("000"))  # same geometry, other light
+    assert np.array_equal(
+        amb.load_gt_depth("000"), tiny_panicle.load_gt_depth("000")
+    )  # same geometry, other light
     shifts = (-1.0, -0.5, 0.0, 0.5, 1.0)
     cfg = synth.make_config("tiny")
-    noise_floor = 2 * cfg.image_noise / np.sqrt(np.pi)  # E|n1 - n2| for n1, n2 ~ N(0, sigma): 2.26 grey levels
+    noise_floor = (
+        2 * cfg.image_noise / np.sqrt(np.pi)
+    )  # E|n1 - n2| for n1, n2 ~ N(0, sigma): 2.26 grey levels
     for j, v in ((0, 1), (1, 0), (0, 8)):
         e_amb = _photo_transfer_error(amb, j, v, shifts)
         e_flash = _photo_transfer_error(tiny_panicle, j, v, shifts)
@@ -204,7 +219,9 @@ def test_resume_refuses_other_settings(tmp_path, tiny_dataset):
     assert main(["synth", str(data), "--tier", "tiny"]) == 0
     # an interrupted folder (no synth.json yet) is checked panicle by panicle
     (data / "synth.json").unlink()
-    with pytest.raises(ValueError, match=r"p000.gt.panicle\.json: this panicle was rendered with lighting 'flash'"):
+    with pytest.raises(
+        ValueError, match=r"p000.gt.panicle\.json: this panicle was rendered with lighting 'flash'"
+    ):
         synth.synth_dataset(data, synth.make_config("tiny", seed=0, lighting="ambient"))
     assert (data / "p000" / "left" / "000.png").read_bytes() == before
     synth.synth_dataset(data, synth.make_config("tiny", seed=0))  # same settings: every panicle is kept

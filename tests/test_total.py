@@ -64,7 +64,9 @@ def test_total_is_invariant_to_a_rigid_motion_of_the_scene():
 
 def test_total_with_too_few_sites_is_the_visible_count(caplog):
     with caplog.at_level(logging.WARNING):
-        est = estimate_total(np.zeros((3, 3)) + [[0, 0, 0], [1, 0, 0], [2, 0, 0]], np.ones((10, 3)), [0, 0, 0], [0, 0, 1])
+        est = estimate_total(
+            np.zeros((3, 3)) + [[0, 0, 0], [1, 0, 0], [2, 0, 0]], np.ones((10, 3)), [0, 0, 0], [0, 0, 1]
+        )
     assert est.total == 3 and est.factor == 1.0 and est.note
     assert "visible count" in caplog.text
 

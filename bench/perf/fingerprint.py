@@ -55,7 +55,16 @@ def steps(work: Path) -> list[list[str]]:
         ["noise", str(data), "--out", str(run), "--scales", "0,2,8", "--trials", "1", "--jobs", "2"],
         ["validate", str(run)],
         ["report", str(run), "--out", str(report)],
-        ["check", "--update", "--baseline", str(check / "baseline.json"), "--run-seeds", "2", "--work", str(check / "work")],
+        [
+            "check",
+            "--update",
+            "--baseline",
+            str(check / "baseline.json"),
+            "--run-seeds",
+            "2",
+            "--work",
+            str(check / "work"),
+        ],
     ]
 
 
@@ -110,11 +119,15 @@ def worktree(rev: str):
     """A temporary detached git worktree of ``rev`` of this repository."""
     root = Path(__file__).resolve().parents[2]
     tmp = Path(tempfile.mkdtemp(prefix="fingerprint-"))
-    subprocess.run(["git", "-C", str(root), "worktree", "add", "--detach", "-q", str(tmp / "src"), rev], check=True)
+    subprocess.run(
+        ["git", "-C", str(root), "worktree", "add", "--detach", "-q", str(tmp / "src"), rev], check=True
+    )
     try:
         yield tmp / "src"
     finally:
-        subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(tmp / "src")], check=False)
+        subprocess.run(
+            ["git", "-C", str(root), "worktree", "remove", "--force", str(tmp / "src")], check=False
+        )
         shutil.rmtree(tmp, ignore_errors=True)
 
 
@@ -130,9 +143,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.perf.fingerprint", description=__doc__.splitlines()[0])
     ap.add_argument("--work", required=True, type=Path, help="scratch folder (emptied before each run)")
     g = ap.add_mutually_exclusive_group(required=True)
-    g.add_argument("--against", metavar="REV", help="compare this tree's outputs with those of git revision REV")
+    g.add_argument(
+        "--against", metavar="REV", help="compare this tree's outputs with those of git revision REV"
+    )
     g.add_argument("--record", type=Path, metavar="FILE", help="write this tree's fingerprint to FILE")
-    g.add_argument("--compare", type=Path, metavar="FILE", help="compare this tree's outputs with a recorded fingerprint")
+    g.add_argument(
+        "--compare", type=Path, metavar="FILE", help="compare this tree's outputs with a recorded fingerprint"
+    )
     args = ap.parse_args(argv)
     if args.against:
         with worktree(args.against) as src:
