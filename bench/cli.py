@@ -35,7 +35,7 @@ def _progress(total: int, desc: str):
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
-    from bench import synth
+    from bench import synthetic as synth
 
     try:
         config = synth.make_config(args.tier, args.panicles, seed=args.seed, lighting=args.lighting)
@@ -92,7 +92,7 @@ def _pipeline_base(args: argparse.Namespace):
 
 
 def _select_panicles(dataset: Path, wanted: list[str] | None):
-    from reconstruct.dataset import load_dataset
+    from reconstruct.io import load_dataset
 
     ds = load_dataset(dataset)
     ids = list(ds.panicle_ids)
@@ -107,8 +107,8 @@ def _select_panicles(dataset: Path, wanted: list[str] | None):
 def _score_config(args: argparse.Namespace):
     from dataclasses import replace
 
+    from metrics.panicle_score import ScoreConfig
     from metrics.sampler import SamplerConfig
-    from metrics.score import ScoreConfig
 
     try:
         return ScoreConfig(
@@ -123,7 +123,7 @@ def _score_config(args: argparse.Namespace):
 
 
 def cmd_reconstruct(args: argparse.Namespace) -> int:
-    from bench.harness import reconstruct_run
+    from bench.experiments import reconstruct_run
 
     variants = _variants(args.variant)
     base = _pipeline_base(args)
@@ -163,7 +163,7 @@ def cmd_count(args: argparse.Namespace) -> int:
 
 
 def cmd_score(args: argparse.Namespace) -> int:
-    from reconstruct.dataset import load_panicle
+    from reconstruct.io import load_panicle
 
     cfg = _score_config(args)
     if args.dataset:
@@ -187,10 +187,10 @@ def cmd_score(args: argparse.Namespace) -> int:
 def _score_one(panicle, cloud_path: Path, poses_path: Path | None, out: Path, cfg) -> None:
     import numpy as np
 
-    from bench.harness import _score_json, _seed_rows_csv, score_cloud
-    from metrics.cloud_io import read_cloud
-    from reconstruct.dataset import DatasetError, read_poses
-    from reconstruct.io import write_json, write_text
+    from bench.experiments import score_cloud
+    from bench.experiments import score_json, seed_rows_csv
+    from reconstruct.check import DatasetError
+    from reconstruct.io import read_cloud, read_poses, write_json, write_text
 
     cloud = read_cloud(cloud_path)
     poses = None
@@ -211,8 +211,8 @@ def _score_one(panicle, cloud_path: Path, poses_path: Path | None, out: Path, cf
         log.warning("%s has no per-point frame ids: leave-one-view-out score skipped", cloud_path)
         cfg = replace(cfg, leave_one_view_out=False)
     s = score_cloud(panicle, cloud.points, cloud.colors, cloud.frame, poses, cfg)
-    write_text(out.with_name(out.stem + "_seeds.csv"), _seed_rows_csv(s))
-    write_json(out, _score_json(s, {"cloud": str(cloud_path)}))
+    write_text(out.with_name(out.stem + "_seeds.csv"), seed_rows_csv(s))
+    write_json(out, score_json(s, {"cloud": str(cloud_path)}))
     lovo = (
         f"  (leave-one-view-out: ab-MSE {s.lovo_ab_mse:.4g}, ab-SSIM {s.lovo_ab_ssim:.4f}, relative ab-MSE "
         f"{s.lovo_rel_ab_mse:.4f})"
@@ -234,7 +234,7 @@ def _gt_counts(ds) -> dict[str, int]:
 
 
 def cmd_ablate(args: argparse.Namespace) -> int:
-    from bench.harness import ablation_tables, reconstruct_run
+    from bench.experiments import ablation_tables, reconstruct_run
     from reconstruct.io import write_text
     from reconstruct.pipeline import VARIANT_NAMES
 
@@ -271,7 +271,7 @@ def _scales(text: str) -> list[float]:
 
 
 def cmd_noise(args: argparse.Namespace) -> int:
-    from bench.harness import noise_run
+    from bench.experiments import noise_run
 
     scales = _scales(args.scales)
     if args.trials < 1:
@@ -296,7 +296,7 @@ def cmd_noise(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from bench.harness import read_csv_rows, table_csv, validation
+    from bench.experiments import read_csv_rows, table_csv, validation
     from reconstruct.io import write_text
 
     run = Path(args.run)
@@ -337,7 +337,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     """The HTML report of a run folder: figures (PNG + SVG), CSV tables and index.html in --out."""
-    from reports.report import ReportError, build_report
+    from reports.report import build_report
+    from reports.run import ReportError
 
     try:
         page = build_report(
@@ -411,10 +412,10 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_import(args: argparse.Namespace) -> int:
     """Bring your own capture: a COLMAP sparse model -> a panicle folder; COCO instance masks -> its masks/ + scores/."""
-    from bench import importers
+    from reconstruct.io import import_coco, import_colmap
 
     if args.source == "colmap":
-        res = importers.import_colmap(
+        res = import_colmap(
             args.model,
             args.images,
             args.out,
@@ -439,7 +440,7 @@ def cmd_import(args: argparse.Namespace) -> int:
                 f"panicle score --cloud CLOUD.ply --panicle {res.folder}"
             )
         return EXIT_OK
-    res = importers.import_coco(
+    res = import_coco(
         args.annotations,
         args.dataset,
         category=args.category,
@@ -810,7 +811,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )
-    from reconstruct.dataset import DatasetError
+    from reconstruct.check import DatasetError
 
     try:
         return int(args.func(args) or 0)

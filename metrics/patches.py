@@ -27,7 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from metrics.scores import SSIM_HALF_WINDOW
+from metrics.similarity import SSIM_HALF_WINDOW
 
 CONTEXT_PX = SSIM_HALF_WINDOW + 1
 """Context ring around the circle, pixels: SSIM window reach (5) + Laplacian reach (1)."""

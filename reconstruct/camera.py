@@ -253,3 +253,23 @@ def ring_axis(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             n = Vt[2]
             return point, n * (1.0 if n @ up >= 0 else -1.0)
     return point, up
+
+
+# ------------------------------------------------------------------ working distance
+
+
+def scene_centre(poses: np.ndarray) -> np.ndarray:
+    """Least-squares point closest to every camera's optical axis (world, metres)."""
+    return optical_axes_point(poses)
+
+
+def depth_range(poses: np.ndarray, *, rel_margin: float = 0.35) -> tuple[float, float]:
+    """Depth interval (m) around the scene centre seen by every camera, +/- ``rel_margin``."""
+    c = scene_centre(poses)
+    z = np.array([(invert(T)[:3, :3] @ c + invert(T)[:3, 3])[2] for T in poses])
+    z = z[z > 0]
+    if len(z) == 0:
+        raise ValueError(
+            "no camera looks towards the common scene centre; check the poses' convention (camera-to-world, OpenCV)"
+        )
+    return float(z.min() * (1 - rel_margin)), float(z.max() * (1 + rel_margin))

@@ -1,21 +1,7 @@
-"""The reconstruction pipeline end to end, and its five ablation variants.
-
-Stages (one module each): stereo -> per-frame clouds (``reconstruct.stereo``)
-labelled with seed instances (``reconstruct.segment``) -> registration
-(``reconstruct.register``: IoU shift search, seed ICP, pose graph LM) ->
-fusion (``reconstruct.fuse``) -> counting (``reconstruct.count``).
-
-A variant is a :class:`PipelineConfig` (:func:`variant_config`); nothing
-branches on the variant's name. Per-frame clouds do not depend on the
-variant and are cached once per panicle (``<run>/<panicle>/_frames/``), so
-the five variants, the noise harness and a resumed run all reuse them.
-"""
+"""TODO: module docstring."""
 
 from __future__ import annotations
 
-import csv
-import functools
-import io
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -25,14 +11,19 @@ from pathlib import Path
 import numpy as np
 
 from reconstruct import camera as cam
-from reconstruct.count import CountConfig, TotalConfig, count_seeds, estimate_total, write_seed_sites_ply
-from reconstruct.dataset import DatasetError, Panicle, write_poses
+from reconstruct.camera import depth_range
+from reconstruct.check import DatasetError
+from reconstruct.count import CountConfig, TotalConfig, count_seeds, estimate_total
+from reconstruct.evaluate import gt_errors
+from reconstruct.frames import FrameCloud, _load_frame, _save_frame, depth_frame_cloud, frame_cloud
 from reconstruct.fuse import FuseConfig, FusedCloud, fuse, seed_centres
-from reconstruct.io import atomic_path, write_json, write_text
+from reconstruct.io import Panicle, write_json, write_poses, write_seed_sites_ply, write_text
+from reconstruct.io.depth import load_depth
+from reconstruct.io.run import read_seeds_csv, seeds_csv_text
 from reconstruct.provenance import provenance
-from reconstruct.register import VARIANTS, RegisterConfig, make_frame, pose_errors, register
+from reconstruct.register import VARIANTS, RegisterConfig, make_frame, register
 from reconstruct.segment import SegmentConfig, frame_instances
-from reconstruct.stereo import FrameCloud, StereoConfig, frame_cloud
+from reconstruct.stereo import StereoConfig
 
 log = logging.getLogger(__name__)
 
@@ -86,99 +77,6 @@ def _register_overrides(reg: RegisterConfig) -> dict:
     }
 
 
-# ------------------------------------------------------------------ working distance
-
-
-def scene_centre(poses: np.ndarray) -> np.ndarray:
-    """Least-squares point closest to every camera's optical axis (world, metres)."""
-    return cam.optical_axes_point(poses)
-
-
-def depth_range(poses: np.ndarray, *, rel_margin: float = 0.35) -> tuple[float, float]:
-    """Depth interval (m) around the scene centre seen by every camera, +/- ``rel_margin``."""
-    c = scene_centre(poses)
-    z = np.array([(cam.invert(T)[:3, :3] @ c + cam.invert(T)[:3, 3])[2] for T in poses])
-    z = z[z > 0]
-    if len(z) == 0:
-        raise ValueError(
-            "no camera looks towards the common scene centre; check the poses' convention (camera-to-world, OpenCV)"
-        )
-    return float(z.min() * (1 - rel_margin)), float(z.max() * (1 + rel_margin))
-
-
-# ------------------------------------------------------------------ per-frame clouds
-
-
-def _save_frame(path: Path, fc: FrameCloud) -> None:
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(
-                fh,
-                points=fc.points,
-                colors=fc.colors,
-                pixels=fc.pixels,
-                frame=np.int64(fc.frame),
-                instance=fc.instance,
-                score=fc.score,
-            )
-
-
-def _load_frame(path: Path) -> FrameCloud:
-    with np.load(path) as z:
-        return FrameCloud(
-            points=z["points"],
-            colors=z["colors"],
-            pixels=z["pixels"],
-            frame=int(z["frame"]),
-            instance=z["instance"],
-            score=z["score"],
-        )
-
-
-def load_depth(folder: Path, frame_id: str, shape: tuple[int, int]) -> np.ndarray:
-    """``<folder>/<frame_id>.npy`` as (h, w) float64 metres (0 where NaN or <= 0); one-line errors naming the file."""
-    path = Path(folder) / f"{frame_id}.npy"
-    if not path.is_file():
-        raise DatasetError(f"{path}: missing depth map for frame {frame_id}")
-    try:
-        d = np.load(path, allow_pickle=False).astype(np.float64)
-    except (OSError, ValueError) as exc:
-        raise DatasetError(f"{path}: cannot read depth map ({exc})") from None
-    if d.shape != tuple(shape):
-        raise DatasetError(
-            f"{path}: depth map is {d.shape[1] if d.ndim > 1 else '?'}x{d.shape[0]}, its image is {shape[1]}x{shape[0]}"
-        )
-    return np.where(np.isfinite(d) & (d > 0), d, 0.0)
-
-
-def depth_frame_cloud(
-    left: np.ndarray,
-    depth: np.ndarray,
-    K: np.ndarray,
-    *,
-    frame_index: int,
-    mask: np.ndarray | None = None,
-    scores: dict[int, float] | None = None,
-) -> FrameCloud:
-    """A :class:`FrameCloud` from a depth map of the left image (no stereo)."""
-    pts, pix = cam.backproject_depth(depth, K)
-    r, c = pix[:, 0], pix[:, 1]
-    inst = mask[r, c].astype(np.int32) if mask is not None else np.zeros(len(pts), np.int32)
-    table = scores or {}
-    score = np.array(
-        [table.get(int(i), 1.0 if scores is None else 0.0) if i else 0.0 for i in inst], dtype=np.float32
-    )
-    colors = left[r, c] if left.ndim == 3 else np.repeat(left[r, c][:, None], 3, axis=1)
-    return FrameCloud(
-        points=pts.astype(np.float32),
-        colors=colors.astype(np.uint8),
-        pixels=pix.astype(np.int64),
-        frame=int(frame_index),
-        instance=inst,
-        score=score,
-    )
-
-
 def frames_key(config: PipelineConfig) -> str:
     """Short hash of the settings a frame cloud depends on (stereo, segmentation), naming its cache folder."""
     import hashlib
@@ -216,7 +114,7 @@ def frame_clouds(
     of a panicle's frames per worker; the cache is the same.
     """
     if panicle.calib.monocular and config.depth_dir is None:
-        from reconstruct.dataset import monocular_problem
+        from reconstruct.io import monocular_problem
 
         raise DatasetError(monocular_problem(panicle.root / "calib.json"))
     if cache_dir is not None:
@@ -300,76 +198,6 @@ def _usable(frames: list[FrameCloud]) -> np.ndarray:
     return np.array([len(f.points) > 0 for f in frames])
 
 
-def seeds_csv_text(seeds: dict, frame_ids: list[str]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["frame", "instance", "x", "y", "z", "score"])
-    for f, i, (x, y, z), s in zip(seeds["frame"], seeds["instance"], seeds["xyz"], seeds["score"]):
-        w.writerow(
-            [frame_ids[int(f)], int(i), repr(float(x)), repr(float(y)), repr(float(z)), f"{float(s):.6g}"]
-        )
-    return buf.getvalue()
-
-
-def gt_seed_surface(panicle: Panicle) -> np.ndarray:
-    """(m, 3) world points of the GT seed surface: GT depth inside GT seed masks, back-projected with the true poses.
-
-    Cached per panicle folder (the noise harness asks for it once per scale and trial); read-only.
-    """
-    return _gt_seed_surface(str(panicle.root))
-
-
-@functools.lru_cache(maxsize=4)
-def _gt_seed_surface(root: str) -> np.ndarray:
-    from reconstruct.dataset import load_panicle
-
-    panicle = load_panicle(Path(root), require_right=False)
-    true = panicle.load_gt_poses()
-    gt_pts = []
-    for k, fid in enumerate(panicle.frame_ids):
-        if not panicle.depth_gt_path(fid).is_file():
-            continue
-        depth = panicle.load_gt_depth(fid)
-        if panicle.mask_path(fid).is_file():
-            depth = np.where(panicle.load_mask(fid) > 0, depth, 0)
-        pts, _ = cam.backproject_depth(depth, panicle.calib.K_left)
-        gt_pts.append(cam.transform(true[k], pts))
-    G = np.concatenate(gt_pts) if gt_pts else np.zeros((0, 3))
-    G.setflags(write=False)
-    return G
-
-
-def gt_errors(
-    panicle: Panicle, poses: np.ndarray, cloud: FusedCloud, *, max_points: int = 200_000, seed: int = 0
-) -> dict:
-    """Pose error against ``gt/poses_true.json`` and the cloud's Chamfer distance to the GT seed surfaces.
-
-    The GT seed surface is every GT-depth pixel inside a GT seed mask,
-    back-projected with the true pose. The reconstructed seed points are
-    mapped into the true world frame with the best rigid alignment of the
-    estimated onto the true camera centres (the same alignment the pose error
-    uses), then ``chamfer_mm`` = mean of the two directed mean nearest-neighbour
-    distances, in millimetres (both sides subsampled to ``max_points``, seeded).
-    """
-    from scipy.spatial import cKDTree
-
-    true = panicle.load_gt_poses()
-    err = pose_errors(poses, true)
-    A = cam.umeyama(poses[:, :3, 3], true[:, :3, 3])
-    rng = np.random.default_rng(seed)
-    G = gt_seed_surface(panicle)
-    rec = cloud.points[cloud.instance > 0].astype(np.float64)
-    if len(G) and len(rec):
-        G = G[rng.permutation(len(G))[:max_points]]
-        R = cam.transform(A, rec[rng.permutation(len(rec))[:max_points]])
-        d1 = cKDTree(G).query(R)[0].mean()
-        d2 = cKDTree(R).query(G)[0].mean()
-        err["chamfer_mm"] = float(0.5 * (d1 + d2) * 1000.0)
-    else:
-        err["chamfer_mm"] = float("nan")
-    return err
-
-
 def reconstruct_panicle(
     panicle: Panicle,
     frames: list[FrameCloud],
@@ -433,7 +261,7 @@ def write_reconstruction(
     out_dir: Path, panicle: Panicle, rec: Reconstruction, config: PipelineConfig
 ) -> None:
     """The run layout of DESIGN.md for one panicle x variant (``run.json`` last: it marks completion)."""
-    from metrics.cloud_io import write_ply
+    from reconstruct.io import write_ply
 
     out_dir = Path(out_dir)
     write_ply(out_dir / "cloud.ply", rec.cloud.points, rec.cloud.colors, rec.cloud.frame)
@@ -471,24 +299,11 @@ def count_json(count, total=None) -> dict:
     return out
 
 
-def read_seeds_csv(path: Path) -> np.ndarray:
-    """(k, 3) world seed centres of a run's ``seeds.csv`` (empty when it has no rows)."""
-    with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    try:
-        return np.array(
-            [[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows], dtype=np.float64
-        ).reshape(-1, 3)
-    except (KeyError, ValueError) as exc:
-        raise DatasetError(f"{path}: expected columns frame,instance,x,y,z,score ({exc})") from None
-
-
 def recount_folder(folder: Path, config: CountConfig | None = None, total_config: TotalConfig | None = None):
     """Count a finished reconstruction folder again from ``seeds.csv``, ``seed_cloud.ply`` and ``poses.json``;
     rewrites count.json and seed_sites.ply. Returns the :class:`~reconstruct.count.SeedCount` and the
     :class:`~reconstruct.count.TotalEstimate` (None without a seed cloud or poses)."""
-    from metrics.cloud_io import read_cloud
-    from reconstruct.dataset import read_poses
+    from reconstruct.io import read_cloud, read_poses
 
     folder = Path(folder)
     centres = read_seeds_csv(folder / "seeds.csv")

@@ -50,8 +50,8 @@ from reconstruct.count import (
     gaussian_density,
     local_maxima,
     local_maxima_indices,
-    write_seed_sites_ply,
 )
+from reconstruct.io import write_seed_sites_ply
 
 R = 0.00165  # paper: mean seed diameter 3.3 mm
 
@@ -272,15 +272,25 @@ def test_local_maxima_groups_run_algorithm_per_group(seed):
 @pytest.mark.parametrize(
     ("points", "density", "radius", "match"),
     [
-        (np.zeros((4, 2)), np.zeros(4), 1.0, r"points must be an \(n, 3\) array.*\(4, 2\)"),
-        (np.zeros(3), np.zeros(1), 1.0, r"points must be an \(n, 3\) array"),
-        (np.array([[0, 0, np.nan]]), np.zeros(1), 1.0, r"points has 1 row\(s\) with NaN or inf"),
-        (np.zeros((4, 3)), np.zeros(3), 1.0, r"density must be .*\(n = 4\); got shape \(3,\)"),
-        (np.zeros((2, 3)), np.array([0.0, np.inf]), 1.0, r"density has 1 NaN or inf"),
+        (np.zeros((4, 2)), np.zeros(4), 1.0, r"points must be \(n, 3\) float; got shape \(4, 2\)"),
+        (np.zeros(3), np.zeros(1), 1.0, r"points must be \(n, 3\) float; got shape \(3,\)"),
+        (
+            np.array([[0, 0, np.nan]]),
+            np.zeros(1),
+            1.0,
+            r"points must be finite; 1 of 1 rows contain NaN or inf",
+        ),
+        (
+            np.zeros((4, 3)),
+            np.zeros(3),
+            1.0,
+            r"density must be \(n,\) = \(4,\), one per point; got shape \(3,\)",
+        ),
+        (np.zeros((2, 3)), np.array([0.0, np.inf]), 1.0, r"density must be finite; 1 of 2 are NaN or inf"),
         (np.zeros((2, 3)), np.zeros(2), 0.0, r"radius must be a positive"),
         (np.zeros((2, 3)), np.zeros(2), -1.0, r"radius must be a positive"),
         (np.zeros((2, 3)), np.zeros(2), float("nan"), r"radius must be a positive"),
-        (np.array([["a", "b", "c"]]), np.zeros(1), 1.0, r"points must be a numeric"),
+        (np.array([["a", "b", "c"]]), np.zeros(1), 1.0, r"points must be \(n, 3\) float; got dtype <U1"),
     ],
 )
 def test_local_maxima_rejects_bad_input(points, density, radius, match):
@@ -536,11 +546,15 @@ def test_labels_are_sklearn_dbscan():
         (
             np.array([[0.0, 0, 0], [np.nan, 0, 0]]),
             None,
-            r"centres has 1 row\(s\) with NaN or inf \(first at row 1",
+            r"centres must be finite; 1 of 2 rows contain NaN or inf \(first: row 1",
         ),
-        (np.zeros((3, 3)), np.array([[0.0, np.inf, 0]]), r"mask_points has 1 row\(s\) with NaN"),
-        (np.zeros((3, 2)), None, r"centres must be an \(n, 3\) array"),
-        (np.zeros((3, 3)), np.zeros((5, 4)), r"mask_points must be an \(n, 3\) array.*\(5, 4\)"),
+        (
+            np.zeros((3, 3)),
+            np.array([[0.0, np.inf, 0]]),
+            r"mask_points must be finite; 1 of 1 rows contain NaN",
+        ),
+        (np.zeros((3, 2)), None, r"centres must be \(n, 3\) float; got shape \(3, 2\)"),
+        (np.zeros((3, 3)), np.zeros((5, 4)), r"mask_points must be \(n, 3\) float; got shape \(5, 4\)"),
     ],
 )
 def test_count_seeds_rejects_bad_input(centres, mask, match):
@@ -648,8 +662,8 @@ def test_write_seed_sites_ply_round_trip(tmp_path):
 def test_write_seed_sites_ply_rejects_bad_input(tmp_path):
     with pytest.raises(ValueError, match="folder .* does not exist"):
         write_seed_sites_ply(tmp_path / "missing" / "s.ply", np.zeros((1, 3)))
-    with pytest.raises(ValueError, match=r"sites has 1 row\(s\) with NaN"):
+    with pytest.raises(ValueError, match=r"sites must be finite; 1 of \d+ rows contain NaN"):
         write_seed_sites_ply(tmp_path / "s.ply", np.array([[0.0, np.nan, 0]]))
-    with pytest.raises(ValueError, match=r"sites must be an \(n, 3\) array"):
+    with pytest.raises(ValueError, match=r"sites must be \(n, 3\) float; got shape"):
         write_seed_sites_ply(tmp_path / "s.ply", np.zeros((2, 2)))
     assert os.listdir(tmp_path) == []

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from reconstruct.camera import look_at
-from reconstruct.count2d import Count2DConfig, count2d, fully_inside, image_count, views_90
+from reconstruct.count import Count2DConfig, count2d, fully_inside, image_count, views_90
 
 
 def test_views_90_on_a_double_ring():

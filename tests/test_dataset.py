@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from reconstruct.dataset import DatasetError, load_dataset, load_panicle, read_poses, validate_panicle
+from reconstruct.check import DatasetError
+from reconstruct.io import load_dataset, load_panicle, read_poses, validate_panicle
 
 
 @pytest.fixture()

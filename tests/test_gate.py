@@ -142,7 +142,7 @@ def test_missing_baseline_exit_2(tmp_path, capsys):
 
 
 def test_score_gate(tmp_path, capsys):
-    from bench import score_gate
+    from bench.gate import score_gate
 
     base, new = tmp_path / "b.json", tmp_path / "n.json"
     base.write_text(json.dumps({"ab_mse": 0.010, "ab_ssim": 0.20}))

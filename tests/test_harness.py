@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from bench import harness
+from bench import experiments as harness
 from reconstruct import camera as cam
 
 
@@ -47,9 +47,9 @@ def frames_run(tiny_dataset, tmp_path_factory):
 
 
 def test_scale_zero_reproduces_the_unperturbed_score(tiny_dataset, frames_run):
-    from metrics.score import ScoreConfig
-    from reconstruct.dataset import load_panicle
+    from metrics.panicle_score import ScoreConfig
     from reconstruct.fuse import fuse
+    from reconstruct.io import load_panicle
     from reconstruct.pipeline import PipelineConfig, frame_clouds
 
     base, score = PipelineConfig(), ScoreConfig()
@@ -219,9 +219,9 @@ def test_score_tables_share_one_field_list():
     """The harness's rows and the report's tables carry the same PanicleScore fields (one list, in metrics.score)."""
     from dataclasses import fields
 
-    from bench.harness import ABLATION_COLUMNS, NOISE_COLUMNS, SCORE_FIELDS
-    from metrics.score import TABLE_FIELDS, PanicleScore
-    from reports.report import SCORE_KEYS
+    from bench.experiments import ABLATION_COLUMNS, NOISE_COLUMNS, SCORE_FIELDS
+    from metrics.panicle_score import TABLE_FIELDS, PanicleScore
+    from reports.sections.scores import SCORE_KEYS
 
     assert set(TABLE_FIELDS) <= {f.name for f in fields(PanicleScore)} and len(set(TABLE_FIELDS)) == len(
         TABLE_FIELDS

@@ -21,7 +21,8 @@ import pytest
 
 from bench.cli import main
 from reconstruct import camera as cam
-from reconstruct.dataset import Calibration, DatasetError, load_panicle, read_calib, read_poses
+from reconstruct.check import DatasetError
+from reconstruct.io import Calibration, load_panicle, read_calib, read_poses
 
 # ------------------------------------------------------------------ writers (the tests' oracles)
 
@@ -386,7 +387,7 @@ def test_coco_polygons_default_score_and_empty_frames(source, roundtrip, tmp_pat
 
 def test_same_score_as_original(roundtrip, tmp_path):
     """A cloud back-projected from GT depth (true poses) scores identically on the original and the imported panicle."""
-    from metrics.cloud_io import write_ply
+    from reconstruct.io import write_ply
 
     src = load_panicle(roundtrip["source"])
     T_true = src.load_gt_poses()

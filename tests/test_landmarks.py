@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import reconstruct.register as lmk
 from reconstruct import camera as cam
-from reconstruct import landmarks as lmk
 
 R_SEED = 0.00165
 

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from reconstruct.pipeline import VARIANT_NAMES, depth_range, scene_centre, variant_config
+from reconstruct.camera import depth_range, scene_centre
+from reconstruct.pipeline import VARIANT_NAMES, variant_config
 
 
 def test_variants_are_configs():
@@ -55,7 +56,7 @@ def tiny_run(tiny_dataset, tmp_path_factory):
 
 @pytest.mark.slow
 def test_every_variant_writes_the_run_layout(tiny_run, tiny_dataset):
-    from metrics.cloud_io import read_cloud
+    from reconstruct.io import read_cloud
 
     for v in VARIANT_NAMES:
         d = tiny_run / "p000" / v
@@ -178,8 +179,8 @@ def test_unknown_panicle_and_variant_exit_2(tiny_dataset, tmp_path, capsys):
 def test_count_with_true_poses_is_within_10_percent_of_visible_seeds(tiny_run, tiny_dataset):
     """Issue 5: GT masks, stereo clouds, true poses -> 3D count within 10 % of the GT visible seeds."""
     from reconstruct.count import count_seeds
-    from reconstruct.dataset import load_panicle
     from reconstruct.fuse import fuse, seed_centres
+    from reconstruct.io import load_panicle
     from reconstruct.pipeline import PipelineConfig, frame_clouds
 
     p = load_panicle(tiny_dataset / "p000")

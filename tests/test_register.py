@@ -9,6 +9,7 @@ import pytest
 
 from reconstruct import camera as cam
 from reconstruct import register as reg
+from reconstruct.evaluate import pose_errors
 
 SEED_R = 0.00165
 
@@ -291,8 +292,8 @@ def test_pose_graph_reduces_error_of_noisy_odometry():
     chained = reg.chain_poses(16, [c for c in cons if not c.uncertain], truth[0])
     res = reg.optimize_pose_graph(chained, cons, max_correspondence_distance=0.002)
     assert all(res.kept)
-    e_chain = reg.pose_errors(chained, truth)
-    e_graph = reg.pose_errors(res.poses, truth)
+    e_chain = pose_errors(chained, truth)
+    e_graph = pose_errors(res.poses, truth)
     assert e_graph["trans_mm_median"] < 0.9 * e_chain["trans_mm_median"]
     assert e_graph["trans_mm_p90"] < 0.9 * e_chain["trans_mm_p90"]
     assert e_graph["rot_deg_median"] < 0.7 * e_chain["rot_deg_median"]
@@ -375,17 +376,17 @@ def test_pose_errors_are_invariant_to_a_global_rigid_motion():
     truth = np.concatenate([_ring(8, z=-0.01), _ring(8, z=0.01, phase=0.2)])
     A = cam.small_transform([0.3, -0.2, 1.0], [0.5, -1.0, 2.0])
     moved = np.einsum("ab,nbc->nac", A, truth)
-    e = reg.pose_errors(moved, truth)
+    e = pose_errors(moved, truth)
     assert max(e.values()) < 1e-6
     # A known per-frame error: every camera rotated by 0.2 deg about its centre.
     rot = np.stack([T @ cam.small_transform([0.0, np.deg2rad(0.2), 0.0], [0, 0, 0]) for T in truth])
-    e = reg.pose_errors(rot, truth)
+    e = pose_errors(rot, truth)
     assert e["trans_mm_median"] < 1e-6
     assert e["rot_deg_median"] == pytest.approx(0.2, abs=1e-6) and e["rot_deg_p90"] == pytest.approx(
         0.2, abs=1e-6
     )
     with pytest.raises(ValueError, match="n >= 3"):
-        reg.pose_errors(truth[:2], truth[:2])
+        pose_errors(truth[:2], truth[:2])
 
 
 def test_anchor_to_priors_removes_global_motion():
@@ -428,11 +429,11 @@ def test_register_tiny_gt_depth_beats_arm_kinematics(tiny_frames):
     The assertions keep a wide margin.
     """
     frames, truth = tiny_frames
-    arm = reg.pose_errors(np.stack([f.T_prior for f in frames]), truth)
+    arm = pose_errors(np.stack([f.T_prior for f in frames]), truth)
     ours = reg.register(frames, reg.VARIANTS["ours"])
-    e_ours = reg.pose_errors(ours.poses, truth)
+    e_ours = pose_errors(ours.poses, truth)
     chain = reg.register(frames, reg.VARIANTS["no-final-opt"])
-    e_chain = reg.pose_errors(chain.poses, truth)
+    e_chain = pose_errors(chain.poses, truth)
     assert arm["trans_mm_median"] > 1.0  # the priors really are off
     assert e_ours["trans_mm_median"] <= arm["trans_mm_median"] / 5
     assert e_ours["trans_mm_p90"] <= arm["trans_mm_p90"] / 5
@@ -466,9 +467,9 @@ def test_shift_search_lets_every_edge_be_matched_when_the_prior_is_far_off(tiny_
     n_ours = sum(r.status == "accepted" for r in ours.results)
     n_ns = sum(r.status == "accepted" for r in no_shift.results)
     assert n_ours >= 0.95 * len(ours.results) and n_ns <= 0.85 * len(no_shift.results)
-    arm = reg.pose_errors(np.stack([f.T_prior for f in far]), truth)["trans_mm_median"]
-    e_ours = reg.pose_errors(ours.poses, truth)["trans_mm_median"]
-    assert e_ours <= arm / 20 and e_ours <= reg.pose_errors(no_shift.poses, truth)["trans_mm_median"]
+    arm = pose_errors(np.stack([f.T_prior for f in far]), truth)["trans_mm_median"]
+    e_ours = pose_errors(ours.poses, truth)["trans_mm_median"]
+    assert e_ours <= arm / 20 and e_ours <= pose_errors(no_shift.poses, truth)["trans_mm_median"]
 
 
 def test_variant_switches_take_effect(tiny_frames):
@@ -488,9 +489,9 @@ def test_variant_switches_take_effect(tiny_frames):
     n_seed = len(reg.prepare_cloud(frames[0].seed_points(0.5)).target.points)
     n_all = len(reg.prepare_cloud(frames[0].points).target.points)
     assert n_all > n_seed
-    arm = reg.pose_errors(np.stack([f.T_prior for f in frames]), truth)["trans_mm_median"]
+    arm = pose_errors(np.stack([f.T_prior for f in frames]), truth)["trans_mm_median"]
     for out in (no_shift, full, ours):
-        assert reg.pose_errors(out.poses, truth)["trans_mm_median"] < arm / 5
+        assert pose_errors(out.poses, truth)["trans_mm_median"] < arm / 5
 
 
 # ------------------------------------------------------------------ end to end on stereo clouds (tiny tier)
@@ -530,9 +531,9 @@ def test_register_tiny_stereo_ours_beats_the_ablations(tiny_stereo_frames):
     Assertions keep a factor of ~2 of margin.
     """
     frames, truth = tiny_stereo_frames
-    arm = reg.pose_errors(np.stack([f.T_prior for f in frames]), truth)
+    arm = pose_errors(np.stack([f.T_prior for f in frames]), truth)
     e = {
-        name: reg.pose_errors(reg.register(frames, reg.VARIANTS[name]).poses, truth)
+        name: pose_errors(reg.register(frames, reg.VARIANTS[name]).poses, truth)
         for name in ("ours", "no-final-opt", "full-cloud-icp")
     }
     assert arm["trans_mm_median"] > 1.0

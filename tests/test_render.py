@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from metrics import render as R
-from metrics.cloud_io import CloudError, read_cloud, write_ply
 from metrics.render import RENDERERS, get_renderer, prepare_cloud
 from reconstruct.camera import look_at, make_K, rigid
+from reconstruct.io import CloudError, read_cloud, write_ply
 
 W, H = 160, 120
 K = make_K(150.0, 155.0, 79.3, 60.2)
@@ -85,7 +85,7 @@ def test_device_only_for_splat():
 def test_input_validation(name):
     r = get_renderer(name)
     T = np.eye(4)
-    with pytest.raises(ValueError, match=r"points must be \(n, 3\) float; got \(5, 4\)"):
+    with pytest.raises(ValueError, match=r"points must be \(n, 3\) float; got shape \(5, 4\)"):
         r.render(np.zeros((5, 4)), np.zeros((5, 3), np.uint8), K, T, W, H)
     with pytest.raises(ValueError, match=r"points must be finite"):
         r.render(np.full((2, 3), np.nan), np.zeros((2, 3), np.uint8), K, T, W, H)
@@ -296,7 +296,7 @@ def test_splat_single_windows_at_the_border(k):
         (W - 4, H - 4, 2),
     ]:
         (win,) = r.render_patches(cloud, None, K, np.eye(4), W, H, [[x, y]], s)
-        ref = R._crop(full, x, y, s)
+        ref = R.crop_window(full, x, y, s)
         assert np.array_equal(win.depth, ref.depth) and np.array_equal(win.rgb, ref.rgb), (x, y, s)
 
 
@@ -339,7 +339,7 @@ def test_splat_culling_keeps_everything_needed():
         centres = np.stack([rng.integers(0, W, 8), rng.integers(0, H, 8)], axis=1)
         halves = rng.integers(2, 15, 8)
         for (x, y), s, win in zip(centres, halves, r.render_patches(pts, cols, K, T, W, H, centres, halves)):
-            ref = R._crop(full, int(x), int(y), int(s))
+            ref = R.crop_window(full, int(x), int(y), int(s))
             assert np.array_equal(win.depth, ref.depth) and np.array_equal(win.rgb, ref.rgb)
 
 

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench import harness
+from bench import experiments as harness
 from bench.cli import main
 from reports.stats import linear_fit, mean_ci, split_rmse
 
@@ -103,8 +103,7 @@ def make_run(
     run: Path, ds: Path, table: pd.DataFrame, rng, *, variants=VARIANTS, noise=True, count2d=True, scores=True
 ) -> dict:
     """Write RUN/<pid>/<variant>/ files, count2d.json, and (optionally) ablation, noise and validation tables."""
-    from metrics.cloud_io import write_ply
-    from reconstruct.count import write_seed_sites_ply
+    from reconstruct.io import write_ply, write_seed_sites_ply
 
     poses = _ring_poses()
     rows, c2d = [], {}

@@ -12,11 +12,11 @@ from scipy import ndimage, stats
 from skimage.metrics import structural_similarity
 
 from metrics import aggregate as A
+from metrics.panicle_score import SEED_COLUMNS, PanicleScore, ScoreConfig, score_panicle
 from metrics.patches import cut_patch
 from metrics.render import get_renderer, prepare_cloud
 from metrics.sampler import SamplerConfig
-from metrics.score import SEED_COLUMNS, PanicleScore, ScoreConfig, score_panicle
-from metrics.scores import (
+from metrics.similarity import (
     PSNR_CAP_DB,
     gradient_energy,
     gradient_mse,
@@ -28,8 +28,7 @@ from metrics.scores import (
     ssim_map,
 )
 from reconstruct.camera import look_at, make_K, small_transform
-from reconstruct.dataset import load_panicle
-from reconstruct.io import write_json, write_png
+from reconstruct.io import load_panicle, write_json, write_png
 
 
 def skimage_ssim(a, b, L):

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from reconstruct import segment as sg
-from reconstruct.dataset import load_panicle
+from reconstruct.evaluate import PrecisionRecall, instance_iou, instance_precision_recall
+from reconstruct.io import load_panicle
 
 log = logging.getLogger(__name__)
 
@@ -49,23 +50,23 @@ def test_precision_recall_hand_built_example():
     pred[6:8, 0:2] = 9  # half of gt 3: IoU 4/8 = 0.5
     pred[8:10, 0:2] = 10  # other half of gt 3: IoU 0.5, but gt 3 is taken (one-to-one)
     pred[6:10, 4:6] = 11  # on background: a false positive
-    res = sg.instance_precision_recall(pred, gt)
+    res = instance_precision_recall(pred, gt)
     assert res == (3 / 5, 3 / 4, 5, 4)
-    assert isinstance(res, sg.PrecisionRecall) and res.n_pred == 5
+    assert isinstance(res, PrecisionRecall) and res.n_pred == 5
     # At a stricter threshold only the perfect match survives.
-    assert sg.instance_precision_recall(pred, gt, iou=0.6) == (1 / 5, 1 / 4, 5, 4)
+    assert instance_precision_recall(pred, gt, iou=0.6) == (1 / 5, 1 / 4, 5, 4)
     # Ignoring GT instances under 5 px drops gt 4 from recall.
-    assert sg.instance_precision_recall(pred, gt, min_gt_area=5) == (3 / 5, 3 / 3, 5, 3)
+    assert instance_precision_recall(pred, gt, min_gt_area=5) == (3 / 5, 3 / 3, 5, 3)
     # A prediction matched to an ignored instance is not counted either.
     pred2 = pred.copy()
     pred2[6:8, 8:10] = 12
-    assert sg.instance_precision_recall(pred2, gt, min_gt_area=5) == (3 / 5, 1.0, 5, 3)
-    assert sg.instance_precision_recall(pred2, gt) == (4 / 6, 1.0, 6, 4)
+    assert instance_precision_recall(pred2, gt, min_gt_area=5) == (3 / 5, 1.0, 5, 3)
+    assert instance_precision_recall(pred2, gt) == (4 / 6, 1.0, 6, 4)
     # Degenerate cases.
     empty = np.zeros_like(gt)
-    assert sg.instance_precision_recall(empty, gt) == (1.0, 0.0, 0, 4)
-    assert sg.instance_precision_recall(pred, empty) == (0.0, 1.0, 5, 0)
-    assert sg.instance_precision_recall(gt, gt) == (1.0, 1.0, 4, 4)
+    assert instance_precision_recall(empty, gt) == (1.0, 0.0, 0, 4)
+    assert instance_precision_recall(pred, empty) == (0.0, 1.0, 5, 0)
+    assert instance_precision_recall(gt, gt) == (1.0, 1.0, 4, 4)
 
 
 def test_a_prediction_covering_two_instances_matches_one():
@@ -74,8 +75,8 @@ def test_a_prediction_covering_two_instances_matches_one():
     gt[0, 0:2], gt[0, 2:4] = 1, 2
     pred = np.zeros_like(gt)
     pred[0, 0:4] = 5
-    assert sg.instance_precision_recall(pred, gt) == (1.0, 0.5, 1, 2)
-    pid, parea, gid, garea, iou = sg.instance_iou(pred, gt)
+    assert instance_precision_recall(pred, gt) == (1.0, 0.5, 1, 2)
+    pid, parea, gid, garea, iou = instance_iou(pred, gt)
     np.testing.assert_array_equal(pid, [5])
     np.testing.assert_array_equal(gid, [1, 2])
     np.testing.assert_allclose(iou, [[0.5, 0.5]])
@@ -103,7 +104,7 @@ def test_precision_recall_matches_naive_reference(thr):
             pred[y : y + 5, x : x + 5] = 100 + k
     if thr == 0.5:  # ties are possible only at exactly 0.5; skip cases the naive oracle cannot decide
         thr = 0.5000001
-    got = sg.instance_precision_recall(pred, gt, iou=thr)
+    got = instance_precision_recall(pred, gt, iou=thr)
     want = _naive_precision_recall(pred, gt, thr)
     assert got == pytest.approx(want)
     assert 0 < got.precision < 1 and 0 < got.recall < 1, got
@@ -112,13 +113,13 @@ def test_precision_recall_matches_naive_reference(thr):
 def test_metric_rejects_bad_masks():
     a = np.zeros((4, 4), dtype=np.int32)
     with pytest.raises(ValueError, match="differ in shape"):
-        sg.instance_precision_recall(a, np.zeros((4, 5), dtype=np.int32))
+        instance_precision_recall(a, np.zeros((4, 5), dtype=np.int32))
     with pytest.raises(ValueError, match="integer instance ids"):
-        sg.instance_precision_recall(a.astype(float), a)
+        instance_precision_recall(a.astype(float), a)
     with pytest.raises(ValueError, match="negative ids"):
-        sg.instance_precision_recall(a - 1, a)
+        instance_precision_recall(a - 1, a)
     with pytest.raises(ValueError, match=r"iou threshold must be in \(0, 1\]"):
-        sg.instance_precision_recall(a, a, iou=0)
+        instance_precision_recall(a, a, iou=0)
 
 
 # ------------------------------------------------------------------ segmenter on simple images
@@ -150,11 +151,11 @@ def test_touching_domes_are_split(r):
         0.8 * r < est < 1.5 * r
     )  # a hemisphere's shading differs from a seed's; the factor is tuned on seeds
     seg = sg.segment_seeds(img)
-    res = sg.instance_precision_recall(seg.mask, gt)
+    res = instance_precision_recall(seg.mask, gt)
     assert res.precision > 0.95 and res.recall > 0.95, res
     # A grey image is segmented by brightness alone (no colour cues).
     grey = sg.segment_seeds(img.max(axis=2))
-    res = sg.instance_precision_recall(grey.mask, gt)
+    res = instance_precision_recall(grey.mask, gt)
     assert res.precision > 0.95 and res.recall > 0.95, res
 
 
@@ -209,8 +210,8 @@ def _quality(panicle, frames, config=None):
         seg = sg.segment_seeds(panicle.load_left(fid), config)
         _ids, areas = np.unique(gt[gt > 0], return_counts=True)
         quarter = 0.25 * np.percentile(areas, 90)  # p90 area ~ a fully visible seed
-        every = sg.instance_precision_recall(seg.mask, gt)
-        big = sg.instance_precision_recall(seg.mask, gt, min_gt_area=quarter)
+        every = instance_precision_recall(seg.mask, gt)
+        big = instance_precision_recall(seg.mask, gt, min_gt_area=quarter)
         out.append((every.precision, every.recall, big.precision, big.recall))
     return np.array(out).mean(axis=0)
 
@@ -222,7 +223,7 @@ def small_panicle(tmp_path_factory):
     The pose spacing is scaled so the ring radius, hence the camera distance,
     focal length and seed size in pixels, are those of the small tier (~7 s).
     """
-    from bench import synth
+    from bench import synthetic as synth
 
     tier = synth.TIERS["small"]
     few = replace(tier, n_views=6, pose_spacing_m=tier.pose_spacing_m * tier.n_views / 6)
@@ -259,7 +260,7 @@ def test_confidence_ranks_true_seeds_higher(tiny_panicle):
     tp, fp = [], []
     for fid in tiny_panicle.frame_ids[::4]:
         seg = sg.segment_seeds(tiny_panicle.load_left(fid))
-        pid, _pa, _gid, _ga, iou = sg.instance_iou(seg.mask, tiny_panicle.load_mask(fid))
+        pid, _pa, _gid, _ga, iou = instance_iou(seg.mask, tiny_panicle.load_mask(fid))
         hit = (iou >= 0.5).any(axis=1)
         s = np.array([seg.scores[int(i)] for i in pid])
         tp.extend(s[hit])

@@ -9,7 +9,10 @@ import pytest
 
 from reconstruct import camera as cam
 from reconstruct import stereo as st
-from reconstruct.dataset import Calibration
+from reconstruct.frames import frame_cloud
+from reconstruct.io import Calibration
+from reconstruct.io.depth import load_disparity, read_pfm, write_pfm
+from reconstruct.rectify import rectified_calibration, rectify_pair
 
 log = logging.getLogger(__name__)
 
@@ -209,7 +212,7 @@ def test_frame_cloud_on_synthetic_frame(tiny_panicle):
     left, right = tiny_panicle.load_left(fid), tiny_panicle.load_right(fid)
     mask = tiny_panicle.load_mask(fid)
     scores = {int(i): 0.5 + 0.5 * (int(i) % 2) for i in np.unique(mask) if i}
-    cloud = st.frame_cloud(left, right, tiny_panicle.calib, frame_index=1, mask=mask, scores=scores)
+    cloud = frame_cloud(left, right, tiny_panicle.calib, frame_index=1, mask=mask, scores=scores)
     n = len(cloud)
     assert n > 1000 and cloud.frame == 1
     assert cloud.points.shape == (n, 3) and cloud.points.dtype == np.float32
@@ -231,7 +234,7 @@ def test_frame_cloud_on_synthetic_frame(tiny_panicle):
     # The dark background gives no points (min_intensity).
     assert np.all(left[r, c].max(axis=1) >= st.StereoConfig().min_intensity)
     # Subsampling and a depth cut.
-    sub = st.frame_cloud(
+    sub = frame_cloud(
         left,
         right,
         tiny_panicle.calib,
@@ -243,7 +246,7 @@ def test_frame_cloud_on_synthetic_frame(tiny_panicle):
     assert np.all(sub.pixels % 2 == 0) and np.all(sub.points[:, 2] <= np.median(z) + 1e-6)
     assert 0 < len(sub) < n / 4 + 1
     # Without a mask every point is a non-seed with score 0.
-    plain = st.frame_cloud(left, right, tiny_panicle.calib, frame_index=1)
+    plain = frame_cloud(left, right, tiny_panicle.calib, frame_index=1)
     assert len(plain) == n and not plain.instance.any() and not plain.score.any()
 
 
@@ -254,7 +257,7 @@ def test_frame_cloud_needs_every_score(tiny_panicle):
     scores = {i: 1.0 for i in ids[1:]}
     disp = np.full(mask.shape, 30.0, dtype=np.float32)
     with pytest.raises(ValueError, match=f"no confidence for mask instance {ids[0]}"):
-        st.frame_cloud(
+        frame_cloud(
             tiny_panicle.load_left(fid),
             tiny_panicle.load_right(fid),
             tiny_panicle.calib,
@@ -276,19 +279,19 @@ def test_precomputed_backend_round_trips(tmp_path, tiny_panicle):
     disp[10:20] = -1.0
     disp[20:25] = 0.0
     np.save(tmp_path / "000.npy", disp)
-    st.write_pfm(tmp_path / "001.pfm", np.nan_to_num(disp, nan=np.inf))
-    a = st.load_disparity(tmp_path, "000", (h, w))
-    b = st.load_disparity(tmp_path, "001", (h, w))
+    write_pfm(tmp_path / "001.pfm", np.nan_to_num(disp, nan=np.inf))
+    a = load_disparity(tmp_path, "000", (h, w))
+    b = load_disparity(tmp_path, "001", (h, w))
     expect = np.where(disp > 0, disp, np.nan)
     np.testing.assert_array_equal(a, expect)
     np.testing.assert_array_equal(b, expect)
-    assert st.read_pfm(tmp_path / "001.pfm").shape == (h, w)
+    assert read_pfm(tmp_path / "001.pfm").shape == (h, w)
 
     fid = tiny_panicle.frame_ids[0]
     left, right = tiny_panicle.load_left(fid), tiny_panicle.load_right(fid)
     cfg = st.StereoConfig(backend="precomputed", disparity_dir=tmp_path, min_intensity=0)
-    c1 = st.frame_cloud(left, right, tiny_panicle.calib, frame_index=0, config=cfg, frame_id="001")
-    c2 = st.frame_cloud(left, right, tiny_panicle.calib, frame_index=0, config=cfg, disparity=disp)
+    c1 = frame_cloud(left, right, tiny_panicle.calib, frame_index=0, config=cfg, frame_id="001")
+    c2 = frame_cloud(left, right, tiny_panicle.calib, frame_index=0, config=cfg, disparity=disp)
     np.testing.assert_array_equal(c1.points, c2.points)
     assert len(c1) == int(np.sum(disp > 0))
     np.testing.assert_allclose(
@@ -298,14 +301,14 @@ def test_precomputed_backend_round_trips(tmp_path, tiny_panicle):
     )
 
     with pytest.raises(ValueError, match=r"007\.npy.*no precomputed disparity for frame 007"):
-        st.load_disparity(tmp_path, "007", (h, w))
+        load_disparity(tmp_path, "007", (h, w))
     with pytest.raises(ValueError, match=r"000\.npy: disparity is \(240, 320\), expected"):
-        st.load_disparity(tmp_path, "000", (100, 100))
+        load_disparity(tmp_path, "000", (100, 100))
     (tmp_path / "bad.pfm").write_bytes(b"P6\n1 1\n255\n\x00\x00\x00")
     with pytest.raises(ValueError, match=r"bad\.pfm: not a PFM file"):
-        st.load_disparity(tmp_path, "bad", (1, 1))
+        load_disparity(tmp_path, "bad", (1, 1))
     with pytest.raises(ValueError, match="needs frame_id"):
-        st.frame_cloud(left, right, tiny_panicle.calib, frame_index=0, config=cfg)
+        frame_cloud(left, right, tiny_panicle.calib, frame_index=0, config=cfg)
     with pytest.raises(ValueError, match="needs disparity_dir"):
         st.StereoConfig(backend="precomputed")
 
@@ -317,7 +320,7 @@ def test_rectify_is_a_noop_on_a_rectified_rig(tiny_panicle):
     fid = tiny_panicle.frame_ids[0]
     left, right = tiny_panicle.load_left(fid), tiny_panicle.load_right(fid)
     assert st.is_rectified(tiny_panicle.calib)
-    out = st.rectify_pair(left, right, tiny_panicle.calib)
+    out = rectify_pair(left, right, tiny_panicle.calib)
     assert out.left is left or np.array_equal(out.left, left)
     assert np.array_equal(out.right, right)
     assert out.calib is tiny_panicle.calib
@@ -368,7 +371,7 @@ def test_rectify_rotated_rig_puts_points_on_one_row():
     for img, uv in ((left, uv_l), (right, uv_r)):
         for x, y in uv:
             cv2.circle(img, (int(round(x * 16)), int(round(y * 16))), 3 * 16, 255, -1, cv2.LINE_AA, shift=4)
-    out = st.rectify_pair(left, right, calib)
+    out = rectify_pair(left, right, calib)
     assert st.is_rectified(out.calib)
     assert out.R_orig_rect.shape == (3, 3) and cam.rigidity_error(cam.rigid(out.R_orig_rect)) < 1e-9
     # Predicted rectified positions from the returned geometry.
@@ -397,7 +400,7 @@ def test_frame_cloud_on_rotated_rig_is_in_original_left_frame():
     left = _render_plane(calib, tex, z0, "left")
     right = _render_plane(calib, tex, z0, "right")
     cfg = st.StereoConfig(depth_range_m=(0.4, 0.9))
-    cloud = st.frame_cloud(left, right, calib, frame_index=0, config=cfg)
+    cloud = frame_cloud(left, right, calib, frame_index=0, config=cfg)
     assert len(cloud) > 0.5 * calib.width * calib.height
     # The plane is z = z0 in the ORIGINAL left frame (it is tilted in the rectified one).
     assert np.median(np.abs(cloud.points[:, 2] - z0)) / z0 < 0.003
@@ -432,11 +435,11 @@ def test_bad_inputs_raise_clear_errors():
         st.StereoConfig(mode="fast")
     calib = _calib(w=64, h=40)
     with pytest.raises(ValueError, match=r"64x40 \(w x h\)|is 64x40"):
-        st.frame_cloud(np.zeros((30, 64), np.uint8), np.zeros((30, 64), np.uint8), calib, frame_index=0)
+        frame_cloud(np.zeros((30, 64), np.uint8), np.zeros((30, 64), np.uint8), calib, frame_index=0)
     with pytest.raises(ValueError, match="mask is"):
-        st.frame_cloud(a[..., 0], a[..., 0], calib, frame_index=0, mask=np.zeros((4, 4), np.int32))
+        frame_cloud(a[..., 0], a[..., 0], calib, frame_index=0, mask=np.zeros((4, 4), np.int32))
     with pytest.raises(ValueError, match="scores but no mask"):
-        st.frame_cloud(a[..., 0], a[..., 0], calib, frame_index=0, scores={1: 1.0})
+        frame_cloud(a[..., 0], a[..., 0], calib, frame_index=0, scores={1: 1.0})
     with pytest.raises(ValueError, match="no calibration to turn depth_range_m"):
         st.compute_disparity(a, a, st.StereoConfig(depth_range_m=(0.1, 1.0)))
     with pytest.raises(ValueError, match="needs a rectified calibration"):
@@ -445,11 +448,11 @@ def test_bad_inputs_raise_clear_errors():
 
 def test_disparity_range_of_a_rotated_rig_uses_the_rectified_geometry():
     calib = _rotated_rig()
-    rc = st.rectified_calibration(calib)
+    rc = rectified_calibration(calib)
     assert st.is_rectified(rc) and rc.baseline == pytest.approx(calib.baseline, rel=1e-9)
     lo, n = st.disparity_range(calib, 0.5, 0.8)
     assert lo == int(np.floor(rc.K_left[0, 0] * rc.baseline / 0.8)) - 4
-    assert st.rectified_calibration(_calib()) is not None and st.is_rectified(_calib())
+    assert rectified_calibration(_calib()) is not None and st.is_rectified(_calib())
 
 
 def test_roi_matching_agrees_with_the_whole_image(tiny_panicle):
@@ -461,10 +464,8 @@ def test_roi_matching_agrees_with_the_whole_image(tiny_panicle):
     left, right = tiny_panicle.load_left(fid), tiny_panicle.load_right(fid)
     cfg = st.StereoConfig()
     assert cfg.roi_margin_px is not None
-    a = st.frame_cloud(
-        left, right, tiny_panicle.calib, frame_index=0, config=replace(cfg, roi_margin_px=None)
-    )
-    b = st.frame_cloud(left, right, tiny_panicle.calib, frame_index=0, config=cfg)
+    a = frame_cloud(left, right, tiny_panicle.calib, frame_index=0, config=replace(cfg, roi_margin_px=None))
+    b = frame_cloud(left, right, tiny_panicle.calib, frame_index=0, config=cfg)
     pa = {tuple(p): z for p, z in zip(a.pixels, a.points[:, 2])}
     pb = {tuple(p): z for p, z in zip(b.pixels, b.points[:, 2])}
     common = pa.keys() & pb.keys()
@@ -482,7 +483,7 @@ def test_roi_of_a_dark_frame_is_empty():
         T_left_right=cam.rigid(t=np.array([0.02, 0.0, 0.0])),
     )
     dark = np.zeros((48, 64, 3), np.uint8)
-    fc = st.frame_cloud(dark, dark, calib, frame_index=0, config=st.StereoConfig(num_disparities=16))
+    fc = frame_cloud(dark, dark, calib, frame_index=0, config=st.StereoConfig(num_disparities=16))
     assert len(fc.points) == 0
     with pytest.raises(ValueError, match="roi_margin_px"):
         st.StereoConfig(roi_margin_px=-1)

@@ -9,9 +9,9 @@ import json
 import numpy as np
 import pytest
 
-from bench import synth
+from bench import synthetic as synth
 from reconstruct import camera as cam
-from reconstruct.dataset import load_dataset, load_panicle
+from reconstruct.io import load_dataset, load_panicle
 
 
 def _tree(root):

@@ -1,0 +1,43 @@
+"""Regression gates: ``panicle check`` on a seeded synthetic tier, and a gate on a user's own score.json."""
+
+from bench.gate.check import (
+    BASELINE_VERSION,
+    FIGURES,
+    K_SIGMA,
+    LOWER_IS_BETTER,
+    REL_FLOOR,
+    CheckConfig,
+    apply_overrides,
+    build_baseline,
+    compare,
+    ensure_data,
+    junit_xml,
+    load_baseline,
+    measure,
+    reconstruct_all,
+    score_all,
+    table,
+    write_baseline,
+    write_junit,
+)
+
+__all__ = [
+    "LOWER_IS_BETTER",
+    "FIGURES",
+    "K_SIGMA",
+    "REL_FLOOR",
+    "BASELINE_VERSION",
+    "CheckConfig",
+    "apply_overrides",
+    "ensure_data",
+    "reconstruct_all",
+    "score_all",
+    "measure",
+    "build_baseline",
+    "compare",
+    "table",
+    "junit_xml",
+    "load_baseline",
+    "write_baseline",
+    "write_junit",
+]

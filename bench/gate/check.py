@@ -1,0 +1,336 @@
+"""CI regression gate: ``panicle check``.
+
+Runs the pipeline on a fixed, seeded synthetic tier, scores and counts it,
+and compares each tracked figure with a baseline file.
+
+Figures (per panicle x variant, and ``overall`` = mean over panicles):
+``ab_mse``, ``lovo_ab_mse``, ``lovo_rel_ab_mse`` (lower is better), ``ab_ssim``, ``lovo_ab_ssim``
+(higher is better), ``trans_mm_median``, ``rot_deg_median`` (true pose error,
+lower is better) and ``count_rel_error`` (|count - GT| / GT, lower is better).
+
+Tolerances are measured, not chosen, and recorded in the baseline:
+
+* run-to-run spread: ``--update`` reconstructs once and scores with
+  ``n_run_seeds`` different sampler seeds (the only random choice in a run:
+  which seeds λ samples; the reconstruction itself is deterministic, which
+  the test suite checks by gating three unchanged runs). ``sigma_run`` is the
+  standard deviation of a figure over those seeds.
+* seed-to-seed spread: the same figure over the panicles of the tier
+  (``sigma_panicles``); the overall figure is a mean over panicles, so a
+  change smaller than ``sigma_panicles / sqrt(n)`` is within what another
+  draw of panicles would give.
+
+A figure is worse when it moves in its bad direction by more than
+``tol = k_sigma * sigma_run + rel_floor * |baseline|``, where ``k_sigma`` = 4
+(a 4-sigma excursion of the sampler noise has probability < 1e-4 per figure)
+and ``rel_floor`` = 0.1: figures that are exactly reproducible (pose error,
+count) would otherwise fail on any float-level change; 10 % is a third of the
+30 % degradation the gate must catch. Both numbers are recorded in the file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+from xml.sax.saxutils import escape
+
+import numpy as np
+
+from reconstruct.io import write_json, write_text
+
+LOWER_IS_BETTER = {
+    "ab_mse": True,
+    "lovo_ab_mse": True,
+    "lovo_rel_ab_mse": True,
+    "ab_ssim": False,
+    "lovo_ab_ssim": False,
+    "trans_mm_median": True,
+    "rot_deg_median": True,
+    "count_rel_error": True,
+}
+"""Tracked figures.  A baseline written before a figure was tracked simply does not gate it (``compare`` walks the baseline)."""
+FIGURES = tuple(LOWER_IS_BETTER)
+K_SIGMA = 4.0
+REL_FLOOR = 0.1
+BASELINE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class CheckConfig:
+    """What a check runs."""
+
+    tier: str = "tiny"
+    data_seed: int = 0
+    """Seed of the synthetic data (fixed: the gate compares like with like)."""
+    n_panicles: int | None = None
+    """Panicles of the tier to use (None = the tier's default)."""
+    variants: tuple[str, ...] = ("ours",)
+    run_seed: int = 0
+    """Sampler seed of this run's score."""
+    pose_noise_scale: float = 0.0
+    """Degrade the refined poses with the noise model at this scale (for testing the gate)."""
+    overrides: tuple[tuple[str, str], ...] = ()
+    """``(dotted.field, value)`` overrides of the pipeline config, e.g. ``("register.enabled", "false")``."""
+
+
+def _coerce(text: str, current: Any) -> Any:
+    if isinstance(current, bool):
+        if text.lower() in ("1", "true", "yes", "on"):
+            return True
+        if text.lower() in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"expected a boolean, got {text!r}")
+    if isinstance(current, int):
+        return int(text)
+    if isinstance(current, float):
+        return float(text)
+    if isinstance(current, tuple):
+        return tuple(type(current[0])(t) for t in text.split(",")) if current else tuple(text.split(","))
+    return text
+
+
+def apply_overrides(base, overrides: Sequence[tuple[str, str]]):
+    """A copy of a (nested) frozen dataclass config with dotted fields replaced."""
+    for key, value in overrides:
+        parts = key.split(".")
+        objs = [base]
+        for p in parts[:-1]:
+            if not hasattr(objs[-1], p):
+                raise ValueError(f"unknown config field {key!r}")
+            objs.append(getattr(objs[-1], p))
+        leaf = parts[-1]
+        if not hasattr(objs[-1], leaf):
+            raise ValueError(f"unknown config field {key!r}")
+        new = replace(objs[-1], **{leaf: _coerce(value, getattr(objs[-1], leaf))})
+        for obj, p in zip(reversed(objs[:-1]), reversed(parts[:-1])):
+            new = replace(obj, **{p: new})
+        base = new
+    return base
+
+
+def ensure_data(work: Path, config: CheckConfig) -> Path:
+    """The seeded synthetic dataset (synthesised once into ``work``)."""
+    from bench import synthetic as synth
+
+    data = work / f"data-{config.tier}-s{config.data_seed}-n{config.n_panicles or 'default'}"
+    if not (data / "synth.json").is_file():
+        synth.synth_dataset(data, synth.make_config(config.tier, config.n_panicles, seed=config.data_seed))
+    return data
+
+
+def reconstruct_all(data: Path, run: Path, config: CheckConfig) -> dict:
+    """Reconstruct every panicle x variant (fresh: the point of the gate is to rerun the pipeline)."""
+    from bench.experiments import noise_transforms
+    from reconstruct.io import load_dataset, load_panicle
+    from reconstruct.pipeline import PipelineConfig, frame_clouds, reconstruct_panicle, variant_config
+
+    base = apply_overrides(PipelineConfig(), config.overrides)
+    ds = load_dataset(data)
+    out = {}
+    for k, pid in enumerate(ds.panicle_ids):
+        p = load_panicle(data / pid)
+        frames = frame_clouds(p, base, cache_dir=run / pid / "_frames")
+        for v in config.variants:
+            rec = reconstruct_panicle(p, frames, apply_overrides(variant_config(v, base), config.overrides))
+            poses = rec.poses
+            if config.pose_noise_scale > 0:
+                from reconstruct.evaluate import gt_errors
+                from reconstruct.fuse import fuse
+                from reconstruct.pipeline import Reconstruction
+
+                poses = np.einsum(
+                    "nij,njk->nik", poses, noise_transforms(len(poses), config.pose_noise_scale, 99, k, 0)
+                )
+                cloud = fuse(frames, poses, base.fuse)
+                rec = Reconstruction(
+                    poses, cloud, rec.seeds, rec.count, gt_errors(p, poses, cloud), rec.timing
+                )
+            out[(pid, v)] = (p, rec, int(ds.table[pid]["gt_seed_count"]))
+    return out
+
+
+def score_all(recs: dict, run_seed: int) -> dict[str, dict[str, float]]:
+    """Figures per ``<panicle>/<variant>`` and ``overall/<variant>``."""
+    from metrics.panicle_score import ScoreConfig, score_panicle
+    from metrics.sampler import SamplerConfig
+
+    cfg = ScoreConfig(sampler=replace(SamplerConfig(), seed=run_seed), leave_one_view_out=True)
+    figs: dict[str, dict[str, float]] = {}
+    for (pid, v), (p, rec, gt) in recs.items():
+        s = score_panicle(rec.cloud.points, rec.cloud.colors, rec.cloud.frame, p, rec.poses, cfg)
+        figs[f"{pid}/{v}"] = {
+            "ab_mse": s.ab_mse,
+            "lovo_ab_mse": s.lovo_ab_mse,
+            "lovo_rel_ab_mse": s.lovo_rel_ab_mse,
+            "ab_ssim": s.ab_ssim,
+            "lovo_ab_ssim": s.lovo_ab_ssim,
+            "trans_mm_median": rec.pose_error["trans_mm_median"],
+            "rot_deg_median": rec.pose_error["rot_deg_median"],
+            "count_rel_error": abs(rec.count.count - gt) / gt,
+        }
+    for v in sorted({k.split("/")[1] for k in figs}):
+        rows = [f for k, f in figs.items() if k.endswith("/" + v)]
+        figs[f"overall/{v}"] = {m: float(np.mean([r[m] for r in rows])) for m in FIGURES}
+    return figs
+
+
+def measure(work: Path, config: CheckConfig, run_seeds: Sequence[int]) -> tuple[list[dict], float]:
+    """Figures for each run seed (one reconstruction, scored per seed); returns them and the seconds taken."""
+    t0 = time.perf_counter()
+    data = ensure_data(work, config)
+    run = work / f"run-{int(time.time() * 1000)}"
+    recs = reconstruct_all(data, run, config)
+    return [score_all(recs, s) for s in run_seeds], time.perf_counter() - t0
+
+
+def build_baseline(samples: list[dict], config: CheckConfig, seconds: float) -> dict:
+    """Baseline file content: value, spreads and tolerance of every figure."""
+    from reconstruct.provenance import provenance
+
+    keys = list(samples[0])
+    panicle_keys = [k for k in keys if not k.startswith("overall/")]
+    figures = {}
+    for key in keys:
+        variant = key.split("/")[1]
+        figures[key] = {}
+        for m in FIGURES:
+            vals = np.array([s[key][m] for s in samples], dtype=np.float64)
+            value = float(vals.mean())
+            sigma_run = float(vals.std(ddof=1)) if len(vals) > 1 else 0.0
+            per_p = np.array(
+                [samples[0][k][m] for k in panicle_keys if k.endswith("/" + variant)], dtype=np.float64
+            )
+            sigma_p = float(per_p.std(ddof=1)) if len(per_p) > 1 else 0.0
+            tol = K_SIGMA * sigma_run + REL_FLOOR * abs(value)
+            figures[key][m] = {
+                "value": value,
+                "sigma_run": sigma_run,
+                "sigma_panicles": sigma_p,
+                "n_panicles": int(len(per_p)),
+                "tolerance": tol,
+                "worse_if": "higher" if LOWER_IS_BETTER[m] else "lower",
+            }
+    return {
+        "format": BASELINE_VERSION,
+        "check": {
+            "tier": config.tier,
+            "data_seed": config.data_seed,
+            "n_panicles": config.n_panicles,
+            "variants": list(config.variants),
+        },
+        "tolerance_rule": {
+            "k_sigma": K_SIGMA,
+            "rel_floor": REL_FLOOR,
+            "n_run_seeds": len(samples),
+            "formula": "tol = k_sigma * sigma_run + rel_floor * |value|",
+        },
+        "seconds": seconds,
+        "figures": figures,
+        "provenance": provenance(config, seed=config.data_seed),
+    }
+
+
+def compare(figs: dict, baseline: dict) -> list[dict]:
+    """Every tracked figure with its delta; ``worse`` where it moved beyond tolerance in the bad direction."""
+    out = []
+    for key, ms in baseline["figures"].items():
+        if key not in figs:
+            out.append(
+                {
+                    "figure": key,
+                    "metric": "*",
+                    "baseline": None,
+                    "value": None,
+                    "delta": None,
+                    "tolerance": None,
+                    "worse": True,
+                    "note": "missing from this run",
+                }
+            )
+            continue
+        for m, b in ms.items():
+            v = figs[key][m]
+            bad = (v - b["value"]) if b["worse_if"] == "higher" else (b["value"] - v)
+            worse = (not math.isfinite(v)) or bad > b["tolerance"]
+            out.append(
+                {
+                    "figure": key,
+                    "metric": m,
+                    "baseline": b["value"],
+                    "value": v,
+                    "delta": v - b["value"],
+                    "tolerance": b["tolerance"],
+                    "worse": bool(worse),
+                    "note": "",
+                }
+            )
+    return out
+
+
+def table(rows: list[dict], only_worse: bool) -> str:
+    rows = [r for r in rows if r["worse"] or not only_worse]
+    lines = [
+        f"{'figure':24s} {'metric':16s} {'baseline':>12s} {'now':>12s} {'change':>9s} {'tolerance':>10s}"
+    ]
+    for r in rows:
+        if r["value"] is None:
+            lines.append(
+                f"{r['figure']:24s} {r['metric']:16s} {'':>12s} {'':>12s} {'':>9s} {'':>10s}  {r['note']}"
+            )
+            continue
+        rel = f"{100 * r['delta'] / abs(r['baseline']):+.1f}%" if r["baseline"] else "n/a"
+        lines.append(
+            f"{r['figure']:24s} {r['metric']:16s} {r['baseline']:12.5g} {r['value']:12.5g} {rel:>9s} {r['tolerance']:10.3g}"
+            + ("  WORSE" if r["worse"] else "")
+        )
+    return "\n".join(lines)
+
+
+def junit_xml(rows: list[dict], seconds: float) -> str:
+    """A JUnit report: one test case per figure x metric, failed where worse."""
+    n_fail = sum(r["worse"] for r in rows)
+    parts = [
+        f'<?xml version="1.0" encoding="UTF-8"?>\n<testsuite name="panicle check" tests="{len(rows)}" failures="{n_fail}" time="{seconds:.1f}">'
+    ]
+    for r in rows:
+        name = escape(f"{r['figure']} {r['metric']}", {'"': "&quot;"})
+        parts.append(f'  <testcase classname="panicle.check" name="{name}">')
+        if r["worse"]:
+            msg = escape(
+                r["note"]
+                or f"{r['metric']} {r['baseline']:.5g} -> {r['value']:.5g} (tolerance {r['tolerance']:.3g})",
+                {'"': "&quot;"},
+            )
+            parts.append(f'    <failure message="{msg}"/>')
+        parts.append("  </testcase>")
+    parts.append("</testsuite>\n")
+    return "\n".join(parts)
+
+
+def load_baseline(path: Path) -> dict:
+    from reconstruct.check import DatasetError
+
+    if not path.is_file():
+        raise DatasetError(
+            f"{path}: baseline not found (create it with `panicle check --update --baseline {path}`)"
+        )
+    try:
+        b = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{path}: corrupt baseline JSON ({exc})") from None
+    if b.get("format") != BASELINE_VERSION or "figures" not in b or "check" not in b:
+        raise DatasetError(f"{path}: not a panicle check baseline (format {BASELINE_VERSION})")
+    return b
+
+
+def write_baseline(path: Path, baseline: dict) -> None:
+    write_json(path, baseline)
+
+
+def write_junit(path: Path, rows: list[dict], seconds: float) -> None:
+    write_text(path, junit_xml(rows, seconds))

@@ -1,0 +1,204 @@
+"""Where does the score's optimum lie? The αβ scores of a perfect-geometry cloud under known pose errors.
+
+    .venv/bin/python bench/metric_bias.py DATASET [DATASET ...] [--panicle p000]
+        [--out bench/results/metric_bias.json]
+
+For one synthetic panicle of each DATASET (same ``--seed`` and tier, e.g. one made with
+``panicle synth --lighting flash`` and one with ``--lighting ambient``), every frame's
+cloud is built from the ground truth: GT depth at every pixel that has one, coloured
+from the left photo, seed instances from ``masks/``.  The clouds are fused (default
+:class:`reconstruct.fuse.FuseConfig`) and scored (:class:`metrics.score.ScoreConfig` as `panicle score` has it, leave-one-view-out on)
+with
+
+* the true poses;
+* the true poses with every camera moved ``d`` along its own optical axis (a systematic
+  error no rigid alignment removes; ``d`` = -0.3, -0.1, +0.1, +0.3 mm);
+* the true poses perturbed as ``panicle noise`` does at scales 0.25, 0.5, 1 and 2
+  (translation sigma = scale x 0.4 mm, rotation sigma = scale x 0.5 mrad; seed 0, trial 0).
+
+A score that measures geometric error is best at the true poses.  The table says, per
+dataset and score, which poses scored best and by how much the true poses trail them.
+Depth comes from the ground truth, so stereo error plays no part: what is left is the
+score's response to pose error, and to how a surface looks from different views.
+
+Beside the scores, each row gives how the leave-one-view-out renders (every
+``--every``-th camera, splat renderer, the cloud coloured by seed id) draw the photo's
+seed pixels (``masks/``, GT depth): ``nearer_seed`` is the share drawn as another seed
+more than 0.5 mm in front of the photo's (a seed's outline fattened over its neighbour),
+``seed_behind`` the share drawn as another seed more than 0.5 mm behind (showing through
+a gap).  With exact geometry both would be 0 for a renderer that decides each pixel at
+its centre.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from reconstruct.io import write_json
+
+SCORES = ("lovo_ab_ssim", "lovo_ab_mse", "lovo_rel_ab_mse", "ab_ssim", "ab_mse")
+HIGHER_IS_BETTER = {"lovo_ab_ssim", "ab_ssim"}
+AXIAL_MM = (-0.3, -0.1, 0.1, 0.3)
+NOISE_SCALES = (0.25, 0.5, 1.0, 2.0)
+
+
+def gt_frame_clouds(panicle) -> list:
+    """Per-frame clouds from the GT depth (left camera frame), coloured from the left photos."""
+    from reconstruct import camera as cam
+    from reconstruct.frames import FrameCloud
+
+    K = panicle.calib.K_left
+    out = []
+    for i, fid in enumerate(panicle.frame_ids):
+        pts, pix = cam.backproject_depth(panicle.load_gt_depth(fid), K)
+        rgb = panicle.load_left(fid)
+        inst = panicle.load_mask(fid)[pix[:, 0], pix[:, 1]].astype(np.int32)
+        out.append(
+            FrameCloud(
+                pts.astype(np.float32), rgb[pix[:, 0], pix[:, 1]], pix, i, inst, (inst > 0).astype(np.float32)
+            )
+        )
+    return out
+
+
+def perturbations(true: np.ndarray) -> list[tuple[str, np.ndarray]]:
+    """``(label, poses)``: the truth, axial shifts and noise-harness perturbations of it."""
+    from bench.experiments import noise_transforms
+    from reconstruct.camera import rigid
+
+    out = [("true poses", true)]
+    for d in AXIAL_MM:
+        out.append(
+            (
+                f"axial {d:+.1f} mm",
+                np.einsum("nab,bc->nac", true, rigid(None, np.array([0.0, 0.0, d / 1000.0]))),
+            )
+        )
+    for s in NOISE_SCALES:
+        out.append(
+            (f"noise scale {s:g}", np.einsum("nab,nbc->nac", true, noise_transforms(len(true), s, 0, 0, 0)))
+        )
+    return out
+
+
+def outline_errors(panicle, cloud, poses: np.ndarray, every: int, tol_m: float = 5e-4) -> dict[str, float]:
+    """Shares of the photos' seed pixels that leave-one-view-out renders draw as a nearer / a farther other seed."""
+    from metrics.render import get_renderer, prepare_cloud
+
+    ids = cloud.instance.astype(np.int64)
+    code = np.stack([ids & 255, (ids >> 8) & 255, (ids >> 16) & 255], axis=1).astype(np.uint8)
+    prepared = prepare_cloud(cloud.points, code, cloud.frame)
+    r = get_renderer("splat")
+    K, w, h = panicle.calib.K_left, int(panicle.calib.width), int(panicle.calib.height)
+    nearer = behind = total = 0
+    for i in range(0, len(poses), every):
+        fid = panicle.frame_ids[i]
+        mask, gt = panicle.load_mask(fid), panicle.load_gt_depth(fid)
+        im = r.render(prepared, None, K, poses[i], w, h, exclude_label=i)
+        rid = (
+            im.rgb[..., 0].astype(np.int64)
+            | (im.rgb[..., 1].astype(np.int64) << 8)
+            | (im.rgb[..., 2].astype(np.int64) << 16)
+        )
+        other = (mask > 0) & (im.depth > 0) & (rid > 0) & (rid != mask)
+        nearer += int((other & (im.depth < gt - tol_m)).sum())
+        behind += int((other & (im.depth > gt + tol_m)).sum())
+        total += int((mask > 0).sum())
+    return {"nearer_seed": nearer / max(total, 1), "seed_behind": behind / max(total, 1)}
+
+
+def measure(dataset: Path, pid: str, every: int = 4) -> dict:
+    from metrics.panicle_score import ScoreConfig, score_panicle
+    from reconstruct.evaluate import pose_errors
+    from reconstruct.fuse import fuse
+    from reconstruct.io import load_panicle
+
+    p = load_panicle(dataset / pid, require_right=False)
+    frames = gt_frame_clouds(p)
+    true = p.load_gt_poses()
+    lighting = "?"
+    synth_json = dataset / "synth.json"
+    if synth_json.is_file():
+        import json
+
+        lighting = json.loads(synth_json.read_text())["config"].get("lighting", "flash")
+    rows = []
+    for label, poses in perturbations(true):
+        t0 = time.perf_counter()
+        cloud = fuse(frames, poses)
+        s = score_panicle(
+            cloud.points, cloud.colors, cloud.frame, p, poses, ScoreConfig(leave_one_view_out=True)
+        )
+        err = pose_errors(poses, true)["trans_mm_median"] if label != "true poses" else 0.0
+        rows.append(
+            {
+                "poses": label,
+                "trans_mm_median": err,
+                "points": len(cloud.points),
+                **{k: getattr(s, k) for k in SCORES},
+                **outline_errors(p, cloud, poses, every),
+                "seconds": time.perf_counter() - t0,
+            }
+        )
+    best = {}
+    for k in SCORES:
+        vals = np.array([r[k] for r in rows])
+        i = int(np.argmax(vals) if k in HIGHER_IS_BETTER else np.argmin(vals))
+        best[k] = {
+            "poses": rows[i]["poses"],
+            "value": float(vals[i]),
+            "true": float(vals[0]),
+            "true_is_best": i == 0,
+        }
+    return {"dataset": str(dataset), "panicle": pid, "lighting": lighting, "rows": rows, "best": best}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("datasets", nargs="+", type=Path, metavar="DATASET")
+    ap.add_argument("--panicle", default="p000")
+    ap.add_argument(
+        "--every",
+        type=int,
+        default=4,
+        metavar="K",
+        help="outline statistics from every K-th camera (default 4)",
+    )
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "metric_bias.json")
+    args = ap.parse_args(argv)
+    results = []
+    for ds in args.datasets:
+        if not (ds / args.panicle / "gt" / "depth").is_dir():
+            print(f"{ds / args.panicle}: no gt/depth (a synthetic panicle is needed)", file=sys.stderr)
+            return 2
+        r = measure(ds, args.panicle, args.every)
+        results.append(r)
+        print(f"\n{ds} {args.panicle} (lighting: {r['lighting']})")
+        print(
+            f"{'poses':>18s} {'pose err mm':>11s} {'points':>8s} "
+            + " ".join(f"{k:>15s}" for k in SCORES)
+            + f" {'nearer_seed':>11s} {'seed_behind':>11s}"
+        )
+        for row in r["rows"]:
+            print(
+                f"{row['poses']:>18s} {row['trans_mm_median']:11.3f} {row['points']:8d} "
+                + " ".join(f"{row[k]:15.4f}" for k in SCORES)
+                + f" {row['nearer_seed']:11.4f} {row['seed_behind']:11.4f}"
+            )
+        for k, b in r["best"].items():
+            print(f"  {k}: best at {b['poses']} ({b['value']:.4f}; true poses {b['true']:.4f})")
+    write_json(args.out, {"panicle": args.panicle, "results": results})
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,326 @@
+"""Benchmark of the renderers and of scoring one panicle.
+
+    .venv/bin/python bench/perf_render.py [--sizes 100000,1000000,3000000] [--reps 5]
+                                          [--splat-threads 1,2] [--out bench/results/perf_render.json]
+
+1. ms per camera for each renderer (osmesa, splat, numpy) at each cloud size,
+   1440 x 1080, point size 1 and 3: the median of ``--reps`` full renders of a
+   prepared cloud (``prepare`` — validation, device copy, the splat renderer's
+   Morton sort — is timed separately, once per cloud), plus the splat
+   renderer's ``render_patches`` for 10 seed windows (what scoring needs).
+2. seconds to score one panicle of 85 views (double ring) with K = 10 seeds per
+   image and a 1M-point cloud, from an in-memory panicle (photos and masks are
+   renders of the cloud, so no PNG decoding is timed) and from the same panicle
+   written as PNG files (the real path, with image decoding).
+
+The cloud is a synthetic panicle: textured 4 mm seeds on a 6 x 20 cm spindle,
+points shuffled (no helpful order).  Seeded; prints a table and writes JSON
+with the machine, library versions, thread count and load average.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from metrics.panicle_score import ScoreConfig, score_panicle
+from metrics.render import RENDERERS, get_renderer, prepare_cloud, torch_threads
+from metrics.sampler import SamplerConfig  # noqa: E402
+from reconstruct.camera import look_at, make_K  # noqa: E402
+from reconstruct.io import Calibration, Frame, load_panicle, write_json, write_png
+
+log = logging.getLogger("perf_render")
+
+WIDTH, HEIGHT = 1440, 1080
+K_BENCH = make_K(1700.0, 1700.0, 719.5, 539.5)
+VIEWS = 85
+SEEDS = 3000
+
+
+def panicle_cloud(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """n points on SEEDS textured seed spheres (4 mm) on a spindle; returns points, colours, seed id per point."""
+    rng = np.random.default_rng(seed)
+    th = rng.uniform(0, 2 * np.pi, SEEDS)
+    z = rng.uniform(-0.1, 0.1, SEEDS)
+    r = 0.03 * np.sqrt(1 - (z / 0.11) ** 2)
+    centres = np.stack([r * np.cos(th), r * np.sin(th), z], axis=1)
+    owner = rng.integers(0, SEEDS, n)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    pts = centres[owner] + 0.004 * d
+    base = rng.uniform(0.4, 1.0, (SEEDS, 3))
+    shade = 0.35 + 0.65 * (0.5 + 0.5 * d[:, 2])
+    cols = np.clip(base[owner] * shade[:, None] * 255, 0, 255).astype(np.uint8)
+    return pts, cols, owner + 1
+
+
+def ring_poses(n: int = VIEWS, dist: float = 0.4) -> np.ndarray:
+    """Double ring of n cameras around the spindle (alternating heights +-4 cm)."""
+    poses = []
+    for i in range(n):
+        a = 2 * np.pi * i / n
+        hgt = 0.04 if i % 2 else -0.04
+        poses.append(look_at([dist * np.cos(a), dist * np.sin(a), hgt], [0.0, 0.0, hgt]))
+    return np.stack(poses)
+
+
+def timed(fn, reps: int) -> tuple[float, list[float]]:
+    fn()  # warm-up (allocations, GL context, lazy imports)
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), times
+
+
+def bench_renderers(sizes: list[int], reps: int, names: list[str], splat_threads: list[int]) -> list[dict]:
+    rows = []
+    T = ring_poses()[0]
+    centres = np.stack(
+        [np.full(10, WIDTH // 2) + np.arange(10) * 7 - 35, np.linspace(200, 880, 10)], axis=1
+    ).astype(int)
+    for n in sizes:
+        pts, cols, _ = panicle_cloud(n)
+        for name in names:
+            for threads in splat_threads if name == "splat" else [None]:
+                for k in (1, 3):
+                    with torch_threads(threads):
+                        r = get_renderer(name, point_size=k)
+                        t0 = time.perf_counter()
+                        cloud = prepare_cloud(pts, cols)
+                        if name == "splat":
+                            r._data(cloud)  # device copy + Morton order, once per cloud
+                        prep = time.perf_counter() - t0
+                        med, times = timed(lambda: r.render(cloud, None, K_BENCH, T, WIDTH, HEIGHT), reps)
+                        row = {"renderer": name, "torch_threads": threads, "points": n, "point_size": k,
+                               "ms_median": med * 1e3, "ms_all": [t * 1e3 for t in times], "prepare_s": prep}  # fmt: skip
+                        if name == "splat":
+                            pm, _ = timed(
+                                lambda: r.render_patches(cloud, None, K_BENCH, T, WIDTH, HEIGHT, centres, 20),
+                                reps,
+                            )
+                            row["patches10_ms_median"] = pm * 1e3
+                    rows.append(row)
+                    log.info(
+                        "%s%s n=%d k=%d: %.1f ms",
+                        name,
+                        f" ({threads} threads)" if threads else "",
+                        n,
+                        k,
+                        med * 1e3,
+                    )
+    return rows
+
+
+@dataclass
+class MemoryPanicle:
+    """An in-memory stand-in for reconstruct.dataset.Panicle (same attributes used by score_panicle)."""
+
+    id: str
+    root: str
+    calib: Calibration
+    frames: tuple
+    left: dict
+    masks: dict
+    scores: dict
+    has_masks: bool = True
+
+    @property
+    def frame_ids(self):
+        return [f.id for f in self.frames]
+
+    @property
+    def poses(self):
+        return np.stack([f.T_world_cam for f in self.frames])
+
+    def load_left(self, fid):
+        return self.left[fid]
+
+    def load_mask(self, fid):
+        return self.masks[fid]
+
+    def load_scores(self, fid):
+        return self.scores[fid]
+
+
+def make_panicle(n: int) -> tuple[MemoryPanicle, np.ndarray, np.ndarray, np.ndarray]:
+    pts, cols, ids = panicle_cloud(n, seed=1)
+    poses = ring_poses()
+    r = get_renderer("splat", point_size=2)
+    cloud = prepare_cloud(pts, cols)
+    id_rgb = np.ascontiguousarray(ids.astype("<u4").view(np.uint8).reshape(-1, 4)[:, :3])
+    id_cloud = prepare_cloud(pts, id_rgb)
+    frames, left, masks, scores = [], {}, {}, {}
+    for i, T in enumerate(poses):
+        fid = f"{i:03d}"
+        frames.append(Frame(fid, T))
+        left[fid] = r.render(cloud, None, K_BENCH, T, WIDTH, HEIGHT).rgb
+        m = r.render(id_cloud, None, K_BENCH, T, WIDTH, HEIGHT).rgb.astype(np.int64)
+        masks[fid] = m[..., 0] + 256 * m[..., 1]
+        scores[fid] = {int(i): 0.9 for i in np.unique(masks[fid]) if i}
+    calib = Calibration(WIDTH, HEIGHT, K_BENCH, K_BENCH, np.eye(4))
+    frame_of_point = np.random.default_rng(2).integers(0, VIEWS, n)
+    return (
+        MemoryPanicle("bench", "<memory>", calib, tuple(frames), left, masks, scores),
+        pts,
+        cols,
+        frame_of_point,
+    )
+
+
+def write_panicle(p: MemoryPanicle, root: Path) -> Path:
+    calib = {"width": WIDTH, "height": HEIGHT, "K_left": K_BENCH, "K_right": K_BENCH,
+             "T_left_right": [[1, 0, 0, 0.05], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}  # fmt: skip
+    write_json(root / "calib.json", calib)
+    write_json(
+        root / "poses.json", {"frames": [{"id": f.id, "T_world_cam": f.T_world_cam} for f in p.frames]}
+    )
+    for f in p.frames:
+        write_png(root / "left" / f"{f.id}.png", p.left[f.id])
+        write_png(root / "masks" / f"{f.id}.png", p.masks[f.id].astype(np.uint16))
+        write_json(root / "scores" / f"{f.id}.json", p.load_scores(f.id))
+    return root
+
+
+def bench_score(n: int, names: list[str]) -> list[dict]:
+    panicle, pts, cols, frame_of_point = make_panicle(n)
+    rows = []
+    cases = [(name, k, False) for name in names if name != "numpy" for k in (1, 3)] + [("splat", 1, True)]
+    for name, k, lovo in cases:
+        cfg = ScoreConfig(sampler=SamplerConfig(k=10), renderer=name, point_size=k, leave_one_view_out=lovo)
+        t0 = time.perf_counter()
+        s = score_panicle(pts, cols, frame_of_point, panicle, None, cfg)
+        dt = time.perf_counter() - t0
+        rows.append({"renderer": name, "point_size": k, "lovo": lovo, "source": "memory", "points": n, "views": VIEWS,
+                     "seconds": dt, "n_seeds": s.n_seeds, "ab_mse": s.ab_mse, "ab_ssim": s.ab_ssim})  # fmt: skip
+        log.info("score %s k=%d lovo=%s (memory): %.2f s, %d seeds", name, k, lovo, dt, s.n_seeds)
+    with tempfile.TemporaryDirectory() as tmp:
+        disk = load_panicle(write_panicle(panicle, Path(tmp) / "bench"), require_right=False)
+        for prefetch in (True, False):
+            cfg = ScoreConfig(sampler=SamplerConfig(k=10), prefetch=prefetch)
+            t0 = time.perf_counter()
+            s = score_panicle(pts, cols, None, disk, None, cfg)
+            dt = time.perf_counter() - t0
+            rows.append({"renderer": "splat", "point_size": 1, "lovo": False, "points": n, "views": VIEWS,
+                         "source": "png" + ("" if prefetch else " (no prefetch)"), "seconds": dt,
+                         "n_seeds": s.n_seeds, "ab_mse": s.ab_mse, "ab_ssim": s.ab_ssim})  # fmt: skip
+            log.info("score splat from PNG files (prefetch %s): %.2f s", prefetch, dt)
+    return rows
+
+
+def print_tables(render_rows: list[dict], score_rows: list[dict]) -> None:
+    sizes = sorted({r["points"] for r in render_rows})
+    cols = []  # (label, renderer, threads)
+    for r in render_rows:
+        key = (
+            r["renderer"] + (f" {r['torch_threads']}t" if r["torch_threads"] else ""),
+            r["renderer"],
+            r["torch_threads"],
+        )
+        if key not in cols:
+            cols.append(key)
+    print(f"\nms per camera, {WIDTH}x{HEIGHT}, median (point size 1 / 3); splat Nt = N torch threads")
+    print(
+        f"{'points':>10} "
+        + " ".join(f"{c[0]:>17}" for c in cols)
+        + f" {'splat 10 patches':>17} {'osmesa/splat':>14}"
+    )
+    for n in sizes:
+        get = {
+            (r["renderer"], r["torch_threads"], r["point_size"]): r for r in render_rows if r["points"] == n
+        }
+        cells = []
+        for _, name, th in cols:
+            a, b = get.get((name, th, 1)), get.get((name, th, 3))
+            cells.append(f"{a['ms_median']:7.1f} / {b['ms_median']:7.1f}" if a and b else f"{'-':>17}")
+        fastest = min(
+            (th for _, nm, th in cols if nm == "splat"),
+            default=None,
+            key=lambda t: get[("splat", t, 1)]["ms_median"],
+        )
+        patches = ratio = ""
+        if fastest is not None:
+            patches = " / ".join(f"{get['splat', fastest, k]['patches10_ms_median']:5.1f}" for k in (1, 3))
+            if ("osmesa", None, 1) in get:
+                ratio = " / ".join(
+                    f"{get['osmesa', None, k]['ms_median'] / get['splat', fastest, k]['ms_median']:5.1f}x"
+                    for k in (1, 3)
+                )
+        print(f"{n:>10} " + " ".join(cells) + f" {patches:>17} {ratio:>14}")
+    if score_rows:
+        print(
+            f"\nscore one panicle: {score_rows[0]['views']} views, K = 10, {score_rows[0]['points']} points"
+        )
+        for r in score_rows:
+            lovo = " + LOVO" if r["lovo"] else ""
+            print(
+                f"  {r['renderer']:>6} size {r['point_size']}{lovo:<7} from {r['source']:<18} {r['seconds']:6.2f} s  ({r['n_seeds']} seeds)"
+            )
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", default="100000,1000000,3000000", help="cloud sizes, comma separated")
+    ap.add_argument("--reps", type=int, default=5, help="timed renders per case (median reported)")
+    ap.add_argument("--renderers", default=",".join(RENDERERS), help="renderers to time")
+    ap.add_argument(
+        "--splat-threads", default="1,2", help="torch intra-op thread counts to time the splat renderer with"
+    )
+    ap.add_argument(
+        "--score-points", type=int, default=1_000_000, help="cloud size for the panicle score (0 = skip)"
+    )
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "perf_render.json"))
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL logs "Platform import failed" at exit
+    import torch
+
+    from reconstruct.provenance import git_commit, versions
+
+    names = [n for n in args.renderers.split(",") if n]
+    sizes = [int(float(s)) for s in args.sizes.split(",") if s]
+    load_before = os.getloadavg()
+    render_rows = bench_renderers(
+        sizes, args.reps, names, [int(t) for t in args.splat_threads.split(",") if t]
+    )
+    score_rows = bench_score(args.score_points, names) if args.score_points else []
+    print_tables(render_rows, score_rows)
+    result = {
+        "benchmark": "perf_render",
+        "image": [WIDTH, HEIGHT],
+        "reps": args.reps,
+        "torch_threads_score": ScoreConfig().torch_threads,
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "processor": platform.processor(),
+            "loadavg_before": load_before,
+            "loadavg_after": os.getloadavg(),
+            "cuda": torch.cuda.is_available(),
+        },  # fmt: skip
+        "versions": versions(),
+        "git_commit": git_commit(),
+        "render": render_rows,
+        "score": score_rows,
+    }
+    write_json(args.out, result)
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

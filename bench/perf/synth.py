@@ -1,0 +1,93 @@
+"""Benchmark of the synthetic generator: time per tier and seed visibility per variety.
+
+    .venv/bin/python bench/perf_synth.py [--tier small] [--out bench/results/perf_synth.json]
+
+Visibility is measured with the ray caster alone (the same masks that
+``panicle synth`` writes, without rendering the photos): for each of the ten
+varieties one panicle is grown at the tier's scale (mid-range seed count) and
+the fraction of its seeds whose centre is seen in at least one left view is
+reported. Synth time is the wall time of ``synth_dataset`` for the number of
+panicles given by ``--time-panicles``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from bench import synthetic as synth  # noqa: E402
+from reconstruct import camera as cam  # noqa: E402
+from reconstruct.io import write_json
+
+
+def visible_fraction(tier: synth.Tier, variety: synth.Variety, seed: int) -> tuple[int, float]:
+    rng = np.random.default_rng(seed)
+    target = int(np.mean(tier.seeds_range))
+    model = synth.build_panicle(rng, tier, variety, target)
+    mesh = synth.build_scene_mesh(rng, model)
+    rig = synth.make_rig(tier, model)
+    seen = np.zeros(len(model.seeds_xyz), dtype=bool)
+    for (mask, _), T in zip(
+        synth.raycast_views(mesh, rig.K, rig.poses_true, rig.width, rig.height), rig.poses_true
+    ):
+        uv, _ = cam.project_world(model.seeds_xyz, rig.K, T)
+        px = np.rint(uv)
+        ok = (
+            np.isfinite(px).all(1)
+            & (px[:, 0] >= 0)
+            & (px[:, 0] < rig.width)
+            & (px[:, 1] >= 0)
+            & (px[:, 1] < rig.height)
+        )
+        idx = np.nonzero(ok)[0]
+        hit = mask[px[idx, 1].astype(int), px[idx, 0].astype(int)] == idx + 1
+        seen[idx[hit]] = True
+    return len(model.seeds_xyz), float(seen.mean())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tier", default="small", choices=list(synth.TIERS))
+    ap.add_argument("--time-tier", default="tiny", choices=list(synth.TIERS))
+    ap.add_argument("--time-panicles", type=int, default=None)
+    ap.add_argument("--out", default="bench/results/perf_synth.json")
+    args = ap.parse_args()
+    tier = synth.TIERS[args.tier]
+    rows = []
+    print(f"{'variety':10s} {'shape':12s} {'seeds':>6s} {'visible':>8s}")
+    for k, v in enumerate(synth.VARIETIES):
+        n, frac = visible_fraction(tier, v, seed=k)
+        rows.append(
+            {"variety": v.name, "shape": v.shape, "packing": v.packing, "seeds": n, "visible_fraction": frac}
+        )
+        print(f"{v.name:10s} {v.shape:12s} {n:6d} {frac:8.3f}")
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = synth.make_config(args.time_tier, args.time_panicles, seed=0)
+        t0 = time.perf_counter()
+        synth.synth_dataset(Path(tmp) / "d", cfg)
+        dt = time.perf_counter() - t0
+    print(f"synth {args.time_tier} ({cfg.n_panicles} panicles): {dt:.1f} s")
+    write_json(
+        args.out,
+        {
+            "visibility_tier": args.tier,
+            "visibility": rows,
+            "synth_tier": args.time_tier,
+            "synth_panicles": cfg.n_panicles,
+            "synth_seconds": dt,
+            "cores": os.cpu_count(),
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,212 @@
+"""TODO: module docstring."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from reconstruct.camera import invert
+from reconstruct.check import check_camera, check_colors, check_points, check_windows, shape_text
+
+NEAR_M = 1e-3
+"""Points at camera depth ``z <= NEAR_M`` metres are not drawn (the GL near plane never goes closer)."""
+
+
+class Render(NamedTuple):
+    """One rendered view (or a stack of views from ``render_many``).
+
+    rgb : (h, w, 3) uint8 (``(m, h, w, 3)`` for a stack), black where empty.
+    depth : (h, w) float32 camera z in metres (``(m, h, w)``), 0 where empty.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedCloud:
+    """A validated cloud, converted once and reused across cameras and back ends.
+
+    Attributes
+    ----------
+    points : (n, 3) float64, world frame, metres.
+    colors : (n, 3) uint8 RGB.
+    labels : (n,) int64 or None, a label per point (the source frame index) that
+        ``exclude_label`` can leave out of a render (leave-one-view-out scores).
+    cache : per-back-end derived data (device tensors, GL meshes); managed by the renderers.
+    """
+
+    points: np.ndarray
+    colors: np.ndarray
+    labels: np.ndarray | None = None
+    cache: dict = field(default_factory=dict, repr=False)
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+
+def prepare_cloud(points: Any, colors: Any, labels: Any = None) -> PreparedCloud:
+    """Validate ``points`` (n, 3) float metres, ``colors`` (n, 3) and optional integer ``labels`` (n,) once.
+
+    A :class:`PreparedCloud` passed as ``points`` (with ``colors=None``) is returned as is.
+    """
+    if isinstance(points, PreparedCloud):
+        if colors is not None or labels is not None:
+            raise ValueError("pass colors=None (and no labels) with a PreparedCloud: it carries its own")
+        return points
+    pts = check_points(points)
+    lab = None
+    if labels is not None:
+        lab = np.asarray(labels)
+        if lab.shape != (pts.shape[0],) or not np.issubdtype(lab.dtype, np.integer):
+            raise ValueError(
+                f"labels must be ({pts.shape[0]},) integers (one per point); got {lab.dtype} {shape_text(lab.shape)}"
+            )
+        lab = lab.astype(np.int64)
+    return PreparedCloud(pts, check_colors(colors, pts.shape[0]), lab)
+
+
+def without_label(cloud: PreparedCloud, label: int | None) -> PreparedCloud:
+    """The cloud minus the points labelled ``label`` (a new PreparedCloud; the cloud itself for None)."""
+    if label is None:
+        return cloud
+    if cloud.labels is None:
+        raise ValueError(
+            "exclude_label needs a cloud prepared with labels (prepare_cloud(points, colors, labels))"
+        )
+    keep = cloud.labels != int(label)
+    return PreparedCloud(cloud.points[keep], cloud.colors[keep], cloud.labels[keep])
+
+
+# ---------------------------------------------------------------- base
+
+
+class Renderer:
+    """Common interface; subclasses implement :meth:`_render` (and may override the rest).
+
+    Parameters
+    ----------
+    point_size : int >= 1, side of each point's square in pixels.
+    """
+
+    name = "base"
+
+    def __init__(self, point_size: int = 1):
+        if isinstance(point_size, bool) or int(point_size) != point_size or point_size < 1:
+            raise ValueError(f"point_size must be an integer >= 1 (pixels); got {point_size!r}")
+        self.point_size = int(point_size)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(point_size={self.point_size})"
+
+    def prepare(self, points: Any, colors: Any) -> PreparedCloud:
+        """Validate and convert a cloud once (see :func:`prepare_cloud`)."""
+        return prepare_cloud(points, colors)
+
+    def render(
+        self,
+        points: Any,
+        colors: Any,
+        K: Any,
+        T_world_cam: Any,
+        width: int,
+        height: int,
+        *,
+        exclude_label: int | None = None,
+    ) -> Render:
+        """Render a cloud into one camera.
+
+        Parameters
+        ----------
+        points : (n, 3) float, world frame, metres; or a :class:`PreparedCloud` (then ``colors=None``).
+        colors : (n, 3) uint8 RGB, or float in [0, 1].
+        K : (3, 3) camera matrix, pixels.  T_world_cam : (4, 4) camera-to-world pose.
+        width, height : image size, pixels.
+        exclude_label : leave out the points of a labelled PreparedCloud with this label.
+
+        Returns
+        -------
+        :class:`Render` with ``rgb`` (height, width, 3) uint8 and ``depth`` (height, width) float32 metres, 0 = empty.
+        """
+        cloud = prepare_cloud(points, colors)
+        K, T, w, h = check_camera(K, T_world_cam, width, height)
+        return self._render(without_label(cloud, exclude_label), K, T, w, h)
+
+    def render_many(self, points: Any, colors: Any, Ks: Any, Ts: Any, width: int, height: int) -> Render:
+        """Render one cloud into m cameras: Ks (m, 3, 3) or one (3, 3), Ts (m, 4, 4).
+
+        Returns a :class:`Render` of stacks: rgb (m, h, w, 3) uint8, depth (m, h, w) float32.
+        """
+        cloud = prepare_cloud(points, colors)
+        Ts = np.asarray(Ts, dtype=np.float64)
+        if Ts.ndim != 3 or Ts.shape[1:] != (4, 4):
+            raise ValueError(f"Ts must be (m, 4, 4) camera-to-world poses; got {shape_text(Ts.shape)}")
+        Ks = np.asarray(Ks, dtype=np.float64)
+        if Ks.shape == (3, 3):
+            Ks = np.broadcast_to(Ks, (Ts.shape[0], 3, 3))
+        if Ks.shape != (Ts.shape[0], 3, 3):
+            raise ValueError(f"Ks must be (3, 3) or ({Ts.shape[0]}, 3, 3); got {shape_text(Ks.shape)}")
+        rgbs = np.zeros((Ts.shape[0], int(height), int(width), 3), np.uint8)
+        depths = np.zeros((Ts.shape[0], int(height), int(width)), np.float32)
+        for i in range(Ts.shape[0]):
+            K, T, w, h = check_camera(Ks[i], Ts[i], width, height)
+            rgbs[i], depths[i] = self._render(cloud, K, T, w, h)
+        return Render(rgbs, depths)
+
+    def render_patches(
+        self,
+        points: Any,
+        colors: Any,
+        K: Any,
+        T_world_cam: Any,
+        width: int,
+        height: int,
+        centres: Any,
+        half_sizes: Any,
+        *,
+        exclude_label: int | None = None,
+    ) -> list[Render]:
+        """Render only square pixel windows of one camera.
+
+        Window j covers columns ``centres[j, 0] - half_sizes[j] .. centres[j, 0] + half_sizes[j]``
+        (rows likewise), side ``2 h + 1``; pixels outside the image are empty.  The result
+        equals cropping :meth:`render` (the tests check this), but a back end may compute
+        only the windows.
+
+        ``exclude_label`` as in :meth:`render`.
+
+        Returns a list of :class:`Render`, one per window: rgb (2h+1, 2h+1, 3), depth (2h+1, 2h+1).
+        """
+        cloud = prepare_cloud(points, colors)
+        K, T, w, h = check_camera(K, T_world_cam, width, height)
+        c, hs = check_windows(centres, half_sizes)
+        if len(c) == 0:
+            return []
+        full = self._render(without_label(cloud, exclude_label), K, T, w, h)
+        return [crop_window(full, int(x), int(y), int(s)) for (x, y), s in zip(c, hs)]
+
+    def _render(self, cloud: PreparedCloud, K: np.ndarray, T: np.ndarray, w: int, h: int) -> Render:
+        raise NotImplementedError
+
+
+def crop_window(full: Render, x: int, y: int, s: int) -> Render:
+    """Square window of half size s centred at pixel (x, y); outside the image = empty."""
+    h, w = full.depth.shape
+    side = 2 * s + 1
+    rgb = np.zeros((side, side, 3), np.uint8)
+    depth = np.zeros((side, side), np.float32)
+    x0, y0 = x - s, y - s
+    a0, a1 = max(x0, 0), min(x0 + side, w)
+    b0, b1 = max(y0, 0), min(y0 + side, h)
+    if a0 < a1 and b0 < b1:
+        rgb[b0 - y0 : b1 - y0, a0 - x0 : a1 - x0] = full.rgb[b0:b1, a0:a1]
+        depth[b0 - y0 : b1 - y0, a0 - x0 : a1 - x0] = full.depth[b0:b1, a0:a1]
+    return Render(rgb, depth)
+
+
+def camera_frame(points: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """(n, 3) world points into the camera frame of pose T (float64)."""
+    Tcw = invert(T)
+    return points @ Tcw[:3, :3].T + Tcw[:3, 3]

@@ -1,0 +1,407 @@
+"""TODO: module docstring."""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, prepare_cloud, without_label
+from reconstruct.camera import invert
+from reconstruct.check import check_camera, check_windows
+
+_INT64_MAX = (1 << 63) - 1
+_LOW32 = (1 << 32) - 1
+
+
+# ---------------------------------------------------------------- torch splat
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None):
+    """Run a block with ``torch.set_num_threads(n)`` and restore the previous count (None = unchanged).
+
+    On a small, busy CPU the splat renderer's many short tensor ops run faster on one
+    thread than on several (every parallel op waits for its slowest thread).
+    """
+    if n is None:
+        yield
+        return
+    if isinstance(n, bool) or int(n) != n or n < 1:
+        raise ValueError(f"thread count must be an integer >= 1 or None; got {n!r}")
+
+    before = torch.get_num_threads()
+    if before == n:
+        yield
+        return
+    torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+SPLAT_BLOCK = 256
+"""Points per culling block of the splat renderer (consecutive points in Morton order)."""
+
+_EMPTY_KEY = _INT64_MAX  # high half NaN bits (depth 0 after decoding), low half -1 (colour slot 0)
+
+
+def _spread_bits(v: np.ndarray) -> np.ndarray:
+    """Insert two zero bits between the bits of 10-bit integers (for 3D Morton codes)."""
+    v = v.astype(np.int64)
+    v = (v | (v << 16)) & 0x030000FF
+    v = (v | (v << 8)) & 0x0300F00F
+    v = (v | (v << 4)) & 0x030C30C3
+    return (v | (v << 2)) & 0x09249249
+
+
+def morton_order(points: np.ndarray) -> np.ndarray:
+    """Permutation (n,) int64 sorting (n, 3) points along a 3D Morton (Z-order) curve.
+
+    Points are quantised to a 1024^3 grid over their bounding box; consecutive points in
+    the result are spatially close, which makes projected pixels coherent
+    (scatter_reduce runs several times faster) and lets blocks of points be culled.
+    The order of points in one grid cell is unspecified (nothing depends on it).
+    """
+    n = points.shape[0]
+    if n == 0:
+        return np.zeros(0, np.int64)
+    lo = points.min(axis=0)
+    span = np.maximum(points.max(axis=0) - lo, 1e-12)
+    q = np.minimum(((points - lo) * (1024.0 / span)).astype(np.int64), 1023)
+    code = _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << 1) | (_spread_bits(q[:, 2]) << 2)
+    return np.argsort(code)
+
+
+def _box_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(m, 8, 3) corners of m axis-aligned boxes given (m, 3) lower and upper corners."""
+    return np.stack([np.where(np.array(bits, bool), hi, lo) for bits in np.ndindex(2, 2, 2)], axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class _SplatData:
+    """Device copy of a cloud for the splat renderer (points in Morton order)."""
+
+    origin: np.ndarray  # (3,) float64, subtracted from the points before the float32 cast
+    xyz: Any  # torch (3, n) float32, points - origin, Morton order
+    keys: Any  # torch (n,) int64 work buffer; low 32 bits = original point index
+    packed: Any  # torch (n + 1,) int32 RGBA bytes; slot 0 = empty (black), slot i + 1 = point i
+    corners: (
+        np.ndarray
+    )  # (m, 8, 3) float64 corners of the bounding box of each block of SPLAT_BLOCK points (relative)
+    labels: Any  # torch (n,) int64 labels in Morton order, or None
+
+
+class SplatRenderer(Renderer):
+    """Torch z-buffer point splatter (see the module docstring for the algorithm).
+
+    Parameters
+    ----------
+    point_size : int >= 1, pixels.
+    device : torch device string, "cpu" (default) or "cuda[:i]".
+
+    Rendering is not thread-safe (work buffers are reused); use one renderer per thread.
+    """
+
+    name = "splat"
+
+    def __init__(self, point_size: int = 1, device: str = "cpu"):
+        super().__init__(point_size)
+
+        try:
+            dev = torch.device(device)
+        except (RuntimeError, TypeError) as exc:
+            raise ValueError(
+                f"device must be a torch device such as 'cpu' or 'cuda'; got {device!r} ({exc})"
+            ) from None
+        if dev.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(
+                f"device {device!r} requested but torch.cuda.is_available() is False (CPU torch build or no GPU)"
+            )
+        self.device = dev
+
+    def __repr__(self) -> str:
+        return f"SplatRenderer(point_size={self.point_size}, device={str(self.device)!r})"
+
+    # -- data
+
+    def _data(self, cloud: PreparedCloud) -> _SplatData:
+        key = ("splat", str(self.device))
+        data = cloud.cache.get(key)
+        if data is None:
+            pts = cloud.points
+            n = pts.shape[0]
+            if n >= (1 << 31) - 1:
+                raise ValueError(f"the splat renderer packs point indices in 31 bits; got {n} points")
+            order = morton_order(pts)
+            origin = pts.mean(axis=0) if n else np.zeros(3)
+            rel = (pts[order] - origin).astype(np.float32)
+            keys = np.zeros((n, 2), np.int32)  # little-endian int64: [low, high]
+            keys[:, 0] = order
+            rgba = np.zeros((n + 1, 4), np.uint8)
+            rgba[1:, :3] = cloud.colors
+            m = -(-n // SPLAT_BLOCK)
+            pad = np.concatenate([rel, np.repeat(rel[-1:], m * SPLAT_BLOCK - n, axis=0)]) if n else rel
+            blocks = pad.reshape(m, SPLAT_BLOCK, 3) if n else np.zeros((0, SPLAT_BLOCK, 3), np.float32)
+            data = _SplatData(
+                origin=origin,
+                xyz=torch.from_numpy(np.ascontiguousarray(rel.T)).to(self.device),
+                keys=torch.from_numpy(keys.reshape(-1)).view(torch.int64).to(self.device),
+                packed=torch.from_numpy(rgba.view(np.int32).reshape(-1)).to(self.device),
+                corners=_box_corners(
+                    blocks.min(axis=1).astype(np.float64), blocks.max(axis=1).astype(np.float64)
+                ),
+                labels=None
+                if cloud.labels is None
+                else torch.from_numpy(cloud.labels[order]).to(self.device),
+            )
+            cloud.cache[key] = data
+        return data
+
+    # -- kernels
+
+    def _project(self, data: _SplatData, K: np.ndarray, T: np.ndarray, w: int, h: int, sel=None, rect=None):
+        """Buffer slot and key of each point (all, or the Morton positions ``sel``).
+
+        Anchors index the (h + k - 1) x (w + k - 1) grid of last-covered pixels; ``rect`` =
+        (x0, y0, cols, rows) restricts it to a sub-grid (default: all of it).  Slot 0 collects
+        rejected points; slot ``1 + (row - y0) * cols + (col - x0)`` is an anchor.
+        """
+
+        k = self.point_size
+        wp, hp = w + k - 1, h + k - 1
+        x0, y0, gw, gh = rect if rect is not None else (0, 0, wp, hp)
+        Tcw = invert(T)
+        R = Tcw[:3, :3]
+        A = K @ R  # (u z, v z, z) = A (X - origin) + b
+        b = K @ (Tcw[:3, 3] + R @ data.origin)
+        At = torch.from_numpy(A.astype(np.float32)).to(self.device)
+        bt = torch.from_numpy(b.astype(np.float32).reshape(3, 1)).to(self.device)
+        xyz = data.xyz if sel is None else torch.index_select(data.xyz, 1, sel)
+        uvz = torch.addmm(bt, At, xyz)
+        z = uvz[2]
+        u = uvz[0].div_(z)
+        v = uvz[1].div_(z)
+        valid = z > NEAR_M
+        # The centre pixel floor(u + 1/2) must lie in the image.  An anchor q = floor(u + k/2)
+        # in the sub-grid means u in [x0 - k/2, x0 + gw - k/2): when that range is inside
+        # [-1/2, w - 1/2) (rect away from the borders) the anchor test below implies it.
+        implied = (
+            rect is not None
+            and 2 * x0 >= k - 1
+            and 2 * y0 >= k - 1
+            and 2 * (x0 + gw) <= 2 * w + k - 1
+            and 2 * (y0 + gh) <= 2 * h + k - 1
+        )
+        if not implied:
+            valid &= u >= -0.5
+            valid &= u < w - 0.5
+            valid &= v >= -0.5
+            valid &= v < h - 0.5
+        half = k / 2.0
+        wide = gh * gw >= (1 << 24)  # beyond float32's exact integers
+        qu = torch.floor(u.double() + half if wide else u.add_(half))
+        qv = torch.floor(v.double() + half if wide else v.add_(half))
+        if rect is not None:
+            valid &= qu >= x0
+            valid &= qu < x0 + gw
+            valid &= qv >= y0
+            valid &= qv < y0 + gh
+        slot = qv.sub_(y0).mul_(gw).add_(qu.sub_(x0 - 1))  # 1 + (qv - y0) gw + (qu - x0)
+        slot = slot.masked_fill_(~valid, 0.0).long()
+        if sel is None:
+            keys = data.keys
+        else:
+            keys = torch.index_select(data.keys, 0, sel)
+        keys.view(torch.int32)[1::2].copy_(z.view(torch.int32))
+        return slot, keys
+
+    def _min_filter(self, grid, rows: int, cols: int):
+        """k x k minimum filter of a (rows + k - 1, cols + k - 1) key grid -> (rows, cols)."""
+
+        k = self.point_size
+        if k == 1:
+            return grid
+        r = grid[:, 0:cols]
+        for d in range(1, k):
+            r = torch.minimum(r, grid[:, d : d + cols])
+        c = r[0:rows]
+        for d in range(1, k):
+            c = torch.minimum(c, r[d : d + rows])
+        return c
+
+    def _decode(self, data: _SplatData, keys) -> Render:
+        """Keys (rows, cols) int64 -> Render (numpy); only covered pixels are gathered."""
+
+        rows, cols = keys.shape
+        halves = keys.contiguous().view(torch.int32).view(rows * cols, 2)
+        hit = torch.nonzero(halves[:, 0] != -1).squeeze(1)  # the empty key's low half is -1
+        win = torch.index_select(halves, 0, hit)
+        rgba = torch.index_select(data.packed, 0, win[:, 0] + 1).view(torch.uint8).view(-1, 4)
+        rgb = np.zeros((rows * cols, 3), np.uint8)
+        depth = np.zeros(rows * cols, np.float32)
+        at = hit.cpu().numpy()
+        rgb[at] = rgba[:, :3].cpu().numpy()
+        depth[at] = win[:, 1].contiguous().view(torch.float32).cpu().numpy()
+        return Render(rgb.reshape(rows, cols, 3), depth.reshape(rows, cols))
+
+    # -- public
+
+    def _render(self, cloud: PreparedCloud, K: np.ndarray, T: np.ndarray, w: int, h: int) -> Render:
+        """Full image: splat only over the bounding box of the cloud's projection."""
+        data = self._data(cloud)
+        rgb = np.zeros((h, w, 3), np.uint8)
+        depth = np.zeros((h, w), np.float32)
+        bounds = self._block_bounds(data, K, T)
+        if bounds is None:
+            return Render(rgb, depth)
+        umin, umax, vmin, vmax, front, straddle = bounds
+        g = self.point_size / 2.0 + 1.0
+        inside = front & (umax >= -g) & (umin <= w - 1 + g) & (vmax >= -g) & (vmin <= h - 1 + g)
+        if straddle.any():
+            box = (0, w - 1, 0, h - 1)
+        elif inside.any():
+            box = (
+                max(0, int(np.floor(umin[inside].min() - g))),
+                min(w - 1, int(np.ceil(umax[inside].max() + g))),
+                max(0, int(np.floor(vmin[inside].min() - g))),
+                min(h - 1, int(np.ceil(vmax[inside].max() + g))),
+            )
+        else:
+            return Render(rgb, depth)
+        keep = inside | straddle
+        sel = None if keep.mean() > 0.9 else self._block_points(data, np.flatnonzero(keep))
+        ((x0, x1, y0, y1), win) = next(
+            iter(zip([box], self._render_boxes(data, K, T, w, h, [box], sel, None)))
+        )
+        rgb[y0 : y1 + 1, x0 : x1 + 1] = win.rgb
+        depth[y0 : y1 + 1, x0 : x1 + 1] = win.depth
+        return Render(rgb, depth)
+
+    def _render_boxes(
+        self, data: _SplatData, K, T, w: int, h: int, boxes, sel, exclude_label
+    ) -> list[Render]:
+        """Render pixel boxes (x0, x1, y0, y1 inclusive, inside the image) from the points ``sel`` (None = all).
+
+        One key buffer spans the anchors that can reach any box (the last covered pixel of a
+        point is its anchor, so a box's anchors span the box grown by k - 1 right and down).
+        """
+
+        k = self.point_size
+        gx0, gy0 = min(b[0] for b in boxes), min(b[2] for b in boxes)
+        gw = max(b[1] for b in boxes) + k - gx0
+        gh = max(b[3] for b in boxes) + k - gy0
+        buf = torch.full((gh * gw + 1,), _EMPTY_KEY, dtype=torch.int64, device=self.device)
+        if sel is None or sel.numel():
+            slot, keys = self._project(data, K, T, w, h, sel, rect=(gx0, gy0, gw, gh))
+            if exclude_label is not None:
+                labels = data.labels if sel is None else torch.index_select(data.labels, 0, sel)
+                slot.masked_fill_(labels == int(exclude_label), 0)
+            buf.scatter_reduce_(0, slot, keys, "amin")
+        grid = buf[1:].view(gh, gw)
+        out = []
+        for x0, x1, y0, y1 in boxes:
+            sub = grid[y0 - gy0 : y1 - gy0 + k, x0 - gx0 : x1 - gx0 + k]
+            out.append(self._decode(data, self._min_filter(sub, y1 - y0 + 1, x1 - x0 + 1)))
+        return out
+
+    def render_patches(
+        self,
+        points: Any,
+        colors: Any,
+        K: Any,
+        T_world_cam: Any,
+        width: int,
+        height: int,
+        centres: Any,
+        half_sizes: Any,
+        *,
+        exclude_label: int | None = None,
+    ) -> list[Render]:
+        """As :meth:`Renderer.render_patches`, computing only the windows.
+
+        Blocks of Morton-ordered points whose projected bounding box misses every window
+        (grown by k pixels) are skipped; the rest are splatted into one key buffer over the
+        windows' bounding box, and the minimum filter and decoding run on each window alone.
+        """
+        cloud = prepare_cloud(points, colors)
+        K, T, w, h = check_camera(K, T_world_cam, width, height)
+        c, hs = check_windows(centres, half_sizes)
+        if len(c) == 0:
+            return []
+        if exclude_label is not None and cloud.labels is None:
+            without_label(cloud, exclude_label)  # raises the usual message
+        data = self._data(cloud)
+        boxes = []  # window boxes clipped to the image: x0, x1, y0, y1 (inclusive); empty when x0 > x1
+        for (x, y), s in zip(c.tolist(), hs.tolist()):
+            boxes.append((max(x - s, 0), min(x + s, w - 1), max(y - s, 0), min(y + s, h - 1)))
+        live = [b for b in boxes if b[0] <= b[1] and b[2] <= b[3]]
+        wins = iter(
+            self._render_boxes(data, K, T, w, h, live, self._cull(data, K, T, live), exclude_label)
+            if live
+            else []
+        )
+        out = []
+        for (x, y), s, (x0, x1, y0, y1) in zip(c.tolist(), hs.tolist(), boxes):
+            side = 2 * s + 1
+            rgb = np.zeros((side, side, 3), np.uint8)
+            depth = np.zeros((side, side), np.float32)
+            if x0 <= x1 and y0 <= y1:
+                r = next(wins)
+                oy, ox = y0 - (y - s), x0 - (x - s)
+                rgb[oy : oy + r.rgb.shape[0], ox : ox + r.rgb.shape[1]] = r.rgb
+                depth[oy : oy + r.rgb.shape[0], ox : ox + r.rgb.shape[1]] = r.depth
+            out.append(Render(rgb, depth))
+        return out
+
+    def _block_bounds(self, data: _SplatData, K: np.ndarray, T: np.ndarray):
+        """Projected pixel bounds of every block of points, or None for an empty cloud.
+
+        Returns ``(umin, umax, vmin, vmax, front, straddle)``, arrays over blocks.  A block's
+        camera-frame bounding box (from its 8 world corners) in front of the near plane
+        (``front``) bounds ``x/z`` and ``y/z`` at its corners (both are monotone in x, y and
+        in z there); a block that straddles the near plane cannot be bounded (``straddle``);
+        the rest lie behind it.
+        """
+        if data.corners.shape[0] == 0:
+            return None
+        Tcw = invert(T)
+        R = Tcw[:3, :3]
+        cam = data.corners @ R.T + (Tcw[:3, 3] + R @ data.origin)
+        zmin, zmax = cam[..., 2].min(axis=1), cam[..., 2].max(axis=1)
+        front = zmin > NEAR_M
+        safe_z = np.where(cam[..., 2] > NEAR_M, cam[..., 2], 1.0)
+        rx = cam[..., 0] / safe_z
+        ry = cam[..., 1] / safe_z
+        umin = K[0, 0] * rx.min(axis=1) + K[0, 2]
+        umax = K[0, 0] * rx.max(axis=1) + K[0, 2]
+        vmin = K[1, 1] * ry.min(axis=1) + K[1, 2]
+        vmax = K[1, 1] * ry.max(axis=1) + K[1, 2]
+        return umin, umax, vmin, vmax, front, (~front) & (zmax > NEAR_M)
+
+    def _block_points(self, data: _SplatData, blocks: np.ndarray):
+        """Morton positions (torch int64) of the points in the given blocks."""
+
+        n = data.xyz.shape[1]
+        idx = (blocks[:, None] * SPLAT_BLOCK + np.arange(SPLAT_BLOCK)[None, :]).reshape(-1)
+        return torch.from_numpy(idx[idx < n]).to(self.device)
+
+    def _cull(self, data: _SplatData, K: np.ndarray, T: np.ndarray, boxes) -> Any:
+        """Morton positions of the points in blocks whose projection may reach a box (grown by k/2 + 1 px)."""
+        bounds = self._block_bounds(data, K, T)
+        if bounds is None or not boxes:
+            return self._block_points(data, np.zeros(0, np.int64))
+        umin, umax, vmin, vmax, front, straddle = bounds
+        g = self.point_size / 2.0 + 1.0
+        bx = np.asarray(boxes, dtype=np.float64)  # (j, 4): x0, x1, y0, y1
+        hit = (
+            (umax[:, None] >= bx[:, 0] - g)
+            & (umin[:, None] <= bx[:, 1] + g)
+            & (vmax[:, None] >= bx[:, 2] - g)
+            & (vmin[:, None] <= bx[:, 3] + g)
+        ).any(axis=1)
+        return self._block_points(data, np.flatnonzero((front & hit) | straddle))

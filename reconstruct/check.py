@@ -1,0 +1,149 @@
+"""One vocabulary of input checks, shared by every stage.
+
+Each ``check_*`` helper validates one kind of argument and returns it converted (float64 arrays,
+plain ints and floats); on bad input it raises :class:`InputError` with one line that names the
+argument (and, with ``where``, the file or frame it came from), what was expected and what arrived::
+
+    centres must be (n, 3) float; got shape (5, 4)
+    p000/007: points must be finite; 2 of 5 rows contain NaN or inf (first: row 3)
+
+:class:`InputError` is a ``ValueError``, so callers that catch ``ValueError`` keep working; the
+``panicle`` command turns it (and :class:`DatasetError`, a subclass for input files) into one line on
+stderr and exit code 2, while any other exception is a bug and surfaces as a traceback.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from reconstruct.camera import RIGID_TOL, rigidity_error
+
+
+class InputError(ValueError):
+    """Bad input from the user: ``str(err)`` is one line saying what, where, and what was expected."""
+
+
+class DatasetError(InputError):
+    """A problem with input files; ``str(err)`` is one line naming the file.
+
+    ``problems`` holds every line found when several were collected.
+    """
+
+    def __init__(self, message: str, problems: list[str] | None = None):
+        super().__init__(message)
+        self.problems = problems or [message]
+
+
+def _prefix(where: str | None) -> str:
+    return f"{where}: " if where else ""
+
+
+def shape_text(shape: tuple[int, ...]) -> str:
+    """``(5, 4)``: a shape as the messages print it."""
+    return str(tuple(int(s) for s in shape))
+
+
+def check_points(points: Any, *, what: str = "points", dims: int = 3, where: str | None = None) -> np.ndarray:
+    """Validate an (n, dims) array of finite coordinates (metres); returns it as C-contiguous float64.
+
+    Integer coordinates are accepted (and converted); booleans, strings and objects are not.
+    """
+    arr = np.asarray(points)
+    if arr.ndim != 2 or arr.shape[1] != dims:
+        raise InputError(
+            f"{_prefix(where)}{what} must be (n, {dims}) float; got shape {shape_text(arr.shape)}"
+        )
+    if arr.dtype.kind not in "fiu":
+        raise InputError(f"{_prefix(where)}{what} must be (n, {dims}) float; got dtype {arr.dtype}")
+    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        raise InputError(
+            f"{_prefix(where)}{what} must be finite; {int(bad.sum())} of {arr.shape[0]} rows contain NaN or inf "
+            f"(first: row {int(np.flatnonzero(bad)[0])})"
+        )
+    return arr
+
+
+def check_values(values: Any, n: int, *, what: str = "values", where: str | None = None) -> np.ndarray:
+    """Validate ``n`` finite numbers, one per point; returns them as a C-contiguous (n,) float64 array."""
+    arr = np.asarray(values)
+    if arr.ndim != 1 or arr.shape[0] != n:
+        raise InputError(
+            f"{_prefix(where)}{what} must be (n,) = ({n},), one per point; got shape {shape_text(arr.shape)}"
+        )
+    if arr.dtype.kind not in "fiu":
+        raise InputError(f"{_prefix(where)}{what} must be numbers; got dtype {arr.dtype}")
+    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        raise InputError(
+            f"{_prefix(where)}{what} must be finite; {int(bad.sum())} of {n} are NaN or inf "
+            f"(first: index {int(np.flatnonzero(bad)[0])})"
+        )
+    return arr
+
+
+def check_positive(value: Any, *, what: str, where: str | None = None) -> float:
+    """Validate a positive finite number; returns it as a float."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{_prefix(where)}{what} must be a positive finite number; got {value!r}") from None
+    if not math.isfinite(v) or v <= 0.0:
+        raise InputError(f"{_prefix(where)}{what} must be a positive finite number; got {value!r}")
+    return v
+
+
+def check_colors(colors: Any, n: int, *, what: str = "colors") -> np.ndarray:
+    """Validate (n, 3) RGB colours: uint8, or float in [0, 1] (scaled by 255 and rounded).  Returns uint8."""
+    arr = np.asarray(colors)
+    if arr.ndim != 2 or arr.shape[1] != 3 or arr.shape[0] != n:
+        raise InputError(f"{what} must be ({n}, 3) (one RGB row per point); got {shape_text(arr.shape)}")
+    if arr.dtype == np.uint8:
+        return arr
+    if np.issubdtype(arr.dtype, np.floating):
+        if arr.size and not (np.all(np.isfinite(arr)) and arr.min() >= 0.0 and arr.max() <= 1.0):
+            raise InputError(
+                f"float {what} must lie in [0, 1]; got range [{np.nanmin(arr):.3g}, {np.nanmax(arr):.3g}]"
+            )
+        return np.rint(arr * 255.0).astype(np.uint8)
+    raise InputError(f"{what} must be uint8 or float in [0, 1]; got dtype {arr.dtype}")
+
+
+def check_camera(
+    K: Any, T_world_cam: Any, width: Any, height: Any
+) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Validate a zero-skew pinhole K (3, 3), a rigid pose (4, 4) and a positive image size."""
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+        raise InputError(f"K must be a finite (3, 3) camera matrix; got {shape_text(K.shape)}")
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or K[0, 1] != 0 or K[1, 0] != 0 or np.any(K[2] != (0.0, 0.0, 1.0)):
+        raise InputError("K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0 (no skew)")
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise InputError(f"T_world_cam must be (4, 4); got {shape_text(T.shape)}")
+    err = rigidity_error(T)
+    if err > RIGID_TOL:
+        raise InputError(f"T_world_cam must be a rigid camera-to-world transform; deviation {err:.2g}")
+    for name, val in (("width", width), ("height", height)):
+        if isinstance(val, bool) or int(val) != val or int(val) <= 0:
+            raise InputError(f"{name} must be a positive integer; got {val!r}")
+    return K, T, int(width), int(height)
+
+
+def check_windows(centres: Any, half_sizes: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Validate pixel windows: centres (m, 2) integer (column, row), half_sizes (m,) or scalar int >= 0."""
+    c = np.asarray(centres)
+    if c.ndim != 2 or c.shape[1] != 2:
+        raise InputError(f"centres must be (m, 2) integer pixels (column, row); got {shape_text(c.shape)}")
+    if c.size and not np.all(np.rint(c) == c):
+        raise InputError("centres must be integer pixel positions (round them first)")
+    c = c.astype(np.int64)
+    h = np.broadcast_to(np.asarray(half_sizes), (c.shape[0],))
+    if h.size and (not np.all(np.rint(h) == h) or h.min() < 0):
+        raise InputError("half_sizes must be integers >= 0")
+    return c, h.astype(np.int64)

@@ -1,0 +1,276 @@
+"""TODO: module docstring."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import tempfile
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from reconstruct.check import DatasetError
+from reconstruct.io.dataset import load_panicle
+from reconstruct.io.files import write_json, write_png
+
+log = logging.getLogger(__name__)
+
+# ------------------------------------------------------------------ import coco
+
+
+@dataclass(frozen=True)
+class CocoImport:
+    """What :func:`import_coco` wrote."""
+
+    folder: Path
+    category: str
+    n_instances: int
+    frames_without_annotations: tuple[str, ...]
+    skipped_crowd: int
+    """``iscrowd`` annotations (groups, not single seeds): not imported."""
+
+
+def _pycocotools_mask():
+    try:
+        from pycocotools import mask as mask_utils
+    except ImportError:  # pragma: no cover - a declared dependency
+        raise DatasetError("panicle import coco needs pycocotools: pip install pycocotools") from None
+    return mask_utils
+
+
+def _choose_category(path: Path, categories: list, wanted: str | None) -> tuple[int, str]:
+    cats = []
+    for c in categories:
+        if not isinstance(c, dict) or "id" not in c:
+            raise DatasetError(f"{path}: every entry of 'categories' needs an 'id' (and a 'name')")
+        cats.append((c["id"], str(c.get("name", c["id"]))))
+    listing = ", ".join(f"{name} ({cid})" for cid, name in cats) or "none"
+    if wanted is None:
+        if len(cats) != 1:
+            raise DatasetError(
+                f"{path}: {len(cats)} categories ({listing}); choose the seed category with --category NAME_OR_ID"
+            )
+        return cats[0]
+    by_name = [c for c in cats if c[1] == wanted]
+    if by_name:
+        return by_name[0]
+    by_id = [c for c in cats if str(c[0]) == wanted]
+    if by_id:
+        return by_id[0]
+    raise DatasetError(f"{path}: no category {wanted!r} (have {listing})")
+
+
+def _decode(seg, h: int, w: int, where: str, mask_utils) -> np.ndarray:
+    """pycocotools decoding of one segmentation (COCO API's ``annToRLE`` + ``decode``)."""
+    if isinstance(seg, list):
+        polys = [list(map(float, p)) for p in seg]
+        if not polys or any(len(p) < 6 or len(p) % 2 for p in polys):
+            raise DatasetError(f"{where}: a polygon needs at least 3 (x, y) points")
+        rle = mask_utils.merge(mask_utils.frPyObjects(polys, h, w))
+    elif isinstance(seg, dict) and "counts" in seg and "size" in seg:
+        if [int(v) for v in seg["size"]] != [h, w]:
+            raise DatasetError(
+                f"{where}: RLE size {seg['size']} differs from the image size [{h}, {w}] (height, width)"
+            )
+        if isinstance(seg["counts"], list):
+            if sum(int(c) for c in seg["counts"]) != h * w:
+                raise DatasetError(f"{where}: uncompressed RLE counts do not sum to {h}x{w} pixels")
+            rle = mask_utils.frPyObjects(seg, h, w)
+        else:
+            counts = seg["counts"]
+            rle = {"size": [h, w], "counts": counts.encode("ascii") if isinstance(counts, str) else counts}
+    else:
+        raise DatasetError(f"{where}: segmentation must be a polygon list or an RLE {{'size', 'counts'}}")
+    return mask_utils.decode(rle)
+
+
+def _decode_segmentation(seg, h: int, w: int, where: str, mask_utils) -> np.ndarray:
+    """(h, w) bool mask of a COCO segmentation: polygons, uncompressed RLE or compressed RLE."""
+    try:
+        with warnings.catch_warnings():
+            # pycocotools 2.0.x under numpy 2 warns "__array__ implementation doesn't accept a copy keyword"
+            warnings.filterwarnings(
+                "ignore", message=r"__array__ implementation", category=DeprecationWarning
+            )
+            m = _decode(seg, h, w, where, mask_utils)
+    except DatasetError:
+        raise
+    except (TypeError, ValueError, UnicodeEncodeError) as exc:
+        raise DatasetError(f"{where}: cannot decode the segmentation ({exc})") from None
+    if m.shape[:2] != (h, w):
+        raise DatasetError(f"{where}: decoded mask is {m.shape[1]}x{m.shape[0]}, the image is {w}x{h}")
+    return m.astype(bool)
+
+
+def import_coco(
+    annotations: Path | str,
+    panicle_dir: Path | str,
+    *,
+    category: str | None = None,
+    replace: bool = False,
+    progress_factory: Callable[[int], object] | None = None,
+) -> CocoImport:
+    """Write ``masks/<id>.png`` and ``scores/<id>.json`` of a panicle from COCO instance annotations.
+
+    Parameters
+    ----------
+    annotations : a COCO instances file (``images``, ``annotations``, ``categories``);
+        segmentations as polygons, uncompressed or compressed RLE.
+    panicle_dir : the panicle folder (``DATASET/ID``); COCO images are matched to
+        its frames by file-name stem (``left/000.png`` and ``000.jpg`` both match frame ``000``).
+    category : the seed category's name or id (needed when the file has several).
+    replace : replace existing ``masks/`` and ``scores/``.
+    progress_factory : ``f(total)`` returning a progress bar (``update(1)`` per frame, ``close()``).
+
+    Instance ids are 1..n per image in annotation order (a later annotation is
+    drawn over an earlier one where they overlap); an instance's confidence is
+    its annotation's ``score`` (1.0 when absent). A frame without annotations
+    gets an all-zero mask. ``iscrowd`` annotations are skipped.
+    """
+    annotations, panicle_dir = Path(annotations), Path(panicle_dir)
+    mask_utils = _pycocotools_mask()
+    panicle = load_panicle(panicle_dir, require_right=False)
+    h, w = panicle.calib.height, panicle.calib.width
+    if not annotations.is_file():
+        raise DatasetError(f"{annotations}: file not found")
+    try:
+        data = json.loads(annotations.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DatasetError(f"{annotations}: corrupt JSON ({exc})") from None
+    if not isinstance(data, dict) or not all(
+        isinstance(data.get(k), list) for k in ("images", "annotations")
+    ):
+        raise DatasetError(
+            f"{annotations}: expected a COCO instances file: an object with 'images', 'annotations' and "
+            "'categories' lists (a bare results list has no file names to match frames by)"
+        )
+    categories = data.get("categories")
+    if not isinstance(categories, list) or not categories:  # tolerated: take the ids the annotations use
+        ids = sorted({a.get("category_id") for a in data["annotations"] if isinstance(a, dict)}, key=str)
+        categories = [{"id": i, "name": str(i)} for i in ids]
+    cat_id, cat_name = _choose_category(annotations, categories, category)
+    frames = set(panicle.frame_ids)
+
+    image_frame: dict[object, str] = {}
+    frame_image: dict[str, str] = {}
+    for n, im in enumerate(data["images"]):
+        if not isinstance(im, dict) or "id" not in im or "file_name" not in im:
+            raise DatasetError(f"{annotations}: images[{n}] needs 'id' and 'file_name'")
+        name = str(im["file_name"])
+        fid = Path(name.replace("\\", "/")).stem
+        if fid not in frames:
+            examples = ", ".join(sorted(frames)[:3])
+            raise DatasetError(
+                f"{annotations}: image {name!r} (id {im['id']}) matches no frame of {panicle_dir / 'poses.json'} "
+                f"(images are matched by file-name stem; frame ids are {examples}, ...)"
+            )
+        if fid in frame_image:
+            raise DatasetError(
+                f"{annotations}: images {frame_image[fid]!r} and {name!r} both match frame {fid}"
+            )
+        if ("width" in im and im["width"] != w) or ("height" in im and im["height"] != h):
+            raise DatasetError(
+                f"{annotations}: image {name!r} is {im.get('width')}x{im.get('height')}, "
+                f"{panicle_dir / 'calib.json'} says {w}x{h}"
+            )
+        image_frame[im["id"]] = fid
+        frame_image[fid] = name
+
+    per_frame: dict[str, list[dict]] = {fid: [] for fid in panicle.frame_ids}
+    crowd = 0
+    for n, ann in enumerate(data["annotations"]):
+        if not isinstance(ann, dict) or "image_id" not in ann or "category_id" not in ann:
+            raise DatasetError(
+                f"{annotations}: annotations[{n}] needs 'image_id', 'category_id' and 'segmentation'"
+            )
+        if ann["category_id"] != cat_id:
+            continue
+        if ann["image_id"] not in image_frame:
+            raise DatasetError(
+                f"{annotations}: annotations[{n}] refers to image id {ann['image_id']}, which 'images' does not list"
+            )
+        if ann.get("iscrowd"):
+            crowd += 1
+            continue
+        if "segmentation" not in ann:
+            raise DatasetError(f"{annotations}: annotations[{n}] (id {ann.get('id')}) has no 'segmentation'")
+        per_frame[image_frame[ann["image_id"]]].append(dict(ann, _index=n))
+
+    masks_dir, scores_dir = panicle_dir / "masks", panicle_dir / "scores"
+    if not replace and (masks_dir.exists() or scores_dir.exists()):
+        raise DatasetError(
+            f"{masks_dir}: the panicle already has masks/ or scores/; give --replace to replace them"
+        )
+    stage = Path(tempfile.mkdtemp(prefix=".coco-importing-", dir=panicle_dir))
+    total = 0
+    empty: list[str] = []
+    bar = progress_factory(len(panicle.frame_ids)) if progress_factory else None
+    try:
+        (stage / "masks").mkdir()
+        (stage / "scores").mkdir()
+        for fid in panicle.frame_ids:
+            anns = per_frame[fid]
+            if len(anns) > np.iinfo(np.uint16).max:
+                raise DatasetError(
+                    f"{annotations}: image {frame_image[fid]!r} has {len(anns)} instances; a uint16 mask holds 65535"
+                )
+            mask = np.zeros((h, w), dtype=np.uint16)
+            scores: dict[str, float] = {}
+            for k, ann in enumerate(anns, start=1):
+                where = f"{annotations}: annotations[{ann['_index']}] (id {ann.get('id')}, image {frame_image[fid]!r})"
+                m = _decode_segmentation(ann["segmentation"], h, w, where, mask_utils)
+                score = ann.get("score", 1.0)
+                if (
+                    not isinstance(score, (int, float))
+                    or isinstance(score, bool)
+                    or not (0.0 <= score <= 1.0)
+                ):
+                    raise DatasetError(f"{where}: score {score!r} is not a confidence in [0, 1]")
+                mask[m] = k
+                scores[str(k)] = float(score)
+            if not anns:
+                empty.append(fid)
+            total += len(anns)
+            write_png(stage / "masks" / f"{fid}.png", mask)
+            write_json(stage / "scores" / f"{fid}.json", scores)
+            if bar is not None:
+                bar.update(1)
+        _swap_in(stage, panicle_dir, ("masks", "scores"))
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+        if bar is not None:
+            bar.close()
+    if empty:
+        log.info(
+            "%d of %d frames have no %s annotations (all-zero masks)",
+            len(empty),
+            len(panicle.frame_ids),
+            cat_name,
+        )
+    return CocoImport(panicle_dir, cat_name, total, tuple(empty), crowd)
+
+
+def _swap_in(stage: Path, folder: Path, names: tuple[str, ...]) -> None:
+    """Move ``stage/<name>`` to ``folder/<name>`` for each name, the old ones aside first; all or nothing."""
+    moved_old: list[tuple[Path, Path]] = []
+    moved_new: list[Path] = []
+    try:
+        for name in names:
+            if (folder / name).exists():
+                old = stage / f"{name}.old"
+                os.rename(folder / name, old)
+                moved_old.append((old, folder / name))
+        for name in names:
+            os.rename(stage / name, folder / name)
+            moved_new.append(folder / name)
+    except BaseException:
+        for p in moved_new:
+            shutil.rmtree(p, ignore_errors=True)
+        for old, orig in moved_old:
+            os.rename(old, orig)
+        raise

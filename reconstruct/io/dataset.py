@@ -1,0 +1,240 @@
+"""TODO: module docstring."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from reconstruct.check import DatasetError
+from reconstruct.io.formats import (
+    Calibration,
+    Frame,
+    monocular_problem,
+    png_size,
+    read_calib,
+    read_image,
+    read_mask,
+    read_poses,
+    read_scores,
+    read_seeds_csv,
+)
+
+
+@dataclass(frozen=True)
+class Panicle:
+    """A validated panicle folder.  File contents are read on demand."""
+
+    root: Path
+    id: str
+    calib: Calibration
+    frames: tuple[Frame, ...]
+    has_right: bool
+    has_masks: bool
+    has_scores: bool
+    has_gt: bool
+
+    @property
+    def frame_ids(self) -> list[str]:
+        return [f.id for f in self.frames]
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(n, 4, 4) float64 camera-to-world poses, in frame order."""
+        return np.stack([f.T_world_cam for f in self.frames])
+
+    def left_path(self, fid: str) -> Path:
+        return self.root / "left" / f"{fid}.png"
+
+    def right_path(self, fid: str) -> Path:
+        return self.root / "right" / f"{fid}.png"
+
+    def mask_path(self, fid: str) -> Path:
+        return self.root / "masks" / f"{fid}.png"
+
+    def scores_path(self, fid: str) -> Path:
+        return self.root / "scores" / f"{fid}.json"
+
+    def depth_gt_path(self, fid: str) -> Path:
+        return self.root / "gt" / "depth" / f"{fid}.npy"
+
+    def load_left(self, fid: str) -> np.ndarray:
+        """(h, w, 3) uint8 RGB left image."""
+        return read_image(self.left_path(fid), expect=(self.calib.height, self.calib.width), color=True)
+
+    def load_right(self, fid: str) -> np.ndarray:
+        """(h, w, 3) uint8 RGB right image."""
+        return read_image(self.right_path(fid), expect=(self.calib.height, self.calib.width), color=True)
+
+    def load_mask(self, fid: str) -> np.ndarray:
+        """(h, w) int64 seed instance ids (0 = background)."""
+        return read_mask(self.mask_path(fid), expect=(self.calib.height, self.calib.width))
+
+    def load_scores(self, fid: str) -> dict[int, float]:
+        """Instance id -> confidence; every instance scores 1.0 when no scores file exists."""
+        path = self.scores_path(fid)
+        if not path.exists():
+            mask = self.load_mask(fid)
+            return {int(i): 1.0 for i in np.unique(mask) if i != 0}
+        return read_scores(path)
+
+    def load_gt_poses(self) -> np.ndarray:
+        """(n, 4, 4) true poses from ``gt/poses_true.json``, in this panicle's frame order."""
+        frames = read_poses(self.root / "gt" / "poses_true.json")
+        by_id = {f.id: f.T_world_cam for f in frames}
+        missing = [fid for fid in self.frame_ids if fid not in by_id]
+        if missing:
+            raise DatasetError(f"{self.root / 'gt' / 'poses_true.json'}: no pose for frame {missing[0]}")
+        return np.stack([by_id[fid] for fid in self.frame_ids])
+
+    def load_gt_seeds(self) -> dict[str, np.ndarray]:
+        """Columns of ``gt/seeds.csv`` as arrays (seed_id, x, y, z, radius, mass_mg, visible)."""
+        return read_seeds_csv(self.root / "gt" / "seeds.csv")
+
+    def load_gt_depth(self, fid: str) -> np.ndarray:
+        """(h, w) float32 GT depth of the left image, metres, 0 = nothing."""
+        path = self.depth_gt_path(fid)
+        try:
+            d = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise DatasetError(f"{path}: cannot read depth ({exc})") from None
+        if d.shape != (self.calib.height, self.calib.width):
+            raise DatasetError(
+                f"{path}: depth is {d.shape}, image is {(self.calib.height, self.calib.width)}"
+            )
+        return d
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A dataset folder: its panicles and the ``panicles.csv`` table rows."""
+
+    root: Path
+    panicle_ids: tuple[str, ...]
+    table: dict[str, dict[str, str]] = field(default_factory=dict)
+
+    def panicle(self, pid: str, **kwargs) -> Panicle:
+        return load_panicle(self.root / pid, **kwargs)
+
+
+# ---------------------------------------------------------------- validation
+
+
+def validate_panicle(path: Path, *, require_right: bool = True) -> list[str]:
+    """Every problem with a panicle folder, one line each (empty list = valid).
+
+    Checks: calib.json and poses.json parse and are well formed (K 3x3, rigid
+    finite poses, non-zero baseline); every frame has a left image (and a right
+    one when ``require_right``) whose PNG header matches calib's size; the
+    number of images equals the number of poses; masks and score files, where
+    present, match their image in size and parse.
+    """
+    path = Path(path)
+    problems: list[str] = []
+    if not path.is_dir():
+        return [f"{path}: panicle folder not found"]
+    calib = frames = None
+    try:
+        calib = read_calib(path / "calib.json")
+    except DatasetError as exc:
+        problems.append(str(exc))
+    try:
+        frames = read_poses(path / "poses.json")
+    except DatasetError as exc:
+        problems.append(str(exc))
+    if frames is None:
+        return problems
+    ids = [f.id for f in frames]
+    if require_right and calib is not None and calib.monocular:
+        problems.insert(0, monocular_problem(path / "calib.json"))
+        require_right = False
+    for sub, required in (("left", True), ("right", require_right)):
+        folder = path / sub
+        if not folder.is_dir():
+            if required:
+                problems.append(f"{folder}: folder not found ({sub} images are required)")
+            continue
+        for fid in ids:
+            img = folder / f"{fid}.png"
+            if not img.is_file():
+                if required:
+                    problems.append(f"{img}: missing image for frame {fid} in poses.json")
+                continue
+            try:
+                hw = png_size(img)
+            except DatasetError as exc:
+                problems.append(str(exc))
+                continue
+            if calib is not None and hw != (calib.height, calib.width):
+                problems.append(
+                    f"{img}: image is {hw[1]}x{hw[0]}, calib.json says {calib.width}x{calib.height}"
+                )
+        on_disk = sorted(p.stem for p in folder.glob("*.png"))
+        if required and len(on_disk) != len(ids):
+            problems.append(f"{folder}: {len(on_disk)} images but {path / 'poses.json'} has {len(ids)} poses")
+    masks = path / "masks"
+    if masks.is_dir():
+        for fid in ids:
+            m = masks / f"{fid}.png"
+            if not m.is_file():
+                continue
+            try:
+                hw = png_size(m)
+            except DatasetError as exc:
+                problems.append(str(exc))
+                continue
+            if calib is not None and hw != (calib.height, calib.width):
+                problems.append(f"{m}: mask is {hw[1]}x{hw[0]}, its image is {calib.width}x{calib.height}")
+    scores = path / "scores"
+    if scores.is_dir():
+        for fid in ids:
+            s = scores / f"{fid}.json"
+            if s.is_file():
+                try:
+                    read_scores(s)
+                except DatasetError as exc:
+                    problems.append(str(exc))
+    return problems
+
+
+def load_panicle(path: Path, *, require_right: bool = True) -> Panicle:
+    """Validate and open a panicle folder; raises :class:`DatasetError` (first problem)."""
+    path = Path(path)
+    problems = validate_panicle(path, require_right=require_right)
+    if problems:
+        extra = f" (and {len(problems) - 1} more problems)" if len(problems) > 1 else ""
+        raise DatasetError(problems[0] + extra, problems)
+    calib = read_calib(path / "calib.json")
+    frames = read_poses(path / "poses.json")
+    has_right = all((path / "right" / f"{f.id}.png").is_file() for f in frames)
+    has_masks = all((path / "masks" / f"{f.id}.png").is_file() for f in frames)
+    has_scores = all((path / "scores" / f"{f.id}.json").is_file() for f in frames)
+    has_gt = (path / "gt" / "poses_true.json").is_file()
+    return Panicle(path, path.name, calib, frames, has_right, has_masks, has_scores, has_gt)
+
+
+def load_dataset(root: Path) -> Dataset:
+    """Open a dataset folder: ``panicles.csv`` when present, else every sub-folder with a poses.json."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"{root}: dataset folder not found")
+    table_path = root / "panicles.csv"
+    table: dict[str, dict[str, str]] = {}
+    if table_path.is_file():
+        with open(table_path, newline="") as fh:
+            reader = csv.DictReader(fh)
+            if reader.fieldnames is None or "panicle_id" not in reader.fieldnames:
+                raise DatasetError(f"{table_path}: expected a header with a 'panicle_id' column")
+            for row in reader:
+                table[row["panicle_id"]] = row
+        ids = tuple(table)
+        for pid in ids:
+            if not (root / pid).is_dir():
+                raise DatasetError(f"{table_path}: panicle {pid} listed but {root / pid} does not exist")
+    else:
+        ids = tuple(sorted(p.name for p in root.iterdir() if (p / "poses.json").is_file()))
+    if not ids:
+        raise DatasetError(f"{root}: no panicles (no panicles.csv and no sub-folder with poses.json)")
+    return Dataset(root, ids, table)

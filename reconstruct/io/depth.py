@@ -1,0 +1,106 @@
+"""TODO: module docstring."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from reconstruct.check import DatasetError
+
+# ------------------------------------------------------------------ precomputed
+
+
+def load_disparity(folder: str | Path, frame_id: str, shape: tuple[int, int]) -> np.ndarray:
+    """Read one precomputed disparity: ``<folder>/<frame_id>.npy`` (preferred) or ``.pfm``.
+
+    folder : folder of per-frame disparities (pixels of the rectified left image).
+    frame_id : the frame's id (file stem).
+    shape : expected ``(h, w)``.
+
+    Returns (h, w) float32, pixels; NaN where the file holds NaN, inf or <= 0.
+    """
+    folder = Path(folder)
+    npy, pfm = folder / f"{frame_id}.npy", folder / f"{frame_id}.pfm"
+    if npy.is_file():
+        try:
+            d = np.load(npy, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{npy}: cannot read disparity ({exc})") from None
+        path = npy
+    elif pfm.is_file():
+        d = read_pfm(pfm)
+        path = pfm
+    else:
+        raise ValueError(
+            f"{npy}: no precomputed disparity for frame {frame_id} (looked for {npy.name} and {pfm.name} in {folder})"
+        )
+    if d.ndim == 3 and d.shape[2] == 1:
+        d = d[..., 0]
+    if d.shape != tuple(shape):
+        raise ValueError(f"{path}: disparity is {d.shape}, expected (h, w) = {tuple(shape)}")
+    if not np.issubdtype(d.dtype, np.number) or np.iscomplexobj(d):
+        raise ValueError(f"{path}: disparity must be a real numeric array; got dtype {d.dtype}")
+    d = d.astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        d[~np.isfinite(d) | (d <= 0)] = np.nan
+    return d
+
+
+def read_pfm(path: str | Path) -> np.ndarray:
+    """Read a PFM image (``Pf`` gray or ``PF`` colour) as float32, top row first."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
+    head = re.match(rb"(P[fF])\s+(\d+)\s+(\d+)\s+([-+0-9.eE]+)\s", data)
+    if head is None:
+        raise ValueError(f"{path}: not a PFM file (bad header; expected 'Pf' or 'PF', width, height, scale)")
+    kind = head.group(1).decode("ascii")
+    w, h = int(head.group(2)), int(head.group(3))
+    try:
+        scale = float(head.group(4))
+    except ValueError:
+        raise ValueError(f"{path}: not a PFM file (bad scale {head.group(4)!r})") from None
+    pos = head.end()
+    if w <= 0 or h <= 0 or scale == 0:
+        raise ValueError(f"{path}: bad PFM header (width {w}, height {h}, scale {scale})")
+    c = 3 if kind == "PF" else 1
+    dtype = np.dtype("<f4" if scale < 0 else ">f4")
+    n = w * h * c
+    if len(data) - pos < n * 4:
+        raise ValueError(f"{path}: truncated PFM ({len(data) - pos} data bytes, expected {n * 4})")
+    arr = np.frombuffer(data, dtype=dtype, count=n, offset=pos).astype(np.float32)
+    arr = arr.reshape((h, w, c) if c == 3 else (h, w))
+    return np.ascontiguousarray(arr[::-1])
+
+
+def write_pfm(path: str | Path, image: np.ndarray) -> None:
+    """Write an (h, w) or (h, w, 3) float image as little-endian PFM (top row first in ``image``)."""
+    from reconstruct.io.files import atomic_path
+
+    image = np.asarray(image, dtype="<f4")
+    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
+        raise ValueError(f"write_pfm needs an (h, w) or (h, w, 3) array; got shape {image.shape}")
+    kind = "PF" if image.ndim == 3 else "Pf"
+    header = f"{kind}\n{image.shape[1]} {image.shape[0]}\n-1.0\n".encode("ascii")
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(header + np.ascontiguousarray(image[::-1]).tobytes())
+
+
+def load_depth(folder: Path, frame_id: str, shape: tuple[int, int]) -> np.ndarray:
+    """``<folder>/<frame_id>.npy`` as (h, w) float64 metres (0 where NaN or <= 0); one-line errors naming the file."""
+    path = Path(folder) / f"{frame_id}.npy"
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing depth map for frame {frame_id}")
+    try:
+        d = np.load(path, allow_pickle=False).astype(np.float64)
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"{path}: cannot read depth map ({exc})") from None
+    if d.shape != tuple(shape):
+        raise DatasetError(
+            f"{path}: depth map is {d.shape[1] if d.ndim > 1 else '?'}x{d.shape[0]}, its image is {shape[1]}x{shape[0]}"
+        )
+    return np.where(np.isfinite(d) & (d > 0), d, 0.0)

@@ -1,0 +1,291 @@
+"""TODO: module docstring."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from reconstruct.camera import RIGID_TOL, rigidity_error
+from reconstruct.check import DatasetError
+from reconstruct.io.files import write_json
+
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Stereo rig calibration (``calib.json``), or a monocular camera's.
+
+    Attributes
+    ----------
+    width, height : int, image size in pixels (both cameras).
+    K_left, K_right : (3, 3) float64 camera matrices, pixels (``K_right`` None when monocular).
+    T_left_right : (4, 4) float64, pose of the right camera in the left camera frame
+        (for a rectified rig ``[[I, (b, 0, 0)], [0, 1]]`` with baseline b > 0 metres);
+        None for a monocular capture (``"T_left_right": null``: scoring works, stereo does not).
+    """
+
+    width: int
+    height: int
+    K_left: np.ndarray
+    K_right: np.ndarray | None
+    T_left_right: np.ndarray | None
+
+    @property
+    def monocular(self) -> bool:
+        """True for a single camera (no right camera, ``T_left_right`` None)."""
+        return self.T_left_right is None
+
+    @property
+    def baseline(self) -> float:
+        """Distance between the two camera centres, metres (0.0 when monocular)."""
+        if self.T_left_right is None:
+            return 0.0
+        return float(np.linalg.norm(self.T_left_right[:3, 3]))
+
+    def to_json(self) -> dict:
+        return {
+            "width": int(self.width),
+            "height": int(self.height),
+            "K_left": np.asarray(self.K_left).tolist(),
+            "K_right": None if self.K_right is None else np.asarray(self.K_right).tolist(),
+            "T_left_right": None if self.T_left_right is None else np.asarray(self.T_left_right).tolist(),
+        }
+
+
+def monocular_problem(calib_path: Path) -> str:
+    """The one line saying that stereo reconstruction needs a stereo calibration."""
+    return (
+        f"{calib_path}: monocular calibration (T_left_right is null): stereo reconstruction needs a right camera; "
+        "add right/<id>.png and the rig's K_right and T_left_right (metres), give per-frame depth maps with "
+        "`panicle reconstruct --depth-dir DIR`, or score a cloud made elsewhere with `panicle score --cloud FILE --panicle DATASET/ID`"
+    )
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One capture: frame id and the left camera's camera-to-world pose (4, 4)."""
+
+    id: str
+    T_world_cam: np.ndarray
+
+
+# ---------------------------------------------------------------- readers
+
+
+def read_json(path: Path) -> object:
+    """Parse a JSON file; a missing or corrupt file is a :class:`DatasetError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: file not found")
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DatasetError(f"{path}: corrupt JSON ({exc})") from None
+
+
+def _matrix(value: object, shape: tuple[int, int], path: Path, what: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DatasetError(f"{path}: {what} is not a numeric matrix") from None
+    if arr.shape != shape:
+        raise DatasetError(f"{path}: {what} must be {shape[0]}x{shape[1]}; got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise DatasetError(f"{path}: {what} contains NaN or inf")
+    return arr
+
+
+def read_calib(path: Path) -> Calibration:
+    """Read and validate ``calib.json``.
+
+    ``"T_left_right": null`` marks a monocular capture; ``K_right`` is then
+    null or absent (and ignored), and the result has ``monocular`` True.
+    """
+    data = read_json(path)
+    if not isinstance(data, dict):
+        raise DatasetError(f"{path}: expected a JSON object")
+    monocular = "T_left_right" in data and data["T_left_right"] is None
+    for key in ("width", "height", "K_left", "K_right", "T_left_right"):
+        if key not in data and not (monocular and key == "K_right"):
+            raise DatasetError(f"{path}: missing key '{key}'")
+    w, h = data["width"], data["height"]
+    if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0):
+        raise DatasetError(f"{path}: width and height must be positive integers; got {w!r}, {h!r}")
+    Kl = _matrix(data["K_left"], (3, 3), path, "K_left")
+    if not monocular and data["K_right"] is None:
+        raise DatasetError(
+            f"{path}: K_right is null but T_left_right is not; a monocular capture has both null"
+        )
+    Kr = None if monocular else _matrix(data["K_right"], (3, 3), path, "K_right")
+    for name, K in (("K_left", Kl), ("K_right", Kr)):
+        if K is None:
+            continue
+        if K[0, 0] <= 0 or K[1, 1] <= 0 or np.any(K[2] != [0, 0, 1]) or K[1, 0] != 0 or K[2, 0] != 0:
+            raise DatasetError(
+                f"{path}: {name} is not a pinhole camera matrix [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0"
+            )
+    if monocular:
+        return Calibration(width=w, height=h, K_left=Kl, K_right=None, T_left_right=None)
+    T = _matrix(data["T_left_right"], (4, 4), path, "T_left_right")
+    if rigidity_error(T) > RIGID_TOL:
+        raise DatasetError(f"{path}: T_left_right is not a rigid transform (rotation not orthonormal)")
+    if np.linalg.norm(T[:3, 3]) <= 1e-6:
+        raise DatasetError(
+            f"{path}: T_left_right has a zero baseline; stereo depth needs two distinct cameras"
+        )
+    return Calibration(width=w, height=h, K_left=Kl, K_right=Kr, T_left_right=T)
+
+
+def read_poses(path: Path) -> tuple[Frame, ...]:
+    """Read and validate a poses file (``{"frames": [{"id", "T_world_cam"}, ...]}``)."""
+    data = read_json(path)
+    if not isinstance(data, dict) or not isinstance(data.get("frames"), list):
+        raise DatasetError(f'{path}: expected {{"frames": [{{"id": ..., "T_world_cam": 4x4}}, ...]}}')
+    frames: list[Frame] = []
+    seen: set[str] = set()
+    for n, item in enumerate(data["frames"]):
+        if not isinstance(item, dict) or "id" not in item or "T_world_cam" not in item:
+            raise DatasetError(f"{path}: frame #{n} needs 'id' and 'T_world_cam'")
+        fid = str(item["id"])
+        if fid in seen:
+            raise DatasetError(f"{path}: frame id {fid} appears twice")
+        seen.add(fid)
+        try:
+            T = np.asarray(item["T_world_cam"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise DatasetError(f"{path}: frame {fid}: T_world_cam is not a numeric 4x4 matrix") from None
+        if T.shape != (4, 4):
+            raise DatasetError(f"{path}: frame {fid}: T_world_cam must be 4x4; got shape {T.shape}")
+        if not np.all(np.isfinite(T)):
+            raise DatasetError(f"{path}: frame {fid}: T_world_cam contains NaN or inf")
+        err = rigidity_error(T)
+        if err > RIGID_TOL:
+            raise DatasetError(
+                f"{path}: frame {fid}: T_world_cam is not rigid (deviation {err:.2g} from a rotation + translation)"
+            )
+        frames.append(Frame(fid, T))
+    if not frames:
+        raise DatasetError(f"{path}: no frames")
+    return tuple(frames)
+
+
+def write_poses(path: Path, frame_ids: list[str], poses: np.ndarray, extra: dict | None = None) -> None:
+    """Write a poses file (same schema as ``poses.json``), atomically."""
+    obj: dict = {
+        "frames": [
+            {"id": fid, "T_world_cam": np.asarray(T, dtype=np.float64).tolist()}
+            for fid, T in zip(frame_ids, poses)
+        ]
+    }
+    if extra:
+        obj.update(extra)
+    write_json(path, obj)
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    """(height, width) from a PNG header without decoding the pixels."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(24)
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read ({exc.strerror})") from None
+    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        raise DatasetError(f"{path}: not a PNG file (bad header)")
+    w = int.from_bytes(head[16:20], "big")
+    h = int.from_bytes(head[20:24], "big")
+    return h, w
+
+
+def _decode_png(path: Path, flags: int) -> np.ndarray:
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: file not found")
+    png_size(path)  # header check first: a clear message for non-PNG files
+    buf = np.frombuffer(path.read_bytes(), dtype=np.uint8)
+    img = cv2.imdecode(buf, flags)
+    if img is None:
+        raise DatasetError(f"{path}: corrupt PNG (cannot decode)")
+    return img
+
+
+def read_image(path: Path, *, expect: tuple[int, int] | None = None, color: bool = True) -> np.ndarray:
+    """Read an 8-bit PNG as (h, w, 3) RGB uint8 (or (h, w) gray when ``color=False``)."""
+    import cv2
+
+    img = _decode_png(path, cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
+    if color:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    if expect is not None and img.shape[:2] != tuple(expect):
+        raise DatasetError(
+            f"{path}: image is {img.shape[1]}x{img.shape[0]}, calib.json says {expect[1]}x{expect[0]}"
+        )
+    return img
+
+
+def read_mask(path: Path, *, expect: tuple[int, int] | None = None) -> np.ndarray:
+    """Read a seed-instance mask PNG (uint16 or uint8, single channel) as (h, w) int64."""
+    import cv2
+
+    img = _decode_png(path, cv2.IMREAD_UNCHANGED)
+    if img.ndim != 2:
+        raise DatasetError(
+            f"{path}: a mask must be a single-channel PNG of instance ids; got {img.shape[2]} channels"
+        )
+    if expect is not None and img.shape != tuple(expect):
+        raise DatasetError(
+            f"{path}: mask is {img.shape[1]}x{img.shape[0]}, its image is {expect[1]}x{expect[0]}"
+        )
+    return img.astype(np.int64)
+
+
+def read_scores(path: Path) -> dict[int, float]:
+    """Read ``scores/<frame>.json``: instance id -> confidence in [0, 1]."""
+    data = read_json(path)
+    if not isinstance(data, dict):
+        raise DatasetError(f'{path}: expected {{"<instance id>": confidence}}')
+    out: dict[int, float] = {}
+    for k, v in data.items():
+        try:
+            key, val = int(k), float(v)
+        except (TypeError, ValueError):
+            raise DatasetError(f"{path}: entry {k!r}: {v!r} is not 'instance id': confidence") from None
+        if not (0.0 <= val <= 1.0) or math.isnan(val):
+            raise DatasetError(f"{path}: instance {k}: confidence {v!r} is outside [0, 1]")
+        out[key] = val
+    return out
+
+
+SEED_COLUMNS = ("seed_id", "x", "y", "z", "radius", "mass_mg", "visible")
+
+
+def read_seeds_csv(path: Path) -> dict[str, np.ndarray]:
+    """Read ``gt/seeds.csv`` into column arrays."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: file not found")
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        if reader.fieldnames is None or any(c not in reader.fieldnames for c in SEED_COLUMNS):
+            raise DatasetError(f"{path}: expected columns {','.join(SEED_COLUMNS)}")
+        rows = list(reader)
+    try:
+        return {
+            "seed_id": np.array([int(r["seed_id"]) for r in rows], dtype=np.int64),
+            "xyz": np.array(
+                [[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows], dtype=np.float64
+            ).reshape(-1, 3),
+            "radius": np.array([float(r["radius"]) for r in rows], dtype=np.float64),
+            "mass_mg": np.array([float(r["mass_mg"]) for r in rows], dtype=np.float64),
+            "visible": np.array([int(r["visible"]) for r in rows], dtype=bool),
+        }
+    except (TypeError, ValueError) as exc:
+        raise DatasetError(f"{path}: bad value ({exc})") from None

@@ -1,0 +1,34 @@
+"""TODO: module docstring."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+import numpy as np
+
+from reconstruct.check import DatasetError
+
+
+def seeds_csv_text(seeds: dict, frame_ids: list[str]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["frame", "instance", "x", "y", "z", "score"])
+    for f, i, (x, y, z), s in zip(seeds["frame"], seeds["instance"], seeds["xyz"], seeds["score"]):
+        w.writerow(
+            [frame_ids[int(f)], int(i), repr(float(x)), repr(float(y)), repr(float(z)), f"{float(s):.6g}"]
+        )
+    return buf.getvalue()
+
+
+def read_seeds_csv(path: Path) -> np.ndarray:
+    """(k, 3) world seed centres of a run's ``seeds.csv`` (empty when it has no rows)."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    try:
+        return np.array(
+            [[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows], dtype=np.float64
+        ).reshape(-1, 3)
+    except (KeyError, ValueError) as exc:
+        raise DatasetError(f"{path}: expected columns frame,instance,x,y,z,score ({exc})") from None

@@ -1,0 +1,120 @@
+"""TODO: module docstring."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from reconstruct import camera as cam
+
+# ------------------------------------------------------------------ input
+
+
+@dataclass(frozen=True)
+class RegFrame:
+    """What registration needs of one frame (build with :func:`make_frame`).
+
+    Attributes
+    ----------
+    points : (n, 3) float64, metres, in this frame's LEFT camera frame.
+    instance : (n,) int64, seed instance id of each point, 0 = not a seed.
+    score : (n,) float64, confidence of each point's instance in [0, 1] (ignored where instance is 0).
+    K : (3, 3) float64, left camera matrix, pixels.
+    width, height : int, image size in pixels.
+    T_prior : (4, 4) float64, prior pose T_world_cam (arm kinematics), camera-to-world.
+    pixels : (n, 2) int64 ``(row, col)`` of each point in the left image, or None: the rounded
+        projections of the points (exact for clouds back-projected from pixel centres).
+    """
+
+    points: np.ndarray
+    instance: np.ndarray
+    score: np.ndarray
+    K: np.ndarray
+    width: int
+    height: int
+    T_prior: np.ndarray
+    pixels: np.ndarray | None = None
+
+    def seed_points(self, min_confidence: float) -> np.ndarray:
+        """(m, 3) camera-frame points of seeds whose score is >= ``min_confidence``."""
+        keep = (self.instance > 0) & (self.score >= min_confidence)
+        return self.points[keep]
+
+
+def make_frame(
+    points, instance, score, K, width: int, height: int, T_prior, *, pixels=None, name: str = "frame"
+) -> RegFrame:
+    """Validate and convert one frame's arrays into a :class:`RegFrame`.
+
+    ``pixels`` : optional (n, 2) int ``(row, col)`` of each point in the left image (a stereo
+    ``FrameCloud.pixels``); None derives them from the points (see :class:`RegFrame`).
+    ``name`` is used in error messages (e.g. the frame id).  Raises
+    ``ValueError`` naming the array, its shape and what was expected.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"{name}: points must be (n, 3) float; got shape {pts.shape}")
+    n = len(pts)
+    inst = np.asarray(instance)
+    if inst.shape != (n,) or not np.issubdtype(inst.dtype, np.integer):
+        raise ValueError(
+            f"{name}: instance must be (n,) = ({n},) integers; got shape {inst.shape}, dtype {inst.dtype}"
+        )
+    sc = np.asarray(score, dtype=np.float64)
+    if sc.shape != (n,):
+        raise ValueError(f"{name}: score must be (n,) = ({n},); got shape {sc.shape}")
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"{name}: K must be a (3, 3) camera matrix with fx, fy > 0; got shape {K.shape}")
+    T = np.asarray(T_prior, dtype=np.float64)
+    err = cam.rigidity_error(T)
+    if err > 1e-5:
+        raise ValueError(
+            f"{name}: T_prior must be a rigid (4, 4) transform; got shape {T.shape}, rigidity error {err:.2g}"
+        )
+    if not np.all(np.isfinite(pts)):
+        raise ValueError(f"{name}: points contain NaN or inf; drop invalid points before registration")
+    if int(width) <= 0 or int(height) <= 0:
+        raise ValueError(f"{name}: width and height must be positive; got {width}, {height}")
+    pix = None
+    if pixels is not None:
+        pix = np.asarray(pixels)
+        if pix.shape != (n, 2) or not np.issubdtype(pix.dtype, np.integer):
+            raise ValueError(
+                f"{name}: pixels must be (n, 2) = ({n}, 2) integer (row, col); "
+                f"got shape {pix.shape}, dtype {pix.dtype}"
+            )
+        pix = pix.astype(np.int64)
+    return RegFrame(pts, inst.astype(np.int64), sc, K, int(width), int(height), T, pix)
+
+
+def frame_from_depth(
+    depth, mask, scores: dict[int, float] | None, K, T_prior, *, name: str = "frame"
+) -> RegFrame:
+    """A :class:`RegFrame` from a depth image and a seed instance mask of the same camera.
+
+    depth : (h, w) float, z metres, 0 or NaN = no data.  mask : (h, w) int instance ids, 0 = background.
+    scores : instance id -> confidence (None: 1.0 for every instance; an instance missing from it scores 0).
+    """
+    depth = np.asarray(depth)
+    mask = np.asarray(mask)
+    if depth.ndim != 2 or depth.shape != mask.shape:
+        raise ValueError(
+            f"{name}: depth and mask must be (h, w) images of one size; got {depth.shape} and {mask.shape}"
+        )
+    pts, px = cam.backproject_depth(depth, np.asarray(K, dtype=np.float64))  # px: (n, 2) (row, col)
+    inst = mask[px[:, 0], px[:, 1]].astype(np.int64)
+    if scores is None:
+        sc = np.where(inst > 0, 1.0, 0.0)
+    else:
+        keys = np.fromiter((int(k) for k in scores), np.int64, len(scores))
+        vals = np.fromiter((float(v) for v in scores.values()), np.float64, len(scores))
+        order = np.argsort(keys)
+        keys, vals = keys[order], vals[order]
+        sc = np.zeros(len(inst))
+        if len(keys):
+            pos = np.clip(np.searchsorted(keys, inst), 0, len(keys) - 1)
+            hit = keys[pos] == inst
+            sc[hit] = vals[pos[hit]]
+    return make_frame(pts, inst, sc, K, depth.shape[1], depth.shape[0], T_prior, pixels=px, name=name)

@@ -1,0 +1,195 @@
+"""TODO: module docstring."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from reports import figures
+from reports.analysis import ci_rows, ci_wide
+from reports.html import Section, Writer, esc, figure_html, link, note, table_html
+from reports.run import (
+    ERROR_KEYS,
+    PAPER_VARIANTS,
+    SCORE_KEYS,
+    ReportError,
+    Run,
+    has_values,
+    per_panicle_results,
+)
+
+# ------------------------------------------------------------------ per-panicle tables
+
+
+# ------------------------------------------------------------------ sections
+
+
+def section_ablation(run: Run, w: Writer) -> Section:
+    sec = Section("ablation", "Reconstruction quality: ablation of the pipeline")
+    if not run.variants and "ablation" not in run.tables:
+        sec.body.append(
+            note(
+                "No ablation in this run (no <code>ablation.csv</code> and no <code>&lt;panicle&gt;/&lt;variant&gt;/</code> folders). "
+                "Run <code>panicle ablate DATASET --out RUN</code>."
+            )
+        )
+        return sec
+    df, source = per_panicle_results(run)
+    metrics = [m for m in ("ab_mse", "ab_ssim", "lovo_rel_ab_mse", "trans_mm_median") if has_values(df, m)]
+    have = set(df["variant"]) if "variant" in df.columns else set()
+    variants = [v for v in PAPER_VARIANTS if v in have] + sorted(have - set(PAPER_VARIANTS))
+    missing = [v for v in PAPER_VARIANTS if v not in have]
+    cols = [
+        c
+        for c in ("panicle", "variant", "count", "gt_seed_count") + SCORE_KEYS + ERROR_KEYS
+        if c in df.columns
+    ]
+    w.csv(
+        df[cols],
+        "ablation_per_panicle.csv",
+        f"per panicle x variant scores and true errors (input; from {source})",
+    )
+    if not metrics:
+        sec.body.append(
+            note(
+                "The variant folders hold no <code>score.json</code> or <code>pose_error.json</code>: nothing to compare "
+                "(reconstruct without <code>--no-score</code>)."
+            )
+        )
+        return sec
+    ci = ci_rows(df, "variant", metrics, variants)
+    w.csv(
+        ci, "ablation_ci.csv", "mean and 95 % CI over panicles per variant and metric (reports.stats.mean_ci)"
+    )
+    files = w.figure(figures.ablation_bars(ci, variants, metrics), "ablation", "ablation bars")
+    sec.body.append(
+        "<p>Each pipeline variant's reconstruction scored against the photos without ground truth "
+        "(αβ-MSE: lower is better; αβ-SSIM: higher is better"
+        + (
+            "; leave-one-view-out relative αβ-MSE, each seed's error over its photo patch's gradient energy and so "
+            "comparable between captures: lower is better"
+            if "lovo_rel_ab_mse" in metrics
+            else ""
+        )
+        + ")"
+        + (
+            ", beside the <em>true</em> median camera-pose error that only synthetic data can give"
+            if "trans_mm_median" in metrics
+            else ""
+        )
+        + ". Bars: mean over panicles; whiskers: 95 % confidence interval of that mean (Student t).</p>"
+    )
+    sec.body.append(
+        figure_html(
+            files,
+            "ablation bar charts",
+            f"Ablation, {len(variants)} variants, inputs {link('ablation_per_panicle.csv')}, "
+            f"values {link('ablation_ci.csv')}.",
+        )
+    )
+    sec.body.append(ci_wide(ci, "variant", metrics, variants, lambda v: figures.VARIANT_LABELS.get(v, v)))
+    if missing:
+        sec.body.append(
+            note(
+                f"Missing variants: {esc(', '.join(missing))} (run <code>panicle ablate</code> for all five)."
+            )
+        )
+    if "trans_mm_median" not in metrics:
+        sec.body.append(
+            note(
+                "No true pose error (<code>pose_error.json</code> is written only where the dataset has <code>gt/</code>)."
+            )
+        )
+    return sec
+
+
+def section_noise(run: Run, w: Writer) -> Section:
+    sec = Section("noise", "Metric response to injected pose noise")
+    if "noise" not in run.tables:
+        sec.body.append(
+            note("No <code>noise.csv</code> in this run. Run <code>panicle noise DATASET --out RUN</code>.")
+        )
+        return sec
+    df = run.tables["noise"]
+    need = [c for c in ("panicle", "scale") if c not in df.columns]
+    if need:
+        raise ReportError(f"{run.root / 'noise.csv'}: no column {need[0]!r}")
+    metrics = [m for m in ("ab_mse", "ab_ssim", "lovo_rel_ab_mse", "trans_mm_median") if has_values(df, m)]
+    cols = [c for c in SCORE_KEYS + ERROR_KEYS if c != "n_seeds" and c in df.columns]
+    per = df.groupby(["panicle", "scale"], sort=True)[cols].mean().reset_index()
+    per.insert(2, "n_trials", df.groupby(["panicle", "scale"], sort=True).size().to_numpy())
+    w.csv(per, "noise_per_panicle.csv", "per panicle x scale means over trials (input; from noise.csv)")
+    scales = sorted(per["scale"].unique())
+    ci = ci_rows(per, "scale", metrics, scales)
+    w.csv(ci, "noise_ci.csv", "mean and 95 % CI over panicles per noise scale and metric")
+    files = w.figure(figures.noise_response(ci, metrics), "noise_response", "noise response")
+    sec.body.append(
+        "<p>Every camera pose perturbed by Gaussian noise (translation σ = scale × 0.4 mm, rotation σ = scale × 0.0005 rad), "
+        "the cloud re-fused and scored. A useful metric rises (MSE) or falls (SSIM) steadily with the noise. "
+        f"{per['panicle'].nunique()} panicles, {len(scales)} scales, up to {int(per['n_trials'].max())} trial(s) each "
+        "(trials averaged per panicle first); whiskers: 95 % CI over panicles.</p>"
+    )
+    sec.body.append(
+        figure_html(
+            files,
+            "metric vs noise scale",
+            f"Noise response; inputs {link('noise_per_panicle.csv')}, values {link('noise_ci.csv')}.",
+        )
+    )
+    sec.body.append(ci_wide(ci, "scale", metrics, scales, lambda s: f"{s:g}"))
+    return sec
+
+
+_EXPECTED_SIGN = {
+    "ab_mse": 1,
+    "lovo_ab_mse": 1,
+    "ab_ssim": -1,
+    "lovo_ab_ssim": -1,
+    "psnr": -1,
+    "rel_ab_mse": 1,
+    "lovo_rel_ab_mse": 1,
+}
+
+
+def section_validation(run: Run, w: Writer) -> Section:
+    sec = Section("validation", "How far to trust the metric: rank correlation with the true error")
+    if "validation" not in run.tables:
+        sec.body.append(
+            note(
+                "No <code>validation.csv</code> in this run. Run <code>panicle validate RUN</code> "
+                "(needs noise.csv or ablation.csv on a dataset with ground truth)."
+            )
+        )
+        return sec
+    df = run.tables["validation"].copy()
+    need = [c for c in ("source", "metric", "against", "n", "spearman") if c not in df.columns]
+    if need:
+        raise ReportError(f"{run.root / 'validation.csv'}: no column {need[0]!r}")
+    w.copy(run.root / "validation.csv", "validation.csv", "Spearman correlations (copied from the run)")
+    sign = df["metric"].map(_EXPECTED_SIGN)
+    df["expected sign"] = sign.map({1: "+", -1: "−"}).fillna("")
+    df["agrees"] = np.where(
+        np.isfinite(df["spearman"]) & sign.notna(), np.where(np.sign(df["spearman"]) == sign, "yes", "no"), ""
+    )
+    sec.body.append(
+        "<p>Spearman rank correlation between each ground-truth-free score and the known error "
+        "(noise scale, true pose error, Chamfer distance to the true surface). Errors grow with MSE and shrink with "
+        "SSIM/PSNR, so a trustworthy metric has the expected sign and |ρ| near 1. Rows <code>noise</code> and "
+        "<code>ablation</code> pool every panicle (panicles differ in texture, so their scores differ even at equal "
+        "error; <code>rel_ab_mse</code> and <code>lovo_rel_ab_mse</code> divide each seed's αβ-MSE by its photo "
+        "patch's own gradient energy, which takes out most of that difference); rows <code>*-within</code> average "
+        "each panicle's own correlation (n = panicles): how well the metric "
+        "ranks reconstructions of the same capture, which is how it is used to compare pipelines. Rows "
+        "<code>ablation-ceiling</code> are the pooled correlation a metric would reach if it ranked every "
+        "panicle's variants perfectly with that panicle's own scores: how much of the pooled gap is the "
+        "panicles' differing baselines rather than the metric.</p>"
+    )
+    sec.body.append(
+        table_html(
+            df[["source", "metric", "against", "n", "spearman", "expected sign", "agrees"]],
+            {"n": "d", "spearman": "+.3f"},
+            key=lambda r, c: (
+                f"validation.{r['source']}.{r['metric']}.{r['against']}" if c == "spearman" else None
+            ),
+        )
+    )
+    return sec
