@@ -187,8 +187,7 @@ def cmd_score(args: argparse.Namespace) -> int:
 def _score_one(panicle, cloud_path: Path, poses_path: Path | None, out: Path, cfg) -> None:
     import numpy as np
 
-    from bench.experiments import score_cloud
-    from bench.experiments import score_json, seed_rows_csv
+    from bench.experiments import score_cloud, score_json, seed_rows_csv
     from reconstruct.check import DatasetError
     from reconstruct.io import read_cloud, read_poses, write_json, write_text
 

@@ -16,6 +16,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from reconstruct.check import InputError
+
 CONFIDENCE = 0.95
 """Default confidence level of the interval around the across-panicle mean."""
 
@@ -50,7 +52,7 @@ class ImageMeans(NamedTuple):
 def _values(values: Any, what: str = "values") -> np.ndarray:
     v = np.asarray(values, dtype=np.float64).reshape(-1)
     if np.isnan(v).any():
-        raise ValueError(f"{what} contain NaN ({int(np.isnan(v).sum())} of {v.size})")
+        raise InputError(f"{what} contain NaN ({int(np.isnan(v).sum())} of {v.size})")
     return v
 
 
@@ -64,11 +66,11 @@ def mean_ci(values: Iterable[float], *, confidence: float = CONFIDENCE) -> MeanC
     from scipy import stats
 
     if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence must be in (0, 1); got {confidence!r}")
+        raise InputError(f"confidence must be in (0, 1); got {confidence!r}")
     v = _values(values if isinstance(values, np.ndarray) else list(values))
     n = int(v.size)
     if n == 0:
-        raise ValueError("mean_ci needs at least one value")
+        raise InputError("mean_ci needs at least one value")
     m = float(v.mean())
     if n < 2:
         return MeanCI(m, math.nan, math.nan, n, math.nan, confidence)
@@ -84,7 +86,7 @@ def image_means(image_ids: Sequence, values: Sequence[float]) -> ImageMeans:
     ids = np.asarray(image_ids)
     v = _values(values)
     if ids.shape != v.shape:
-        raise ValueError(f"image_ids and values must have the same length; got {ids.shape} and {v.shape}")
+        raise InputError(f"image_ids and values must have the same length; got {ids.shape} and {v.shape}")
     uniq, inv = np.unique(ids, return_inverse=True)
     counts = np.bincount(inv, minlength=uniq.size)
     sums = np.bincount(inv, weights=v, minlength=uniq.size)
@@ -114,7 +116,7 @@ def across_panicles(
         try:
             items = [getattr(x, metric) for x in items]
         except AttributeError:
-            raise ValueError(f"results have no metric {metric!r}") from None
+            raise InputError(f"results have no metric {metric!r}") from None
     if any(x is None for x in items):
-        raise ValueError(f"some panicles have no {metric or 'score'} (None)")
+        raise InputError(f"some panicles have no {metric or 'score'} (None)")
     return mean_ci(np.asarray(items, dtype=np.float64), confidence=confidence)

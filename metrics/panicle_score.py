@@ -37,6 +37,7 @@ from metrics.patches import CONTEXT_PX, centre_pixel, cut_patch, half_size, patc
 from metrics.render import RENDERERS, get_renderer, prepare_cloud, torch_threads
 from metrics.sampler import SamplerConfig, sample_seeds
 from metrics.similarity import gradient_mse, laplacian_ssim, psnr, relative_gradient_mse
+from reconstruct.check import InputError
 
 log = logging.getLogger(__name__)
 
@@ -82,9 +83,9 @@ class ScoreConfig:
 
     def __post_init__(self):
         if self.renderer not in RENDERERS:
-            raise ValueError(f"unknown renderer {self.renderer!r}; valid names: {', '.join(RENDERERS)}")
+            raise InputError(f"unknown renderer {self.renderer!r}; valid names: {', '.join(RENDERERS)}")
         if not isinstance(self.sampler, SamplerConfig):
-            raise ValueError(f"sampler must be a SamplerConfig; got {type(self.sampler).__name__}")
+            raise InputError(f"sampler must be a SamplerConfig; got {type(self.sampler).__name__}")
 
 
 @dataclass(frozen=True)
@@ -162,35 +163,49 @@ TABLE_FIELDS = (
 )
 """The :class:`PanicleScore` fields that score tables carry: the noise and ablation rows and the report's tables."""
 
+LOWER_IS_BETTER = {
+    "ab_mse": True,
+    "ab_ssim": False,
+    "psnr": False,
+    "lovo_ab_mse": True,
+    "lovo_ab_ssim": False,
+    "lovo_psnr": False,
+    "rel_ab_mse": True,
+    "lovo_rel_ab_mse": True,
+}
+"""Which way each score of a :class:`PanicleScore` improves: True where a lower value is a better
+reconstruction (the errors), False where a higher one is (the similarities).  Gates, validation and
+the report take a score's direction from here."""
+
 
 def _check_inputs(panicle: Any, poses: Any, frame_ids_of_points: Any, n_points: int, config: ScoreConfig):
     root = getattr(panicle, "root", getattr(panicle, "id", "panicle"))
     if not getattr(panicle, "has_masks", False):
-        raise ValueError(
+        raise InputError(
             f"{root}: no seed masks (masks/ folder with one uint16 PNG per frame); "
             "the αβ scores sample seeds from the masks"
         )
     n_frames = len(panicle.frames)
     P = panicle.poses if poses is None else np.asarray(poses, dtype=np.float64)
     if P.shape != (n_frames, 4, 4):
-        raise ValueError(
+        raise InputError(
             f"poses must be ({n_frames}, 4, 4), one camera-to-world pose per frame of {root}; got {P.shape}"
         )
     if not np.all(np.isfinite(P)):
-        raise ValueError(f"poses for {root} contain NaN or inf")
+        raise InputError(f"poses for {root} contain NaN or inf")
     labels = None
     if frame_ids_of_points is not None:
         labels = np.asarray(frame_ids_of_points)
         if labels.shape != (n_points,) or not np.issubdtype(labels.dtype, np.integer):
-            raise ValueError(
+            raise InputError(
                 f"frame_ids_of_points must be ({n_points},) integers (frame index per point); got {labels.dtype} {labels.shape}"
             )
         if labels.size and (labels.min() < 0 or labels.max() >= n_frames):
-            raise ValueError(
+            raise InputError(
                 f"frame_ids_of_points must index the {n_frames} frames of {root}; got range [{labels.min()}, {labels.max()}]"
             )
     elif config.leave_one_view_out:
-        raise ValueError(
+        raise InputError(
             "leave_one_view_out needs frame_ids_of_points (the source frame index of every point)"
         )
     return P, labels
@@ -326,7 +341,7 @@ def score_panicle(
 
     n_seeds = len(rows["image"])
     if n_seeds == 0:
-        raise ValueError(
+        raise InputError(
             f"{getattr(panicle, 'root', getattr(panicle, 'id', 'panicle'))}: no seed passed the sampler in any of "
             f"{len(fids)} images (confidence >= {config.sampler.min_confidence}, centroid within "
             f"{config.sampler.band_frac:.0%} of the width from the centre line, patch of +{CONTEXT_PX} px inside the image)"

@@ -28,6 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from metrics.similarity import SSIM_HALF_WINDOW
+from reconstruct.check import InputError
 
 CONTEXT_PX = SSIM_HALF_WINDOW + 1
 """Context ring around the circle, pixels: SSIM window reach (5) + Laplacian reach (1)."""
@@ -53,7 +54,7 @@ def luma(image) -> np.ndarray:
     """(h, w) float64 luma in [0, 1] of an (h, w, 3) uint8 RGB image (or an (h, w) uint8 gray one)."""
     img = np.asarray(image)
     if img.dtype != np.uint8 or not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)):
-        raise ValueError(f"image must be (h, w, 3) or (h, w) uint8; got {img.dtype} {img.shape}")
+        raise InputError(f"image must be (h, w, 3) or (h, w) uint8; got {img.dtype} {img.shape}")
     if img.ndim == 2:
         return img.astype(np.float64) / 255.0
     r, g, b = LUMA_601
@@ -114,11 +115,11 @@ def cut_patch(image, centre, radius: float) -> Patch:
     Raises ValueError when the square leaves the image (the sampler skips such seeds).
     """
     if not (radius > 0 and math.isfinite(radius)):
-        raise ValueError(f"radius must be a positive number of pixels; got {radius!r}")
+        raise InputError(f"radius must be a positive number of pixels; got {radius!r}")
     img = np.asarray(image)
     h, w = img.shape[:2]
     if not patch_fits(centre, radius, w, h):
-        raise ValueError(
+        raise InputError(
             f"patch of radius {radius:.1f} px (+{CONTEXT_PX} px context) at {tuple(float(c) for c in centre)} "
             f"leaves the {w}x{h} image"
         )
@@ -133,5 +134,5 @@ def patch_from_crop(crop, radius: float, origin: tuple[int, int] = (0, 0)) -> Pa
     circle = circle_mask(radius)
     crop = np.asarray(crop)
     if crop.shape[:2] != circle.shape:
-        raise ValueError(f"crop must be {circle.shape} for radius {radius}; got {crop.shape[:2]}")
+        raise InputError(f"crop must be {circle.shape} for radius {radius}; got {crop.shape[:2]}")
     return Patch(normalise(luma(crop), circle), circle, (int(origin[0]), int(origin[1])))

@@ -33,6 +33,7 @@ from typing import NamedTuple
 import numpy as np
 
 from metrics.patches import CONTEXT_PX
+from reconstruct.check import InputError
 
 
 @dataclass(frozen=True)
@@ -65,23 +66,23 @@ class SamplerConfig:
 
     def __post_init__(self):
         if isinstance(self.k, bool) or int(self.k) != self.k or self.k < 1:
-            raise ValueError(f"k must be an integer >= 1 seeds per image; got {self.k!r}")
+            raise InputError(f"k must be an integer >= 1 seeds per image; got {self.k!r}")
         if not 0.0 <= self.min_confidence <= 1.0:
-            raise ValueError(f"min_confidence must be in [0, 1]; got {self.min_confidence!r}")
+            raise InputError(f"min_confidence must be in [0, 1]; got {self.min_confidence!r}")
         if not 0.0 < self.band_frac <= 0.5:
-            raise ValueError(
+            raise InputError(
                 f"band_frac must be in (0, 0.5] (fraction of the image width); got {self.band_frac!r}"
             )
         if not self.patch_radius_scale > 0:
-            raise ValueError(f"patch_radius_scale must be > 0; got {self.patch_radius_scale!r}")
+            raise InputError(f"patch_radius_scale must be > 0; got {self.patch_radius_scale!r}")
         if not 0 < self.min_radius_px <= self.max_radius_px:
-            raise ValueError(
+            raise InputError(
                 f"need 0 < min_radius_px <= max_radius_px; got {self.min_radius_px!r}, {self.max_radius_px!r}"
             )
         if int(self.min_area_px) != self.min_area_px or self.min_area_px < 1:
-            raise ValueError(f"min_area_px must be an integer >= 1; got {self.min_area_px!r}")
+            raise InputError(f"min_area_px must be an integer >= 1; got {self.min_area_px!r}")
         if int(self.seed) != self.seed or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0; got {self.seed!r}")
+            raise InputError(f"seed must be an integer >= 0; got {self.seed!r}")
 
 
 class SeedSample(NamedTuple):
@@ -109,14 +110,14 @@ def instance_stats(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     """
     m = np.asarray(mask)
     if m.ndim != 2 or not np.issubdtype(m.dtype, np.integer):
-        raise ValueError(f"mask must be an (h, w) integer array of instance ids; got {m.dtype} {m.shape}")
+        raise InputError(f"mask must be an (h, w) integer array of instance ids; got {m.dtype} {m.shape}")
     rows, cols = np.nonzero(m)  # seed pixels only: masks are mostly background
     if rows.size == 0:
         z = np.zeros(0)
         return z.astype(np.int64), z.astype(np.int64), z, z.copy()
     lab = m[rows, cols].astype(np.int64, copy=False)
     if lab.min() < 0:
-        raise ValueError("mask must hold instance ids >= 0 (0 = background)")
+        raise InputError("mask must hold instance ids >= 0 (0 = background)")
     top = int(lab.max())
     if top < max(1 << 17, 4 * lab.size):  # dense ids (uint16 masks): count without sorting
         count = np.bincount(lab, minlength=top + 1)
@@ -141,7 +142,7 @@ def seed_radius(area_px: float, config: SamplerConfig) -> float:
 def frame_rng(config: SamplerConfig, frame_index: int) -> np.random.Generator:
     """The random stream of one frame: ``default_rng(SeedSequence([config.seed, frame_index]))``."""
     if int(frame_index) != frame_index or frame_index < 0:
-        raise ValueError(f"frame index must be an integer >= 0; got {frame_index!r}")
+        raise InputError(f"frame index must be an integer >= 0; got {frame_index!r}")
     return np.random.default_rng(np.random.SeedSequence([int(config.seed), int(frame_index)]))
 
 
@@ -157,7 +158,7 @@ def _candidate_table(
     """Columns (ids, u, v, radius, area, confidence) of the instances that pass λ's filters, by id."""
     m = np.asarray(mask)
     if m.ndim != 2:
-        raise ValueError(f"mask must be an (h, w) integer array of instance ids; got shape {m.shape}")
+        raise InputError(f"mask must be an (h, w) integer array of instance ids; got shape {m.shape}")
     h, w = m.shape
     c0, c1 = slab_columns(w, config)
     ids, area, cu, cv = instance_stats(m[:, c0:c1])

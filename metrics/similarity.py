@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from reconstruct.check import InputError
+
 SSIM_SIGMA = 1.5
 """Standard deviation of the Gaussian SSIM window, pixels (Wang et al. 2004)."""
 
@@ -55,7 +57,7 @@ def _as_pair(a, b, what: str = "images") -> tuple[np.ndarray, np.ndarray]:
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     if a.ndim != 2 or a.shape != b.shape:
-        raise ValueError(f"{what} must be two 2-D arrays of the same shape; got {a.shape} and {b.shape}")
+        raise InputError(f"{what} must be two 2-D arrays of the same shape; got {a.shape} and {b.shape}")
     return a, b
 
 
@@ -64,9 +66,9 @@ def _as_mask(mask, shape: tuple[int, int]) -> np.ndarray:
         return np.ones(shape, bool)
     m = np.asarray(mask)
     if m.shape != shape or m.dtype != bool:
-        raise ValueError(f"mask must be a bool array of shape {shape}; got {m.dtype} {m.shape}")
+        raise InputError(f"mask must be a bool array of shape {shape}; got {m.dtype} {m.shape}")
     if not m.any():
-        raise ValueError("mask selects no pixel")
+        raise InputError("mask selects no pixel")
     return m
 
 
@@ -90,12 +92,12 @@ def ssim_map(a, b, *, data_range: float | None = None) -> np.ndarray:
     a, b = _as_pair(a, b)
     side = 2 * SSIM_HALF_WINDOW + 1
     if min(a.shape) < side:
-        raise ValueError(
+        raise InputError(
             f"SSIM needs images of at least {side}x{side} pixels (Gaussian window σ {SSIM_SIGMA}); got {a.shape}"
         )
     L = _data_range(a, b) if data_range is None else float(data_range)
     if not L > 0:
-        raise ValueError(f"data_range must be > 0; got {L} (both images constant and equal?)")
+        raise InputError(f"data_range must be > 0; got {L} (both images constant and equal?)")
     stack = np.stack([a, b, a * a, b * b, a * b])
     ux, uy, uxx, uyy, uxy = ndimage.gaussian_filter(
         stack, sigma=(0.0, SSIM_SIGMA, SSIM_SIGMA), truncate=SSIM_TRUNCATE, mode="reflect"
@@ -132,7 +134,7 @@ def gradient(img) -> tuple[np.ndarray, np.ndarray]:
     """Image gradient ``(d/dy, d/dx)`` (rows, columns) by ``numpy.gradient``: central differences, unit spacing."""
     img = np.asarray(img, dtype=np.float64)
     if img.ndim != 2 or min(img.shape) < 2:
-        raise ValueError(f"gradient needs a 2-D image of at least 2x2 pixels; got shape {img.shape}")
+        raise InputError(f"gradient needs a 2-D image of at least 2x2 pixels; got shape {img.shape}")
     gy, gx = np.gradient(img)
     return gy, gx
 
@@ -177,7 +179,7 @@ def laplacian(img) -> np.ndarray:
 
     img = np.asarray(img, dtype=np.float64)
     if img.ndim != 2:
-        raise ValueError(f"laplacian needs a 2-D image; got shape {img.shape}")
+        raise InputError(f"laplacian needs a 2-D image; got shape {img.shape}")
     return ndimage.laplace(img, mode="nearest")
 
 
@@ -202,7 +204,7 @@ def laplacian_ssim(alpha, beta, mask=None, *, data_range: float | None = None) -
     inner[p:-p, p:-p] = True
     sel = m & inner
     if not sel.any():
-        raise ValueError(
+        raise InputError(
             f"mask has no pixel at least {p} px from the patch border; add context around the circle"
         )
     return float(full[sel].mean())
@@ -217,7 +219,7 @@ def psnr(alpha, beta, mask=None, *, data_range: float = 1.0) -> float:
     a, b = _as_pair(alpha, beta, "alpha and beta")
     m = _as_mask(mask, a.shape)
     if not data_range > 0:
-        raise ValueError(f"data_range must be > 0; got {data_range!r}")
+        raise InputError(f"data_range must be > 0; got {data_range!r}")
     mse = float(((a - b) ** 2)[m].mean())
     floor = float(data_range) ** 2 * 10.0 ** (-PSNR_CAP_DB / 10.0)
     return float(10.0 * np.log10(float(data_range) ** 2 / max(mse, floor)))

@@ -18,8 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-RIGID_TOL = 1e-6
-"""Largest allowed deviation of ``R.T @ R`` from identity (and of det R from 1)."""
+from reconstruct.check import InputError
 
 
 @dataclass(frozen=True)
@@ -58,22 +57,6 @@ class Intrinsics:
 def make_K(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     """(3, 3) float64 camera matrix from focal lengths and principal point (pixels)."""
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
-
-
-def rigidity_error(T: np.ndarray) -> float:
-    """How far a (4, 4) matrix is from a rigid transform (0 for an exact one).
-
-    The maximum of ``|R.T R - I|``, ``|det R - 1|`` and ``|last row - [0, 0, 0, 1]|``;
-    ``inf`` for a non-finite matrix.
-    """
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        return float("inf")
-    R = T[:3, :3]
-    ortho = np.abs(R.T @ R - np.eye(3)).max()
-    det = abs(np.linalg.det(R) - 1.0)
-    last = np.abs(T[3] - np.array([0.0, 0.0, 0.0, 1.0])).max()
-    return float(max(ortho, det, last))
 
 
 def invert(T: np.ndarray) -> np.ndarray:
@@ -269,7 +252,7 @@ def depth_range(poses: np.ndarray, *, rel_margin: float = 0.35) -> tuple[float, 
     z = np.array([(invert(T)[:3, :3] @ c + invert(T)[:3, 3])[2] for T in poses])
     z = z[z > 0]
     if len(z) == 0:
-        raise ValueError(
+        raise InputError(
             "no camera looks towards the common scene centre; check the poses' convention (camera-to-world, OpenCV)"
         )
     return float(z.min() * (1 - rel_margin)), float(z.max() * (1 + rel_margin))

@@ -19,7 +19,24 @@ from typing import Any
 
 import numpy as np
 
-from reconstruct.camera import RIGID_TOL, rigidity_error
+RIGID_TOL = 1e-6
+"""Largest allowed deviation of ``R.T @ R`` from identity (and of det R from 1)."""
+
+
+def rigidity_error(T: np.ndarray) -> float:
+    """How far a (4, 4) matrix is from a rigid transform (0 for an exact one).
+
+    The maximum of ``|R.T R - I|``, ``|det R - 1|`` and ``|last row - [0, 0, 0, 1]|``;
+    ``inf`` for a non-finite matrix.
+    """
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        return float("inf")
+    R = T[:3, :3]
+    ortho = np.abs(R.T @ R - np.eye(3)).max()
+    det = abs(np.linalg.det(R) - 1.0)
+    last = np.abs(T[3] - np.array([0.0, 0.0, 0.0, 1.0])).max()
+    return float(max(ortho, det, last))
 
 
 class InputError(ValueError):

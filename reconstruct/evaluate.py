@@ -9,6 +9,7 @@ from typing import NamedTuple
 import numpy as np
 
 from reconstruct import camera as cam
+from reconstruct.check import InputError
 from reconstruct.fuse import FusedCloud
 from reconstruct.io import Panicle
 
@@ -29,7 +30,7 @@ def pose_errors(est: np.ndarray, true: np.ndarray) -> dict[str, float]:
     est = np.asarray(est, dtype=np.float64)
     true = np.asarray(true, dtype=np.float64)
     if est.shape != true.shape or est.ndim != 3 or est.shape[1:] != (4, 4) or len(est) < 3:
-        raise ValueError(
+        raise InputError(
             f"est and true must be (n, 4, 4) of one shape with n >= 3; got {est.shape} and {true.shape}"
         )
     A = cam.umeyama(est[:, :3, 3], true[:, :3, 3])
@@ -131,12 +132,12 @@ def instance_iou(
     pred = np.asarray(pred_mask)
     gt = np.asarray(gt_mask)
     if pred.shape != gt.shape:
-        raise ValueError(f"pred_mask and gt_mask differ in shape: {pred.shape} vs {gt.shape}")
+        raise InputError(f"pred_mask and gt_mask differ in shape: {pred.shape} vs {gt.shape}")
     for name, m in (("pred_mask", pred), ("gt_mask", gt)):
         if not np.issubdtype(m.dtype, np.integer):
-            raise ValueError(f"{name} must hold integer instance ids; got dtype {m.dtype}")
+            raise InputError(f"{name} must hold integer instance ids; got dtype {m.dtype}")
         if m.size and m.min() < 0:
-            raise ValueError(f"{name} holds negative ids; 0 is background, instances are >= 1")
+            raise InputError(f"{name} holds negative ids; 0 is background, instances are >= 1")
     pred = pred.ravel().astype(np.int64)
     gt = gt.ravel().astype(np.int64)
     pid, parea = np.unique(pred[pred > 0], return_counts=True)
@@ -171,7 +172,7 @@ def instance_precision_recall(
     from scipy.optimize import linear_sum_assignment
 
     if not 0 < iou <= 1:
-        raise ValueError(f"iou threshold must be in (0, 1]; got {iou}")
+        raise InputError(f"iou threshold must be in (0, 1]; got {iou}")
     pid, _pa, _gid, garea, table = instance_iou(pred_mask, gt_mask)
     cand = table >= iou
     rows = np.nonzero(cand.any(axis=1))[0]

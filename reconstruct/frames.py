@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from reconstruct import camera as cam
+from reconstruct.check import InputError
 from reconstruct.io import Calibration, atomic_path
 from reconstruct.io.depth import load_disparity
 from reconstruct.rectify import _check_calib_size, _check_pair, rectify_pair
@@ -85,15 +86,15 @@ def frame_cloud(
     _check_calib_size(left.shape, calib, "left image")
     h, w = left.shape[:2]
     if scores is not None and mask is None:
-        raise ValueError("frame_cloud got scores but no mask; scores are per instance id of the mask")
+        raise InputError("frame_cloud got scores but no mask; scores are per instance id of the mask")
     if mask is not None:
         mask = np.asarray(mask)
         if mask.shape != (h, w):
-            raise ValueError(f"mask is {mask.shape}, the left image is {(h, w)}")
+            raise InputError(f"mask is {mask.shape}, the left image is {(h, w)}")
         if not np.issubdtype(mask.dtype, np.integer):
-            raise ValueError(f"mask must hold integer instance ids; got dtype {mask.dtype}")
+            raise InputError(f"mask must hold integer instance ids; got dtype {mask.dtype}")
         if mask.size and mask.min() < 0:
-            raise ValueError("mask holds negative instance ids; 0 is background, seeds are >= 1")
+            raise InputError("mask holds negative instance ids; 0 is background, seeds are >= 1")
     rect = rectify_pair(left, right, calib)
     rcal = rect.calib
     bright = _bright(rect.left, config.min_intensity) if config.min_intensity > 0 else None
@@ -107,13 +108,13 @@ def frame_cloud(
     if disparity is not None:
         disp = np.asarray(disparity, dtype=np.float32)
         if disp.shape != (h, w):
-            raise ValueError(f"disparity is {disp.shape}, the left image is {(h, w)}")
+            raise InputError(f"disparity is {disp.shape}, the left image is {(h, w)}")
         disp = disp.copy()
         with np.errstate(invalid="ignore"):
             disp[~np.isfinite(disp) | (disp <= 0)] = np.nan
     elif config.backend == "precomputed":
         if frame_id is None:
-            raise ValueError(
+            raise InputError(
                 "frame_cloud with backend='precomputed' needs frame_id (the <frame_id>.npy file stem) or disparity"
             )
         disp = load_disparity(config.disparity_dir, frame_id, (h, w))
@@ -181,11 +182,11 @@ def _score_table(ids: np.ndarray, scores: dict[int, float] | None) -> np.ndarray
     missing = [int(i) for i in ids if int(i) not in scores]
     if missing:
         more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
-        raise ValueError(f"scores has no confidence for mask instance {missing[0]}{more}")
+        raise InputError(f"scores has no confidence for mask instance {missing[0]}{more}")
     vals = np.array([float(scores[int(i)]) for i in ids], dtype=np.float32)
     bad = ~((vals >= 0) & (vals <= 1))
     if bad.any():
-        raise ValueError(f"score of instance {int(ids[bad][0])} is {vals[bad][0]}, outside [0, 1]")
+        raise InputError(f"score of instance {int(ids[bad][0])} is {vals[bad][0]}, outside [0, 1]")
     return vals
 
 

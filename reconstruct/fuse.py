@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from reconstruct.camera import transform
+from reconstruct.check import InputError
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,7 @@ class FuseConfig:
 
     def __post_init__(self) -> None:
         if self.mode not in ("mean", "first"):
-            raise ValueError(f"FuseConfig.mode must be 'mean' or 'first'; got {self.mode!r}")
+            raise InputError(f"FuseConfig.mode must be 'mean' or 'first'; got {self.mode!r}")
 
 
 @dataclass(frozen=True)
@@ -72,7 +73,7 @@ def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
     keys -= keys.min(axis=0)
     dims = keys.max(axis=0) + 1
     if np.prod(dims.astype(np.float64)) >= 2**62:
-        raise ValueError(f"cloud extent {dims * voxel} m is too large for {voxel} m voxels")
+        raise InputError(f"cloud extent {dims * voxel} m is too large for {voxel} m voxels")
     return (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
 
 
@@ -150,7 +151,7 @@ def fuse(frames: Sequence, poses: np.ndarray, config: FuseConfig | None = None) 
     """
     config = config or FuseConfig()
     if len(frames) != len(poses):
-        raise ValueError(f"{len(frames)} frame clouds but {len(poses)} poses")
+        raise InputError(f"{len(frames)} frame clouds but {len(poses)} poses")
     pts, cols, fr, inst = [], [], [], []
     for i, (f, T) in enumerate(zip(frames, poses)):
         if len(f.points) == 0:
@@ -160,7 +161,7 @@ def fuse(frames: Sequence, poses: np.ndarray, config: FuseConfig | None = None) 
         fr.append(np.full(len(f.points), i, dtype=np.int32))
         inst.append(np.asarray(f.instance, dtype=np.int32))
     if not pts:
-        raise ValueError("no frame has any valid 3D point: nothing to fuse")
+        raise InputError("no frame has any valid 3D point: nothing to fuse")
     P, C, F, I = np.concatenate(pts), np.concatenate(cols), np.concatenate(fr), np.concatenate(inst)
     if config.mode == "mean" and config.voxel_m > 0:
         return voxel_mean(P, C, F, I, config.voxel_m)

@@ -12,14 +12,14 @@ import numpy as np
 
 from reconstruct import camera as cam
 from reconstruct.camera import depth_range
-from reconstruct.check import DatasetError
+from reconstruct.check import DatasetError, InputError
 from reconstruct.count import CountConfig, TotalConfig, count_seeds, estimate_total
 from reconstruct.evaluate import gt_errors
 from reconstruct.frames import FrameCloud, _load_frame, _save_frame, depth_frame_cloud, frame_cloud
 from reconstruct.fuse import FuseConfig, FusedCloud, fuse, seed_centres
 from reconstruct.io import Panicle, write_json, write_poses, write_seed_sites_ply, write_text
 from reconstruct.io.depth import load_depth
-from reconstruct.io.run import read_seeds_csv, seeds_csv_text
+from reconstruct.io.run import read_seed_centres, seed_centres_csv
 from reconstruct.provenance import provenance
 from reconstruct.register import VARIANTS, RegisterConfig, make_frame, register
 from reconstruct.segment import SegmentConfig, frame_instances
@@ -61,7 +61,7 @@ class PipelineConfig:
 def variant_config(name: str, base: PipelineConfig | None = None) -> PipelineConfig:
     """The pipeline config of a named variant (``base`` supplies the other stages)."""
     if name not in VARIANTS:
-        raise ValueError(f"unknown variant {name!r}; choose from {', '.join(VARIANT_NAMES)}")
+        raise InputError(f"unknown variant {name!r}; choose from {', '.join(VARIANT_NAMES)}")
     base = base or PipelineConfig()
     return replace(base, variant=name, register=replace(VARIANTS[name], **_register_overrides(base.register)))
 
@@ -266,7 +266,7 @@ def write_reconstruction(
     out_dir = Path(out_dir)
     write_ply(out_dir / "cloud.ply", rec.cloud.points, rec.cloud.colors, rec.cloud.frame)
     write_poses(out_dir / "poses.json", panicle.frame_ids, rec.poses)
-    write_text(out_dir / "seeds.csv", seeds_csv_text(rec.seeds, panicle.frame_ids))
+    write_text(out_dir / "seeds.csv", seed_centres_csv(rec.seeds, panicle.frame_ids))
     seed_pts = rec.cloud.instance > 0
     write_ply(
         out_dir / "seed_cloud.ply",
@@ -306,7 +306,7 @@ def recount_folder(folder: Path, config: CountConfig | None = None, total_config
     from reconstruct.io import read_cloud, read_poses
 
     folder = Path(folder)
-    centres = read_seeds_csv(folder / "seeds.csv")
+    centres = read_seed_centres(folder / "seeds.csv")
     mask_points = None
     if (folder / "seed_cloud.ply").is_file():
         cloud = read_cloud(folder / "seed_cloud.ply", require_colors=False)

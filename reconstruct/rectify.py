@@ -6,6 +6,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from reconstruct.check import InputError
 from reconstruct.io import Calibration
 
 RECTIFIED_TOL = 1e-9
@@ -16,7 +17,7 @@ the translation is ``(b, 0, 0)``, each within this tolerance (relative for K).""
 def _check_baseline(calib: Calibration) -> float:
     b = calib.baseline
     if not b > 1e-9:
-        raise ValueError(f"calibration has a zero baseline ({b} m); stereo depth needs two distinct cameras")
+        raise InputError(f"calibration has a zero baseline ({b} m); stereo depth needs two distinct cameras")
     return b
 
 
@@ -35,11 +36,11 @@ def _check_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.nda
     right = np.asarray(right)
     for name, img in (("left", left), ("right", right)):
         if img.dtype != np.uint8:
-            raise ValueError(f"{name} image must be uint8 (8-bit RGB or gray); got dtype {img.dtype}")
+            raise InputError(f"{name} image must be uint8 (8-bit RGB or gray); got dtype {img.dtype}")
         if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] in (1, 3))):
-            raise ValueError(f"{name} image must be (h, w) gray or (h, w, 3) RGB; got shape {img.shape}")
+            raise InputError(f"{name} image must be (h, w) gray or (h, w, 3) RGB; got shape {img.shape}")
     if left.shape != right.shape:
-        raise ValueError(f"left and right images differ in shape: left {left.shape}, right {right.shape}")
+        raise InputError(f"left and right images differ in shape: left {left.shape}, right {right.shape}")
     if left.ndim == 3 and left.shape[2] == 1:
         left, right = left[..., 0], right[..., 0]
     return np.ascontiguousarray(left), np.ascontiguousarray(right)
@@ -47,7 +48,7 @@ def _check_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.nda
 
 def _check_calib_size(shape: tuple[int, ...], calib: Calibration, what: str) -> None:
     if tuple(shape[:2]) != (calib.height, calib.width):
-        raise ValueError(
+        raise InputError(
             f"{what} is {shape[1]}x{shape[0]} (w x h) but the calibration is {calib.width}x{calib.height}"
         )
 
@@ -111,11 +112,11 @@ def _rectify_geometry(calib: Calibration) -> _Geometry:
         alpha=0,
     )
     if abs(P2[1, 3]) > abs(P2[0, 3]):
-        raise ValueError(
+        raise InputError(
             "rectify_pair: the rig is vertical (baseline mostly along y); only horizontal rigs are supported"
         )
     if P2[0, 3] >= 0:
-        raise ValueError(
+        raise InputError(
             "rectify_pair: the right camera is left of the left camera (baseline along -x); "
             "swap the images and invert T_left_right"
         )

@@ -7,6 +7,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from reconstruct.check import InputError
+
 # ------------------------------------------------------------------ config
 
 
@@ -54,20 +56,20 @@ class SegmentConfig:
 
     def __post_init__(self) -> None:
         if self.seed_radius_px is not None and not self.seed_radius_px > 0:
-            raise ValueError(f"SegmentConfig.seed_radius_px must be > 0 or None; got {self.seed_radius_px}")
+            raise InputError(f"SegmentConfig.seed_radius_px must be > 0 or None; got {self.seed_radius_px}")
         lo, hi = self.radius_search_px
         if not 1 <= lo < hi:
-            raise ValueError(
+            raise InputError(
                 f"SegmentConfig.radius_search_px must be (lo, hi) with 1 <= lo < hi; got {self.radius_search_px}"
             )
         if not 0 < self.core_rel < 1:
-            raise ValueError(f"SegmentConfig.core_rel must be in (0, 1); got {self.core_rel}")
+            raise InputError(f"SegmentConfig.core_rel must be in (0, 1); got {self.core_rel}")
         if not 0 <= self.min_area_frac < self.max_area_frac:
-            raise ValueError(
+            raise InputError(
                 f"SegmentConfig needs 0 <= min_area_frac < max_area_frac; got {self.min_area_frac}, {self.max_area_frac}"
             )
         if not 0 <= self.min_score <= 1:
-            raise ValueError(f"SegmentConfig.min_score must be in [0, 1]; got {self.min_score}")
+            raise InputError(f"SegmentConfig.min_score must be in [0, 1]; got {self.min_score}")
 
 
 class Segmentation(NamedTuple):
@@ -85,11 +87,11 @@ class Segmentation(NamedTuple):
 def _as_rgb(image: np.ndarray) -> np.ndarray:
     image = np.asarray(image)
     if image.dtype != np.uint8:
-        raise ValueError(f"image must be uint8 RGB; got dtype {image.dtype}")
+        raise InputError(f"image must be uint8 RGB; got dtype {image.dtype}")
     if image.ndim == 2:
         image = np.repeat(image[..., None], 3, axis=2)
     if image.ndim != 3 or image.shape[2] != 3:
-        raise ValueError(f"image must be (h, w, 3) RGB or (h, w) gray; got shape {image.shape}")
+        raise InputError(f"image must be (h, w, 3) RGB or (h, w) gray; got shape {image.shape}")
     return image
 
 
@@ -128,7 +130,7 @@ def estimate_seed_radius(image: np.ndarray, config: SegmentConfig | None = None)
     ys, xs = np.nonzero(V >= config.background_level)
     lo, hi = config.radius_search_px
     if len(ys) < np.pi * lo**2:
-        raise ValueError(
+        raise InputError(
             f"estimate_seed_radius: the image has no foreground (no pixel >= background_level {config.background_level})"
         )
     m = hi + 1
@@ -179,7 +181,7 @@ def instance_scores(
 
     labels = np.asarray(labels)
     if labels.shape != np.shape(brightness):
-        raise ValueError(f"labels {labels.shape} and brightness {np.shape(brightness)} differ in shape")
+        raise InputError(f"labels {labels.shape} and brightness {np.shape(brightness)} differ in shape")
     if not labels.any():
         return {}
     lab = labels.astype(np.int64)
@@ -300,14 +302,14 @@ def frame_instances(panicle, frame_id: str, config: SegmentConfig | None = None)
     if config.use_dataset_masks and panicle.mask_path(frame_id).is_file():
         mask = panicle.load_mask(frame_id)
         if mask.size and mask.max() > np.iinfo(np.int32).max:
-            raise ValueError(
+            raise InputError(
                 f"{panicle.mask_path(frame_id)}: instance id {int(mask.max())} does not fit int32"
             )
         scores = panicle.load_scores(frame_id)
         ids = np.unique(mask)
         missing = [int(i) for i in ids if i != 0 and int(i) not in scores]
         if missing:
-            raise ValueError(
+            raise InputError(
                 f"{panicle.scores_path(frame_id)}: no confidence for instance {missing[0]} of {panicle.mask_path(frame_id)}"
                 + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else "")
             )

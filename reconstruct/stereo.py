@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from reconstruct.check import InputError
 from reconstruct.io import Calibration
 from reconstruct.rectify import _check_baseline, _check_pair, _fx_baseline, is_rectified
 
@@ -83,35 +84,35 @@ class StereoConfig:
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
-            raise ValueError(f"StereoConfig.backend must be one of {BACKENDS}; got {self.backend!r}")
+            raise InputError(f"StereoConfig.backend must be one of {BACKENDS}; got {self.backend!r}")
         if self.mode not in SGBM_MODES:
-            raise ValueError(f"StereoConfig.mode must be one of {SGBM_MODES}; got {self.mode!r}")
+            raise InputError(f"StereoConfig.mode must be one of {SGBM_MODES}; got {self.mode!r}")
         if self.num_disparities <= 0 or self.num_disparities % 16:
-            raise ValueError(
+            raise InputError(
                 f"StereoConfig.num_disparities must be a positive multiple of 16; got {self.num_disparities}"
             )
         if self.block_size < 1 or self.block_size % 2 == 0:
-            raise ValueError(f"StereoConfig.block_size must be odd and >= 1; got {self.block_size}")
+            raise InputError(f"StereoConfig.block_size must be odd and >= 1; got {self.block_size}")
         if not 0 < self.p1_per_block_pixel < self.p2_per_block_pixel:
-            raise ValueError(
+            raise InputError(
                 f"StereoConfig needs 0 < p1_per_block_pixel < p2_per_block_pixel; got {self.p1_per_block_pixel}, {self.p2_per_block_pixel}"
             )
         if self.lr_check_px is not None and not self.lr_check_px >= 0:
-            raise ValueError(f"StereoConfig.lr_check_px must be >= 0 or None; got {self.lr_check_px}")
+            raise InputError(f"StereoConfig.lr_check_px must be >= 0 or None; got {self.lr_check_px}")
         if self.stride < 1:
-            raise ValueError(f"StereoConfig.stride must be >= 1; got {self.stride}")
+            raise InputError(f"StereoConfig.stride must be >= 1; got {self.stride}")
         if self.roi_margin_px is not None and (
             isinstance(self.roi_margin_px, bool) or self.roi_margin_px < 0
         ):
-            raise ValueError(f"StereoConfig.roi_margin_px must be >= 0 or None; got {self.roi_margin_px}")
+            raise InputError(f"StereoConfig.roi_margin_px must be >= 0 or None; got {self.roi_margin_px}")
         if self.depth_range_m is not None:
             zn, zf = self.depth_range_m
             if not 0 < zn < zf:
-                raise ValueError(
+                raise InputError(
                     f"StereoConfig.depth_range_m must be (z_near, z_far) with 0 < z_near < z_far; got {self.depth_range_m}"
                 )
         if self.backend == "precomputed" and self.disparity_dir is None:
-            raise ValueError(
+            raise InputError(
                 "StereoConfig(backend='precomputed') needs disparity_dir, the folder of <frame_id>.npy/.pfm files"
             )
 
@@ -145,7 +146,7 @@ def disparity_range(
     (24, 16); small: about (86, 32).
     """
     if not 0 < z_near < z_far:
-        raise ValueError(
+        raise InputError(
             f"disparity_range needs 0 < z_near < z_far (metres); got z_near={z_near}, z_far={z_far}"
         )
     fb = _fx_baseline(calib)
@@ -238,11 +239,11 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, config: StereoConfig 
     """
     config = config or StereoConfig()
     if config.backend != "sgbm":
-        raise ValueError(
+        raise InputError(
             f"compute_disparity runs SGBM; backend {config.backend!r} disparities are read with load_disparity"
         )
     if config.depth_range_m is not None:
-        raise ValueError(
+        raise InputError(
             "compute_disparity has no calibration to turn depth_range_m into disparities; "
             "use StereoConfig.for_calibration(calib, depth_range_m) or frame_cloud"
         )
@@ -302,7 +303,7 @@ def lr_check(disp_left: np.ndarray, disp_right: np.ndarray, tol_px: float) -> np
     disp_left = np.asarray(disp_left, dtype=np.float32)
     disp_right = np.asarray(disp_right, dtype=np.float32)
     if disp_left.shape != disp_right.shape or disp_left.ndim != 2:
-        raise ValueError(
+        raise InputError(
             f"lr_check needs two (h, w) disparities of one shape; got {disp_left.shape} and {disp_right.shape}"
         )
     h, w = disp_left.shape
@@ -329,7 +330,7 @@ def depth_from_disparity(disp: np.ndarray, calib: Calibration) -> np.ndarray:
     """
     _check_baseline(calib)
     if not is_rectified(calib):
-        raise ValueError(
+        raise InputError(
             "depth_from_disparity needs a rectified calibration (K_left == K_right, baseline along x); "
             "pass rectify_pair(...).calib or rectified_calibration(calib)"
         )

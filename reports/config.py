@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from reconstruct.check import InputError
+
 
 @dataclass(frozen=True)
 class ReportConfig:
@@ -26,6 +28,6 @@ class ReportConfig:
 
     def __post_init__(self):
         if self.n_splits < 1 or not 0 < self.test_fraction < 1:
-            raise ValueError(
+            raise InputError(
                 f"n_splits must be >= 1 and 0 < test_fraction < 1; got {self.n_splits}, {self.test_fraction}"
             )

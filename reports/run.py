@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from metrics.panicle_score import TABLE_FIELDS
+from reconstruct.check import InputError
 
 PAPER_VARIANTS = ("ours", "no-shift", "no-final-opt", "full-cloud-icp", "arm-kinematics")
 """The five variants in the paper's order."""
@@ -23,7 +24,7 @@ SCORE_KEYS = TABLE_FIELDS  # the columns bench/harness.py writes into noise.csv 
 ERROR_KEYS = ("trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
 
 
-class ReportError(ValueError):
+class ReportError(InputError):
     """A run folder the report cannot read; ``str(err)`` is one line naming the file."""
 
 

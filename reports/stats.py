@@ -17,6 +17,7 @@ import numpy as np
 
 from metrics.aggregate import MeanCI
 from metrics.aggregate import mean_ci as _mean_ci
+from reconstruct.check import InputError
 
 
 @dataclass(frozen=True)
@@ -37,7 +38,7 @@ def _xy(x, y) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(x, dtype=np.float64).ravel()
     y = np.asarray(y, dtype=np.float64).ravel()
     if x.shape != y.shape:
-        raise ValueError(f"x and y must have the same length; got {len(x)} and {len(y)}")
+        raise InputError(f"x and y must have the same length; got {len(x)} and {len(y)}")
     ok = np.isfinite(x) & np.isfinite(y)
     return x[ok], y[ok]
 
@@ -46,7 +47,7 @@ def linear_fit(x, y) -> LinearFit:
     """Fit ``y ≈ slope * x + intercept`` (non-finite pairs dropped; needs 2 distinct x)."""
     x, y = _xy(x, y)
     if len(x) < 2 or np.ptp(x) == 0:
-        raise ValueError(f"a linear fit needs at least 2 distinct x values; got {len(x)} points")
+        raise InputError(f"a linear fit needs at least 2 distinct x values; got {len(x)} points")
     slope, intercept = np.polyfit(x, y, 1)
     resid = y - (slope * x + intercept)
     ss_tot = float(np.sum((y - y.mean()) ** 2))
@@ -65,7 +66,7 @@ def split_rmse(x, y, *, n_splits: int = 10, test_fraction: float = 0.25, seed: i
     n = len(x)
     n_test = max(1, int(round(test_fraction * n)))
     if n - n_test < 2:
-        raise ValueError(
+        raise InputError(
             f"split_rmse needs at least {n_test + 2} points for a {test_fraction:.0%} test split; got {n}"
         )
     rng = np.random.default_rng(seed)
@@ -78,7 +79,7 @@ def split_rmse(x, y, *, n_splits: int = 10, test_fraction: float = 0.25, seed: i
         fit = linear_fit(x[train], y[train])
         rmses.append(float(np.sqrt(np.mean((fit.predict(x[test]) - y[test]) ** 2))))
     if not rmses:
-        raise ValueError("every training split had a single distinct x value")
+        raise InputError("every training split had a single distinct x value")
     return float(np.mean(rmses))
 
 

@@ -41,6 +41,7 @@ from xml.sax.saxutils import escape
 
 import numpy as np
 
+from reconstruct.check import InputError
 from reconstruct.io import write_json, write_text
 
 LOWER_IS_BETTER = {
@@ -84,7 +85,7 @@ def _coerce(text: str, current: Any) -> Any:
             return True
         if text.lower() in ("0", "false", "no", "off"):
             return False
-        raise ValueError(f"expected a boolean, got {text!r}")
+        raise InputError(f"expected a boolean, got {text!r}")
     if isinstance(current, int):
         return int(text)
     if isinstance(current, float):
@@ -101,11 +102,11 @@ def apply_overrides(base, overrides: Sequence[tuple[str, str]]):
         objs = [base]
         for p in parts[:-1]:
             if not hasattr(objs[-1], p):
-                raise ValueError(f"unknown config field {key!r}")
+                raise InputError(f"unknown config field {key!r}")
             objs.append(getattr(objs[-1], p))
         leaf = parts[-1]
         if not hasattr(objs[-1], leaf):
-            raise ValueError(f"unknown config field {key!r}")
+            raise InputError(f"unknown config field {key!r}")
         new = replace(objs[-1], **{leaf: _coerce(value, getattr(objs[-1], leaf))})
         for obj, p in zip(reversed(objs[:-1]), reversed(parts[:-1])):
             new = replace(obj, **{p: new})

@@ -63,9 +63,9 @@ def main() -> None:
     args = ap.parse_args()
 
     from reconstruct import camera as cam
-    from reconstruct.io import read_cloud, read_poses, read_seeds_csv
+    from reconstruct.io import read_cloud, read_poses, read_seed_centres
 
-    centres = read_seeds_csv(args.folder / "seeds.csv")
+    centres = read_seed_centres(args.folder / "seeds.csv")
     mask = read_cloud(args.folder / "seed_cloud.ply", require_colors=False).points.astype(np.float64)
     axis = cam.ring_axis(np.stack([f.T_world_cam for f in read_poses(args.folder / "poses.json")]))
     steps: dict[str, float] = {}

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.synthetic.config import Tier, Variety
+from reconstruct.check import InputError
 
 # ------------------------------------------------------------------ geometry
 
@@ -46,7 +47,7 @@ def _envelope(shape: str, h: np.ndarray) -> np.ndarray:
         return np.sin(np.pi * np.clip(h, 0.0, 1.0)) ** 0.6
     if shape == "cylindrical":
         return np.clip(np.minimum(h / 0.12, (1.0 - h) / 0.12), 0.25, 1.0) ** 0.5
-    raise ValueError(f"unknown panicle shape {shape!r}")
+    raise InputError(f"unknown panicle shape {shape!r}")
 
 
 def _shape_factor(shape: str) -> float:

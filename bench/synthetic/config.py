@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from reconstruct.check import InputError
 
 # ------------------------------------------------------------------ configs
 
@@ -128,7 +129,7 @@ class SynthConfig:
 
     def __post_init__(self) -> None:
         if self.lighting not in LIGHTINGS:
-            raise ValueError(f"unknown lighting {self.lighting!r}; choose one of {', '.join(LIGHTINGS)}")
+            raise InputError(f"unknown lighting {self.lighting!r}; choose one of {', '.join(LIGHTINGS)}")
 
 
 LIGHTINGS = ("flash", "ambient")
@@ -138,9 +139,9 @@ LIGHTINGS = ("flash", "ambient")
 def make_config(tier: str = "tiny", n_panicles: int | None = None, seed: int = 0, **overrides) -> SynthConfig:
     """A :class:`SynthConfig` for a named tier."""
     if tier not in TIERS:
-        raise ValueError(f"unknown tier {tier!r}; choose one of {', '.join(TIERS)}")
+        raise InputError(f"unknown tier {tier!r}; choose one of {', '.join(TIERS)}")
     t = TIERS[tier]
     n = t.n_panicles if n_panicles is None else int(n_panicles)
     if n < 1:
-        raise ValueError(f"--panicles must be >= 1; got {n}")
+        raise InputError(f"--panicles must be >= 1; got {n}")
     return SynthConfig(tier=t, n_panicles=n, seed=int(seed), **overrides)

@@ -8,8 +8,8 @@ import numpy as np
 
 from bench.synthetic.botany import PanicleModel
 from bench.synthetic.config import SynthConfig, Tier
-from reconstruct.constants import SEED_DIAMETER_M
 from reconstruct import camera as cam
+from reconstruct.constants import SEED_DIAMETER_M
 
 # ------------------------------------------------------------------ cameras
 

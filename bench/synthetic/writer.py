@@ -16,6 +16,7 @@ from bench.synthetic.mesh import build_scene_mesh, stem_radius
 from bench.synthetic.rig import kinematic_poses, make_rig
 from bench.synthetic.views import raycast_views, render_views
 from reconstruct import camera as cam
+from reconstruct.check import InputError
 from reconstruct.io import write_json, write_npy, write_png, write_poses, write_text
 
 # ------------------------------------------------------------------ writer
@@ -147,7 +148,7 @@ def _check_resume(out: Path, config: SynthConfig) -> None:
         try:
             old = json.loads(meta.read_text())["config"]
         except (ValueError, KeyError, TypeError) as exc:
-            raise ValueError(f"{meta}: unreadable ({exc}); synthesise into a new folder") from None
+            raise InputError(f"{meta}: unreadable ({exc}); synthesise into a new folder") from None
         old.setdefault("lighting", "flash")  # written before lighting was a setting
         from reconstruct.io import dumps_json
 
@@ -164,7 +165,7 @@ def _check_resume(out: Path, config: SynthConfig) -> None:
             if k != "n_panicles" and k in old and old[k] != new[k]
         ]
         if diff:
-            raise ValueError(
+            raise InputError(
                 f"{meta}: this dataset was synthesised with other settings ({'; '.join(diff)}); "
                 "synthesise into a new folder"
             )
@@ -173,7 +174,7 @@ def _check_resume(out: Path, config: SynthConfig) -> None:
             "lighting", "flash"
         )  # written before lighting was a setting
         if lighting != config.lighting:
-            raise ValueError(
+            raise InputError(
                 f"{done}: this panicle was rendered with lighting {lighting!r}, not {config.lighting!r}; "
                 "synthesise into a new folder"
             )

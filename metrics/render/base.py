@@ -8,7 +8,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from reconstruct.camera import invert
-from reconstruct.check import check_camera, check_colors, check_points, check_windows, shape_text
+from reconstruct.check import InputError, check_camera, check_colors, check_points, check_windows, shape_text
 
 NEAR_M = 1e-3
 """Points at camera depth ``z <= NEAR_M`` metres are not drawn (the GL near plane never goes closer)."""
@@ -54,14 +54,14 @@ def prepare_cloud(points: Any, colors: Any, labels: Any = None) -> PreparedCloud
     """
     if isinstance(points, PreparedCloud):
         if colors is not None or labels is not None:
-            raise ValueError("pass colors=None (and no labels) with a PreparedCloud: it carries its own")
+            raise InputError("pass colors=None (and no labels) with a PreparedCloud: it carries its own")
         return points
     pts = check_points(points)
     lab = None
     if labels is not None:
         lab = np.asarray(labels)
         if lab.shape != (pts.shape[0],) or not np.issubdtype(lab.dtype, np.integer):
-            raise ValueError(
+            raise InputError(
                 f"labels must be ({pts.shape[0]},) integers (one per point); got {lab.dtype} {shape_text(lab.shape)}"
             )
         lab = lab.astype(np.int64)
@@ -73,7 +73,7 @@ def without_label(cloud: PreparedCloud, label: int | None) -> PreparedCloud:
     if label is None:
         return cloud
     if cloud.labels is None:
-        raise ValueError(
+        raise InputError(
             "exclude_label needs a cloud prepared with labels (prepare_cloud(points, colors, labels))"
         )
     keep = cloud.labels != int(label)
@@ -95,7 +95,7 @@ class Renderer:
 
     def __init__(self, point_size: int = 1):
         if isinstance(point_size, bool) or int(point_size) != point_size or point_size < 1:
-            raise ValueError(f"point_size must be an integer >= 1 (pixels); got {point_size!r}")
+            raise InputError(f"point_size must be an integer >= 1 (pixels); got {point_size!r}")
         self.point_size = int(point_size)
 
     def __repr__(self) -> str:
@@ -142,12 +142,12 @@ class Renderer:
         cloud = prepare_cloud(points, colors)
         Ts = np.asarray(Ts, dtype=np.float64)
         if Ts.ndim != 3 or Ts.shape[1:] != (4, 4):
-            raise ValueError(f"Ts must be (m, 4, 4) camera-to-world poses; got {shape_text(Ts.shape)}")
+            raise InputError(f"Ts must be (m, 4, 4) camera-to-world poses; got {shape_text(Ts.shape)}")
         Ks = np.asarray(Ks, dtype=np.float64)
         if Ks.shape == (3, 3):
             Ks = np.broadcast_to(Ks, (Ts.shape[0], 3, 3))
         if Ks.shape != (Ts.shape[0], 3, 3):
-            raise ValueError(f"Ks must be (3, 3) or ({Ts.shape[0]}, 3, 3); got {shape_text(Ks.shape)}")
+            raise InputError(f"Ks must be (3, 3) or ({Ts.shape[0]}, 3, 3); got {shape_text(Ks.shape)}")
         rgbs = np.zeros((Ts.shape[0], int(height), int(width), 3), np.uint8)
         depths = np.zeros((Ts.shape[0], int(height), int(width)), np.float32)
         for i in range(Ts.shape[0]):

@@ -11,7 +11,7 @@ import torch
 
 from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, prepare_cloud, without_label
 from reconstruct.camera import invert
-from reconstruct.check import check_camera, check_windows
+from reconstruct.check import InputError, check_camera, check_windows
 
 _INT64_MAX = (1 << 63) - 1
 _LOW32 = (1 << 32) - 1
@@ -31,7 +31,7 @@ def torch_threads(n: int | None):
         yield
         return
     if isinstance(n, bool) or int(n) != n or n < 1:
-        raise ValueError(f"thread count must be an integer >= 1 or None; got {n!r}")
+        raise InputError(f"thread count must be an integer >= 1 or None; got {n!r}")
 
     before = torch.get_num_threads()
     if before == n:
@@ -115,11 +115,11 @@ class SplatRenderer(Renderer):
         try:
             dev = torch.device(device)
         except (RuntimeError, TypeError) as exc:
-            raise ValueError(
+            raise InputError(
                 f"device must be a torch device such as 'cpu' or 'cuda'; got {device!r} ({exc})"
             ) from None
         if dev.type == "cuda" and not torch.cuda.is_available():
-            raise ValueError(
+            raise InputError(
                 f"device {device!r} requested but torch.cuda.is_available() is False (CPU torch build or no GPU)"
             )
         self.device = dev
@@ -136,7 +136,7 @@ class SplatRenderer(Renderer):
             pts = cloud.points
             n = pts.shape[0]
             if n >= (1 << 31) - 1:
-                raise ValueError(f"the splat renderer packs point indices in 31 bits; got {n} points")
+                raise InputError(f"the splat renderer packs point indices in 31 bits; got {n} points")
             order = morton_order(pts)
             origin = pts.mean(axis=0) if n else np.zeros(3)
             rel = (pts[order] - origin).astype(np.float32)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from reconstruct.check import check_points, check_positive
+from reconstruct.check import InputError, check_points, check_positive
 from reconstruct.constants import SEED_RADIUS_M
 from reconstruct.count.density import gaussian_density
 from reconstruct.count.maxima import local_maxima_indices
@@ -100,9 +100,9 @@ class CountConfig:
         check_positive(self.truncate, what="truncate")
         ms = self.dbscan_min_samples
         if isinstance(ms, bool) or not isinstance(ms, (int, np.integer)) or ms < 1:
-            raise ValueError(f"dbscan_min_samples must be an integer >= 1; got {ms!r}")
+            raise InputError(f"dbscan_min_samples must be an integer >= 1; got {ms!r}")
         if isinstance(self.workers, bool) or not isinstance(self.workers, (int, np.integer)):
-            raise ValueError(f"workers must be an integer (-1 for all cores); got {self.workers!r}")
+            raise InputError(f"workers must be an integer (-1 for all cores); got {self.workers!r}")
 
     def resolved(self) -> CountConfig:
         """This config with every derived (None) length filled in; idempotent."""
@@ -223,7 +223,7 @@ def count_seeds(
     from sklearn.cluster import DBSCAN  # heavy import, only needed here
 
     if config is not None and not isinstance(config, CountConfig):
-        raise ValueError(f"config must be a CountConfig or None; got {type(config).__name__}")
+        raise InputError(f"config must be a CountConfig or None; got {type(config).__name__}")
     cfg = (config if config is not None else CountConfig()).resolved()
     ctr = check_points(centres, what="centres")
     mask = None if mask_points is None else check_points(mask_points, what="mask_points")
@@ -233,14 +233,14 @@ def count_seeds(
     if mask_owner is not None:
         owner = np.asarray(mask_owner)
         if mask is None:
-            raise ValueError("mask_owner was given without mask_points")
+            raise InputError("mask_owner was given without mask_points")
         if owner.shape != (n_mask,) or owner.dtype.kind not in "iu":
-            raise ValueError(
+            raise InputError(
                 f"mask_owner must be an (m,) integer array with m = {n_mask} mask points; "
                 f"got shape {owner.shape}, dtype {owner.dtype}"
             )
         if n_mask and (owner.min() < 0 or owner.max() >= n):
-            raise ValueError(
+            raise InputError(
                 f"mask_owner must index rows of centres (0 .. {n - 1}); "
                 f"got values in [{owner.min()}, {owner.max()}]"
             )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from reconstruct.check import check_points, check_positive
+from reconstruct.check import InputError, check_points, check_positive
 
 # Largest number of (mask point, centre) pairs evaluated densely at once in
 # `gaussian_density`; bounds the temporary memory to about 100 MB.
@@ -61,7 +61,7 @@ def gaussian_density(
     pg = np.asarray(point_groups)
     cg = np.asarray(centre_groups)
     if pg.shape != (pts.shape[0],) or cg.shape != (ctr.shape[0],):
-        raise ValueError(
+        raise InputError(
             "point_groups / centre_groups must hold one label per point / centre; "
             f"got {pg.shape} for {pts.shape[0]} points, {cg.shape} for {ctr.shape[0]} centres"
         )

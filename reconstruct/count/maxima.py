@@ -7,7 +7,7 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from reconstruct.check import check_points, check_positive, check_values
+from reconstruct.check import InputError, check_points, check_positive, check_values
 
 # Neighbours fetched per surviving point by the k-nearest pre-filter of
 # `local_maxima_indices` (the point itself included).  Any value gives the same
@@ -93,7 +93,7 @@ def local_maxima_indices(
     else:
         g = np.asarray(groups)
         if g.shape != (n,) or g.dtype.kind not in "iu":
-            raise ValueError(
+            raise InputError(
                 f"groups must be an (n,) integer array with n = {n}; got shape {g.shape}, dtype {g.dtype}"
             )
         gi = g.astype(np.int64, copy=False)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from reconstruct.check import check_points, check_positive
+from reconstruct.check import InputError, check_points, check_positive
 
 logger = logging.getLogger(__name__)
 
@@ -46,11 +46,11 @@ class TotalConfig:
         for name in ("height_bin_spacings", "shell_spacings", "cell_spacings3"):
             check_positive(getattr(self, name), what=name)
         if not 0.0 < float(self.envelope_percentile) <= 100.0:
-            raise ValueError(f"envelope_percentile must be in (0, 100]; got {self.envelope_percentile!r}")
+            raise InputError(f"envelope_percentile must be in (0, 100]; got {self.envelope_percentile!r}")
         for name in ("sectors", "min_sites"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1; got {v!r}")
+                raise InputError(f"{name} must be an integer >= 1; got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -153,7 +153,7 @@ def estimate_total(
     c = np.asarray(axis_point, dtype=np.float64).reshape(3)
     a = np.asarray(axis_dir, dtype=np.float64).reshape(3)
     if not (np.isfinite(c).all() and np.isfinite(a).all()) or np.linalg.norm(a) == 0:
-        raise ValueError(
+        raise InputError(
             f"axis_point and axis_dir must be finite with a non-zero direction; got {c.tolist()}, {a.tolist()}"
         )
     a = a / np.linalg.norm(a)

@@ -28,15 +28,15 @@ from reconstruct.io.formats import (
     monocular_problem,
     png_size,
     read_calib,
+    read_gt_seeds,
     read_image,
     read_json,
     read_mask,
     read_poses,
     read_scores,
-    read_seeds_csv,
     write_poses,
 )
-from reconstruct.io.run import read_seeds_csv, seeds_csv_text
+from reconstruct.io.run import read_seed_centres, seed_centres_csv
 
 __all__ = [
     "atomic_path",
@@ -58,7 +58,7 @@ __all__ = [
     "read_mask",
     "read_scores",
     "SEED_COLUMNS",
-    "read_seeds_csv",
+    "read_gt_seeds",
     "Panicle",
     "Dataset",
     "validate_panicle",
@@ -74,8 +74,8 @@ __all__ = [
     "read_pfm",
     "write_pfm",
     "load_depth",
-    "seeds_csv_text",
-    "read_seeds_csv",
+    "seed_centres_csv",
+    "read_seed_centres",
     "COLMAP_MODELS",
     "PINHOLE_MODELS",
     "PIXEL_CENTRE_OFFSET",

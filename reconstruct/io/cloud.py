@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from reconstruct.check import check_points
+from reconstruct.check import InputError, check_points
 from reconstruct.io.files import atomic_path
 
 
@@ -38,7 +38,7 @@ def write_seed_sites_ply(path: str | os.PathLike[str], sites: np.ndarray) -> Pat
     pts = check_points(sites, what="sites").astype(np.float32)
     dest = Path(path)
     if not dest.parent.is_dir():
-        raise ValueError(f"cannot write {dest}: folder {dest.parent} does not exist")
+        raise InputError(f"cannot write {dest}: folder {dest.parent} does not exist")
     header = (
         "ply\n"
         "format ascii 1.0\n"
@@ -77,7 +77,7 @@ PLY_TYPES = {
 """PLY scalar type names -> numpy dtype codes (without byte order)."""
 
 
-class CloudError(ValueError):
+class CloudError(InputError):
     """A problem with a cloud file; ``str(err)`` is one line naming the file."""
 
 

@@ -15,11 +15,11 @@ from reconstruct.io.formats import (
     monocular_problem,
     png_size,
     read_calib,
+    read_gt_seeds,
     read_image,
     read_mask,
     read_poses,
     read_scores,
-    read_seeds_csv,
 )
 
 
@@ -91,7 +91,7 @@ class Panicle:
 
     def load_gt_seeds(self) -> dict[str, np.ndarray]:
         """Columns of ``gt/seeds.csv`` as arrays (seed_id, x, y, z, radius, mass_mg, visible)."""
-        return read_seeds_csv(self.root / "gt" / "seeds.csv")
+        return read_gt_seeds(self.root / "gt" / "seeds.csv")
 
     def load_gt_depth(self, fid: str) -> np.ndarray:
         """(h, w) float32 GT depth of the left image, metres, 0 = nothing."""

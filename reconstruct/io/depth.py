@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reconstruct.check import DatasetError
+from reconstruct.check import DatasetError, InputError
 
 # ------------------------------------------------------------------ precomputed
 
@@ -27,21 +27,21 @@ def load_disparity(folder: str | Path, frame_id: str, shape: tuple[int, int]) ->
         try:
             d = np.load(npy, allow_pickle=False)
         except (OSError, ValueError) as exc:
-            raise ValueError(f"{npy}: cannot read disparity ({exc})") from None
+            raise InputError(f"{npy}: cannot read disparity ({exc})") from None
         path = npy
     elif pfm.is_file():
         d = read_pfm(pfm)
         path = pfm
     else:
-        raise ValueError(
+        raise InputError(
             f"{npy}: no precomputed disparity for frame {frame_id} (looked for {npy.name} and {pfm.name} in {folder})"
         )
     if d.ndim == 3 and d.shape[2] == 1:
         d = d[..., 0]
     if d.shape != tuple(shape):
-        raise ValueError(f"{path}: disparity is {d.shape}, expected (h, w) = {tuple(shape)}")
+        raise InputError(f"{path}: disparity is {d.shape}, expected (h, w) = {tuple(shape)}")
     if not np.issubdtype(d.dtype, np.number) or np.iscomplexobj(d):
-        raise ValueError(f"{path}: disparity must be a real numeric array; got dtype {d.dtype}")
+        raise InputError(f"{path}: disparity must be a real numeric array; got dtype {d.dtype}")
     d = d.astype(np.float32)
     with np.errstate(invalid="ignore"):
         d[~np.isfinite(d) | (d <= 0)] = np.nan
@@ -54,24 +54,24 @@ def read_pfm(path: str | Path) -> np.ndarray:
     try:
         data = path.read_bytes()
     except OSError as exc:
-        raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
     head = re.match(rb"(P[fF])\s+(\d+)\s+(\d+)\s+([-+0-9.eE]+)\s", data)
     if head is None:
-        raise ValueError(f"{path}: not a PFM file (bad header; expected 'Pf' or 'PF', width, height, scale)")
+        raise InputError(f"{path}: not a PFM file (bad header; expected 'Pf' or 'PF', width, height, scale)")
     kind = head.group(1).decode("ascii")
     w, h = int(head.group(2)), int(head.group(3))
     try:
         scale = float(head.group(4))
     except ValueError:
-        raise ValueError(f"{path}: not a PFM file (bad scale {head.group(4)!r})") from None
+        raise InputError(f"{path}: not a PFM file (bad scale {head.group(4)!r})") from None
     pos = head.end()
     if w <= 0 or h <= 0 or scale == 0:
-        raise ValueError(f"{path}: bad PFM header (width {w}, height {h}, scale {scale})")
+        raise InputError(f"{path}: bad PFM header (width {w}, height {h}, scale {scale})")
     c = 3 if kind == "PF" else 1
     dtype = np.dtype("<f4" if scale < 0 else ">f4")
     n = w * h * c
     if len(data) - pos < n * 4:
-        raise ValueError(f"{path}: truncated PFM ({len(data) - pos} data bytes, expected {n * 4})")
+        raise InputError(f"{path}: truncated PFM ({len(data) - pos} data bytes, expected {n * 4})")
     arr = np.frombuffer(data, dtype=dtype, count=n, offset=pos).astype(np.float32)
     arr = arr.reshape((h, w, c) if c == 3 else (h, w))
     return np.ascontiguousarray(arr[::-1])
@@ -83,7 +83,7 @@ def write_pfm(path: str | Path, image: np.ndarray) -> None:
 
     image = np.asarray(image, dtype="<f4")
     if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
-        raise ValueError(f"write_pfm needs an (h, w) or (h, w, 3) array; got shape {image.shape}")
+        raise InputError(f"write_pfm needs an (h, w) or (h, w, 3) array; got shape {image.shape}")
     kind = "PF" if image.ndim == 3 else "Pf"
     header = f"{kind}\n{image.shape[1]} {image.shape[0]}\n-1.0\n".encode("ascii")
     with atomic_path(path) as tmp:

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from reconstruct.check import InputError
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
@@ -80,7 +82,7 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> None:
 
     image = np.asarray(image)
     if image.dtype not in (np.uint8, np.uint16):
-        raise ValueError(f"PNG must be uint8 or uint16; got {image.dtype} for {path}")
+        raise InputError(f"PNG must be uint8 or uint16; got {image.dtype} for {path}")
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
     with atomic_path(path) as tmp:

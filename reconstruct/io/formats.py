@@ -10,8 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reconstruct.camera import RIGID_TOL, rigidity_error
-from reconstruct.check import DatasetError
+from reconstruct.check import RIGID_TOL, DatasetError, rigidity_error
 from reconstruct.io.files import write_json
 
 FORMAT_VERSION = 1
@@ -267,7 +266,7 @@ def read_scores(path: Path) -> dict[int, float]:
 SEED_COLUMNS = ("seed_id", "x", "y", "z", "radius", "mass_mg", "visible")
 
 
-def read_seeds_csv(path: Path) -> dict[str, np.ndarray]:
+def read_gt_seeds(path: Path) -> dict[str, np.ndarray]:
     """Read ``gt/seeds.csv`` into column arrays."""
     path = Path(path)
     if not path.is_file():

@@ -11,7 +11,7 @@ import numpy as np
 from reconstruct.check import DatasetError
 
 
-def seeds_csv_text(seeds: dict, frame_ids: list[str]) -> str:
+def seed_centres_csv(seeds: dict, frame_ids: list[str]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["frame", "instance", "x", "y", "z", "score"])
@@ -22,7 +22,7 @@ def seeds_csv_text(seeds: dict, frame_ids: list[str]) -> str:
     return buf.getvalue()
 
 
-def read_seeds_csv(path: Path) -> np.ndarray:
+def read_seed_centres(path: Path) -> np.ndarray:
     """(k, 3) world seed centres of a run's ``seeds.csv`` (empty when it has no rows)."""
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))

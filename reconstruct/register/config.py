@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from reconstruct.check import InputError
 from reconstruct.constants import SEED_RADIUS_M
 from reconstruct.register.landmarks import LandmarkConfig
 
@@ -157,41 +158,41 @@ class RegisterConfig:
 
     def __post_init__(self) -> None:
         if self.icp_points not in ("seeds", "full"):
-            raise ValueError(f"icp_points must be 'seeds' or 'full'; got {self.icp_points!r}")
+            raise InputError(f"icp_points must be 'seeds' or 'full'; got {self.icp_points!r}")
         if self.node_init not in ("odometry", "priors"):
-            raise ValueError(f"node_init must be 'odometry' or 'priors'; got {self.node_init!r}")
+            raise InputError(f"node_init must be 'odometry' or 'priors'; got {self.node_init!r}")
         if len(self.icp_distance_factors) == 0 or len(self.icp_distance_factors) != len(
             self.icp_max_iterations
         ):
-            raise ValueError(
+            raise InputError(
                 f"icp_distance_factors and icp_max_iterations need the same non-zero length; "
                 f"got {len(self.icp_distance_factors)} and {len(self.icp_max_iterations)}"
             )
         if not 0.0 <= self.min_confidence <= 1.0:
-            raise ValueError(f"min_confidence must be in [0, 1]; got {self.min_confidence}")
+            raise InputError(f"min_confidence must be in [0, 1]; got {self.min_confidence}")
         if self.seed_radius_m <= 0 or self.voxel_factor < 0:
-            raise ValueError(
+            raise InputError(
                 f"seed_radius_m must be > 0 and voxel_factor >= 0; got {self.seed_radius_m}, {self.voxel_factor}"
             )
         if self.max_points < 3 or self.max_target_points < self.max_points:
-            raise ValueError(
+            raise InputError(
                 f"need 3 <= max_points <= max_target_points; got {self.max_points}, {self.max_target_points}"
             )
         if self.k_nearest < 0:
-            raise ValueError(f"k_nearest must be >= 0; got {self.k_nearest}")
+            raise InputError(f"k_nearest must be >= 0; got {self.k_nearest}")
         if self.pair_method not in ("landmarks", "icp"):
-            raise ValueError(f"pair_method must be 'landmarks' or 'icp'; got {self.pair_method!r}")
+            raise InputError(f"pair_method must be 'landmarks' or 'icp'; got {self.pair_method!r}")
         if len(self.match_gate_factors) == 0 or min(self.match_gate_factors) <= 0:
-            raise ValueError(
+            raise InputError(
                 f"match_gate_factors must be positive and non-empty; got {self.match_gate_factors}"
             )
         if self.min_matches < 3:
-            raise ValueError(f"min_matches must be >= 3; got {self.min_matches}")
+            raise InputError(f"min_matches must be >= 3; got {self.min_matches}")
         if (
             min(self.prior_error_m, self.prior_rotation_error_rad, self.prior_jitter_m, self.prior_jitter_rad)
             < 0
         ):
-            raise ValueError(
+            raise InputError(
                 "prior_error_m, prior_rotation_error_rad, prior_jitter_m and prior_jitter_rad must be >= 0"
             )
 
@@ -209,5 +210,5 @@ VARIANTS: dict[str, RegisterConfig] = {
 def variant(name: str) -> RegisterConfig:
     """The :class:`RegisterConfig` of a named ablation variant (see :data:`VARIANTS`)."""
     if name not in VARIANTS:
-        raise ValueError(f"unknown registration variant {name!r}; choose one of {', '.join(VARIANTS)}")
+        raise InputError(f"unknown registration variant {name!r}; choose one of {', '.join(VARIANTS)}")
     return VARIANTS[name]

@@ -9,6 +9,7 @@ from typing import NamedTuple
 import numpy as np
 
 from reconstruct import camera as cam
+from reconstruct.check import InputError
 from reconstruct.register.config import RegisterConfig
 from reconstruct.register.frames import RegFrame
 from reconstruct.register.graph import GraphEdge, frame_graph
@@ -106,7 +107,7 @@ def register(
     """
     t_start = time.perf_counter()
     if not frames:
-        raise ValueError("register needs at least one frame; got none")
+        raise InputError("register needs at least one frame; got none")
     priors = np.stack([f.T_prior for f in frames])
     edges = tuple(
         frame_graph(

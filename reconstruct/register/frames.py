@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from reconstruct import camera as cam
+from reconstruct.check import InputError, rigidity_error
 
 # ------------------------------------------------------------------ input
 
@@ -54,34 +55,34 @@ def make_frame(
     """
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"{name}: points must be (n, 3) float; got shape {pts.shape}")
+        raise InputError(f"{name}: points must be (n, 3) float; got shape {pts.shape}")
     n = len(pts)
     inst = np.asarray(instance)
     if inst.shape != (n,) or not np.issubdtype(inst.dtype, np.integer):
-        raise ValueError(
+        raise InputError(
             f"{name}: instance must be (n,) = ({n},) integers; got shape {inst.shape}, dtype {inst.dtype}"
         )
     sc = np.asarray(score, dtype=np.float64)
     if sc.shape != (n,):
-        raise ValueError(f"{name}: score must be (n,) = ({n},); got shape {sc.shape}")
+        raise InputError(f"{name}: score must be (n,) = ({n},); got shape {sc.shape}")
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError(f"{name}: K must be a (3, 3) camera matrix with fx, fy > 0; got shape {K.shape}")
+        raise InputError(f"{name}: K must be a (3, 3) camera matrix with fx, fy > 0; got shape {K.shape}")
     T = np.asarray(T_prior, dtype=np.float64)
-    err = cam.rigidity_error(T)
+    err = rigidity_error(T)
     if err > 1e-5:
-        raise ValueError(
+        raise InputError(
             f"{name}: T_prior must be a rigid (4, 4) transform; got shape {T.shape}, rigidity error {err:.2g}"
         )
     if not np.all(np.isfinite(pts)):
-        raise ValueError(f"{name}: points contain NaN or inf; drop invalid points before registration")
+        raise InputError(f"{name}: points contain NaN or inf; drop invalid points before registration")
     if int(width) <= 0 or int(height) <= 0:
-        raise ValueError(f"{name}: width and height must be positive; got {width}, {height}")
+        raise InputError(f"{name}: width and height must be positive; got {width}, {height}")
     pix = None
     if pixels is not None:
         pix = np.asarray(pixels)
         if pix.shape != (n, 2) or not np.issubdtype(pix.dtype, np.integer):
-            raise ValueError(
+            raise InputError(
                 f"{name}: pixels must be (n, 2) = ({n}, 2) integer (row, col); "
                 f"got shape {pix.shape}, dtype {pix.dtype}"
             )
@@ -100,7 +101,7 @@ def frame_from_depth(
     depth = np.asarray(depth)
     mask = np.asarray(mask)
     if depth.ndim != 2 or depth.shape != mask.shape:
-        raise ValueError(
+        raise InputError(
             f"{name}: depth and mask must be (h, w) images of one size; got {depth.shape} and {mask.shape}"
         )
     pts, px = cam.backproject_depth(depth, np.asarray(K, dtype=np.float64))  # px: (n, 2) (row, col)

@@ -6,6 +6,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from reconstruct.check import InputError
+
 # ------------------------------------------------------------------ graph
 
 
@@ -37,7 +39,7 @@ def frame_graph(
     """
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 3 or poses.shape[1:] != (4, 4):
-        raise ValueError(f"poses must be (n, 4, 4); got shape {poses.shape}")
+        raise InputError(f"poses must be (n, 4, 4); got shape {poses.shape}")
     n = len(poses)
     if n < 2:
         return []

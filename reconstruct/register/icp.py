@@ -8,6 +8,7 @@ from typing import NamedTuple
 import numpy as np
 
 from reconstruct import camera as cam
+from reconstruct.check import InputError
 from reconstruct.register.config import RegisterConfig
 from reconstruct.register.pair import PairResult
 
@@ -155,8 +156,8 @@ def pairwise_icp(
     for name, p in (("src_pts", src_pts), ("dst_pts", dst_pts)):
         p = np.asarray(p)
         if p.ndim != 2 or p.shape[1] != 3:
-            raise ValueError(f"{name} must be (n, 3) float; got shape {p.shape}")
+            raise InputError(f"{name} must be (n, 3) float; got shape {p.shape}")
     T_init = np.asarray(T_init, dtype=np.float64)
     if T_init.shape != (4, 4):
-        raise ValueError(f"T_init must be (4, 4); got shape {T_init.shape}")
+        raise InputError(f"T_init must be (4, 4); got shape {T_init.shape}")
     return icp_clouds(prepare_cloud(src_pts, config), prepare_cloud(dst_pts, config), T_init, config)

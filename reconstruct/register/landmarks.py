@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from reconstruct import camera as cam
+from reconstruct.check import InputError
 from reconstruct.fuse import grouped_median
 
 
@@ -45,12 +46,12 @@ class LandmarkConfig:
 
     def __post_init__(self) -> None:
         if self.min_pixels < 4 or self.min_interior < 1 or self.min_contour < 3:
-            raise ValueError(
+            raise InputError(
                 f"need min_pixels >= 4, min_interior >= 1, min_contour >= 3; got "
                 f"{self.min_pixels}, {self.min_interior}, {self.min_contour}"
             )
         if not 0.0 <= self.min_cos_incidence < 1.0:
-            raise ValueError(f"min_cos_incidence must be in [0, 1); got {self.min_cos_incidence}")
+            raise InputError(f"min_cos_incidence must be in [0, 1); got {self.min_cos_incidence}")
         if (
             min(
                 self.depth_sigma_factor,
@@ -60,7 +61,7 @@ class LandmarkConfig:
             )
             <= 0
         ):
-            raise ValueError(
+            raise InputError(
                 "depth_sigma_factor, contour_sigma_px, lateral_sigma_factor and along_sigma_factor must be > 0"
             )
 
@@ -268,11 +269,11 @@ def fit_seed(
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     D = np.asarray(rays, dtype=np.float64).reshape(-1, 3)
     if len(P) + len(D) < 3:
-        raise ValueError(f"fit_seed needs at least 3 points and rays; got {len(P)} points and {len(D)} rays")
+        raise InputError(f"fit_seed needs at least 3 points and rays; got {len(P)} points and {len(D)} rays")
     if not len(P):
-        raise ValueError("fit_seed needs at least one surface point to fix the depth")
+        raise InputError("fit_seed needs at least one surface point to fix the depth")
     if np.ndim(ray_sigma):
-        raise ValueError(f"fit_seed takes one ray_sigma for all rays; got shape {np.shape(ray_sigma)}")
+        raise InputError(f"fit_seed takes one ray_sigma for all rays; got shape {np.shape(ray_sigma)}")
     c, r = fit_seeds(
         P,
         np.zeros(len(P), np.int64),
@@ -319,7 +320,7 @@ def fit_seeds(
     if m == 0:
         return np.zeros((0, 3)), np.zeros(0)
     if (npts < 1).any() or (npts + np.bincount(sq, minlength=m) < 3).any():
-        raise ValueError("fit_seeds needs at least one surface point and 3 points and rays per seed")
+        raise InputError("fit_seeds needs at least one surface point and 3 points and rays per seed")
     srs = np.broadcast_to(np.asarray(ray_sigma, dtype=np.float64), (m,))
     c = np.stack([np.bincount(sp, P[:, k], m) for k in range(3)], 1) / npts[:, None]
     c = c + c / np.linalg.norm(c, axis=1, keepdims=True) * radius * 0.7
@@ -391,7 +392,7 @@ def frame_landmarks(
     K = np.asarray(K, dtype=np.float64)
     pix = pixels_from_points(P, K) if pixels is None else np.asarray(pixels, dtype=np.int64)
     if pix.shape != (len(P), 2):
-        raise ValueError(f"pixels must be (n, 2) = ({len(P)}, 2) (row, col); got shape {pix.shape}")
+        raise InputError(f"pixels must be (n, 2) = ({len(P)}, 2) (row, col); got shape {pix.shape}")
     sel = raw > 0
     if keep is not None:
         sel &= np.asarray(keep, bool)

@@ -8,6 +8,7 @@ from typing import NamedTuple
 import numpy as np
 
 from reconstruct import camera as cam
+from reconstruct.check import InputError
 from reconstruct.register.config import RegisterConfig
 
 # ------------------------------------------------------------------ pose graph
@@ -59,7 +60,7 @@ def optimize_pose_graph(
         pg.nodes.append(reg.PoseGraphNode(P))
     for c in constraints:
         if not (0 <= c.i < n and 0 <= c.j < n) or c.i == c.j:
-            raise ValueError(f"constraint ({c.i}, {c.j}) does not join two distinct nodes of 0..{n - 1}")
+            raise InputError(f"constraint ({c.i}, {c.j}) does not join two distinct nodes of 0..{n - 1}")
         pg.edges.append(
             reg.PoseGraphEdge(
                 c.i,
@@ -107,7 +108,7 @@ def chain_poses(n: int, constraints: list[Constraint], T0: np.ndarray) -> np.nda
                 queue.append(b)
     missing = [k for k, p in enumerate(poses) if p is None]
     if missing:
-        raise ValueError(
+        raise InputError(
             f"odometry constraints do not reach frames {missing[:5]}{'...' if len(missing) > 5 else ''}"
         )
     return np.stack(poses)

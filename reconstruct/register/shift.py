@@ -8,6 +8,7 @@ from typing import NamedTuple
 import numpy as np
 
 from reconstruct import camera as cam
+from reconstruct.check import InputError
 from reconstruct.register.config import RegisterConfig
 from reconstruct.register.frames import RegFrame
 
@@ -38,10 +39,10 @@ def mask_shift(mask_a: np.ndarray, mask_b: np.ndarray, radius: int) -> MaskShift
     a = np.asarray(mask_a, dtype=bool)
     b = np.asarray(mask_b, dtype=bool)
     if a.shape != b.shape or a.ndim != 2:
-        raise ValueError(f"mask_a and mask_b must be 2-D of one shape; got {a.shape} and {b.shape}")
+        raise InputError(f"mask_a and mask_b must be 2-D of one shape; got {a.shape} and {b.shape}")
     radius = int(radius)
     if radius < 0:
-        raise ValueError(f"radius must be >= 0; got {radius}")
+        raise InputError(f"radius must be >= 0; got {radius}")
     na, nb = int(a.sum()), int(b.sum())
     if na == 0 or nb == 0:
         return MaskShift(0, 0, 0.0, 0.0)

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from reconstruct.check import InputError
 from reports import figures
 from reports.analysis import pick_panicle
 from reports.config import ReportConfig
@@ -171,7 +172,7 @@ def _render_frames(
     cloud, poses = _cloud_and_poses(run, pid, variant)
     missing = [fid for fid in frame_ids if fid not in poses]
     if missing:
-        raise ValueError(f"no pose for frame {missing[0]}")
+        raise InputError(f"no pose for frame {missing[0]}")
     rend = get_renderer(str(score.get("renderer", "splat")), point_size=int(score.get("point_size", 1) or 1))
     prepared = rend.prepare(cloud.points, cloud.colors)
     return {

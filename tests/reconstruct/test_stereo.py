@@ -9,6 +9,7 @@ import pytest
 
 from reconstruct import camera as cam
 from reconstruct import stereo as st
+from reconstruct.check import rigidity_error
 from reconstruct.frames import frame_cloud
 from reconstruct.io import Calibration
 from reconstruct.io.depth import load_disparity, read_pfm, write_pfm
@@ -373,7 +374,7 @@ def test_rectify_rotated_rig_puts_points_on_one_row():
             cv2.circle(img, (int(round(x * 16)), int(round(y * 16))), 3 * 16, 255, -1, cv2.LINE_AA, shift=4)
     out = rectify_pair(left, right, calib)
     assert st.is_rectified(out.calib)
-    assert out.R_orig_rect.shape == (3, 3) and cam.rigidity_error(cam.rigid(out.R_orig_rect)) < 1e-9
+    assert out.R_orig_rect.shape == (3, 3) and rigidity_error(cam.rigid(out.R_orig_rect)) < 1e-9
     # Predicted rectified positions from the returned geometry.
     P_rect = P @ out.R_orig_rect  # X_rect = R.T @ X_orig
     K = out.calib.K_left
