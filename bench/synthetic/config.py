@@ -1,4 +1,10 @@
-"""TODO: module docstring."""
+"""What decides a synthetic dataset: benchmark tiers, sorghum varieties and the generator's settings.
+
+A :class:`Tier` sets the scale (panicles, seeds, views, image size) and the camera geometry derived
+from it; a :class:`Variety` sets a panicle's botany (shape, packing, seed size, colours, mass);
+a :class:`SynthConfig` is everything :func:`bench.synthetic.writer.synth_dataset` needs and is
+written into the dataset's ``synth.json``, so that a dataset says how it was made.
+"""
 
 from __future__ import annotations
 
@@ -8,12 +14,10 @@ import numpy as np
 
 from reconstruct.check import InputError
 
-# ------------------------------------------------------------------ configs
-
 
 @dataclass(frozen=True)
 class Tier:
-    """Scale of a synthetic benchmark tier (see DESIGN.md, "Tiers").
+    """Scale of a synthetic benchmark tier (see docs/design.md, "Synthetic tiers").
 
     The camera geometry is derived so that a seed spans ``seed_px`` pixels:
     ring radius from the 5 cm spacing between neighbouring poses, focal length
@@ -21,6 +25,7 @@ class Tier:
     """
 
     name: str
+    """Tier name, the key in :data:`TIERS` (``tiny``, ``small``, ``paper``)."""
     n_panicles: int
     """Default number of panicles."""
     seeds_range: tuple[int, int]
@@ -28,7 +33,9 @@ class Tier:
     n_views: int
     """Total number of stereo pairs (two rings of ``n_views // 2``)."""
     width: int
+    """Image width, pixels."""
     height: int
+    """Image height, pixels."""
     pose_spacing_m: float = 0.05
     """Distance between neighbouring poses along a ring (the paper: 5 cm)."""
     ring_dz_m: float = 0.05
@@ -38,10 +45,9 @@ class Tier:
     baseline_ratio: float = 0.125
     """Stereo baseline as a fraction of the camera-to-axis distance.
 
-    0.125 gives a near-surface disparity of about f/8 (tiny 29 px, small 95 px,
-    paper 170 px): with SGBM's 1/16 px sub-pixel steps that is a depth step of
-    0.05-0.2 mm, far below a seed, while the two views stay close enough that
-    few seed flanks are seen by one camera only.
+    0.125 gives a near-surface disparity of about f/8: with SGBM's 1/16 px sub-pixel steps the
+    depth step is far below a seed, while the two views stay close enough that few seed flanks
+    are seen by one camera only (the disparities per tier are in docs/notes/synthetic.md).
     """
     aspect_range: tuple[float, float] = (2.2, 3.2)
     """Panicle height / maximum diameter."""
@@ -50,6 +56,7 @@ class Tier:
 
     @property
     def ring_radius_m(self) -> float:
+        """Radius of each ring of poses, metres: ``n_views // 2`` poses ``pose_spacing_m`` apart along it."""
         return (self.n_views // 2) * self.pose_spacing_m / (2 * np.pi)
 
 
@@ -58,6 +65,7 @@ TIERS: dict[str, Tier] = {
     "small": Tier("small", 10, (400, 1200), 48, 640, 480, ring_dz_m=0.04),
     "paper": Tier("paper", 100, (1000, 4000), 86, 1440, 1080, ring_dz_m=0.05),
 }
+"""The benchmark tiers by name (docs/design.md, "Synthetic tiers")."""
 
 
 @dataclass(frozen=True)
@@ -65,8 +73,10 @@ class Variety:
     """Traits of one sorghum variety."""
 
     name: str
+    """Variety name, written to ``panicles.csv``."""
     shape: str
-    """Envelope along the height: ``conical`` (widest at the base), ``oval`` (widest mid-way) or ``cylindrical``."""
+    """Envelope along the height: ``conical`` (widest at the base), ``oval`` (widest mid-way) or
+    ``cylindrical``."""
     packing: float
     """Fraction of the envelope volume filled by seeds: compact ~0.35, loose ~0.18."""
     height_scale: float
@@ -78,6 +88,7 @@ class Variety:
     husk_density: float
     """Fraction of seeds with glumes around their base."""
     husk_rgb: tuple[int, int, int]
+    """Mean glume colour."""
     seed_mass_mg: float
     """Mean mass of one seed (milligrams)."""
 
@@ -94,6 +105,10 @@ VARIETIES: tuple[Variety, ...] = (
     Variety("kafir", "oval", 0.38, 0.85, 3.4, (230, 215, 170), 0.15, (180, 170, 140), 28.0),
     Variety("hegari", "cylindrical", 0.28, 1.15, 3.3, (120, 55, 40), 0.50, (60, 45, 35), 23.0),
 )
+"""The ten varieties: on the paper tier panicle i is variety ``i % 10``; other tiers draw one per panicle."""
+
+LIGHTINGS = ("flash", "ambient")
+"""Valid values of :attr:`SynthConfig.lighting`."""
 
 
 @dataclass(frozen=True)
@@ -101,7 +116,9 @@ class SynthConfig:
     """Everything that decides a synthetic dataset."""
 
     tier: Tier
+    """Scale and camera geometry."""
     n_panicles: int
+    """Number of panicles to synthesise (``p000``, ``p001``, ...)."""
     seed: int = 0
     """Master seed: panicle i uses ``SeedSequence([seed, i])``."""
     hand_eye_trans_m: float = 0.003
@@ -121,9 +138,10 @@ class SynthConfig:
     with the camera (a seed's bright side faces whichever camera took the photo).  ``"ambient"``:
     uniform light only, so a surface point looks the same from every view and a reconstruction with
     the true poses and depths reprojects one photo onto another exactly; for separating geometric
-    error from view-dependent appearance (``bench/metric_bias.py``)."""
+    error from view-dependent appearance (``bench/perf/metric_bias.py``)."""
     ambient_level: float = 0.5
-    """Ambient light of ``lighting="ambient"`` (pyrender units; 0.5 gives seed pixels about the flash's brightness)."""
+    """Ambient light of ``lighting="ambient"`` (pyrender units; 0.5 gives seed pixels about the
+    flash's brightness)."""
     seed_subdivisions: int = 2
     """Icosphere subdivisions of a seed mesh (2 = 162 vertices)."""
 
@@ -132,12 +150,21 @@ class SynthConfig:
             raise InputError(f"unknown lighting {self.lighting!r}; choose one of {', '.join(LIGHTINGS)}")
 
 
-LIGHTINGS = ("flash", "ambient")
-"""Valid values of :attr:`SynthConfig.lighting`."""
-
-
 def make_config(tier: str = "tiny", n_panicles: int | None = None, seed: int = 0, **overrides) -> SynthConfig:
-    """A :class:`SynthConfig` for a named tier."""
+    """A :class:`SynthConfig` for a named tier.
+
+    Parameters
+    ----------
+    tier : a key of :data:`TIERS`.
+    n_panicles : number of panicles; ``None`` takes the tier's default.
+    seed : master random seed.
+    **overrides : other :class:`SynthConfig` fields (``lighting="ambient"``, ...).
+
+    Raises
+    ------
+    InputError
+        For an unknown tier, fewer than one panicle or an unknown lighting.
+    """
     if tier not in TIERS:
         raise InputError(f"unknown tier {tier!r}; choose one of {', '.join(TIERS)}")
     t = TIERS[tier]
