@@ -10,12 +10,13 @@ from pathlib import Path
 
 import pytest
 
+from bench import synthetic as synth
+from reconstruct.io import load_panicle
+
 
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory) -> Path:
     """The tiny tier (3 panicles, seed 0), synthesised once per session (~10 s)."""
-    from bench import synthetic as synth
-
     out = tmp_path_factory.mktemp("tiny") / "data"
     synth.synth_dataset(out, synth.make_config("tiny", seed=0))
     return out
@@ -24,6 +25,4 @@ def tiny_dataset(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def tiny_panicle(tiny_dataset):
     """The first panicle of the tiny dataset, loaded."""
-    from reconstruct.io import load_panicle
-
     return load_panicle(tiny_dataset / "p000")

@@ -5,11 +5,15 @@ from __future__ import annotations
 import csv
 import filecmp
 import json
+import shutil
 
 import numpy as np
 import pytest
+from scipy.ndimage import map_coordinates
 
 from bench import synthetic as synth
+from bench.cli import main
+from metrics.patches import luma
 from reconstruct import camera as cam
 from reconstruct.io import load_dataset, load_panicle
 
@@ -147,15 +151,12 @@ def test_tier_geometry_has_5cm_spacing():
 
 
 def _photo_transfer_error(p, j: int, v: int, shifts) -> dict[float, float]:
-    """Mean |grey difference| between photo j's GT seed pixels and photo v at their true reprojection + (du, 0).
+    """Mean |grey difference| between photo j's GT seed pixels and photo v at their true reprojection
+    + (du, 0).
 
     The geometry is the ground truth (GT depth of frame j, true poses); only pixels that frame v's GT depth
     shows (visible there) count.  Grey levels 0-255, bilinear sampling of photo v.
     """
-    from scipy.ndimage import map_coordinates
-
-    from metrics.patches import luma
-
     K = p.calib.K_left
     G = p.load_gt_poses()
     depth = np.where(p.load_mask(p.frame_ids[j]) > 0, p.load_gt_depth(p.frame_ids[j]), 0)
@@ -179,7 +180,7 @@ def test_ambient_lighting_makes_views_photo_consistent(tmp_path, tiny_panicle):
 
     With the flash the same panicle's seeds look different from each view (their lit side faces the camera),
     so even the true geometry leaves a large difference and a horizontal shift lowers it: the appearance a
-    render-based score compares is view-dependent (see ``bench/metric_bias.py``).
+    render-based score compares is view-dependent (see ``bench/perf/metric_bias.py``).
     """
     synth.synth_dataset(tmp_path / "amb", synth.make_config("tiny", 1, seed=0, lighting="ambient"))
     amb = load_panicle(tmp_path / "amb" / "p000")
@@ -203,10 +204,6 @@ def test_ambient_lighting_makes_views_photo_consistent(tmp_path, tiny_panicle):
 
 def test_resume_refuses_other_settings(tmp_path, tiny_dataset):
     """Adding to a folder made with other settings fails naming the file; the same settings resume."""
-    import shutil
-
-    from bench.cli import main
-
     data = tmp_path / "d"
     shutil.copytree(tiny_dataset, data)
     before = (data / "p000" / "left" / "000.png").read_bytes()
