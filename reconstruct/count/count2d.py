@@ -15,6 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from reconstruct.camera import scene_centre
+from reconstruct.io import Panicle
+from reconstruct.segment import SegmentConfig, frame_instances
+
 
 @dataclass(frozen=True)
 class Count2DConfig:
@@ -32,8 +36,6 @@ def view_azimuths(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     The axis passes through the point closest to all optical axes, along the
     mean of the cameras' "up" directions (-y in OpenCV).
     """
-    from reconstruct.camera import scene_centre
-
     c = scene_centre(poses)
     up = -poses[:, :3, 1].mean(axis=0)
     up /= np.linalg.norm(up)
@@ -70,10 +72,19 @@ def fully_inside(mask: np.ndarray, border_px: int) -> bool:
     return not (mask[:b].any() or mask[-b:].any() or mask[:, :b].any() or mask[:, -b:].any())
 
 
-def count2d(panicle, segment_config=None, config: Count2DConfig | None = None) -> dict:
-    """The ``count2d.json`` object of one panicle (per-image counts, the four 90-degree views)."""
-    from reconstruct.segment import frame_instances
+def count2d(
+    panicle: Panicle, segment_config: SegmentConfig | None = None, config: Count2DConfig | None = None
+) -> dict:
+    """The ``count2d.json`` object of one panicle (per-image counts, the four 90-degree views).
 
+    Parameters
+    ----------
+    panicle : Panicle
+        A loaded panicle (`reconstruct.io.load_panicle`).
+    segment_config : SegmentConfig, optional
+        How `reconstruct.segment.frame_instances` finds the seed instances of a frame.
+    config : Count2DConfig, optional
+    """
     config = config or Count2DConfig()
     per_image, inside = {}, {}
     for fid in panicle.frame_ids:
