@@ -1,35 +1,9 @@
-"""Tests for reconstruct.count (seed counting, the paper's Algorithm 1).
+"""The 3D seed count (`reconstruct.count.count_seeds`): known arrangements, a brute-force pipeline.
 
-The oracle for `local_maxima` is `algorithm1_literal` below: a line-by-line
-transcription of the paper's pseudocode (a ``while U`` loop), O(n^2).
-
-How the CountConfig defaults were chosen (not a test; a sweep run once with
-a lattice generator like `_cylinder_lattice`: 300 touching seeds 3.3 mm apart
-on a 10 mm cylinder, 10 or 20 frames per seed, registration jitter 0.2, 0.3,
-0.4 or 0.5 mm; mask points on whole seed spheres, on their outer hemispheres,
-or absent (M = centres); per-frame centres scattered about the seed centre or
-about its visible-cap centroid; 40 scenarios, count / true count averaged over
-two lattices each):
-
-    eps/R  min_samples  sigma/R  nms/R  M + centres   |count/true - 1|
-                                                      jitter <= 0.3 mm   all
-                                                      max     mean       max    mean
-    1.0    2            0.5      1.2    no            0.167   0.066      0.50   0.108
-    0.8    2            0.75     1.6    no            0.115   0.018      0.65   0.113
-    0.6    2            0.75     1.6    no            0.035   0.009      0.31   0.044
-    0.6    3            0.75     1.4    no            0.042   0.010      0.13   0.029
-    0.6    3            0.75     1.6    no            0.032   0.006      0.14   0.025  <- default
-    0.6    3            0.75     1.8    no            0.008   0.003      0.14   0.023
-    0.6    3            0.5      1.4    yes           0.008   0.001      0.09   0.010
-
-(R = seed radius; "M + centres" is ``cloud_with_centres``.)  eps = 1 R chains
-the detections of touching seeds into large clusters, and inside a cluster
-the surface mask points of touching seeds merge into one density peak (the
-contact region is near both seeds' centres); sigma 0.5 R with nms 1.2 R
-leaves several maxima on one seed's surface.  nms 1.8 R is slightly better on
-these lattices but rarely splits two touching seeds that did land in one
-cluster (51 % vs 93 % of 200 trials, M = centres), which is the point of the
-paper's per-cluster maxima.
+`_reference_count` below is the documented pipeline with brute force everywhere (sklearn's
+DBSCAN, nearest centres by full distance matrices, `gaussian_density_brute`,
+`algorithm1_literal` per cluster); `count_seeds` must give the same labels and sites.  The
+lattice sweep that chose the `CountConfig` defaults is recorded in docs/notes/counting.md.
 """
 
 from __future__ import annotations
@@ -43,57 +17,20 @@ import numpy as np
 import pytest
 from sklearn.cluster import DBSCAN
 
+from reconstruct.constants import SEED_RADIUS_M as R
 from reconstruct.count import (
     CountConfig,
     SeedCount,
+    algorithm1_literal,
     count_seeds,
-    gaussian_density,
-    local_maxima,
-    local_maxima_indices,
+    gaussian_density_brute,
 )
 from reconstruct.io import write_seed_sites_ply
 
-R = 0.00165  # paper: mean seed diameter 3.3 mm
-
 
 # --------------------------------------------------------------------------- #
-# Oracles
+# Oracle
 # --------------------------------------------------------------------------- #
-def algorithm1_literal(M: np.ndarray, D: np.ndarray, r: float) -> list[int]:
-    """The paper's Algorithm 1, transcribed line by line (returns indices of L).
-
-    Readings fixed by the project contract (DESIGN.md): line 5 takes the
-    *other* points (index != s) at distance <= r (the paper prints
-    ``0 < |s - p| < r``); ``max_{p in U} D(p)`` breaks ties by the lower index;
-    an empty R makes s a maximum.
-    """
-    M = np.asarray(M, dtype=float)
-    D = np.asarray(D, dtype=float)
-    k = len(M)
-    U = np.ones(k, dtype=bool)  # 1: U <- M
-    L: list[int] = []  #            L <- {}
-    while U.any():  # 2: while U != {}
-        in_U = np.flatnonzero(U)
-        s = int(in_U[np.argmax(D[in_U])])  # 3: s <- argmax_{p in U} D(p) (first = lowest index)
-        U[s] = False  # 4: U <- U \ {s}
-        d2 = ((M - M[s]) ** 2).sum(axis=1)
-        R_ = d2 <= r * r  # 5: R <- {p in M : |s - p| <= r, p != s}
-        R_[s] = False
-        if not R_.any() or D[s] > D[R_].max():  # 6-7: m <- argmax_R D; if D(s) > D(m)
-            L.append(s)  # 8: L <- L u {s}
-        U[R_] = False  # 10: U <- U \ R
-    return L
-
-
-def _brute_density(P, p_lab, C, c_lab, sigma, truncate=4.0):
-    """D(p) = sum over same-label centres within truncate*sigma, by brute force."""
-    d2 = ((P[:, None, :] - C[None, :, :]) ** 2).sum(axis=2)
-    w = np.exp(-d2 / (2.0 * sigma**2))
-    w[d2 > (truncate * sigma) ** 2] = 0.0
-    w[p_lab[:, None] != c_lab[None, :]] = 0.0
-    return w.sum(axis=1)
-
-
 def _reference_count(centres, mask, cfg: CountConfig):
     """The documented count_seeds pipeline with brute force everywhere.
 
@@ -115,7 +52,7 @@ def _reference_count(centres, mask, cfg: CountConfig):
         M = m_pts[m_lab == k]
         if len(M) == 0 or cfg.cloud_with_centres:
             M = np.concatenate([M, kc[kl == k]])
-        D = _brute_density(M, np.full(len(M), k), kc, kl, cfg.sigma_m, cfg.truncate)
+        D = gaussian_density_brute(M, np.full(len(M), k), kc, kl, cfg.sigma_m, cfg.truncate)
         idx = algorithm1_literal(M, D, cfg.nms_radius_m)
         if not idx and cfg.min_one_per_cluster:
             idx = [int(np.argmax(D))]
@@ -145,183 +82,6 @@ def _cylinder_lattice(n_seeds, spacing, radius):
     theta = (j + 0.5 * (ring % 2)) * 2 * np.pi / per_ring
     z = ring * spacing * np.sqrt(3) / 2
     return np.c_[radius * np.cos(theta), radius * np.sin(theta), z] + [0.2, -0.1, 0.5]
-
-
-# --------------------------------------------------------------------------- #
-# local_maxima == Algorithm 1
-# --------------------------------------------------------------------------- #
-def _random_cloud(rng, n):
-    kind = rng.integers(4)
-    pts = rng.uniform(-1.0, 1.0, (n, 3)) * rng.uniform(0.5, 3.0)
-    if kind == 0:  # continuous random density
-        dens = rng.normal(size=n)
-    elif kind == 1:  # quantised: many ties
-        dens = rng.integers(0, 3, n).astype(float)
-    elif kind == 2:  # smooth field (a few bumps), like a seed density
-        bumps = rng.uniform(-1, 1, (3, 3))
-        dens = np.exp(-((pts[:, None, :] - bumps[None]) ** 2).sum(2) / 0.3).sum(1)
-    else:  # duplicated points with quantised densities
-        dup = rng.integers(0, n, n // 3)
-        pts[: len(dup)] = pts[dup]
-        dens = np.round(rng.normal(size=n), 1)
-        dens[: len(dup)] = np.where(rng.random(len(dup)) < 0.5, dens[dup], dens[: len(dup)])
-    return pts, dens
-
-
-@pytest.mark.parametrize("seed", range(40))
-def test_local_maxima_matches_literal_algorithm(seed):
-    rng = np.random.default_rng(seed)
-    n = int(rng.integers(1, 301))
-    pts, dens = _random_cloud(rng, n)
-    r = float(rng.uniform(0.05, 1.5))
-    want = algorithm1_literal(pts, dens, r)
-    got = local_maxima_indices(pts, dens, r)
-    assert got.tolist() == want  # same maxima, same order
-    np.testing.assert_array_equal(local_maxima(pts, dens, r), pts[want])
-
-
-@pytest.mark.parametrize("seed", range(3))
-def test_local_maxima_matches_literal_on_dense_surface_cloud(seed):
-    # Thousands of points, hundreds of neighbours each: exercises the grid and
-    # k-nearest pre-filters, not just the exact pass.
-    rng = np.random.default_rng(100 + seed)
-    seeds = rng.uniform(0, 0.01, (25, 3))
-    pts = np.concatenate([_sphere_points(rng, s, 160) for s in seeds])
-    dens = np.exp(-((pts[:, None] - seeds[None]) ** 2).sum(2) / (2 * R**2)).sum(1)
-    dens += rng.normal(0, 1e-3, len(pts))
-    r = 1.6 * R
-    assert local_maxima_indices(pts, dens, r).tolist() == algorithm1_literal(pts, dens, r)
-
-
-@pytest.mark.parametrize("gap", [1.01, 0.99])
-def test_local_maxima_isolated_pairs_near_the_radius(gap):
-    # 1500 far-apart pairs, randomly oriented, `gap * r` apart: just outside
-    # the radius both points are maxima, just inside only the denser one.
-    rng = np.random.default_rng(11)
-    r = 1e-3
-    u = rng.normal(size=(1500, 3))
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    base = rng.uniform(0, 1, (1500, 3)) + np.arange(1500)[:, None] * 5e-3
-    pts = np.concatenate([base, base + gap * r * u])
-    dens = np.concatenate([np.full(1500, 2.0), rng.uniform(0, 1, 1500)])
-    got = local_maxima_indices(pts, dens, r)
-    assert len(got) == (3000 if gap > 1 else 1500)
-    assert got.tolist() == algorithm1_literal(pts, dens, r)
-
-
-def test_local_maxima_far_from_origin_and_huge_extent():
-    rng = np.random.default_rng(7)
-    # World offset of 1e5 m (rounding in the grid pre-filter) ...
-    pts = rng.uniform(0, 0.01, (400, 3)) + 1e5
-    dens = rng.integers(0, 4, 400).astype(float)
-    assert local_maxima_indices(pts, dens, 0.002).tolist() == algorithm1_literal(pts, dens, 0.002)
-    # ... and an extent so large relative to r that the grid keys would overflow.
-    pts = np.concatenate([rng.uniform(0, 1e-3, (200, 3)), rng.uniform(0, 1e-3, (5, 3)) + 1e7])
-    dens = rng.normal(size=len(pts))
-    assert local_maxima_indices(pts, dens, 1e-4).tolist() == algorithm1_literal(pts, dens, 1e-4)
-
-
-def test_local_maxima_boundary_is_inclusive_on_integer_lattice():
-    # 5x5x5 lattice, spacing 1, r = 1: face neighbours are exactly at r.
-    g = np.stack(np.meshgrid(*[np.arange(5.0)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    rng = np.random.default_rng(3)
-    dens = rng.integers(0, 5, len(g)).astype(float)
-    got = local_maxima_indices(g, dens, 1.0)
-    assert got.tolist() == algorithm1_literal(g, dens, 1.0)
-    # Two points exactly r apart are neighbours; slightly farther they are not.
-    two = np.array([[0.0, 0, 0], [1.0, 0, 0]])
-    assert local_maxima_indices(two, [2.0, 1.0], 1.0).tolist() == [0]
-    assert local_maxima_indices(two, [1.0, 2.0], 0.999).tolist() == [1, 0]
-
-
-def test_local_maxima_small_cases():
-    one = np.array([[1.0, 2.0, 3.0]])
-    np.testing.assert_array_equal(local_maxima(one, [5.0], 0.1), one)  # no neighbour -> maximum
-    two = np.array([[0.0, 0, 0], [0.0, 0, 0.05]])
-    assert local_maxima(two, [1.0, 1.0], 0.1).shape == (0, 3)  # strict: a tie is no maximum
-    dup = np.array([[0.0, 0, 0], [0.0, 0, 0]])
-    assert local_maxima_indices(dup, [1.0, 3.0], 0.1).tolist() == [1]  # a duplicate is a neighbour
-    # Non-maximum still suppresses: 0 beats 1, 1 is not a maximum but 2 (near 1
-    # only, lower than 1) is not one either -- neighbours come from all of M.
-    chain = np.array([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]])
-    assert local_maxima_indices(chain, [3.0, 2.0, 1.0], 1.0).tolist() == [0]
-    assert local_maxima_indices(chain, [3.0, 1.0, 2.0], 1.0).tolist() == [0, 2]
-    # Order found: decreasing density, equal densities by lower index.
-    far = np.array([[0.0, 0, 0], [10.0, 0, 0], [20.0, 0, 0], [30.0, 0, 0]])
-    assert local_maxima_indices(far, [1.0, 2.0, 1.0, 2.0], 1.0).tolist() == [1, 3, 0, 2]
-    assert local_maxima(np.empty((0, 3)), np.empty(0), 1.0).shape == (0, 3)
-    assert local_maxima_indices(np.empty((0, 3)), np.empty(0), 1.0).dtype == np.int64
-
-
-@pytest.mark.parametrize("seed", range(5))
-def test_local_maxima_groups_run_algorithm_per_group(seed):
-    rng = np.random.default_rng(50 + seed)
-    n = 250
-    pts = rng.uniform(0, 1, (n, 3))
-    dens = rng.integers(0, 6, n).astype(float)
-    groups = rng.choice([-1, 4, 9], n)  # arbitrary labels, spatially interleaved
-    got = local_maxima_indices(pts, dens, 0.3, groups=groups)
-    want = []
-    for g in np.unique(groups):
-        idx = np.flatnonzero(groups == g)
-        want += idx[algorithm1_literal(pts[idx], dens[idx], 0.3)].tolist()
-    want.sort(key=lambda i: (-dens[i], i))
-    assert got.tolist() == want
-
-
-@pytest.mark.parametrize(
-    ("points", "density", "radius", "match"),
-    [
-        (np.zeros((4, 2)), np.zeros(4), 1.0, r"points must be \(n, 3\) float; got shape \(4, 2\)"),
-        (np.zeros(3), np.zeros(1), 1.0, r"points must be \(n, 3\) float; got shape \(3,\)"),
-        (
-            np.array([[0, 0, np.nan]]),
-            np.zeros(1),
-            1.0,
-            r"points must be finite; 1 of 1 rows contain NaN or inf",
-        ),
-        (
-            np.zeros((4, 3)),
-            np.zeros(3),
-            1.0,
-            r"density must be \(n,\) = \(4,\), one per point; got shape \(3,\)",
-        ),
-        (np.zeros((2, 3)), np.array([0.0, np.inf]), 1.0, r"density must be finite; 1 of 2 are NaN or inf"),
-        (np.zeros((2, 3)), np.zeros(2), 0.0, r"radius must be a positive"),
-        (np.zeros((2, 3)), np.zeros(2), -1.0, r"radius must be a positive"),
-        (np.zeros((2, 3)), np.zeros(2), float("nan"), r"radius must be a positive"),
-        (np.array([["a", "b", "c"]]), np.zeros(1), 1.0, r"points must be \(n, 3\) float; got dtype <U1"),
-    ],
-)
-def test_local_maxima_rejects_bad_input(points, density, radius, match):
-    with pytest.raises(ValueError, match=match):
-        local_maxima(points, density, radius)
-
-
-def test_local_maxima_rejects_bad_groups():
-    with pytest.raises(ValueError, match=r"groups must be an \(n,\) integer array"):
-        local_maxima_indices(np.zeros((3, 3)), np.zeros(3), 1.0, groups=np.zeros(3))
-
-
-# --------------------------------------------------------------------------- #
-# Density
-# --------------------------------------------------------------------------- #
-@pytest.mark.parametrize("n_centres", [7, 600])  # 600 > the dense-path limit: KD-tree path
-def test_gaussian_density_matches_brute_force(n_centres):
-    rng = np.random.default_rng(n_centres)
-    C = rng.normal(0, 2e-3, (n_centres, 3)) + [0.3, 0.1, 1.0]
-    c_lab = rng.integers(0, 2, n_centres)
-    c_lab[: n_centres - 2] = 0  # one big cluster, one small
-    P = rng.normal(0, 3e-3, (500, 3)) + [0.3, 0.1, 1.0]
-    p_lab = rng.choice([0, 1, 5], 500)  # label 5 has no centres -> density 0
-    sigma = 1e-3
-    got = gaussian_density(P, p_lab, C, c_lab, sigma)
-    want = _brute_density(P, p_lab, C, c_lab, sigma)
-    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
-    assert np.all(got[p_lab == 5] == 0.0)
-    # Unnormalised: a lone centre contributes exactly 1 at its own position.
-    one = gaussian_density(C[:1], [0], C[:1], [0], sigma)
-    assert one[0] == pytest.approx(1.0)
 
 
 # --------------------------------------------------------------------------- #
