@@ -1,13 +1,31 @@
-"""TODO: module docstring."""
+"""The paper's 3D seed count: DBSCAN of per-frame seed centres, a 3D Gaussian density, Algorithm 1.
+
+One physical seed is detected once per frame that segments it, so the per-frame 3D centres of a
+seed form a tight blob.  `count_seeds` counts the blobs' density peaks:
+
+1. DBSCAN (sklearn) on the centres groups the detections of a seed, or of a few touching seeds,
+   into clusters; noise (lone detections) is dropped.
+2. Each cluster gets a cloud ``M``: the fused seed-mask points that belong to it (by the
+   detection they came from, or by the nearest centre), or its own centres when it has none.
+3. The density at every point of ``M`` is the Gaussian-smoothed impulse density of the
+   cluster's centres (`gaussian_density`).
+4. Algorithm 1 (`local_maxima_indices`) runs per cluster; its maxima are the seed sites, and
+   their number is the count.
+
+Every length derives from one scale, the seed radius (`CountConfig`).  How the defaults were
+chosen is recorded in docs/notes/counting.md.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import logging
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
+from sklearn.cluster import DBSCAN
 
 from reconstruct.check import InputError, check_points, check_positive
 from reconstruct.constants import SEED_RADIUS_M
@@ -39,7 +57,7 @@ class CountConfig:
     touching seeds (2 radii apart) rarely chain.  Larger eps merges whole
     patches of a packed panicle surface into single clusters, and inside a
     cluster the surface mask points of touching seeds merge into one density
-    peak (see the sweep in tests/test_count.py's module docstring)."""
+    peak (the sweep behind the value: docs/notes/counting.md)."""
 
     dbscan_min_samples: int = 3
     """DBSCAN core-point threshold, counting the point itself (as sklearn):
@@ -51,15 +69,15 @@ class CountConfig:
     """Standard deviation of the 3D Gaussian smoothing each centre, metres.
     None -> 0.75 x seed_radius_m (1.24 mm).  Mask points lie on the seed
     surface, up to a radius from the centres; a narrower Gaussian makes the
-    density over one seed's surface multimodal (0.5 x radius over-counts by
-    about 15 % on sphere-surface masks), while two touching seeds in one
-    cluster keep two peaks as long as sqrt(sigma^2 + scatter^2) < radius."""
+    density over one seed's surface multimodal (extra maxima, an over-count),
+    while two touching seeds in one cluster keep two peaks as long as
+    sqrt(sigma^2 + scatter^2) < radius."""
 
     nms_radius_m: float | None = None
     """Suppression radius r of Algorithm 1, metres.  None -> 1.6 x
     seed_radius_m (2.64 mm): below the 3.3 mm spacing of touching seeds, so
     neighbours survive, and wide enough to suppress secondary peaks on the
-    far side of one seed's surface (1.2 x radius leaves several per seed)."""
+    far side of one seed's surface."""
 
     assign_radius_m: float | None = None
     """A mask point joins the cluster of its nearest non-noise centre if that
@@ -76,9 +94,7 @@ class CountConfig:
     points.  False is the paper: M is the mask points, and centres only stand
     in for a cluster without any.  With True the density peaks (at the
     centres) are in M, so the maxima no longer depend on how the density
-    falls off over the seed surface; on the synthetic lattices of
-    tests/test_count.py it removes the over-count from multimodal surface
-    densities (best there with sigma 0.5 and nms 1.4 seed radii)."""
+    falls off over the seed surface (an ablation; docs/notes/counting.md)."""
 
     min_one_per_cluster: bool = True
     """A DBSCAN cluster holds at least one seed.  With the strict test of
@@ -163,7 +179,24 @@ class SeedCount:
         }
 
 
+class _ClusterCloud(NamedTuple):
+    """The cloud ``M`` of every cluster, stacked: the assigned mask points (in input order), then
+    the centres that stand in for (or, with ``cloud_with_centres``, join) them."""
+
+    points: np.ndarray
+    """(k, 3) float64, metres: ``M`` of all clusters."""
+    labels: np.ndarray
+    """(k,) int64: cluster label per point."""
+    n_from_mask: int
+    """The first ``n_from_mask`` rows are mask points, the rest centres."""
+    centres: np.ndarray
+    """(c, 3) float64: the non-noise centres (the density's impulses)."""
+    centre_labels: np.ndarray
+    """(c,) int64: their cluster labels."""
+
+
 def _readonly(a: np.ndarray) -> np.ndarray:
+    """``a``, made read-only in place (a result's arrays must not change under its user)."""
     a.setflags(write=False)
     return a
 
@@ -180,35 +213,22 @@ def count_seeds(
 ) -> SeedCount:
     """Count seeds from per-frame 3D seed centres and the fused seed-mask cloud.
 
-    Steps (lengths from ``config.resolved()``):
-
-    1. DBSCAN (sklearn, eps ``dbscan_eps_m``, ``dbscan_min_samples``) on the
-       centres; noise (label -1) is dropped.
-    2. The cloud ``M`` of each cluster.  With ``mask_owner`` a mask point
-       belongs to the cluster of the detection it came from (dropped if that
-       detection is noise).  Otherwise it joins the cluster of its nearest
-       non-noise centre if that centre is within ``assign_radius_m`` (points
-       farther from every centre are dropped).  A cluster that receives no
-       mask point (all clusters, when ``mask_points`` is None) uses its own
-       centres as ``M``; with ``cloud_with_centres`` every cluster adds them.
-    3. Density at every point of ``M`` from its cluster's centres only
-       (`gaussian_density`, sigma ``sigma_m``, truncated at ``truncate``
-       sigmas).
-    4. Algorithm 1 (`local_maxima_indices`) per cluster with radius
-       ``nms_radius_m``; the count is the number of maxima over all clusters
-       (see ``min_one_per_cluster`` for clusters without a strict maximum).
+    The steps are listed in the module docstring; every length comes from ``config.resolved()``.
+    A mask point belongs to the cluster of its detection when ``mask_owner`` is given (dropped if
+    that detection is noise), else to the cluster of its nearest non-noise centre within
+    ``assign_radius_m`` (`assign_to_nearest`).  A cluster without mask points (every cluster when
+    ``mask_points`` is None) uses its own centres as ``M``.
 
     Parameters
     ----------
     centres : (n, 3) float, metres, world frame
-        Per-frame 3D seed centres; one physical seed appears once per frame
-        that segmented it.
+        Per-frame 3D seed centres; one physical seed appears once per frame that segmented it.
     mask_points : (m, 3) float, metres, or None
         Fused-cloud points inside seed masks.
     config : CountConfig, optional
     mask_owner : (m,) int, optional
-        For every mask point, the row of ``centres`` of the detection (frame,
-        instance) whose mask it lies in, when the caller knows it.
+        For every mask point, the row of ``centres`` of the detection (frame, instance) whose
+        mask it lies in, when the caller knows it.
 
     Returns
     -------
@@ -216,159 +236,239 @@ def count_seeds(
 
     Raises
     ------
-    ValueError
-        Wrong shapes, NaN / inf in ``centres`` or ``mask_points``, or a
-        ``mask_owner`` that is not one valid row index per mask point.
+    InputError
+        Wrong shapes, NaN / inf in ``centres`` or ``mask_points``, or a ``mask_owner`` that is
+        not one valid row index per mask point.
     """
-    from sklearn.cluster import DBSCAN  # heavy import, only needed here
+    cfg, ctr, mask, owner = _checked_inputs(centres, mask_points, config, mask_owner)
+    n_mask = 0 if mask is None else mask.shape[0]
+    labels = _dbscan_labels(ctr, cfg) if ctr.shape[0] else np.empty(0, dtype=np.int64)
+    n_clusters = int(labels.max()) + 1 if labels.size else 0
+    if n_clusters == 0:
+        _warn_no_clusters(labels, cfg)
+        return _empty_count(labels, n_mask, cfg)
+    cloud = _cluster_cloud(ctr, labels, n_clusters, mask, owner, cfg)
+    density = _cloud_density(cloud, cfg)
+    idx = local_maxima_indices(
+        cloud.points, density, cfg.nms_radius_m, groups=cloud.labels, workers=cfg.workers
+    )
+    if cfg.min_one_per_cluster:
+        idx = _with_one_site_per_bare_cluster(idx, cloud.labels, density, n_clusters)
+    # Sites grouped by cluster, each group in the order found.
+    idx = idx[np.argsort(cloud.labels[idx], kind="stable")]
+    return _seed_count(idx, cloud, labels, n_clusters, n_mask, cfg)
 
+
+def _checked_inputs(
+    centres: np.ndarray,
+    mask_points: np.ndarray | None,
+    config: CountConfig | None,
+    mask_owner: np.ndarray | None,
+) -> tuple[CountConfig, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """The resolved config, the centres, the mask points and the owners (int64), checked."""
     if config is not None and not isinstance(config, CountConfig):
         raise InputError(f"config must be a CountConfig or None; got {type(config).__name__}")
     cfg = (config if config is not None else CountConfig()).resolved()
     ctr = check_points(centres, what="centres")
     mask = None if mask_points is None else check_points(mask_points, what="mask_points")
-    n_mask = 0 if mask is None else mask.shape[0]
-    n = ctr.shape[0]
-    owner = None
-    if mask_owner is not None:
-        owner = np.asarray(mask_owner)
-        if mask is None:
-            raise InputError("mask_owner was given without mask_points")
-        if owner.shape != (n_mask,) or owner.dtype.kind not in "iu":
-            raise InputError(
-                f"mask_owner must be an (m,) integer array with m = {n_mask} mask points; "
-                f"got shape {owner.shape}, dtype {owner.dtype}"
-            )
-        if n_mask and (owner.min() < 0 or owner.max() >= n):
-            raise InputError(
-                f"mask_owner must index rows of centres (0 .. {n - 1}); "
-                f"got values in [{owner.min()}, {owner.max()}]"
-            )
-        owner = owner.astype(np.int64)
-
-    def _empty(labels: np.ndarray, n_noise: int) -> SeedCount:
-        return SeedCount(
-            count=0,
-            n_clusters=0,
-            per_cluster_counts=(),
-            sites=_readonly(np.empty((0, 3))),
-            site_clusters=_readonly(np.empty(0, dtype=np.int64)),
-            labels=_readonly(labels),
-            n_noise=n_noise,
-            n_mask_points=n_mask,
-            n_mask_assigned=0,
-            config=cfg,
+    if mask_owner is None:
+        return cfg, ctr, mask, None
+    owner = np.asarray(mask_owner)
+    if mask is None:
+        raise InputError("mask_owner was given without mask_points")
+    n, n_mask = ctr.shape[0], mask.shape[0]
+    if owner.shape != (n_mask,) or owner.dtype.kind not in "iu":
+        raise InputError(
+            f"mask_owner must be an (m,) integer array with m = {n_mask} mask points; "
+            f"got shape {owner.shape}, dtype {owner.dtype}"
         )
-
-    if n == 0:
-        logger.warning("count_seeds: no seed centres given; the count is 0")
-        return _empty(np.empty(0, dtype=np.int64), 0)
-
-    labels = (
-        DBSCAN(
-            eps=cfg.dbscan_eps_m,
-            min_samples=int(cfg.dbscan_min_samples),
-            # joblib's thread start-up costs ~40 ms: not worth it on small inputs.
-            n_jobs=int(cfg.workers) if n >= _DBSCAN_PARALLEL_MIN else 1,
+    if n_mask and (owner.min() < 0 or owner.max() >= n):
+        raise InputError(
+            f"mask_owner must index rows of centres (0 .. {n - 1}); "
+            f"got values in [{owner.min()}, {owner.max()}]"
         )
-        .fit_predict(ctr)
-        .astype(np.int64)
+    return cfg, ctr, mask, owner.astype(np.int64)
+
+
+def _dbscan_labels(ctr: np.ndarray, cfg: CountConfig) -> np.ndarray:
+    """(n,) int64 DBSCAN label per centre, -1 for noise."""
+    dbscan = DBSCAN(
+        eps=cfg.dbscan_eps_m,
+        min_samples=int(cfg.dbscan_min_samples),
+        # joblib's thread start-up costs tens of ms: not worth it on small inputs.
+        n_jobs=int(cfg.workers) if ctr.shape[0] >= _DBSCAN_PARALLEL_MIN else 1,
     )
-    n_noise = int(np.count_nonzero(labels < 0))
-    n_clusters = int(labels.max()) + 1 if labels.size else 0
-    if n_clusters == 0:
+    return dbscan.fit_predict(ctr).astype(np.int64)
+
+
+def _warn_no_clusters(labels: np.ndarray, cfg: CountConfig) -> None:
+    """Say why the count is 0: no centres, or all of them DBSCAN noise."""
+    if labels.size == 0:
+        logger.warning("count_seeds: no seed centres given; the count is 0")
+    else:
         logger.warning(
             "count_seeds: all %d centres are DBSCAN noise (eps %.4g m, min_samples %d); the count is 0",
-            n,
+            labels.shape[0],
             cfg.dbscan_eps_m,
             cfg.dbscan_min_samples,
         )
-        return _empty(labels, n_noise)
 
+
+def _cluster_cloud(
+    ctr: np.ndarray,
+    labels: np.ndarray,
+    n_clusters: int,
+    mask: np.ndarray | None,
+    owner: np.ndarray | None,
+    cfg: CountConfig,
+) -> _ClusterCloud:
+    """Every cluster's cloud ``M``: its mask points, and its centres where it has none (or always,
+    with ``cloud_with_centres``)."""
     keep = labels >= 0
     kc = ctr[keep]
     kl = labels[keep]
-
-    # The cloud M: assigned mask points (in input order), then centres: those of
-    # clusters without mask points, or all of them with cloud_with_centres.
     if mask is None or mask.shape[0] == 0:
         m_idx = np.empty(0, dtype=np.int64)
         m_lab = np.empty(0, dtype=np.int64)
-        m_dens = np.empty(0)
     elif owner is not None:
         m_idx = np.flatnonzero(labels[owner] >= 0)
         m_lab = labels[owner[m_idx]]
-        m_dens = gaussian_density(mask[m_idx], m_lab, kc, kl, cfg.sigma_m, truncate=cfg.truncate)
     else:
-        m_idx, m_lab = _assign_to_nearest(mask, kc, kl, cfg)
-        m_dens = gaussian_density(mask[m_idx], m_lab, kc, kl, cfg.sigma_m, truncate=cfg.truncate)
-    n_assigned = int(m_idx.size)
+        m_idx, m_lab = assign_to_nearest(mask, kc, kl, cfg.assign_radius_m, workers=cfg.workers)
     has_mask = np.zeros(n_clusters, dtype=bool)
     has_mask[m_lab] = True
     fill = np.ones(kl.size, dtype=bool) if cfg.cloud_with_centres else ~has_mask[kl]
-    M = np.concatenate([mask[m_idx] if mask is not None else np.empty((0, 3)), kc[fill]])
-    M_lab = np.concatenate([m_lab, kl[fill]])
-    c_dens = gaussian_density(kc[fill], kl[fill], kc, kl, cfg.sigma_m, truncate=cfg.truncate)
-    dens = np.concatenate([m_dens, c_dens])
-    idx = local_maxima_indices(M, dens, cfg.nms_radius_m, groups=M_lab, workers=cfg.workers)
-    site_lab = M_lab[idx]
+    points = np.concatenate([mask[m_idx] if mask is not None else np.empty((0, 3)), kc[fill]])
+    return _ClusterCloud(points, np.concatenate([m_lab, kl[fill]]), int(m_idx.size), kc, kl)
 
+
+def assign_to_nearest(
+    points: np.ndarray,
+    centres: np.ndarray,
+    centre_labels: np.ndarray,
+    radius: float,
+    *,
+    workers: int = -1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The points within ``radius`` of a centre, and the label of the nearest such centre.
+
+    Parameters
+    ----------
+    points : (m, 3) float64, metres
+        Mask points.
+    centres : (c, 3) float64, metres
+        Non-noise centres.
+    centre_labels : (c,) int
+        Cluster label per centre.
+    radius : float, metres
+        Largest distance (inclusive) from a point to its nearest centre.
+    workers : int
+        Threads for the KD-tree query (-1: all cores).
+
+    Returns
+    -------
+    index : (k,) int64
+        Rows of ``points`` that have a centre within ``radius``, increasing.
+    labels : (k,) int64
+        The label of each such point's nearest centre.
+    """
+    dist, nearest = cKDTree(centres).query(
+        points, k=1, distance_upper_bound=np.nextafter(radius, np.inf), workers=workers
+    )
+    ok = np.flatnonzero(np.isfinite(dist))
+    return ok.astype(np.int64), centre_labels[nearest[ok]].astype(np.int64)
+
+
+def _cloud_density(cloud: _ClusterCloud, cfg: CountConfig) -> np.ndarray:
+    """(k,) float64: the density at every point of ``M`` from its own cluster's centres.
+
+    Mask points and centres are evaluated in two calls, as `count_seeds` always has: one call
+    would batch the matrix products of `gaussian_density` differently, and another batching may
+    change the last bit of a density.
+    """
+    parts = (slice(None, cloud.n_from_mask), slice(cloud.n_from_mask, None))
+    return np.concatenate(
+        [
+            gaussian_density(
+                cloud.points[part],
+                cloud.labels[part],
+                cloud.centres,
+                cloud.centre_labels,
+                cfg.sigma_m,
+                truncate=cfg.truncate,
+            )
+            for part in parts
+        ]
+    )
+
+
+def _with_one_site_per_bare_cluster(
+    idx: np.ndarray, point_labels: np.ndarray, density: np.ndarray, n_clusters: int
+) -> np.ndarray:
+    """``idx`` followed by the first point, in Algorithm-1 order, of every cluster without a
+    strict maximum (see ``CountConfig.min_one_per_cluster``)."""
+    per_cluster = np.bincount(point_labels[idx], minlength=n_clusters)
+    missing = np.flatnonzero(per_cluster == 0)
+    if missing.size == 0:
+        return idx
+    # Algorithm-1 order: decreasing density, ties by lower index.
+    order = np.lexsort((np.arange(point_labels.shape[0]), -density))
+    first = np.full(n_clusters, -1, dtype=np.int64)
+    uniq, at = np.unique(point_labels[order], return_index=True)
+    first[uniq] = order[at]
+    logger.debug(
+        "count_seeds: %d cluster(s) had no strict density maximum (exact ties); counting one seed in each",
+        missing.size,
+    )
+    return np.concatenate([idx, first[missing]])
+
+
+def _seed_count(
+    idx: np.ndarray,
+    cloud: _ClusterCloud,
+    labels: np.ndarray,
+    n_clusters: int,
+    n_mask: int,
+    cfg: CountConfig,
+) -> SeedCount:
+    """The `SeedCount` of the sites ``cloud.points[idx]`` (already grouped by cluster)."""
+    site_lab = cloud.labels[idx]
     per_cluster = np.bincount(site_lab, minlength=n_clusters)
-    if cfg.min_one_per_cluster and (per_cluster == 0).any():
-        missing = np.flatnonzero(per_cluster == 0)
-        # First point of each such cluster in Algorithm-1 order
-        # (decreasing density, ties by lower index).
-        order = np.lexsort((np.arange(M.shape[0]), -dens))
-        first = np.full(n_clusters, -1, dtype=np.int64)
-        lab_in_order = M_lab[order]
-        uniq, at = np.unique(lab_in_order, return_index=True)
-        first[uniq] = order[at]
-        extra = first[missing]
-        logger.debug(
-            "count_seeds: %d cluster(s) had no strict density maximum (exact ties); "
-            "counting one seed in each",
-            missing.size,
-        )
-        idx = np.concatenate([idx, extra])
-        site_lab = np.concatenate([site_lab, missing])
-        per_cluster[missing] = 1
-
-    # Sites grouped by cluster, each group in the order found.
-    by_cluster = np.argsort(site_lab, kind="stable")
-    idx = idx[by_cluster]
-    site_lab = site_lab[by_cluster]
-    count = int(idx.size)
+    n_noise = int(np.count_nonzero(labels < 0))
     logger.info(
         "count_seeds: %d seeds in %d clusters (%d centres, %d noise, %d/%d mask points used)",
-        count,
+        idx.size,
         n_clusters,
-        n,
+        labels.shape[0],
         n_noise,
-        n_assigned,
+        cloud.n_from_mask,
         n_mask,
     )
     return SeedCount(
-        count=count,
+        count=int(idx.size),
         n_clusters=n_clusters,
         per_cluster_counts=tuple(int(c) for c in per_cluster),
-        sites=_readonly(M[idx].copy()),
+        sites=_readonly(cloud.points[idx].copy()),
         site_clusters=_readonly(site_lab.astype(np.int64)),
         labels=_readonly(labels),
         n_noise=n_noise,
         n_mask_points=n_mask,
-        n_mask_assigned=n_assigned,
+        n_mask_assigned=cloud.n_from_mask,
         config=cfg,
     )
 
 
-def _assign_to_nearest(
-    mask: np.ndarray, kc: np.ndarray, kl: np.ndarray, cfg: CountConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """Indices into ``mask`` of the points within ``assign_radius_m`` of a
-    non-noise centre, and the cluster label of that nearest centre."""
-    a = cfg.assign_radius_m
-    dist, nearest = cKDTree(kc).query(
-        mask, k=1, distance_upper_bound=np.nextafter(a, np.inf), workers=cfg.workers
+def _empty_count(labels: np.ndarray, n_mask: int, cfg: CountConfig) -> SeedCount:
+    """The `SeedCount` of no seeds (no centres, or all of them noise)."""
+    return SeedCount(
+        count=0,
+        n_clusters=0,
+        per_cluster_counts=(),
+        sites=_readonly(np.empty((0, 3))),
+        site_clusters=_readonly(np.empty(0, dtype=np.int64)),
+        labels=_readonly(labels),
+        n_noise=int(np.count_nonzero(labels < 0)),
+        n_mask_points=n_mask,
+        n_mask_assigned=0,
+        config=cfg,
     )
-    ok = np.flatnonzero(np.isfinite(dist))
-    return ok.astype(np.int64), kl[nearest[ok]].astype(np.int64)

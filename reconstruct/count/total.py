@@ -1,4 +1,27 @@
-"""TODO: module docstring."""
+"""Completion of the visible seed count with the seeds hidden inside the panicle.
+
+Cameras see the outer layer of a packed panicle; the interior seeds are never segmented, and
+their share varies with the panicle's size and compactness, so a count of the visible seeds
+alone tracks the true count only as far as that share is constant.  `estimate_total` keeps the
+counted seeds for the outer layer and fills the space inside it at the packing the measured
+spacing implies:
+
+1. the seed spacing ``d`` is the median nearest-neighbour distance of the counted sites, and the
+   seed radius is ``d / 2``;
+2. the envelope is measured from the seed-surface points in cylindrical coordinates about the
+   panicle axis: per bin of ``height_bin_spacings * d`` along the axis and per angular sector,
+   the ``envelope_percentile``-th percentile of the radial distance, less one seed radius (the
+   envelope of the seed *centres*);
+3. the volume ``V`` the seeds' cells fill (that envelope widened by half a spacing, the reach of
+   a cell beyond its centre) and the volume ``V_shell`` of its outer shell ``shell_spacings * d``
+   thick (the outer layer's cells) are summed over the bins (each a cylindrical sector);
+4. the counted seeds are the shell's; every hidden seed takes a cell of ``cell_spacings3 * d**3``
+   inside it, so ``total = visible + (V - V_shell) / (cell_spacings3 * d**3)``.
+
+The form is chosen for its geometry: on layered cylindrical lattices (tests/reconstruct/count/
+test_total.py) it stays close to the lattice count.  Its measured accuracy, and the earlier form
+it replaced, are in docs/notes/counting.md.
+"""
 
 from __future__ import annotations
 
@@ -73,6 +96,7 @@ class TotalEstimate:
     """Why the total is just the visible count, when it is."""
 
     def to_json_dict(self) -> dict[str, object]:
+        """JSON-ready content of ``count.json``'s ``total`` entry."""
         return {
             "total": float(self.total),
             "visible": int(self.visible),
@@ -93,47 +117,13 @@ def estimate_total(
 ) -> TotalEstimate:
     """Complete a visible seed count with the seeds hidden inside the panicle.
 
-    Cameras see the outer layer of a packed panicle; the interior seeds are
-    never segmented, and their share varies with the panicle's size and
-    compactness (on the synthetic small tier 5 % to 37 % of all seeds). A
-    count of the visible seeds alone therefore tracks the true count only as
-    far as that share is constant. This completion keeps the counted seeds
-    for the outer layer and fills the space inside it at the packing the
-    measured spacing implies:
-
-    1. the seed spacing ``d`` is the median nearest-neighbour distance of the
-       counted sites, and the seed radius is ``d / 2``;
-    2. the envelope is measured from the seed-surface points in cylindrical
-       coordinates about the panicle axis: per bin of ``height_bin_spacings
-       * d`` along the axis and per angular sector, the
-       ``envelope_percentile``-th percentile of the radial distance, less one
-       seed radius (the envelope of the seed *centres*);
-    3. the volume ``V`` the seeds' cells fill (that envelope widened by half
-       a spacing, the reach of a cell beyond its centre) and the volume
-       ``V_shell`` of its outer shell ``shell_spacings * d`` thick (the outer
-       layer's cells) are summed over the bins (each a cylindrical sector);
-    4. the counted seeds are the shell's; every hidden seed takes a cell of
-       ``cell_spacings3 * d**3`` inside it, so
-       ``total = visible + (V - V_shell) / (cell_spacings3 * d**3)``.
-
-    The interior term does not scale with the visible count, so it does not
-    inherit the count's detection rate (0.65-0.81 of the visible seeds on the
-    small tier, varying by panicle).  An earlier version, ``visible * V /
-    V_shell`` (the shell's counted density throughout), did.  On five synthetic small-tier sets
-    (``panicle synth --tier small --seed 0..4``, own segmentation, ours) the
-    10-split RMSE of the linear fit to the true count was 70 / 34 / 55 / 66 /
-    56 seeds with it and 57 / 28 / 55 / 75 / 53 with this one (one 2D view:
-    119 / 71 / 61 / 91 / 123); pooled over the 50 panicles 44.5 and 45.3 (one
-    2D view 86): as good for the fit.  The reason for this form is the
-    geometry: on the layered cylinders of tests/test_total.py it is within
-    2 % of the lattice count, the earlier one within 12 %.
-
-    Bins without surface points (never seen) contribute nothing, so the total
-    is a lower bound where the cameras miss part of the panicle. A panicle
-    whose interior is sparser than the packing (the generator thins the inner
-    layers of large panicles) is over-counted, and the visible count itself
-    misses a fifth to a third of the visible seeds, so the total is a predictor to
-    calibrate with a linear fit on panicles of known count, as the paper does
+    The method (spacing, envelope, volumes, total) is in the module docstring.  The interior
+    term does not scale with the visible count, so the total does not inherit the count's
+    detection rate.  Bins without surface points (never seen) contribute nothing, so the total is
+    a lower bound where the cameras miss part of the panicle; a panicle whose interior is sparser
+    than the packing (the synthetic generator thins the inner layers of large panicles) is
+    over-counted, and the visible count itself misses part of the visible seeds.  The total is
+    a predictor to calibrate with a linear fit on panicles of known count, as the paper does
     with its count, rather than an absolute number.
 
     Parameters
@@ -143,48 +133,28 @@ def estimate_total(
     surface_points : (m, 3) float, metres
         Fused-cloud points inside seed masks.
     axis_point, axis_dir : (3,) float
-        A point on the panicle axis and its direction (see
-        `reconstruct.camera.ring_axis`).
+        A point on the panicle axis and its direction (see `reconstruct.camera.ring_axis`).
     config : TotalConfig, optional
+
+    Returns
+    -------
+    TotalEstimate
+        With ``total`` the visible count (and a ``note``) when fewer than ``min_sites`` seeds were
+        counted, there are no surface points, or the envelope leaves no room inside its shell.
     """
     cfg = config if config is not None else TotalConfig()
     S = check_points(sites, what="sites")
     M = check_points(surface_points, what="surface_points")
-    c = np.asarray(axis_point, dtype=np.float64).reshape(3)
-    a = np.asarray(axis_dir, dtype=np.float64).reshape(3)
-    if not (np.isfinite(c).all() and np.isfinite(a).all()) or np.linalg.norm(a) == 0:
-        raise InputError(
-            f"axis_point and axis_dir must be finite with a non-zero direction; got {c.tolist()}, {a.tolist()}"
-        )
-    a = a / np.linalg.norm(a)
+    c, a = _checked_axis(axis_point, axis_dir)
     k = S.shape[0]
     if k < cfg.min_sites or M.shape[0] == 0:
         why = f"{k} counted seeds (< {cfg.min_sites})" if k < cfg.min_sites else "no seed-surface points"
         logger.warning("estimate_total: %s; the total is the visible count", why)
         return TotalEstimate(float(k), k, math.nan, math.nan, math.nan, 1.0, note=why)
     spacing = float(np.median(cKDTree(S).query(S, k=2)[0][:, 1]))
-    r_seed = 0.5 * spacing
-    e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(a, e1)
-    X = M - c
-    z, rho = X @ a, np.hypot(X @ e1, X @ e2)
-    theta = np.arctan2(X @ e2, X @ e1)
     dz = cfg.height_bin_spacings * spacing
-    zb = np.floor((z - z.min()) / dz).astype(np.int64)
-    tb = np.minimum((theta + np.pi) / (2.0 * np.pi) * cfg.sectors, cfg.sectors - 1).astype(np.int64)
-    key = zb * cfg.sectors + tb
-    order = np.argsort(key, kind="stable")
-    ks, rs = key[order], rho[order]
-    _, start = np.unique(ks, return_index=True)
-    env = np.array([np.percentile(part, cfg.envelope_percentile) for part in np.split(rs, start[1:])])
-    env_c = np.clip(env - r_seed, 0.0, None)
-    # The seeds' cells reach half a spacing beyond the centres; the outer layer's cells are the shell.
-    outer = env_c + 0.5 * spacing
-    inner = np.clip(outer - cfg.shell_spacings * spacing, 0.0, None)
-    wedge = 0.5 * (2.0 * np.pi / cfg.sectors) * dz
-    V = float(np.sum(wedge * outer**2))
-    V_shell = float(np.sum(wedge * (outer**2 - inner**2)))
+    env = _envelope_radii(M - c, a, dz, cfg)
+    V, V_shell = _cell_volumes(env, spacing, dz, cfg)
     if V <= V_shell:  # no room inside the outer layer
         logger.warning(
             "estimate_total: the envelope is thinner than one seed; the total is the visible count"
@@ -192,3 +162,47 @@ def estimate_total(
         return TotalEstimate(float(k), k, spacing, V, V_shell, 1.0, note="envelope thinner than one seed")
     total = k + (V - V_shell) / (cfg.cell_spacings3 * spacing**3)
     return TotalEstimate(total, k, spacing, V, V_shell, total / k)
+
+
+def _checked_axis(axis_point: np.ndarray, axis_dir: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The axis point and unit direction as (3,) float64, checked finite and non-zero."""
+    c = np.asarray(axis_point, dtype=np.float64).reshape(3)
+    a = np.asarray(axis_dir, dtype=np.float64).reshape(3)
+    if not (np.isfinite(c).all() and np.isfinite(a).all()) or np.linalg.norm(a) == 0:
+        raise InputError(
+            "axis_point and axis_dir must be finite with a non-zero direction; "
+            f"got {c.tolist()}, {a.tolist()}"
+        )
+    return c, a / np.linalg.norm(a)
+
+
+def _envelope_radii(X: np.ndarray, a: np.ndarray, dz: float, cfg: TotalConfig) -> np.ndarray:
+    """The ``envelope_percentile``-th percentile of the radial distance of the points ``X``
+    ((m, 3), relative to a point of the unit axis ``a``) per occupied (height, sector) bin, in
+    increasing bin order; bins ``dz`` high from the lowest point."""
+    e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a, e1)
+    z, rho = X @ a, np.hypot(X @ e1, X @ e2)
+    theta = np.arctan2(X @ e2, X @ e1)
+    zb = np.floor((z - z.min()) / dz).astype(np.int64)
+    tb = np.minimum((theta + np.pi) / (2.0 * np.pi) * cfg.sectors, cfg.sectors - 1).astype(np.int64)
+    key = zb * cfg.sectors + tb
+    order = np.argsort(key, kind="stable")
+    ks, rs = key[order], rho[order]
+    _, start = np.unique(ks, return_index=True)
+    return np.array([np.percentile(part, cfg.envelope_percentile) for part in np.split(rs, start[1:])])
+
+
+def _cell_volumes(env: np.ndarray, spacing: float, dz: float, cfg: TotalConfig) -> tuple[float, float]:
+    """``(V, V_shell)``, cubic metres: the volume the seeds' cells fill and that of its outer
+    shell, summed over the bins (cylindrical sectors ``dz`` high) of envelope radii ``env``."""
+    r_seed = 0.5 * spacing
+    env_c = np.clip(env - r_seed, 0.0, None)  # the envelope of the seed centres
+    # The seeds' cells reach half a spacing beyond the centres; the outer layer's cells are the shell.
+    outer = env_c + 0.5 * spacing
+    inner = np.clip(outer - cfg.shell_spacings * spacing, 0.0, None)
+    wedge = 0.5 * (2.0 * np.pi / cfg.sectors) * dz
+    V = float(np.sum(wedge * outer**2))
+    V_shell = float(np.sum(wedge * (outer**2 - inner**2)))
+    return V, V_shell

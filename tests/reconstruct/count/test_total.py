@@ -16,7 +16,8 @@ from reconstruct.count import TotalConfig, estimate_total
 
 
 def layered_cylinder(R: float, H: float, d: float, rng: np.random.Generator):
-    """Seed centres on concentric cylinders d apart (spacing d on each) and points on the outer seeds' surface.
+    """Seed centres on concentric cylinders d apart (spacing d on each), and points on the outer
+    seeds' surface.
 
     Returns (all centres, outer-layer centres, surface points)."""
     layers = []
