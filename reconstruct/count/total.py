@@ -18,9 +18,9 @@ spacing implies:
 4. the counted seeds are the shell's; every hidden seed takes a cell of ``cell_spacings3 * d**3``
    inside it, so ``total = visible + (V - V_shell) / (cell_spacings3 * d**3)``.
 
-The form is chosen for its geometry: on layered cylindrical lattices (tests/reconstruct/count/
-test_total.py) it stays close to the lattice count.  Its measured accuracy, and the earlier form
-it replaced, are in docs/notes/counting.md.
+The form is chosen for its geometry: on layered cylindrical lattices it stays close to the
+lattice count (tests/reconstruct/count/test_total.py).  Its measured accuracy, and the earlier
+form it replaced, are in docs/notes/counting.md.
 """
 
 from __future__ import annotations
