@@ -1,4 +1,9 @@
-"""TODO: module docstring."""
+"""Registration settings (:class:`RegisterConfig`) and the paper's ablation variants (:data:`VARIANTS`).
+
+Every distance threshold derives from one scale, the seed radius (``seed_radius_m``), as Open3D's
+reconstruction system derives its own from one voxel size; the prior's error model derives from the
+expected hand-eye error (``prior_error_m``, ``prior_rotation_error_rad``).
+"""
 
 from __future__ import annotations
 
@@ -8,8 +13,6 @@ from typing import Literal
 from reconstruct.check import InputError
 from reconstruct.constants import SEED_RADIUS_M
 from reconstruct.register.landmarks import LandmarkConfig
-
-# ------------------------------------------------------------------ config
 
 
 @dataclass(frozen=True)
@@ -30,11 +33,12 @@ class RegisterConfig:
     frame 0 without a final optimisation (``no-final-opt``)."""
     pair_method: Literal["landmarks", "icp"] = "landmarks"
     """How an edge's relative pose is measured: ``landmarks`` = seed landmarks (one sphere fitted per seed
-    from interior depth and silhouette rays, :mod:`reconstruct.landmarks`) matched and rigidly fitted;
-    ``icp`` = point-to-plane ICP on ``icp_points`` (the paper's formulation; ``full-cloud-icp``)."""
+    from interior depth and silhouette rays, :mod:`reconstruct.register.landmarks`) matched and rigidly
+    fitted; ``icp`` = point-to-plane ICP on ``icp_points`` (the paper's formulation; ``full-cloud-icp``)."""
     icp_points: Literal["seeds", "full"] = "seeds"
     """Points fed to ICP (``pair_method="icp"``): ``seeds`` = seed points with score >= ``min_confidence``;
-    ``full`` = every point of the frame (``full-cloud-icp``).  The shift search always uses the seed points."""
+    ``full`` = every point of the frame (``full-cloud-icp``).  The shift search always uses the seed
+    points."""
     min_confidence: float = 0.5
     """Lowest instance confidence of a seed used for landmarks, ICP and the shift search, in [0, 1]."""
     seed_radius_m: float = SEED_RADIUS_M
@@ -72,7 +76,7 @@ class RegisterConfig:
     """ICP iterations per level of ``icp_distance_factors`` (same length)."""
     min_fitness: float = 0.2
     """A pairwise result whose fitness is below this is rejected (ICP: inlier fraction of the source;
-    landmarks: matched fraction of the smaller landmark set, typically 0.6-0.85)."""
+    landmarks: matched fraction of the smaller landmark set)."""
     correction_factor: float = 2.0
     """A pairwise result is rejected when it moves the source away from its initial pose by more than this x
     ``prior_error_m`` (translation at the source centroid) or this x ``prior_error_m`` / median depth
@@ -118,9 +122,8 @@ class RegisterConfig:
     loop_prune_chi2: float = 1.0e4
     """Squared Mahalanobis residual (6 dof) at which a loop closure's line-process weight falls to 0.25
     (Open3D's default prune threshold): the line-process constant mu is set to this.  Large, because the
-    information matrices leave out systematic errors (ICP's rotation bias: at 100 on tiny and 1000 on
-    small, full-cloud-icp lost ring closures and ended 1.4-6.6 mm off); gross outliers are caught by
-    ``correction_factor`` first."""
+    information matrices leave out systematic errors (ICP's rotation bias), so a smaller value prunes
+    good ring closures; gross outliers are caught by ``correction_factor`` first."""
     preference_loop_closure: float = 1.0
     """Open3D's weight of loop-closure edges relative to odometry edges."""
     graph_max_iterations: int = 100
@@ -172,7 +175,8 @@ class RegisterConfig:
             raise InputError(f"min_confidence must be in [0, 1]; got {self.min_confidence}")
         if self.seed_radius_m <= 0 or self.voxel_factor < 0:
             raise InputError(
-                f"seed_radius_m must be > 0 and voxel_factor >= 0; got {self.seed_radius_m}, {self.voxel_factor}"
+                "seed_radius_m must be > 0 and voxel_factor >= 0; "
+                f"got {self.seed_radius_m}, {self.voxel_factor}"
             )
         if self.max_points < 3 or self.max_target_points < self.max_points:
             raise InputError(

@@ -1,4 +1,9 @@
-"""TODO: module docstring."""
+"""Registration's input: one :class:`RegFrame` per frame, validated by :func:`make_frame`.
+
+A frame is its camera-frame points with their seed instances and confidences, the left camera's K
+and image size, and its prior pose (arm kinematics).  :func:`frame_from_depth` builds one from a
+depth image and an instance mask of the same camera.
+"""
 
 from __future__ import annotations
 
@@ -7,9 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from reconstruct import camera as cam
-from reconstruct.check import InputError, rigidity_error
+from reconstruct.check import InputError, check_points, check_values, rigidity_error, shape_text
 
-# ------------------------------------------------------------------ input
+RIGID_PRIOR_TOL = 1e-5
+"""Largest :func:`rigidity_error` of a prior pose that :func:`make_frame` accepts."""
 
 
 @dataclass(frozen=True)
@@ -48,46 +54,49 @@ def make_frame(
 ) -> RegFrame:
     """Validate and convert one frame's arrays into a :class:`RegFrame`.
 
-    ``pixels`` : optional (n, 2) int ``(row, col)`` of each point in the left image (a stereo
-    ``FrameCloud.pixels``); None derives them from the points (see :class:`RegFrame`).
-    ``name`` is used in error messages (e.g. the frame id).  Raises
-    ``ValueError`` naming the array, its shape and what was expected.
+    points : (n, 3) finite, metres, left camera frame; instance : (n,) integer seed ids, 0 = not a seed;
+    score : (n,) finite confidences; K : (3, 3) with fx, fy > 0; width, height : pixels, > 0;
+    T_prior : (4, 4) rigid camera-to-world.  ``pixels`` : optional (n, 2) int ``(row, col)`` of each
+    point in the left image (a stereo ``FrameCloud.pixels``); None derives them from the points (see
+    :class:`RegFrame`).  ``name`` is used in error messages (e.g. the frame id).  Raises
+    :class:`InputError` naming the array, what was expected and what arrived.
     """
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise InputError(f"{name}: points must be (n, 3) float; got shape {pts.shape}")
+    pts = check_points(points, where=name)
     n = len(pts)
     inst = np.asarray(instance)
     if inst.shape != (n,) or not np.issubdtype(inst.dtype, np.integer):
         raise InputError(
-            f"{name}: instance must be (n,) = ({n},) integers; got shape {inst.shape}, dtype {inst.dtype}"
+            f"{name}: instance must be (n,) = ({n},) integers; "
+            f"got shape {shape_text(inst.shape)}, dtype {inst.dtype}"
         )
-    sc = np.asarray(score, dtype=np.float64)
-    if sc.shape != (n,):
-        raise InputError(f"{name}: score must be (n,) = ({n},); got shape {sc.shape}")
+    sc = check_values(score, n, what="score", where=name)
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise InputError(f"{name}: K must be a (3, 3) camera matrix with fx, fy > 0; got shape {K.shape}")
+        raise InputError(
+            f"{name}: K must be a (3, 3) camera matrix with fx, fy > 0; got shape {shape_text(K.shape)}"
+        )
     T = np.asarray(T_prior, dtype=np.float64)
     err = rigidity_error(T)
-    if err > 1e-5:
+    if err > RIGID_PRIOR_TOL:
         raise InputError(
-            f"{name}: T_prior must be a rigid (4, 4) transform; got shape {T.shape}, rigidity error {err:.2g}"
+            f"{name}: T_prior must be a rigid (4, 4) transform; "
+            f"got shape {shape_text(T.shape)}, rigidity error {err:.2g}"
         )
-    if not np.all(np.isfinite(pts)):
-        raise InputError(f"{name}: points contain NaN or inf; drop invalid points before registration")
     if int(width) <= 0 or int(height) <= 0:
         raise InputError(f"{name}: width and height must be positive; got {width}, {height}")
-    pix = None
-    if pixels is not None:
-        pix = np.asarray(pixels)
-        if pix.shape != (n, 2) or not np.issubdtype(pix.dtype, np.integer):
-            raise InputError(
-                f"{name}: pixels must be (n, 2) = ({n}, 2) integer (row, col); "
-                f"got shape {pix.shape}, dtype {pix.dtype}"
-            )
-        pix = pix.astype(np.int64)
+    pix = None if pixels is None else _check_pixels(pixels, n, name)
     return RegFrame(pts, inst.astype(np.int64), sc, K, int(width), int(height), T, pix)
+
+
+def _check_pixels(pixels, n: int, name: str) -> np.ndarray:
+    """``pixels`` as (n, 2) int64 ``(row, col)``; raises :class:`InputError` for another shape or dtype."""
+    pix = np.asarray(pixels)
+    if pix.shape != (n, 2) or not np.issubdtype(pix.dtype, np.integer):
+        raise InputError(
+            f"{name}: pixels must be (n, 2) = ({n}, 2) integer (row, col); "
+            f"got shape {shape_text(pix.shape)}, dtype {pix.dtype}"
+        )
+    return pix.astype(np.int64)
 
 
 def frame_from_depth(

@@ -1,4 +1,16 @@
-"""TODO: module docstring."""
+"""Seed landmarks matched between two frames and rigidly fitted (:func:`register_landmarks`).
+
+Landmarks are matched by a translation vote around the initial guess (:func:`translation_vote`),
+then by mutual nearest neighbours under shrinking gates (:func:`mutual_matches`), each round followed
+by an anisotropic, Huber-weighted rigid fit (:func:`rigid_fit`) whose Gauss-Newton Hessian is the
+edge's information.  The fits still carry a small rotation bias, opposite to seed-point ICP's; the
+pose graph's ring closures and prior edges absorb it (:mod:`reconstruct.register.posegraph`).
+
+Conventions: camera frames are OpenCV (x right, y down, z forward), metres; ``T`` maps frame i's
+camera frame into frame j's.  Information matrices follow Open3D's pose graph: its edge residual is
+``log(inv(T) @ T_est)``, a right perturbation expressed in the *source* frame i, ordered (rotation,
+translation).
+"""
 
 from __future__ import annotations
 
@@ -6,11 +18,10 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from reconstruct import camera as cam
 from reconstruct.register.landmarks import Landmarks
-
-# ------------------------------------------------------------------ matching and rigid fit
 
 
 class LandmarkFit(NamedTuple):
@@ -31,9 +42,8 @@ class LandmarkFit(NamedTuple):
 
 
 def mutual_matches(a: np.ndarray, b: np.ndarray, gate: float) -> np.ndarray:
-    """(k, 2) int64 index pairs of mutual nearest neighbours between points a (m, 3) and b (n, 3) closer than ``gate``."""
-    from scipy.spatial import cKDTree
-
+    """(k, 2) int64 index pairs of mutual nearest neighbours between points a (m, 3) and b (n, 3) closer
+    than ``gate``."""
     if len(a) == 0 or len(b) == 0:
         return np.zeros((0, 2), np.int64)
     da, ia = cKDTree(b).query(a)
@@ -64,8 +74,6 @@ def translation_vote(
     from above.  Candidates are scored by decreasing bound and the search stops at the first bound
     below the best score (equal bounds are scored only while they could win the tie).
     """
-    from scipy.spatial import cKDTree
-
     if len(a) == 0 or len(b) == 0:
         return np.zeros(3), 0
     a = np.asarray(a, dtype=np.float64)
@@ -80,6 +88,22 @@ def translation_vote(
     if not n_near.any():
         return np.zeros(3), 0
     offs = b[np.concatenate([nb for nb in near if nb]).astype(np.int64)] - np.repeat(a, n_near, axis=0)
+    cand = _vote_candidates(offs, ax, radius, axial_radius)
+    if not len(cand):
+        return np.zeros(3), 0
+    bound = cKDTree(offs).query_ball_point(cand, gate + slack, return_length=True)
+    bound = np.minimum(bound, min(len(a), len(b)))
+    best_k, best_n = _best_candidate(a, b, tb, cand, bound, gate)
+    if best_k < 0:
+        return np.zeros(3), 0
+    return cand[best_k], best_n
+
+
+def _vote_candidates(
+    offs: np.ndarray, ax: np.ndarray | None, radius: float, axial_radius: float
+) -> np.ndarray:
+    """The offsets (k, 3) within ``radius`` across the unit ``ax`` and ``axial_radius`` along it (no axis:
+    within a ball of ``radius``), shortest first (ties: in input order)."""
     length = np.linalg.norm(offs, axis=1)
     if ax is not None:
         along = offs @ ax
@@ -88,11 +112,17 @@ def translation_vote(
     else:
         is_cand = length <= radius
     cand = offs[is_cand]
-    if not len(cand):
-        return np.zeros(3), 0
-    cand = cand[np.argsort(length[is_cand], kind="stable")]
-    bound = cKDTree(offs).query_ball_point(cand, gate + slack, return_length=True)
-    bound = np.minimum(bound, min(len(a), len(b)))
+    return cand[np.argsort(length[is_cand], kind="stable")]
+
+
+def _best_candidate(
+    a: np.ndarray, b: np.ndarray, tb: cKDTree, cand: np.ndarray, bound: np.ndarray, gate: float
+) -> tuple[int, int]:
+    """Branch and bound of :func:`translation_vote`: ``(index into cand, score)`` of the best candidate.
+
+    cand : (k, 3) candidates, shortest first; bound : (k,) upper bounds of their scores; tb : the tree
+    of b.  ``(-1, 0)`` when no candidate scores.
+    """
     ta = cKDTree(a)
     idx_a = np.arange(len(a))
     best_k, best_n = -1, 0
@@ -107,12 +137,11 @@ def translation_vote(
         n = int(np.count_nonzero((ib[ia] == idx_a) & (da < gate)))
         if n > best_n or (n == best_n and n > 0 and k < best_k):
             best_k, best_n = int(k), n
-    if best_k < 0:
-        return np.zeros(3), 0
-    return cand[best_k], best_n
+    return best_k, best_n
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
+    """(k, 3, 3) cross-product matrices of the rows of v (k, 3): ``_skew(v)[k] @ x == cross(v[k], x)``."""
     z = np.zeros(len(v))
     return np.stack(
         [
@@ -125,6 +154,8 @@ def _skew(v: np.ndarray) -> np.ndarray:
 
 
 def _normal_equations(T, a, b, cov_a, cov_b, huber):
+    """Huber-weighted Gauss-Newton normal equations of :func:`rigid_fit` at ``T``: ``(H (6, 6), g (6,),
+    residuals e = T @ a - b (k, 3), Mahalanobis lengths m (k,))``."""
     R = T[:3, :3]
     q = a @ R.T + T[:3, 3]
     W = np.linalg.inv(R @ cov_a @ R.T + cov_b)

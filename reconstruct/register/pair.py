@@ -1,4 +1,10 @@
-"""TODO: module docstring."""
+"""An edge's pairwise measurement (:class:`PairResult`) from seed landmarks, and the correction gate.
+
+:func:`landmark_pair` measures an edge's relative pose from the two frames' seed landmarks
+(``pair_method="landmarks"``; ICP, the other pairwise step, is :mod:`reconstruct.register.icp`);
+:func:`correction` says how far a measurement moves the source from its initial guess, which the
+driver compares with the prior's expected error to reject implausible measurements.
+"""
 
 from __future__ import annotations
 
@@ -10,8 +16,6 @@ from reconstruct import camera as cam
 from reconstruct.register.config import RegisterConfig
 from reconstruct.register.landmarks import Landmarks
 from reconstruct.register.matching import register_landmarks
-
-# ------------------------------------------------------------------ ICP
 
 
 class PairResult(NamedTuple):
@@ -31,9 +35,6 @@ class PairResult(NamedTuple):
     rmse: float
 
 
-# ------------------------------------------------------------------ driver
-
-
 def correction(T_init: np.ndarray, T: np.ndarray, src_points: np.ndarray) -> tuple[float, float]:
     """How far ``T`` moves a source cloud from where ``T_init`` puts it.
 
@@ -50,13 +51,14 @@ def correction(T_init: np.ndarray, T: np.ndarray, src_points: np.ndarray) -> tup
 
 
 def landmark_pair(
-    src: Landmarks, dst: Landmarks, T_init: np.ndarray, config: RegisterConfig = RegisterConfig()
+    src: Landmarks, dst: Landmarks, T_init: np.ndarray, config: RegisterConfig | None = None
 ) -> PairResult:
-    """An edge's :class:`PairResult` from seed landmarks (:func:`reconstruct.register.matching.register_landmarks`).
+    """An edge's :class:`PairResult` from seed landmarks (:func:`.matching.register_landmarks`).
 
     ``fitness`` is the fraction of the smaller landmark set that matched, ``rmse`` the inliers' RMS
     distance; a failed match (fewer than ``min_matches``) returns ``T_init`` with zero information.
     """
+    config = RegisterConfig() if config is None else config
     fit = register_landmarks(
         src,
         dst,

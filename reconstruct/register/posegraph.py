@@ -1,4 +1,25 @@
-"""TODO: module docstring."""
+"""The pose graph: constraints between frames, their information, and the global optimisation.
+
+:func:`optimize_pose_graph` runs Open3D's Levenberg-Marquardt over :class:`Constraint` edges,
+odometry certain, loop closures uncertain (Open3D's line process, whose constant
+:func:`line_process_distance` sets).  Without the graph (``no-final-opt``) the odometry constraints
+are chained from frame 0 (:func:`chain_poses`).  Either way :func:`anchor_to_priors` returns the
+poses in the priors' world frame, since a pose graph fixes them only up to one global rigid motion.
+
+Why prior edges.  A constant hand-eye error E hardly changes relative rotations (by
+``2 sin(beta / 2) |E|`` for frames beta apart) while it moves relative translations by millimetres.
+Seed geometry is the opposite: the panicle is nearly a cylinder, so the rotation about its axis is
+the pairwise step's weakest and most biased direction (stereo clouds bend towards their camera, see
+:mod:`reconstruct.register.landmarks`), while translations come out well.  So every measured edge is
+fused with the prior relative pose ``inv(T_j) @ T_i`` (:func:`prior_information`,
+:func:`fuse_relative`), and all information matrices are in metres^-2 / rad^-2 so that the two kinds
+of evidence weigh against each other.
+
+Conventions: ``T_ij = inv(T_j) @ T_i`` maps frame i's camera frame into frame j's, as Open3D's edge
+``transformation`` maps source into target.  Information matrices are Open3D's pose-graph
+convention: its edge residual is ``log(inv(T_edge) @ T_ij)``, a perturbation in the source frame,
+ordered (rotation, translation).
+"""
 
 from __future__ import annotations
 
@@ -6,12 +27,11 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+import open3d as o3d
 
 from reconstruct import camera as cam
 from reconstruct.check import InputError
 from reconstruct.register.config import RegisterConfig
-
-# ------------------------------------------------------------------ pose graph
 
 
 class Constraint(NamedTuple):
@@ -46,10 +66,9 @@ def optimize_pose_graph(
     init_poses : (n, 4, 4) initial camera-to-world node poses.  Certain
     constraints are odometry, uncertain ones loop closures that Open3D's line
     process may prune (weight < ``edge_prune_threshold``).
-    ``max_correspondence_distance`` should be the final ICP distance.
+    ``max_correspondence_distance`` sets Open3D's line-process constant (:func:`line_process_distance`).
+    Raises :class:`InputError` for a constraint that does not join two distinct nodes.
     """
-    import open3d as o3d
-
     reg = o3d.pipelines.registration
     init_poses = np.asarray(init_poses, dtype=np.float64)
     n = len(init_poses)
@@ -91,7 +110,7 @@ def chain_poses(n: int, constraints: list[Constraint], T0: np.ndarray) -> np.nda
 
     Node 0 gets ``T0``; a node reached over constraint (i, j) gets
     ``P_j = P_i @ inv(T)`` (or ``P_i = P_j @ T`` the other way).  Raises
-    ``ValueError`` when the constraints do not connect every node.
+    :class:`InputError` when the constraints do not connect every node.
     """
     poses: list[np.ndarray | None] = [None] * n
     poses[0] = np.asarray(T0, dtype=np.float64)
@@ -129,9 +148,7 @@ def anchor_to_priors(poses: np.ndarray, priors: np.ndarray) -> np.ndarray:
     return np.einsum("ab,nbc->nac", A, poses)
 
 
-def prior_information(
-    T_i: np.ndarray, T_j: np.ndarray, config: RegisterConfig = RegisterConfig()
-) -> np.ndarray:
+def prior_information(T_i: np.ndarray, T_j: np.ndarray, config: RegisterConfig | None = None) -> np.ndarray:
     """(6, 6) information of the prior relative pose ``inv(T_j) @ T_i`` (Open3D pose-graph convention).
 
     Error model of arm-kinematics poses ``T_true @ E @ J``: a constant hand-eye error E (rotation
@@ -142,6 +159,7 @@ def prior_information(
     ``sqrt(3)`` (per axis) plus the two poses' jitter (``sqrt(2)`` x) are the isotropic per-axis standard
     deviations of rotation and translation: ``diag(1 / s_r^2 (x3), 1 / s_t^2 (x3))``.
     """
+    config = RegisterConfig() if config is None else config
     T_ij = cam.invert(T_j) @ T_i
     _, beta = cam.pose_difference(T_i, T_j)
     f = 2.0 * math.sin(0.5 * beta)

@@ -1,4 +1,12 @@
-"""TODO: module docstring."""
+"""Seed-mask IoU shift search: a lateral correction of an edge's prior relative pose.
+
+The seed points of two neighbouring frames are placed in the world with their prior (arm-kinematics)
+poses, projected into a virtual camera at the average of the two poses and splatted into binary seed
+masks; the integer pixel shift that maximises the masks' IoU (:func:`mask_shift`, one FFT
+cross-correlation) becomes a correction of frame j's prior: a translation parallel to the virtual
+image plane at the seeds' median depth (:func:`shift_search`).  It brings the prior within reach of
+the landmark matching's translation vote (one seed radius across the optical axis).
+"""
 
 from __future__ import annotations
 
@@ -6,13 +14,13 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from scipy import fft as sfft
+from scipy import ndimage
 
 from reconstruct import camera as cam
 from reconstruct.check import InputError
 from reconstruct.register.config import RegisterConfig
 from reconstruct.register.frames import RegFrame
-
-# ------------------------------------------------------------------ shift search
 
 
 class MaskShift(NamedTuple):
@@ -34,8 +42,6 @@ def mask_shift(mask_a: np.ndarray, mask_b: np.ndarray, radius: int) -> MaskShift
     exact).  Ties go to the shift nearest zero, then the first in row-major
     order of (dv, du).
     """
-    from scipy import fft as sfft
-
     a = np.asarray(mask_a, dtype=bool)
     b = np.asarray(mask_b, dtype=bool)
     if a.shape != b.shape or a.ndim != 2:
@@ -106,9 +112,7 @@ def splat_mask(
     return out
 
 
-def shift_search(
-    frame_i: RegFrame, frame_j: RegFrame, config: RegisterConfig = RegisterConfig()
-) -> ShiftResult:
+def shift_search(frame_i: RegFrame, frame_j: RegFrame, config: RegisterConfig | None = None) -> ShiftResult:
     """Refine the prior relative pose of two neighbouring frames by maximising seed-mask IoU.
 
     Each frame's seed points (score >= ``config.min_confidence``, from its own
@@ -126,8 +130,49 @@ def shift_search(
     median depth z: j's content sits ``delta = R_v @ (du z / fx', dv z / fy', 0)``
     off in the world (fx', fy' of the virtual camera), so ``T_correction``
     translates frame j's pose by ``-delta``.  Depth errors (along the virtual
-    optical axis) and rotations are left to ICP.
+    optical axis) and rotations are left to the pairwise step.
     """
+    config = RegisterConfig() if config is None else config
+    view = _virtual_view(frame_i, frame_j, config)
+    if view is None:
+        return ShiftResult(0, 0, 0.0, 0.0, np.eye(4), 0, float("nan"), float("nan"))
+    z_med, Kv, radius = view.depth_m, view.K, view.radius_px
+    masks = _seed_masks(view, frame_i, config)
+    if masks is None:
+        return ShiftResult(0, 0, 0.0, 0.0, np.eye(4), int(radius), z_med, z_med / Kv[0, 0])
+    ms = mask_shift(masks[0], masks[1], radius)
+    delta_cam = np.array([ms.du * z_med / Kv[0, 0], ms.dv * z_med / Kv[1, 1], 0.0])
+    delta_world = view.T_world_cam[:3, :3] @ delta_cam
+    return ShiftResult(
+        ms.du,
+        ms.dv,
+        ms.iou_before,
+        ms.iou_after,
+        cam.rigid(None, -delta_world),
+        int(radius),
+        z_med,
+        z_med / Kv[0, 0],
+    )
+
+
+class _VirtualView(NamedTuple):
+    """The shift search's virtual camera over one edge (:func:`_virtual_view`).
+
+    T_world_cam : (4, 4) the average of the two prior poses.  K : (3, 3) frame i's K scaled by 1 / scale.
+    scale : float >= 1.  depth_m : median depth of the seed points in it, metres.  radius_px : int,
+    search radius in its pixels.  points : the two frames' seed points in the world, (m_i, 3), (m_j, 3).
+    """
+
+    T_world_cam: np.ndarray
+    K: np.ndarray
+    scale: float
+    depth_m: float
+    radius_px: int
+    points: tuple[np.ndarray, np.ndarray]
+
+
+def _virtual_view(frame_i: RegFrame, frame_j: RegFrame, config: RegisterConfig) -> _VirtualView | None:
+    """The virtual camera of :func:`shift_search`; None when either frame has no seed point in front of it."""
     seeds_i = frame_i.seed_points(config.min_confidence)
     seeds_j = frame_j.seed_points(config.min_confidence)
     T_v = cam.average_pose(frame_i.T_prior, frame_j.T_prior)
@@ -139,7 +184,7 @@ def shift_search(
     z = np.concatenate([z_i, z_j])
     z = z[z > 0]
     if not (z_i > 0).any() or not (z_j > 0).any():
-        return ShiftResult(0, 0, 0.0, 0.0, np.eye(4), 0, float("nan"), float("nan"))
+        return None
     z_med = float(np.median(z))
     f = 0.5 * (K[0, 0] + K[1, 1])
     s = max(1.0, config.shift_pixel_factor * config.seed_radius_m * f / z_med)
@@ -148,34 +193,30 @@ def shift_search(
     radius = config.shift_radius_px
     if radius is None:
         radius = int(math.ceil(config.shift_radius_factor * config.prior_error_m * (f / s) / z_med))
-    pad = radius + config.shift_close_px + 1
+    return _VirtualView(T_v, Kv, s, z_med, radius, (Pi, Pj))
+
+
+def _seed_masks(view: _VirtualView, frame_i: RegFrame, config: RegisterConfig) -> list[np.ndarray] | None:
+    """The two frames' seed masks in the virtual camera, cropped to their bounding box and closed.
+
+    The raster covers frame i's image (scaled) plus the search radius and the closing; None when no
+    seed point lands in it.
+    """
+    s = view.scale
+    pad = view.radius_px + config.shift_close_px + 1
     origin = (-pad, -pad)
     shape = (int(math.ceil(frame_i.height / s)) + 2 * pad, int(math.ceil(frame_i.width / s)) + 2 * pad)
-    masks = [splat_mask(P, Kv, T_v, origin, shape) for P in (Pi, Pj)]
+    masks = [splat_mask(P, view.K, view.T_world_cam, origin, shape) for P in view.points]
     rows, cols = np.nonzero(masks[0] | masks[1])
     if len(rows) == 0:
-        return ShiftResult(0, 0, 0.0, 0.0, np.eye(4), int(radius), z_med, z_med / Kv[0, 0])
+        return None
     m = config.shift_close_px + 1  # crop to the masks' bounding box (FFT cost), keeping room for the closing
     r0, r1 = max(rows.min() - m, 0), rows.max() + m + 1
     c0, c1 = max(cols.min() - m, 0), cols.max() + m + 1
     masks = [mk[r0:r1, c0:c1] for mk in masks]
     if config.shift_close_px > 0:
-        from scipy import ndimage
-
         masks = [
             ndimage.binary_closing(mk, structure=np.ones((3, 3), bool), iterations=config.shift_close_px)
             for mk in masks
         ]
-    ms = mask_shift(masks[0], masks[1], radius)
-    delta_cam = np.array([ms.du * z_med / Kv[0, 0], ms.dv * z_med / Kv[1, 1], 0.0])
-    delta_world = T_v[:3, :3] @ delta_cam
-    return ShiftResult(
-        ms.du,
-        ms.dv,
-        ms.iou_before,
-        ms.iou_after,
-        cam.rigid(None, -delta_world),
-        int(radius),
-        z_med,
-        z_med / Kv[0, 0],
-    )
+    return masks
