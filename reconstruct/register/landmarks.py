@@ -1,15 +1,50 @@
-"""TODO: module docstring."""
+"""Seed landmarks: one 3D centre per seed instance and frame, with its covariance.
+
+Why landmarks and not ICP on the seed points: stereo smears depth across the depth edges between
+seeds (pixels next to a seed in front come out too close, a seed's own silhouette pixels too far).
+Towards the panicle's limb nearly every pixel is such an edge pixel, so each cloud bends towards its
+own camera there, and two clouds register with a consistent under-rotation about the panicle's axis
+that neither a robust loss, eroded masks, point-to-point nor coloured ICP removes (measurements:
+docs/notes/registration.md).
+
+A landmark is fitted per seed from what stereo gets right (:func:`frame_landmarks`):
+
+* interior depth points, at least ``interior_px`` from any instance boundary;
+* the seed's *silhouette* rays: boundary edges of its mask where the neighbour is background or lies
+  behind it (another seed with a larger median depth).  Edges to a seed in front are that seed's
+  occluding contour, not this one's: the centroid of a partly hidden seed's mask is off, always away
+  from the panicle's axis.
+
+:func:`fit_seed` fits a sphere to both (Gauss-Newton, Huber weights, radius free about the mean seed
+radius).  Landmarks beyond ``acos(min_cos_incidence)`` (73 deg at the default) are dropped; incidence
+(the angle between the panicle-surface normal and the viewing ray) is read from the panicle's
+silhouette as a vertical cylinder (:func:`silhouette_incidence`).  A landmark's covariance is
+``lateral_sigma_factor`` / ``along_sigma_factor`` seed radii (0.17 / 0.20 mm) across / along its ray,
+over ``cos(incidence)``: wider than the per-landmark scatter at normal incidence, because the errors
+of one seed seen from two neighbouring views are not independent.
+
+Landmarks are matched and rigidly fitted between frames in :mod:`reconstruct.register.matching`.
+
+Conventions: camera frames are OpenCV (x right, y down, z forward), metres; pixels are ``(row, col)``
+integers, image coordinates ``uv`` are (x = column, y = row).
+"""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from reconstruct import camera as cam
-from reconstruct.check import InputError
+from reconstruct.check import InputError, shape_text
 from reconstruct.fuse import grouped_median
+from reconstruct.register.silhouette import (
+    boundary_distance,
+    label_image,
+    pixels_from_points,
+    silhouette_edges,
+    silhouette_incidence,
+)
 
 
 @dataclass(frozen=True)
@@ -62,7 +97,8 @@ class LandmarkConfig:
             <= 0
         ):
             raise InputError(
-                "depth_sigma_factor, contour_sigma_px, lateral_sigma_factor and along_sigma_factor must be > 0"
+                "depth_sigma_factor, contour_sigma_px, lateral_sigma_factor and along_sigma_factor "
+                "must be > 0"
             )
 
 
@@ -88,161 +124,6 @@ class Landmarks:
 def empty_landmarks() -> Landmarks:
     """A :class:`Landmarks` with no rows."""
     return Landmarks(np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 3, 3)), np.zeros(0))
-
-
-# ------------------------------------------------------------------ label image
-
-
-def pixels_from_points(points: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(n, 2) int64 (row, col) of each camera-frame point's projection, rounded; (-1, -1) behind the camera."""
-    uv, _ = cam.project(np.asarray(points, dtype=np.float64), np.asarray(K, dtype=np.float64))
-    rc = np.full((len(uv), 2), -1, np.int64)  # behind the camera: outside the image
-    ok = np.isfinite(uv).all(axis=1)
-    rc[ok] = np.rint(uv[ok, ::-1]).astype(np.int64)
-    return rc
-
-
-def label_image(
-    pixels: np.ndarray, instance: np.ndarray, depth: np.ndarray, shape: tuple[int, int], fill_px: int = 2
-) -> tuple[np.ndarray, np.ndarray]:
-    """``(labels, z)`` images of one frame from its points.
-
-    pixels : (n, 2) int (row, col); instance : (n,) int, 0 = not a seed; depth : (n,) z, metres;
-    shape : (h, w).  labels : (h, w) int64, -1 = no point, 0 = non-seed point, > 0 = seed instance;
-    z : (h, w) float64, NaN where no point.  Pixels without a point whose 8-neighbourhood holds at least 5
-    pixels of one label take that label (ties: the smaller), ``fill_px`` times, so that holes (missing
-    disparities) close while a straight or convex edge against the background (at most 3 or 4 such
-    neighbours) does not grow; their z stays NaN.
-    Points outside the image are ignored.
-    """
-    h, w = shape
-    lab = np.full((h, w), -1, np.int64)
-    z = np.full((h, w), np.nan)
-    r, c = pixels[:, 0], pixels[:, 1]
-    ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
-    lab[r[ok], c[ok]] = instance[ok]
-    z[r[ok], c[ok]] = depth[ok]
-    if fill_px > 0 and ok.any():
-        # Fill only within the labelled pixels' bounding box (the panicle; the rest is background).
-        m = int(fill_px)
-        r0, r1 = max(int(r[ok].min()) - m, 0), min(int(r[ok].max()) + m + 1, h)
-        c0, c1 = max(int(c[ok].min()) - m, 0), min(int(c[ok].max()) + m + 1, w)
-        sub = lab[r0:r1, c0:c1]
-        hh, ww = sub.shape
-        for _ in range(m):
-            P = np.pad(sub, 1, constant_values=-1)
-            # Holes with at least 5 labelled 8-neighbours (the only ones that can fill).
-            n_lab = sum(
-                (P[1 + dr : 1 + dr + hh, 1 + dc : 1 + dc + ww] >= 0).astype(np.int8)
-                for dr in (-1, 0, 1)
-                for dc in (-1, 0, 1)
-                if dr or dc
-            )
-            hr, hc = np.nonzero((sub < 0) & (n_lab >= 5))
-            if not len(hr):
-                break
-            nb = np.stack([P[1 + dr + hr, 1 + dc + hc] for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc])
-            best = np.full(len(hr), -1, np.int64)
-            best_n = np.zeros(len(hr), np.int64)
-            for k in range(8):
-                cand = nb[k]
-                cnt = (nb == cand[None]).sum(axis=0)
-                better = (cand >= 0) & ((cnt > best_n) | ((cnt == best_n) & (cand < best)))
-                best = np.where(better, cand, best)
-                best_n = np.where(better, cnt, best_n)
-            fill = best_n >= 5
-            if not fill.any():
-                break
-            sub[hr[fill], hc[fill]] = best[fill]
-    return lab, z
-
-
-def boundary_distance(labels: np.ndarray) -> np.ndarray:
-    """(h, w) Euclidean distance, pixels, from each pixel to the nearest pixel whose 4-neighbour has another label."""
-    from scipy import ndimage
-
-    b = np.zeros(labels.shape, bool)
-    b[1:] |= labels[1:] != labels[:-1]
-    b[:-1] |= labels[:-1] != labels[1:]
-    b[:, 1:] |= labels[:, 1:] != labels[:, :-1]
-    b[:, :-1] |= labels[:, :-1] != labels[:, 1:]
-    return ndimage.distance_transform_edt(~b)
-
-
-def silhouette_edges(labels: np.ndarray, zimg: np.ndarray, zmed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Every seed's silhouette edges: ``(instance (e,) int64, uv (e, 2) float64 pixel coordinates)``, by instance.
-
-    labels, zimg : from :func:`label_image`; zmed : (max id + 1,) median depth of each seed instance.
-    An edge between a seed pixel and its 4-neighbour of another label is a silhouette of that seed
-    unless the neighbour lies in front of it: another seed with a smaller median depth, or a non-seed
-    point closer than the seed's median depth.  Neighbours without a point (or outside the image) are
-    background.  ``uv`` is the edge's midpoint (x = column, y = row).
-    """
-    h, w = labels.shape
-    P = np.pad(labels, 1, constant_values=-1)
-    Z = np.pad(zimg, 1, constant_values=np.nan)
-    seed = labels > 0
-    zu = np.where(seed, zmed[np.maximum(labels, 0)], np.inf)
-    out_l, out_uv = [], []
-    for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-        nb = P[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
-        edge = seed & (nb != labels)
-        zn = np.full((h, w), np.inf)
-        on_seed = edge & (nb > 0)
-        zn[on_seed] = zmed[nb[on_seed]]
-        other = edge & (nb == 0)
-        zz = Z[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
-        zn[other] = np.where(np.isfinite(zz[other]), zz[other], np.inf)
-        rows, cols = np.nonzero(edge & (zn > zu))
-        out_l.append(labels[rows, cols])
-        out_uv.append(np.c_[cols + 0.5 * dc, rows + 0.5 * dr])
-    lab = np.concatenate(out_l)
-    uv = np.concatenate(out_uv).astype(np.float64)
-    order = np.argsort(lab, kind="stable")
-    return lab[order], uv[order]
-
-
-def silhouette_incidence(
-    labels: np.ndarray,
-    centres: np.ndarray,
-    K: np.ndarray,
-    seed_radius: float,
-    origin: tuple[int, int] = (0, 0),
-) -> np.ndarray:
-    """(m,) incidence angle, radians, of each landmark on a vertical-cylinder model of the panicle.
-
-    In the image rows within one seed radius of a landmark's projection the seed pixels span
-    ``[u_min, u_max]``; the landmark's centre lies on a cylinder of radius ``half width - r_px`` about
-    the span's mid-line, so ``sin(incidence) = |u - u_mid| / (half width - r_px)``, clipped to 1.
-    ``origin`` : (row, col) of ``labels[0, 0]`` in the image of ``K`` (a crop of it).
-    """
-    h, w = labels.shape
-    o_r, o_c = int(origin[0]), int(origin[1])
-    seed = labels > 0
-    cols = np.arange(w) + o_c
-    any_row = seed.any(axis=1)
-    lo = np.where(any_row, np.where(seed, cols[None], w + o_c).min(axis=1), -1)
-    hi = np.where(any_row, np.where(seed, cols[None], -1).max(axis=1), -1)
-    uv, z = cam.project(centres, K)
-    out = np.full(len(centres), np.pi / 2)
-    for k, ((u, v), zz) in enumerate(zip(uv, z)):
-        if not (np.isfinite(u) and zz > 0):
-            continue
-        rpx = K[0, 0] * seed_radius / zz
-        r0, r1 = max(int(math.floor(v - rpx)) - o_r, 0), min(int(math.ceil(v + rpx)) - o_r, h - 1)
-        if r1 < r0:
-            continue
-        ok = hi[r0 : r1 + 1] >= 0
-        if not ok.any():
-            continue
-        a, b = lo[r0 : r1 + 1][ok].min(), hi[r0 : r1 + 1][ok].max()
-        half = 0.5 * (b - a + 1) - rpx
-        s = abs(u - 0.5 * (a + b)) / max(half, 1e-9)
-        out[k] = math.asin(min(s, 1.0))
-    return out
-
-
-# ------------------------------------------------------------------ per-seed fit
 
 
 def fit_seed(
@@ -333,30 +214,9 @@ def fit_seeds(
     J[:, 3] = -1.0 / sig
     res = np.empty(len(seg))
     active = np.ones(m, bool)
-    iu = np.triu_indices(nv)
     for _ in range(int(iterations)):
-        d = P - c[sp]
-        n = np.sqrt(np.einsum("ij,ij->i", d, d))
-        res[: len(P)] = n - r[sp]
-        J[: len(P), :3] = d / -n[:, None]
-        if len(D):
-            cq = c[sq]
-            perp = cq - np.einsum("ij,ij->i", D, cq)[:, None] * D
-            mq = np.sqrt(np.einsum("ij,ij->i", perp, perp))
-            res[len(P) :] = mq - r[sq]
-            J[len(P) :, :3] = perp / mq[:, None]
-        res /= sig
-        J[:, :3] /= sig[:, None]
-        wgt = 1.0 / np.maximum(1.0, np.abs(res) / huber)
-        H = np.zeros((m, nv, nv))
-        for a_, b_ in zip(*iu):
-            H[:, a_, b_] = H[:, b_, a_] = np.bincount(seg, J[:, a_] * J[:, b_] * wgt, m)
-        g = np.stack([np.bincount(seg, J[:, k] * wgt * res, m) for k in range(nv)], 1)
-        if free:
-            H[:, 3, 3] += 1.0 / radius_sigma**2
-            g[:, 3] += (r - radius) / radius_sigma**2
-        tr = np.trace(H, axis1=1, axis2=2)
-        dx = -np.linalg.solve(H + 1e-9 * tr[:, None, None] * np.eye(nv)[None], g[..., None])[..., 0]
+        _whitened_residuals(P, sp, D, sq, c, r, sig, res, J)
+        dx = _seed_steps(seg, J[:, :nv], res, m, r, radius=radius, radius_sigma=radius_sigma, huber=huber)
         dx[~active] = 0.0
         c = c + dx[:, :3]
         if free:
@@ -365,6 +225,61 @@ def fit_seeds(
         if not active.any():
             break
     return c, r
+
+
+def _whitened_residuals(
+    P: np.ndarray,
+    sp: np.ndarray,
+    D: np.ndarray,
+    sq: np.ndarray,
+    c: np.ndarray,
+    r: np.ndarray,
+    sig: np.ndarray,
+    res: np.ndarray,
+    J: np.ndarray,
+) -> None:
+    """Fill ``res`` (p + q,) and ``J[:, :3]`` with the whitened residuals of :func:`fit_seeds` and their
+    derivatives in the centres: first the points' ``|x - c| - r``, then the rays' ``distance(c, ray) - r``,
+    each over its standard deviation ``sig``.  ``J[:, 3]`` (the radius column, ``-1 / sig``) is fixed."""
+    d = P - c[sp]
+    n = np.sqrt(np.einsum("ij,ij->i", d, d))
+    res[: len(P)] = n - r[sp]
+    J[: len(P), :3] = d / -n[:, None]
+    if len(D):
+        cq = c[sq]
+        perp = cq - np.einsum("ij,ij->i", D, cq)[:, None] * D
+        mq = np.sqrt(np.einsum("ij,ij->i", perp, perp))
+        res[len(P) :] = mq - r[sq]
+        J[len(P) :, :3] = perp / mq[:, None]
+    res /= sig
+    J[:, :3] /= sig[:, None]
+
+
+def _seed_steps(
+    seg: np.ndarray,
+    J: np.ndarray,
+    res: np.ndarray,
+    m: int,
+    r: np.ndarray,
+    *,
+    radius: float,
+    radius_sigma: float,
+    huber: float,
+) -> np.ndarray:
+    """(m, nv) Gauss-Newton steps of :func:`fit_seeds`, one per seed, from the normal equations summed per
+    seed (``seg``: the seed of each residual) with Huber weights; nv = ``J.shape[1]``, 4 with the radius
+    free under its Gaussian prior, else 3."""
+    nv = J.shape[1]
+    wgt = 1.0 / np.maximum(1.0, np.abs(res) / huber)
+    H = np.zeros((m, nv, nv))
+    for a_, b_ in zip(*np.triu_indices(nv)):
+        H[:, a_, b_] = H[:, b_, a_] = np.bincount(seg, J[:, a_] * J[:, b_] * wgt, m)
+    g = np.stack([np.bincount(seg, J[:, k] * wgt * res, m) for k in range(nv)], 1)
+    if nv == 4:
+        H[:, 3, 3] += 1.0 / radius_sigma**2
+        g[:, 3] += (r - radius) / radius_sigma**2
+    tr = np.trace(H, axis1=1, axis2=2)
+    return -np.linalg.solve(H + 1e-9 * tr[:, None, None] * np.eye(nv)[None], g[..., None])[..., 0]
 
 
 def frame_landmarks(
@@ -392,7 +307,9 @@ def frame_landmarks(
     K = np.asarray(K, dtype=np.float64)
     pix = pixels_from_points(P, K) if pixels is None else np.asarray(pixels, dtype=np.int64)
     if pix.shape != (len(P), 2):
-        raise InputError(f"pixels must be (n, 2) = ({len(P)}, 2) (row, col); got shape {pix.shape}")
+        raise InputError(
+            f"pixels must be (n, 2) = ({len(P)}, 2) (row, col); got shape {shape_text(pix.shape)}"
+        )
     sel = raw > 0
     if keep is not None:
         sel &= np.asarray(keep, bool)
@@ -402,65 +319,141 @@ def frame_landmarks(
     seed_ids = np.unique(raw[raw > 0])
     inst = np.zeros(len(raw), np.int64)
     inst[raw > 0] = np.searchsorted(seed_ids, raw[raw > 0]) + 1
+    crop = _crop_labels(pix, inst, P[:, 2], int(width), int(height), config.fill_px)
+    if crop is None:
+        return empty_landmarks()
+    ev = _seed_evidence(P, inst, crop, config)
+    cand = np.unique(inst[sel])
+    cand = cand[
+        (ev.n_points[cand] >= config.min_pixels)
+        & (ev.n_inner[cand] >= config.min_interior)
+        & (ev.n_edges[cand] >= config.min_contour)
+    ]
+    if not len(cand):
+        return empty_landmarks()
     r0 = float(seed_radius)
-    Kinv = np.linalg.inv(K)
-    # Work inside the points' bounding box (a panicle fills a few per cent of a frame): outside it every
-    # pixel is background, so labels, boundaries and silhouettes there are the same as in the full image.
+    C = _fit_candidates(P, inst, cand, ev, K, r0, config)
+    return _with_covariances(C, seed_ids[cand - 1], crop, K, r0, config)
+
+
+class _Crop(NamedTuple):
+    """A frame's label image inside its points' bounding box (:func:`_crop_labels`).
+
+    labels, zimg : (h, w) from :func:`label_image`.  pixels : (n, 2) int64 (row, col) of each point in
+    the crop, -1 for points outside the image.  inside : (n,) bool, points inside the image.
+    origin : (row, col) of the crop's first pixel in the image.
+    """
+
+    labels: np.ndarray
+    zimg: np.ndarray
+    pixels: np.ndarray
+    inside: np.ndarray
+    origin: tuple[int, int]
+
+
+def _crop_labels(
+    pix: np.ndarray, inst: np.ndarray, z: np.ndarray, width: int, height: int, fill_px: int
+) -> _Crop | None:
+    """The label image of the points' bounding box, padded for the hole filling; None when no point
+    lies inside the image.
+
+    A panicle fills a few per cent of a frame: outside the box every pixel is background, so labels,
+    boundaries and silhouettes there are the same as in the full image.
+    """
     inside = (pix[:, 0] >= 0) & (pix[:, 0] < height) & (pix[:, 1] >= 0) & (pix[:, 1] < width)
     if not inside.any():
-        return empty_landmarks()
-    pad = int(config.fill_px) + 2
+        return None
+    pad = int(fill_px) + 2
     o_r, o_c = max(int(pix[inside, 0].min()) - pad, 0), max(int(pix[inside, 1].min()) - pad, 0)
     e_r, e_c = (
         min(int(pix[inside, 0].max()) + pad + 1, int(height)),
         min(int(pix[inside, 1].max()) + pad + 1, int(width)),
     )
     pixc = np.where(inside[:, None], pix - np.array([o_r, o_c]), -1)
-    labels, zimg = label_image(pixc, inst, P[:, 2], (e_r - o_r, e_c - o_c), config.fill_px)
+    labels, zimg = label_image(pixc, inst, z, (e_r - o_r, e_c - o_c), fill_px)
+    return _Crop(labels, zimg, pixc, inside, (o_r, o_c))
+
+
+class _SeedEvidence(NamedTuple):
+    """What a frame's image says about each compact seed label 0..L-1 (:func:`_seed_evidence`).
+
+    zmed : (L,) median depth, metres (inf for label 0).  edge_label : (e,) label of each silhouette edge,
+    sorted; edge_uv : (e, 2) its midpoint in image coordinates (x = column, y = row).  inner : (n,) bool,
+    seed points at least ``interior_px`` from any boundary.  n_points, n_inner, n_edges : (L,) counts of
+    points, interior points and silhouette edges per label.
+    """
+
+    zmed: np.ndarray
+    edge_label: np.ndarray
+    edge_uv: np.ndarray
+    inner: np.ndarray
+    n_points: np.ndarray
+    n_inner: np.ndarray
+    n_edges: np.ndarray
+
+
+def _seed_evidence(P: np.ndarray, inst: np.ndarray, crop: _Crop, config: LandmarkConfig) -> _SeedEvidence:
+    """Each seed's median depth, silhouette edges and interior points; P : (n, 3) points, inst : (n,)
+    compact labels."""
+    o_r, o_c = crop.origin
     dist = np.zeros(len(P))
-    dist[inside] = boundary_distance(labels)[pixc[inside, 0], pixc[inside, 1]]
-    # Each instance's median depth.
+    dist[crop.inside] = boundary_distance(crop.labels)[
+        crop.pixels[crop.inside, 0], crop.pixels[crop.inside, 1]
+    ]
     zmed = np.full(int(inst.max()) + 1, np.inf)
     uniq, med = grouped_median(P[:, 2], inst)
     zmed[uniq] = med
     zmed[0] = np.inf
-    e_lab, e_uv = silhouette_edges(labels, zimg, zmed)
+    e_lab, e_uv = silhouette_edges(crop.labels, crop.zimg, zmed)
     e_uv += np.array([o_c, o_r], dtype=np.float64)
-    eu, es, ec = np.unique(e_lab, return_index=True, return_counts=True)
+    eu, ec = np.unique(e_lab, return_counts=True)
     n_edges = np.zeros(len(zmed), np.int64)
     n_edges[eu] = ec
     n_pts = np.bincount(inst, minlength=len(zmed))
     is_inner = (inst > 0) & (dist >= config.interior_px)
     n_inner = np.bincount(inst[is_inner], minlength=len(zmed))
-    cand = np.unique(inst[sel])
-    cand = cand[
-        (n_pts[cand] >= config.min_pixels)
-        & (n_inner[cand] >= config.min_interior)
-        & (n_edges[cand] >= config.min_contour)
-    ]
-    if not len(cand):
-        return empty_landmarks()
-    slot = np.full(len(zmed), -1, np.int64)
+    return _SeedEvidence(zmed, e_lab, e_uv, is_inner, n_pts, n_inner, n_edges)
+
+
+def _fit_candidates(
+    P: np.ndarray,
+    inst: np.ndarray,
+    cand: np.ndarray,
+    ev: _SeedEvidence,
+    K: np.ndarray,
+    r0: float,
+    config: LandmarkConfig,
+) -> np.ndarray:
+    """(k, 3) sphere centres of the candidate labels ``cand`` (k,), from their interior points and
+    silhouette rays (:func:`fit_seeds`); r0 : mean seed radius, metres."""
+    slot = np.full(len(ev.zmed), -1, np.int64)
     slot[cand] = np.arange(len(cand))
-    pts_k = np.nonzero(is_inner & (slot[inst] >= 0))[0]
-    ray_k = np.nonzero(slot[e_lab] >= 0)[0]
-    rays = np.c_[e_uv[ray_k], np.ones(len(ray_k))] @ Kinv.T
+    pts_k = np.nonzero(ev.inner & (slot[inst] >= 0))[0]
+    ray_k = np.nonzero(slot[ev.edge_label] >= 0)[0]
+    rays = np.c_[ev.edge_uv[ray_k], np.ones(len(ray_k))] @ np.linalg.inv(K).T
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
     C, _ = fit_seeds(
         P[pts_k],
         slot[inst[pts_k]],
         rays,
-        slot[e_lab[ray_k]],
+        slot[ev.edge_label[ray_k]],
         len(cand),
         radius=r0,
         depth_sigma=config.depth_sigma_factor * r0,
-        ray_sigma=config.contour_sigma_px * zmed[cand] / K[0, 0],
+        ray_sigma=config.contour_sigma_px * ev.zmed[cand] / K[0, 0],
         radius_sigma=config.radius_sigma_factor * r0,
         huber=config.huber,
         iterations=config.fit_iterations,
     )
-    ids = seed_ids[cand - 1]
-    inc = silhouette_incidence(labels, C, K, r0, origin=(o_r, o_c))
+    return C
+
+
+def _with_covariances(
+    C: np.ndarray, ids: np.ndarray, crop: _Crop, K: np.ndarray, r0: float, config: LandmarkConfig
+) -> Landmarks:
+    """The :class:`Landmarks` of centres C (k, 3) with instance ids (k,): those seen at an incidence whose
+    cosine is at least ``min_cos_incidence``, with covariances widened by ``1 / cos(incidence)``."""
+    inc = silhouette_incidence(crop.labels, C, K, r0, origin=crop.origin)
     cosi = np.cos(inc)
     ok = cosi >= config.min_cos_incidence
     C, ids, inc, cosi = C[ok], ids[ok], inc[ok], cosi[ok]

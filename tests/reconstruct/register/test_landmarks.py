@@ -1,4 +1,5 @@
-"""Tests of reconstruct.landmarks against closed-form geometry and a naive ray-cast oracle."""
+"""Tests of reconstruct.register.landmarks, .silhouette and .matching against closed-form geometry and a
+naive ray-cast oracle."""
 
 from __future__ import annotations
 
