@@ -1,4 +1,11 @@
-"""TODO: module docstring."""
+"""Point-to-plane ICP between two frames' clouds, the paper's pairwise step (``pair_method="icp"``).
+
+:func:`prepare_icp_cloud` downsamples one frame's points (seed points or all of them) once;
+:func:`icp_clouds` runs coarse-to-fine point-to-plane ICP (Open3D) between two prepared clouds
+and derives the edge's information from its final correspondences (:func:`plane_information`).
+Transforms map the source camera frame into the target camera frame; information matrices follow
+Open3D's pose-graph convention (a perturbation in the source frame, rotation first).
+"""
 
 from __future__ import annotations
 
@@ -6,15 +13,17 @@ import contextlib
 from typing import NamedTuple
 
 import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
 
 from reconstruct import camera as cam
-from reconstruct.check import InputError
+from reconstruct.check import InputError, check_points, shape_text
 from reconstruct.register.config import RegisterConfig
 from reconstruct.register.pair import PairResult
 
 
-class Cloud(NamedTuple):
-    """A frame's cloud prepared for ICP (:func:`prepare_cloud`).
+class IcpCloud(NamedTuple):
+    """A frame's cloud prepared for ICP (:func:`prepare_icp_cloud`).
 
     target : open3d PointCloud, voxel-downsampled, at most ``max_target_points``, with normals
         (the dense side: ICP's target, point-to-plane).
@@ -27,21 +36,22 @@ class Cloud(NamedTuple):
 
 
 def _subset(pcd, n: int, seed: int):
+    """``pcd`` itself when it has at most ``n`` points, else a random subset of ``n`` (generator ``seed``),
+    in the points' order."""
     if len(pcd.points) <= n:
         return pcd
     keep = np.sort(np.random.default_rng(seed).choice(len(pcd.points), n, replace=False))
     return pcd.select_by_index(keep.tolist())
 
 
-def prepare_cloud(points: np.ndarray, config: RegisterConfig = RegisterConfig()) -> Cloud:
-    """Downsample one frame's points for ICP; see :class:`Cloud`.
+def prepare_icp_cloud(points: np.ndarray, config: RegisterConfig | None = None) -> IcpCloud:
+    """Downsample one frame's points for ICP; see :class:`IcpCloud`.
 
     points : (n, 3) float, metres, camera frame.  Voxel size ``config.voxel_m``;
     the caps keep deterministic random subsets; normals from the neighbours
     within ``normal_radius_m`` (at most ``normal_max_nn``).
     """
-    import open3d as o3d
-
+    config = RegisterConfig() if config is None else config
     pts = np.asarray(points, dtype=np.float64)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     if config.voxel_m > 0 and len(pts):
@@ -51,7 +61,7 @@ def prepare_cloud(points: np.ndarray, config: RegisterConfig = RegisterConfig())
         pcd.estimate_normals(
             o3d.geometry.KDTreeSearchParamHybrid(radius=config.normal_radius_m, max_nn=config.normal_max_nn)
         )
-    return Cloud(pcd, _subset(pcd, config.max_points, 1))
+    return IcpCloud(pcd, _subset(pcd, config.max_points, 1))
 
 
 def plane_information(
@@ -78,12 +88,11 @@ def plane_information(
 
 @contextlib.contextmanager
 def _open3d_one_thread():
-    """Open3D on one thread inside the block: its ICP sums correspondences on OpenMP threads in
-    whatever order they finish, so on several threads the result differs in the last bit from run
-    to run (measured: a different pose hash in each of three processes; one thread: the same, and
-    no slower on two cores)."""
-    import open3d as o3d
+    """Open3D on one thread inside the block, so that ICP gives the same bytes in every run.
 
+    Open3D's ICP sums correspondences on OpenMP threads in whatever order they finish, so on several
+    threads its result differs in the last bit from run to run (see docs/notes/registration.md).
+    """
     prev = o3d.utility.get_max_threads()
     o3d.utility.set_max_threads(1)
     try:
@@ -93,9 +102,9 @@ def _open3d_one_thread():
 
 
 def icp_clouds(
-    src: Cloud, dst: Cloud, T_init: np.ndarray, config: RegisterConfig = RegisterConfig()
+    src: IcpCloud, dst: IcpCloud, T_init: np.ndarray, config: RegisterConfig | None = None
 ) -> PairResult:
-    """Coarse-to-fine point-to-plane ICP of ``src.source`` onto ``dst.target`` (clouds from :func:`prepare_cloud`).
+    """Coarse-to-fine point-to-plane ICP of ``src.source`` onto ``dst.target`` (:func:`prepare_icp_cloud`).
 
     The information is :func:`plane_information` of the final correspondences (source points with a
     target within the final distance), with their RMS point-to-plane residual as standard deviation
@@ -103,9 +112,7 @@ def icp_clouds(
     of the matched source points: stereo errors are correlated over a seed (block matching, and the
     depth smeared across the seed's edges), so its thousands of points are not independent.
     """
-    import open3d as o3d
-    from scipy.spatial import cKDTree
-
+    config = RegisterConfig() if config is None else config
     reg = o3d.pipelines.registration
     T = np.asarray(T_init, dtype=np.float64).copy()
     s, d = src.source, dst.target
@@ -138,26 +145,24 @@ def icp_clouds(
 
 
 def pairwise_icp(
-    src_pts: np.ndarray, dst_pts: np.ndarray, T_init: np.ndarray, config: RegisterConfig = RegisterConfig()
+    src_pts: np.ndarray, dst_pts: np.ndarray, T_init: np.ndarray, config: RegisterConfig | None = None
 ) -> PairResult:
     """Point-to-plane ICP of two point sets, each in its own camera frame.
 
     src_pts, dst_pts : (n, 3) / (m, 3) float, metres (e.g. high-confidence seed points).
     T_init : (4, 4) initial guess of the source-to-target transform (the refined prior
-    ``inv(T_j) @ T_i``).  Both sets are downsampled and get normals as in :func:`prepare_cloud`;
+    ``inv(T_j) @ T_i``).  Both sets are downsampled and get normals as in :func:`prepare_icp_cloud`;
     ICP runs at the distances ``config.icp_distances_m`` in turn (coarse to fine).
 
     Point-to-plane rather than point-to-point: a seed is a smooth, strongly
     curved ellipsoid seen by two cameras that sample its surface at different
     places; the tangent-plane residual does not pull source points onto the
-    target's samples and converges in a few iterations (on a synthetic seed
-    cloud it recovers a 1 mm / 0.5 deg motion to about 0.01 mm / 0.01 deg).
+    target's samples and converges in a few iterations.
     """
-    for name, p in (("src_pts", src_pts), ("dst_pts", dst_pts)):
-        p = np.asarray(p)
-        if p.ndim != 2 or p.shape[1] != 3:
-            raise InputError(f"{name} must be (n, 3) float; got shape {p.shape}")
+    config = RegisterConfig() if config is None else config
+    src_pts = check_points(src_pts, what="src_pts")
+    dst_pts = check_points(dst_pts, what="dst_pts")
     T_init = np.asarray(T_init, dtype=np.float64)
     if T_init.shape != (4, 4):
-        raise InputError(f"T_init must be (4, 4); got shape {T_init.shape}")
-    return icp_clouds(prepare_cloud(src_pts, config), prepare_cloud(dst_pts, config), T_init, config)
+        raise InputError(f"T_init must be (4, 4); got shape {shape_text(T_init.shape)}")
+    return icp_clouds(prepare_icp_cloud(src_pts, config), prepare_icp_cloud(dst_pts, config), T_init, config)

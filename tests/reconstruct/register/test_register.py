@@ -313,7 +313,8 @@ def test_chain_poses_composes_relative_transforms():
 
 def test_prior_information_is_a_conservative_model_of_the_kinematic_error():
     """Monte Carlo of arm-kinematics poses T @ E @ J (E: 0.3 deg about a random axis and 3 mm in a random
-    direction, shared by both frames; J: 0.03 deg / 0.3 mm per axis per frame, as bench.synth draws them).
+    direction, shared by both frames; J: 0.03 deg / 0.3 mm per axis per frame, as bench.synthetic draws
+    them).
 
     Measured when written (2000 draws): per-axis RMS of the relative pose's error, rotation / translation,
     0.07 deg / 0.68 mm at 0 deg apart (heights differ) up to 0.15 deg / 1.47 mm at 45 deg; the model's
@@ -350,12 +351,12 @@ def test_prior_information_is_a_conservative_model_of_the_kinematic_error():
 def test_fuse_relative_weights_by_information():
     Ta = np.eye(4)
     Tb = cam.small_transform([0.0, 0.01, 0.0], [0.002, 0.0, 0.0])
-    I = np.eye(6) * 1e6
-    T, H = reg.fuse_relative(Ta, I, Tb, I)
+    info = np.eye(6) * 1e6
+    T, H = reg.fuse_relative(Ta, info, Tb, info)
     half = cam.small_transform([0.0, 0.005, 0.0], [0.001, 0.0, 0.0])
     np.testing.assert_allclose(T, half, atol=1e-6)
-    np.testing.assert_allclose(H, 2 * I)
-    T, _ = reg.fuse_relative(Ta, I * 1e6, Tb, I)  # a far more certain first measurement wins
+    np.testing.assert_allclose(H, 2 * info)
+    T, _ = reg.fuse_relative(Ta, info * 1e6, Tb, info)  # a far more certain first measurement wins
     np.testing.assert_allclose(T, Ta, atol=1e-7)
 
 
@@ -486,8 +487,8 @@ def test_variant_switches_take_effect(tiny_frames):
     for a, b in zip(ours.results, full.results):  # same shift search, different ICP points
         np.testing.assert_array_equal(a.T_init, b.T_init)
         assert not np.array_equal(a.pair.T, b.pair.T)
-    n_seed = len(reg.prepare_cloud(frames[0].seed_points(0.5)).target.points)
-    n_all = len(reg.prepare_cloud(frames[0].points).target.points)
+    n_seed = len(reg.prepare_icp_cloud(frames[0].seed_points(0.5)).target.points)
+    n_all = len(reg.prepare_icp_cloud(frames[0].points).target.points)
     assert n_all > n_seed
     arm = pose_errors(np.stack([f.T_prior for f in frames]), truth)["trans_mm_median"]
     for out in (no_shift, full, ours):
@@ -499,7 +500,8 @@ def test_variant_switches_take_effect(tiny_frames):
 
 @pytest.fixture(scope="module")
 def tiny_stereo_frames(tiny_panicle):
-    """SGBM frame clouds of tiny p000 (the pipeline's stereo and dataset masks), as the pipeline registers them."""
+    """SGBM frame clouds of tiny p000 (the pipeline's stereo and dataset masks), as the pipeline
+    registers them."""
     from reconstruct.pipeline import PipelineConfig, frame_clouds
 
     p = tiny_panicle
