@@ -1,4 +1,29 @@
-"""TODO: module docstring."""
+"""The renderer interface and the rasterisation contract every back end keeps.
+
+Every back end draws the same picture of a coloured cloud seen by an OpenCV
+pinhole camera (x right, y down, z forward; pose ``T_world_cam`` camera-to-world;
+metres; the centre of the top-left pixel is ``(u, v) = (0, 0)``):
+
+* A point at camera depth ``z > NEAR_M`` whose centre projects to ``(u, v)``
+  is drawn only when its centre pixel ``(floor(u + 1/2), floor(v + 1/2))`` lies
+  inside the image (OpenGL clips a point by its centre: a wide point whose
+  centre is outside does not spill into the border).
+* ``point_size = k`` pixels: the point covers the k x k square of pixels ``i``
+  with ``u - k/2 < i <= u + k/2`` (rows likewise).  For odd ``k`` that is the
+  square centred on ``round(u)``; for even ``k`` it is anchored on ``floor(u)``
+  (pixels ``floor(u) - k/2 + 1 .. floor(u) + k/2``), which is what OpenGL's
+  point rasterisation does (``tests/metrics/test_render.py`` checks it on llvmpipe).
+* Nearest depth wins; equal depths go to the lower point index.
+* The depth image holds the camera z (metres, float32) of the winning point,
+  0 where no point landed; the RGB image is the winner's colour, black where empty.
+
+A cloud can be validated and converted once with :func:`prepare_cloud`; every
+``render*`` method accepts either ``(points, colors)`` arrays or a
+:class:`PreparedCloud` (with ``colors=None``), and back ends cache their
+device copies on it.  A back end subclasses :class:`Renderer` and implements
+``_render`` (one full view); it may override ``_render_patches`` to compute
+only the windows of :meth:`Renderer.render_patches`.
+"""
 
 from __future__ import annotations
 
@@ -62,7 +87,8 @@ def prepare_cloud(points: Any, colors: Any, labels: Any = None) -> PreparedCloud
         lab = np.asarray(labels)
         if lab.shape != (pts.shape[0],) or not np.issubdtype(lab.dtype, np.integer):
             raise InputError(
-                f"labels must be ({pts.shape[0]},) integers (one per point); got {lab.dtype} {shape_text(lab.shape)}"
+                f"labels must be ({pts.shape[0]},) integers (one per point); "
+                f"got {lab.dtype} {shape_text(lab.shape)}"
             )
         lab = lab.astype(np.int64)
     return PreparedCloud(pts, check_colors(colors, pts.shape[0]), lab)
@@ -80,11 +106,11 @@ def without_label(cloud: PreparedCloud, label: int | None) -> PreparedCloud:
     return PreparedCloud(cloud.points[keep], cloud.colors[keep], cloud.labels[keep])
 
 
-# ---------------------------------------------------------------- base
-
-
 class Renderer:
-    """Common interface; subclasses implement :meth:`_render` (and may override the rest).
+    """Common interface of the back ends.
+
+    Subclasses implement ``_render`` and may override ``_render_patches``; the public methods
+    validate their inputs once and call them.
 
     Parameters
     ----------
@@ -128,7 +154,8 @@ class Renderer:
 
         Returns
         -------
-        :class:`Render` with ``rgb`` (height, width, 3) uint8 and ``depth`` (height, width) float32 metres, 0 = empty.
+        :class:`Render` with ``rgb`` (height, width, 3) uint8 and ``depth`` (height, width) float32
+        metres, 0 = empty.
         """
         cloud = prepare_cloud(points, colors)
         K, T, w, h = check_camera(K, T_world_cam, width, height)
@@ -184,11 +211,26 @@ class Renderer:
         c, hs = check_windows(centres, half_sizes)
         if len(c) == 0:
             return []
-        full = self._render(without_label(cloud, exclude_label), K, T, w, h)
-        return [crop_window(full, int(x), int(y), int(s)) for (x, y), s in zip(c, hs)]
+        return self._render_patches(cloud, K, T, w, h, c, hs, exclude_label)
 
     def _render(self, cloud: PreparedCloud, K: np.ndarray, T: np.ndarray, w: int, h: int) -> Render:
+        """One full view of a validated cloud and camera (what a back end implements)."""
         raise NotImplementedError
+
+    def _render_patches(
+        self,
+        cloud: PreparedCloud,
+        K: np.ndarray,
+        T: np.ndarray,
+        w: int,
+        h: int,
+        centres: np.ndarray,
+        half_sizes: np.ndarray,
+        exclude_label: int | None,
+    ) -> list[Render]:
+        """Windows of validated inputs (at least one): by default crops of one full :meth:`_render`."""
+        full = self._render(without_label(cloud, exclude_label), K, T, w, h)
+        return [crop_window(full, int(x), int(y), int(s)) for (x, y), s in zip(centres, half_sizes)]
 
 
 def crop_window(full: Render, x: int, y: int, s: int) -> Render:

@@ -3,7 +3,9 @@
 OSMesa contexts are costly to create and a pyrender ``Mesh`` binds to the
 context it was first drawn in, so every user in a process shares one
 renderer, resized on demand.  ``PYOPENGL_PLATFORM`` must be set before
-OpenGL is imported: this module sets it to ``osmesa`` when unset.
+OpenGL is imported: this module sets it to ``osmesa`` when unset, and imports
+pyrender (and with it OpenGL) only inside :func:`import_pyrender`, so that importing
+the module has no effect on the platform.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ import atexit
 import os
 import warnings
 
+import numpy as np
+
 _RENDERER = None
 _PID = None
 
@@ -19,17 +23,17 @@ _PID = None
 def import_pyrender():
     """Import pyrender for off-screen use (sets PYOPENGL_PLATFORM, numpy-2 shim)."""
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-    import numpy as np
-
     if not hasattr(np, "infty"):
         np.infty = np.inf  # pyrender's Mesh.bounds uses np.infty, removed in numpy 2
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)
+            # Here, not at the top: OpenGL reads PYOPENGL_PLATFORM once, when pyrender first imports it.
             import pyrender
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise ImportError(
-            f"the osmesa renderer needs pyrender with PyOpenGL>=3.1.7 and Debian's libosmesa6 ({exc}); run `make setup`"
+            "the osmesa renderer needs pyrender with PyOpenGL>=3.1.7 and Debian's libosmesa6 "
+            f"({exc}); run `make setup`"
         ) from exc
     return pyrender
 

@@ -1,12 +1,17 @@
-"""TODO: module docstring."""
+"""The ``numpy`` back end: a plain float64 projector, the reference the fast back ends are tested against.
+
+It transcribes the contract of :mod:`metrics.render.base` directly: project every point
+in float64, drop those behind the near plane or with their centre pixel outside the image,
+write every point's k x k square explicitly, and keep the nearest point per pixel with a
+lexicographic sort (pixel, then depth, then point index).  The tests keep their own naive
+per-point loop as a second oracle.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, camera_frame
-
-# ---------------------------------------------------------------- numpy reference
 
 
 class NumpyRenderer(Renderer):
@@ -15,6 +20,7 @@ class NumpyRenderer(Renderer):
     name = "numpy"
 
     def _render(self, cloud: PreparedCloud, K: np.ndarray, T: np.ndarray, w: int, h: int) -> Render:
+        """Project, write the squares, keep the nearest per pixel (see the module docstring)."""
         k = self.point_size
         rgb = np.zeros((h, w, 3), np.uint8)
         depth = np.zeros((h, w), np.float32)

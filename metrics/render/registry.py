@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib
-from collections.abc import Sequence
 
 from metrics.render.base import Renderer
 from reconstruct.check import InputError
@@ -34,8 +33,3 @@ def get_renderer(name: str, *, point_size: int = 1, device: str = "cpu") -> Rend
     module, cls = BACKENDS[name].split(":")
     backend = getattr(importlib.import_module(module), cls)
     return backend(point_size, device=device) if name == "splat" else backend(point_size)
-
-
-def renderer_names() -> Sequence[str]:
-    """The valid renderer names."""
-    return RENDERERS

@@ -1,23 +1,38 @@
-"""TODO: module docstring."""
+"""The ``splat`` back end: a torch z-buffer point splatter, on the CPU or CUDA.
+
+It keeps the contract of :mod:`metrics.render.base` exactly (the tests compare it with the
+numpy projector and with OSMesa):
+
+* Project in float32 with the intrinsics folded into one 3x3 matrix, relative to the
+  cloud's mean (so that float32 keeps sub-millimetre precision far from the origin).
+* Pack ``key = depth_bits << 32 | point_index`` into one int64: positive float32 bit
+  patterns order like the floats, so the smallest key is the nearest point and, among
+  equal depths, the lower index.
+* ``scatter_reduce('amin')`` the keys into a buffer of anchors (a point's anchor is its
+  last covered pixel ``floor(u + k/2)``); a separable k x k minimum filter over the keys
+  then gives the k x k squares with the depth test.
+* Decode colour and depth from the winning key.
+
+The cloud is kept in Morton order (coherent scatters) in blocks of :data:`SPLAT_BLOCK`
+points whose projected bounding boxes bound where they can land: a full render only
+fills, filters and decodes the bounding box of the cloud's projection, and
+:meth:`SplatRenderer.render_patches` only projects the blocks that can reach its windows.
+"""
 
 from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 
-from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, prepare_cloud, without_label
+from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, without_label
 from reconstruct.camera import invert
-from reconstruct.check import InputError, check_camera, check_windows
+from reconstruct.check import InputError
 
 _INT64_MAX = (1 << 63) - 1
-_LOW32 = (1 << 32) - 1
-
-
-# ---------------------------------------------------------------- torch splat
 
 
 @contextlib.contextmanager
@@ -63,8 +78,8 @@ def morton_order(points: np.ndarray) -> np.ndarray:
     """Permutation (n,) int64 sorting (n, 3) points along a 3D Morton (Z-order) curve.
 
     Points are quantised to a 1024^3 grid over their bounding box; consecutive points in
-    the result are spatially close, which makes projected pixels coherent
-    (scatter_reduce runs several times faster) and lets blocks of points be culled.
+    the result are spatially close, which makes the scattered pixels coherent in memory
+    and lets blocks of points be culled.
     The order of points in one grid cell is unspecified (nothing depends on it).
     """
     n = points.shape[0]
@@ -82,18 +97,105 @@ def _box_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.stack([np.where(np.array(bits, bool), hi, lo) for bits in np.ndindex(2, 2, 2)], axis=1)
 
 
+def _margin_px(point_size: int) -> float:
+    """Pixels by which a block's projected bounds are grown before testing them against a box."""
+    return point_size / 2.0 + 1.0
+
+
+def _centre_test_implied(rect: tuple[int, int, int, int], k: int, w: int, h: int) -> bool:
+    """Whether every anchor in the sub-grid ``rect`` has its centre pixel inside the w x h image.
+
+    An anchor ``q = floor(u + k/2)`` in ``rect = (x0, y0, cols, rows)`` means ``u`` in
+    ``[x0 - k/2, x0 + cols - k/2)``; when that range lies in ``[-1/2, w - 1/2)`` (and the rows'
+    likewise) the anchor test implies the centre-pixel test, which can then be skipped.
+    """
+    x0, y0, gw, gh = rect
+    return (
+        2 * x0 >= k - 1
+        and 2 * y0 >= k - 1
+        and 2 * (x0 + gw) <= 2 * w + k - 1
+        and 2 * (y0 + gh) <= 2 * h + k - 1
+    )
+
+
+def _is_live(box: tuple[int, int, int, int]) -> bool:
+    """Whether a clipped box ``(x0, x1, y0, y1)`` (inclusive) holds at least one pixel."""
+    return box[0] <= box[1] and box[2] <= box[3]
+
+
+def _pad_window(win: Render | None, x: int, y: int, s: int, box: tuple[int, int, int, int]) -> Render:
+    """The (2s + 1)-square window centred at pixel (x, y), holding ``win`` (the render of its clipped
+    ``box``) and empty elsewhere; all empty for ``win`` None."""
+    side = 2 * s + 1
+    rgb = np.zeros((side, side, 3), np.uint8)
+    depth = np.zeros((side, side), np.float32)
+    if win is not None:
+        x0, _, y0, _ = box
+        oy, ox = y0 - (y - s), x0 - (x - s)
+        rgb[oy : oy + win.rgb.shape[0], ox : ox + win.rgb.shape[1]] = win.rgb
+        depth[oy : oy + win.rgb.shape[0], ox : ox + win.rgb.shape[1]] = win.depth
+    return Render(rgb, depth)
+
+
+class _BlockBounds(NamedTuple):
+    """Projected pixel bounds of every block of points (arrays over blocks).
+
+    umin, umax, vmin, vmax : (m,) float64 pixel bounds (meaningful where ``front``).
+    front : (m,) bool, the block lies in front of the near plane.
+    straddle : (m,) bool, the block straddles the near plane (cannot be bounded).
+    """
+
+    umin: np.ndarray
+    umax: np.ndarray
+    vmin: np.ndarray
+    vmax: np.ndarray
+    front: np.ndarray
+    straddle: np.ndarray
+
+
+def _projection_box(
+    bounds: _BlockBounds | None, k: int, w: int, h: int
+) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
+    """The pixel box ``(x0, x1, y0, y1)`` (inclusive) that the cloud can reach, with the (m,) bool
+    blocks to splat; None when no block can land in the image."""
+    if bounds is None:
+        return None
+    umin, umax, vmin, vmax, front, straddle = bounds
+    g = _margin_px(k)
+    inside = front & (umax >= -g) & (umin <= w - 1 + g) & (vmax >= -g) & (vmin <= h - 1 + g)
+    if straddle.any():
+        box = (0, w - 1, 0, h - 1)
+    elif inside.any():
+        box = (
+            max(0, int(np.floor(umin[inside].min() - g))),
+            min(w - 1, int(np.ceil(umax[inside].max() + g))),
+            max(0, int(np.floor(vmin[inside].min() - g))),
+            min(h - 1, int(np.ceil(vmax[inside].max() + g))),
+        )
+    else:
+        return None
+    return box, inside | straddle
+
+
 @dataclass(frozen=True, eq=False)
 class _SplatData:
-    """Device copy of a cloud for the splat renderer (points in Morton order)."""
+    """Device copy of a cloud for the splat renderer (points in Morton order).
 
-    origin: np.ndarray  # (3,) float64, subtracted from the points before the float32 cast
-    xyz: Any  # torch (3, n) float32, points - origin, Morton order
-    keys: Any  # torch (n,) int64 work buffer; low 32 bits = original point index
-    packed: Any  # torch (n + 1,) int32 RGBA bytes; slot 0 = empty (black), slot i + 1 = point i
-    corners: (
-        np.ndarray
-    )  # (m, 8, 3) float64 corners of the bounding box of each block of SPLAT_BLOCK points (relative)
-    labels: Any  # torch (n,) int64 labels in Morton order, or None
+    origin : (3,) float64, subtracted from the points before the float32 cast.
+    xyz : torch (3, n) float32, points - origin, in Morton order.
+    keys : torch (n,) int64 work buffer; its low 32 bits hold the original point index.
+    packed : torch (n + 1,) int32 RGBA bytes; slot 0 = empty (black), slot i + 1 = point i.
+    corners : (m, 8, 3) float64 corners of the bounding box of each block of :data:`SPLAT_BLOCK`
+        points (relative to ``origin``).
+    labels : torch (n,) int64 labels in Morton order, or None.
+    """
+
+    origin: np.ndarray
+    xyz: Any
+    keys: Any
+    packed: Any
+    corners: np.ndarray
+    labels: Any
 
 
 class SplatRenderer(Renderer):
@@ -120,7 +222,8 @@ class SplatRenderer(Renderer):
             ) from None
         if dev.type == "cuda" and not torch.cuda.is_available():
             raise InputError(
-                f"device {device!r} requested but torch.cuda.is_available() is False (CPU torch build or no GPU)"
+                f"device {device!r} requested but torch.cuda.is_available() is False "
+                "(CPU torch build or no GPU)"
             )
         self.device = dev
 
@@ -130,37 +233,41 @@ class SplatRenderer(Renderer):
     # -- data
 
     def _data(self, cloud: PreparedCloud) -> _SplatData:
+        """The cloud's device copy, built on first use and cached on the cloud per device."""
         key = ("splat", str(self.device))
         data = cloud.cache.get(key)
         if data is None:
-            pts = cloud.points
-            n = pts.shape[0]
-            if n >= (1 << 31) - 1:
-                raise InputError(f"the splat renderer packs point indices in 31 bits; got {n} points")
-            order = morton_order(pts)
-            origin = pts.mean(axis=0) if n else np.zeros(3)
-            rel = (pts[order] - origin).astype(np.float32)
-            keys = np.zeros((n, 2), np.int32)  # little-endian int64: [low, high]
-            keys[:, 0] = order
-            rgba = np.zeros((n + 1, 4), np.uint8)
-            rgba[1:, :3] = cloud.colors
-            m = -(-n // SPLAT_BLOCK)
-            pad = np.concatenate([rel, np.repeat(rel[-1:], m * SPLAT_BLOCK - n, axis=0)]) if n else rel
-            blocks = pad.reshape(m, SPLAT_BLOCK, 3) if n else np.zeros((0, SPLAT_BLOCK, 3), np.float32)
-            data = _SplatData(
-                origin=origin,
-                xyz=torch.from_numpy(np.ascontiguousarray(rel.T)).to(self.device),
-                keys=torch.from_numpy(keys.reshape(-1)).view(torch.int64).to(self.device),
-                packed=torch.from_numpy(rgba.view(np.int32).reshape(-1)).to(self.device),
-                corners=_box_corners(
-                    blocks.min(axis=1).astype(np.float64), blocks.max(axis=1).astype(np.float64)
-                ),
-                labels=None
-                if cloud.labels is None
-                else torch.from_numpy(cloud.labels[order]).to(self.device),
-            )
+            data = self._build_data(cloud)
             cloud.cache[key] = data
         return data
+
+    def _build_data(self, cloud: PreparedCloud) -> _SplatData:
+        """Morton-order the cloud, pack its keys and colours, and bound its blocks (:class:`_SplatData`)."""
+        pts = cloud.points
+        n = pts.shape[0]
+        if n >= (1 << 31) - 1:
+            raise InputError(f"the splat renderer packs point indices in 31 bits; got {n} points")
+        order = morton_order(pts)
+        origin = pts.mean(axis=0) if n else np.zeros(3)
+        rel = (pts[order] - origin).astype(np.float32)
+        keys = np.zeros((n, 2), np.int32)  # little-endian int64: [low, high]
+        keys[:, 0] = order
+        rgba = np.zeros((n + 1, 4), np.uint8)
+        rgba[1:, :3] = cloud.colors
+        m = -(-n // SPLAT_BLOCK)
+        pad = np.concatenate([rel, np.repeat(rel[-1:], m * SPLAT_BLOCK - n, axis=0)]) if n else rel
+        blocks = pad.reshape(m, SPLAT_BLOCK, 3) if n else np.zeros((0, SPLAT_BLOCK, 3), np.float32)
+        labels = None if cloud.labels is None else torch.from_numpy(cloud.labels[order]).to(self.device)
+        return _SplatData(
+            origin=origin,
+            xyz=torch.from_numpy(np.ascontiguousarray(rel.T)).to(self.device),
+            keys=torch.from_numpy(keys.reshape(-1)).view(torch.int64).to(self.device),
+            packed=torch.from_numpy(rgba.view(np.int32).reshape(-1)).to(self.device),
+            corners=_box_corners(
+                blocks.min(axis=1).astype(np.float64), blocks.max(axis=1).astype(np.float64)
+            ),
+            labels=labels,
+        )
 
     # -- kernels
 
@@ -171,7 +278,6 @@ class SplatRenderer(Renderer):
         (x0, y0, cols, rows) restricts it to a sub-grid (default: all of it).  Slot 0 collects
         rejected points; slot ``1 + (row - y0) * cols + (col - x0)`` is an anchor.
         """
-
         k = self.point_size
         wp, hp = w + k - 1, h + k - 1
         x0, y0, gw, gh = rect if rect is not None else (0, 0, wp, hp)
@@ -187,17 +293,8 @@ class SplatRenderer(Renderer):
         u = uvz[0].div_(z)
         v = uvz[1].div_(z)
         valid = z > NEAR_M
-        # The centre pixel floor(u + 1/2) must lie in the image.  An anchor q = floor(u + k/2)
-        # in the sub-grid means u in [x0 - k/2, x0 + gw - k/2): when that range is inside
-        # [-1/2, w - 1/2) (rect away from the borders) the anchor test below implies it.
-        implied = (
-            rect is not None
-            and 2 * x0 >= k - 1
-            and 2 * y0 >= k - 1
-            and 2 * (x0 + gw) <= 2 * w + k - 1
-            and 2 * (y0 + gh) <= 2 * h + k - 1
-        )
-        if not implied:
+        # The centre pixel floor(u + 1/2) must lie in the image (unless the anchor test implies it).
+        if rect is None or not _centre_test_implied(rect, k, w, h):
             valid &= u >= -0.5
             valid &= u < w - 0.5
             valid &= v >= -0.5
@@ -213,16 +310,12 @@ class SplatRenderer(Renderer):
             valid &= qv < y0 + gh
         slot = qv.sub_(y0).mul_(gw).add_(qu.sub_(x0 - 1))  # 1 + (qv - y0) gw + (qu - x0)
         slot = slot.masked_fill_(~valid, 0.0).long()
-        if sel is None:
-            keys = data.keys
-        else:
-            keys = torch.index_select(data.keys, 0, sel)
+        keys = data.keys if sel is None else torch.index_select(data.keys, 0, sel)
         keys.view(torch.int32)[1::2].copy_(z.view(torch.int32))
         return slot, keys
 
     def _min_filter(self, grid, rows: int, cols: int):
         """k x k minimum filter of a (rows + k - 1, cols + k - 1) key grid -> (rows, cols)."""
-
         k = self.point_size
         if k == 1:
             return grid
@@ -236,7 +329,6 @@ class SplatRenderer(Renderer):
 
     def _decode(self, data: _SplatData, keys) -> Render:
         """Keys (rows, cols) int64 -> Render (numpy); only covered pixels are gathered."""
-
         rows, cols = keys.shape
         halves = keys.contiguous().view(torch.int32).view(rows * cols, 2)
         hit = torch.nonzero(halves[:, 0] != -1).squeeze(1)  # the empty key's low half is -1
@@ -249,35 +341,20 @@ class SplatRenderer(Renderer):
         depth[at] = win[:, 1].contiguous().view(torch.float32).cpu().numpy()
         return Render(rgb.reshape(rows, cols, 3), depth.reshape(rows, cols))
 
-    # -- public
+    # -- views
 
     def _render(self, cloud: PreparedCloud, K: np.ndarray, T: np.ndarray, w: int, h: int) -> Render:
         """Full image: splat only over the bounding box of the cloud's projection."""
         data = self._data(cloud)
         rgb = np.zeros((h, w, 3), np.uint8)
         depth = np.zeros((h, w), np.float32)
-        bounds = self._block_bounds(data, K, T)
-        if bounds is None:
+        reach = _projection_box(self._block_bounds(data, K, T), self.point_size, w, h)
+        if reach is None:
             return Render(rgb, depth)
-        umin, umax, vmin, vmax, front, straddle = bounds
-        g = self.point_size / 2.0 + 1.0
-        inside = front & (umax >= -g) & (umin <= w - 1 + g) & (vmax >= -g) & (vmin <= h - 1 + g)
-        if straddle.any():
-            box = (0, w - 1, 0, h - 1)
-        elif inside.any():
-            box = (
-                max(0, int(np.floor(umin[inside].min() - g))),
-                min(w - 1, int(np.ceil(umax[inside].max() + g))),
-                max(0, int(np.floor(vmin[inside].min() - g))),
-                min(h - 1, int(np.ceil(vmax[inside].max() + g))),
-            )
-        else:
-            return Render(rgb, depth)
-        keep = inside | straddle
+        box, keep = reach
         sel = None if keep.mean() > 0.9 else self._block_points(data, np.flatnonzero(keep))
-        ((x0, x1, y0, y1), win) = next(
-            iter(zip([box], self._render_boxes(data, K, T, w, h, [box], sel, None)))
-        )
+        (win,) = self._render_boxes(data, K, T, w, h, [box], sel, None)
+        x0, x1, y0, y1 = box
         rgb[y0 : y1 + 1, x0 : x1 + 1] = win.rgb
         depth[y0 : y1 + 1, x0 : x1 + 1] = win.depth
         return Render(rgb, depth)
@@ -285,12 +362,13 @@ class SplatRenderer(Renderer):
     def _render_boxes(
         self, data: _SplatData, K, T, w: int, h: int, boxes, sel, exclude_label
     ) -> list[Render]:
-        """Render pixel boxes (x0, x1, y0, y1 inclusive, inside the image) from the points ``sel`` (None = all).
+        """Render pixel boxes (x0, x1, y0, y1 inclusive, inside the image) from the points ``sel``.
+
+        ``sel`` holds Morton positions (None = all points); ``exclude_label`` leaves a label out.
 
         One key buffer spans the anchors that can reach any box (the last covered pixel of a
         point is its anchor, so a box's anchors span the box grown by k - 1 right and down).
         """
-
         k = self.point_size
         gx0, gy0 = min(b[0] for b in boxes), min(b[2] for b in boxes)
         gw = max(b[1] for b in boxes) + k - gx0
@@ -309,63 +387,51 @@ class SplatRenderer(Renderer):
             out.append(self._decode(data, self._min_filter(sub, y1 - y0 + 1, x1 - x0 + 1)))
         return out
 
-    def render_patches(
+    def _render_patches(
         self,
-        points: Any,
-        colors: Any,
-        K: Any,
-        T_world_cam: Any,
-        width: int,
-        height: int,
-        centres: Any,
-        half_sizes: Any,
-        *,
-        exclude_label: int | None = None,
+        cloud: PreparedCloud,
+        K: np.ndarray,
+        T: np.ndarray,
+        w: int,
+        h: int,
+        centres: np.ndarray,
+        half_sizes: np.ndarray,
+        exclude_label: int | None,
     ) -> list[Render]:
-        """As :meth:`Renderer.render_patches`, computing only the windows.
+        """The windows of :meth:`Renderer.render_patches`, computing only the windows.
 
         Blocks of Morton-ordered points whose projected bounding box misses every window
         (grown by k pixels) are skipped; the rest are splatted into one key buffer over the
         windows' bounding box, and the minimum filter and decoding run on each window alone.
         """
-        cloud = prepare_cloud(points, colors)
-        K, T, w, h = check_camera(K, T_world_cam, width, height)
-        c, hs = check_windows(centres, half_sizes)
-        if len(c) == 0:
-            return []
         if exclude_label is not None and cloud.labels is None:
             without_label(cloud, exclude_label)  # raises the usual message
         data = self._data(cloud)
-        boxes = []  # window boxes clipped to the image: x0, x1, y0, y1 (inclusive); empty when x0 > x1
-        for (x, y), s in zip(c.tolist(), hs.tolist()):
-            boxes.append((max(x - s, 0), min(x + s, w - 1), max(y - s, 0), min(y + s, h - 1)))
-        live = [b for b in boxes if b[0] <= b[1] and b[2] <= b[3]]
+        windows = list(zip(centres.tolist(), half_sizes.tolist()))
+        # window boxes clipped to the image: x0, x1, y0, y1 (inclusive); empty when x0 > x1
+        boxes = [
+            (max(x - s, 0), min(x + s, w - 1), max(y - s, 0), min(y + s, h - 1)) for (x, y), s in windows
+        ]
+        live = [b for b in boxes if _is_live(b)]
         wins = iter(
             self._render_boxes(data, K, T, w, h, live, self._cull(data, K, T, live), exclude_label)
             if live
             else []
         )
-        out = []
-        for (x, y), s, (x0, x1, y0, y1) in zip(c.tolist(), hs.tolist(), boxes):
-            side = 2 * s + 1
-            rgb = np.zeros((side, side, 3), np.uint8)
-            depth = np.zeros((side, side), np.float32)
-            if x0 <= x1 and y0 <= y1:
-                r = next(wins)
-                oy, ox = y0 - (y - s), x0 - (x - s)
-                rgb[oy : oy + r.rgb.shape[0], ox : ox + r.rgb.shape[1]] = r.rgb
-                depth[oy : oy + r.rgb.shape[0], ox : ox + r.rgb.shape[1]] = r.depth
-            out.append(Render(rgb, depth))
-        return out
+        return [
+            _pad_window(next(wins) if _is_live(box) else None, x, y, s, box)
+            for ((x, y), s), box in zip(windows, boxes)
+        ]
 
-    def _block_bounds(self, data: _SplatData, K: np.ndarray, T: np.ndarray):
+    # -- culling
+
+    def _block_bounds(self, data: _SplatData, K: np.ndarray, T: np.ndarray) -> _BlockBounds | None:
         """Projected pixel bounds of every block of points, or None for an empty cloud.
 
-        Returns ``(umin, umax, vmin, vmax, front, straddle)``, arrays over blocks.  A block's
-        camera-frame bounding box (from its 8 world corners) in front of the near plane
-        (``front``) bounds ``x/z`` and ``y/z`` at its corners (both are monotone in x, y and
-        in z there); a block that straddles the near plane cannot be bounded (``straddle``);
-        the rest lie behind it.
+        A block's camera-frame bounding box (from its 8 world corners) in front of the near
+        plane (``front``) bounds ``x/z`` and ``y/z`` at its corners (both are monotone in x, y
+        and in z there); a block that straddles the near plane cannot be bounded
+        (``straddle``); the rest lie behind it.
         """
         if data.corners.shape[0] == 0:
             return None
@@ -381,11 +447,10 @@ class SplatRenderer(Renderer):
         umax = K[0, 0] * rx.max(axis=1) + K[0, 2]
         vmin = K[1, 1] * ry.min(axis=1) + K[1, 2]
         vmax = K[1, 1] * ry.max(axis=1) + K[1, 2]
-        return umin, umax, vmin, vmax, front, (~front) & (zmax > NEAR_M)
+        return _BlockBounds(umin, umax, vmin, vmax, front, (~front) & (zmax > NEAR_M))
 
     def _block_points(self, data: _SplatData, blocks: np.ndarray):
         """Morton positions (torch int64) of the points in the given blocks."""
-
         n = data.xyz.shape[1]
         idx = (blocks[:, None] * SPLAT_BLOCK + np.arange(SPLAT_BLOCK)[None, :]).reshape(-1)
         return torch.from_numpy(idx[idx < n]).to(self.device)
@@ -396,7 +461,7 @@ class SplatRenderer(Renderer):
         if bounds is None or not boxes:
             return self._block_points(data, np.zeros(0, np.int64))
         umin, umax, vmin, vmax, front, straddle = bounds
-        g = self.point_size / 2.0 + 1.0
+        g = _margin_px(self.point_size)
         bx = np.asarray(boxes, dtype=np.float64)  # (j, 4): x0, x1, y0, y1
         hit = (
             (umax[:, None] >= bx[:, 0] - g)

@@ -1,4 +1,4 @@
-"""Renderers (metrics.render) and cloud files (metrics.cloud_io).
+"""Renderers (metrics.render) and cloud files (reconstruct.io.cloud).
 
 Oracles: a naive per-point loop written here (independent of metrics.render),
 closed-form projections of single points, and the back ends against each other.
