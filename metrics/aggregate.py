@@ -15,6 +15,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
+from scipy import stats
 
 from reconstruct.check import InputError
 
@@ -41,7 +42,9 @@ class MeanCI(NamedTuple):
 class ImageMeans(NamedTuple):
     """Per-image means of a per-seed column.
 
-    images : (i,) the distinct image ids, ascending.  means : (i,) float64.  counts : (i,) int64 seeds per image.
+    images : (i,) the distinct image ids, ascending.
+    means : (i,) float64.
+    counts : (i,) int64 seeds per image.
     """
 
     images: np.ndarray
@@ -50,6 +53,7 @@ class ImageMeans(NamedTuple):
 
 
 def _values(values: Any, what: str = "values") -> np.ndarray:
+    """Flatten to float64 and refuse NaN (a NaN score is a bug upstream, not a value to average)."""
     v = np.asarray(values, dtype=np.float64).reshape(-1)
     if np.isnan(v).any():
         raise InputError(f"{what} contain NaN ({int(np.isnan(v).sum())} of {v.size})")
@@ -61,10 +65,8 @@ def mean_ci(values: Iterable[float], *, confidence: float = CONFIDENCE) -> MeanC
 
     Equals ``scipy.stats.t.interval(confidence, n - 1, loc=mean, scale=s / sqrt(n))``;
     the bounds are NaN for fewer than two values (no spread to estimate), and equal the
-    mean when all values are equal.  Raises ValueError for no values or NaN values.
+    mean when all values are equal.  Raises InputError for no values or NaN values.
     """
-    from scipy import stats
-
     if not 0.0 < confidence < 1.0:
         raise InputError(f"confidence must be in (0, 1); got {confidence!r}")
     v = _values(values if isinstance(values, np.ndarray) else list(values))
@@ -108,7 +110,7 @@ def across_panicles(
     """``(1/P) Σ_p`` with a confidence interval.
 
     ``per_panicle`` is a mapping panicle id -> score, a sequence of scores, or a sequence
-    of result objects (e.g. :class:`metrics.score.PanicleScore`) with ``metric`` naming
+    of result objects (e.g. :class:`metrics.panicle_score.PanicleScore`) with ``metric`` naming
     the attribute to take (``"ab_mse"``, ``"ab_ssim"``, ...).
     """
     items = list(per_panicle.values()) if isinstance(per_panicle, Mapping) else list(per_panicle)

@@ -5,7 +5,7 @@ A patch is the square ``[c - s, c + s]²`` around the integer centre pixel
 The seed's circle is the pixels within ``radius`` of ``c``; the ring of
 context around it lets the gradient, the Laplacian and the SSIM window be
 evaluated on every circle pixel without reaching the square's border (see
-:mod:`metrics.scores`).
+:mod:`metrics.similarity`).
 
 Intensity: ITU-R BT.601 luma ``0.299 R + 0.587 G + 0.114 B`` of the RGB values
 / 255, then min/max normalisation with the minimum and maximum taken over the
@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from metrics.similarity import SSIM_HALF_WINDOW
-from reconstruct.check import InputError
+from reconstruct.check import InputError, shape_text
 
 CONTEXT_PX = SSIM_HALF_WINDOW + 1
 """Context ring around the circle, pixels: SSIM window reach (5) + Laplacian reach (1)."""
@@ -54,7 +54,7 @@ def luma(image) -> np.ndarray:
     """(h, w) float64 luma in [0, 1] of an (h, w, 3) uint8 RGB image (or an (h, w) uint8 gray one)."""
     img = np.asarray(image)
     if img.dtype != np.uint8 or not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)):
-        raise InputError(f"image must be (h, w, 3) or (h, w) uint8; got {img.dtype} {img.shape}")
+        raise InputError(f"image must be (h, w, 3) or (h, w) uint8; got {img.dtype} {shape_text(img.shape)}")
     if img.ndim == 2:
         return img.astype(np.float64) / 255.0
     r, g, b = LUMA_601
@@ -74,12 +74,16 @@ def centre_pixel(centre) -> tuple[int, int]:
 
 
 def circle_mask(radius: float) -> np.ndarray:
-    """(2s + 1, 2s + 1) bool: pixels within ``radius`` of the centre pixel (s = :func:`half_size`).  Read-only."""
+    """(2s + 1, 2s + 1) bool: pixels within ``radius`` of the centre pixel (s = :func:`half_size`).
+
+    The array is cached and shared, hence read-only.
+    """
     return _circle_mask(float(radius))
 
 
 @functools.lru_cache(maxsize=4096)
 def _circle_mask(radius: float) -> np.ndarray:
+    """Cached body of :func:`circle_mask` (read-only, since every caller shares the array)."""
     s = half_size(radius)
     yy, xx = np.mgrid[-s : s + 1, -s : s + 1]
     out = xx * xx + yy * yy <= radius * radius
@@ -112,7 +116,7 @@ def cut_patch(image, centre, radius: float) -> Patch:
     centre : (u, v) sub-pixel seed centre (OpenCV pixel coordinates).
     radius : circle radius in pixels, > 0.
 
-    Raises ValueError when the square leaves the image (the sampler skips such seeds).
+    Raises InputError when the square leaves the image (the sampler skips such seeds).
     """
     if not (radius > 0 and math.isfinite(radius)):
         raise InputError(f"radius must be a positive number of pixels; got {radius!r}")
@@ -120,8 +124,8 @@ def cut_patch(image, centre, radius: float) -> Patch:
     h, w = img.shape[:2]
     if not patch_fits(centre, radius, w, h):
         raise InputError(
-            f"patch of radius {radius:.1f} px (+{CONTEXT_PX} px context) at {tuple(float(c) for c in centre)} "
-            f"leaves the {w}x{h} image"
+            f"patch of radius {radius:.1f} px (+{CONTEXT_PX} px context) at "
+            f"{tuple(float(c) for c in centre)} leaves the {w}x{h} image"
         )
     x, y = centre_pixel(centre)
     s = half_size(radius)
@@ -134,5 +138,7 @@ def patch_from_crop(crop, radius: float, origin: tuple[int, int] = (0, 0)) -> Pa
     circle = circle_mask(radius)
     crop = np.asarray(crop)
     if crop.shape[:2] != circle.shape:
-        raise InputError(f"crop must be {circle.shape} for radius {radius}; got {crop.shape[:2]}")
+        raise InputError(
+            f"crop must be {shape_text(circle.shape)} for radius {radius}; got {shape_text(crop.shape[:2])}"
+        )
     return Patch(normalise(luma(crop), circle), circle, (int(origin[0]), int(origin[1])))

@@ -19,8 +19,8 @@ the draw depends only on the config's seed, the frame's index and the mask,
 never on Python's ``hash`` or the order frames are visited.
 
 Only the band's columns plus a margin of ``2 * max_radius_px`` are read from
-the mask (an 85-view panicle at 1440 x 1080 has 130M mask pixels; the slab
-is ~40 % of them).
+the mask: a panicle's masks are its largest input, and with the default band the slab
+is well under half of each mask (sizes in ``docs/notes/scoring.md``).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 
 from metrics.patches import CONTEXT_PX
-from reconstruct.check import InputError
+from reconstruct.check import InputError, shape_text
 
 
 @dataclass(frozen=True)
@@ -110,7 +110,9 @@ def instance_stats(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     """
     m = np.asarray(mask)
     if m.ndim != 2 or not np.issubdtype(m.dtype, np.integer):
-        raise InputError(f"mask must be an (h, w) integer array of instance ids; got {m.dtype} {m.shape}")
+        raise InputError(
+            f"mask must be an (h, w) integer array of instance ids; got {m.dtype} {shape_text(m.shape)}"
+        )
     rows, cols = np.nonzero(m)  # seed pixels only: masks are mostly background
     if rows.size == 0:
         z = np.zeros(0)
@@ -158,7 +160,9 @@ def _candidate_table(
     """Columns (ids, u, v, radius, area, confidence) of the instances that pass λ's filters, by id."""
     m = np.asarray(mask)
     if m.ndim != 2:
-        raise InputError(f"mask must be an (h, w) integer array of instance ids; got shape {m.shape}")
+        raise InputError(
+            f"mask must be an (h, w) integer array of instance ids; got shape {shape_text(m.shape)}"
+        )
     h, w = m.shape
     c0, c1 = slab_columns(w, config)
     ids, area, cu, cv = instance_stats(m[:, c0:c1])
@@ -184,6 +188,7 @@ def _candidate_table(
 
 
 def _samples(table: tuple[np.ndarray, ...], rows) -> list[SeedSample]:
+    """The :class:`SeedSample` of each row index in ``rows`` of a candidate table."""
     ids, cu, cv, radius, area, conf = table
     return [
         SeedSample(int(ids[j]), float(cu[j]), float(cv[j]), float(radius[j]), int(area[j]), float(conf[j]))

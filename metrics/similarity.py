@@ -11,9 +11,8 @@ photo patch α with a render patch β, both grayscale and min/max normalised
 * ``REL_ik = MSE_ik / ((1/N) Σ_pixels |∇α|²)`` — :func:`relative_gradient_mse`, an
   extra: the gradient error relative to the photo patch's own gradient energy.
   0 is a perfect render, 1 is no better than an empty (flat) render.  The plain
-  MSE grows with how textured a capture's seeds are (its panicle means follow the
-  photos' gradient energy with Pearson r = 0.93 over the ten small-tier
-  panicles), so only the relative error is comparable between captures.
+  MSE grows with how textured a capture's seeds are (see ``docs/notes/scoring.md``),
+  so only the relative error is comparable between captures.
 * ``SSIM_ik = SSIM(L(α), L(β))`` — :func:`laplacian_ssim`.  L is
   :func:`laplacian`, the 5-point stencil ``[[0, 1, 0], [1, -4, 1], [0, 1, 0]]``.
 
@@ -31,8 +30,9 @@ neighbourhood.  Without a mask both reduce to the usual whole-image means
 from __future__ import annotations
 
 import numpy as np
+from scipy import ndimage
 
-from reconstruct.check import InputError
+from reconstruct.check import InputError, shape_text
 
 SSIM_SIGMA = 1.5
 """Standard deviation of the Gaussian SSIM window, pixels (Wang et al. 2004)."""
@@ -54,19 +54,26 @@ PSNR_CAP_DB = 100.0
 
 
 def _as_pair(a, b, what: str = "images") -> tuple[np.ndarray, np.ndarray]:
+    """Two 2-D float64 arrays of one shape (``what`` names them in the message)."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     if a.ndim != 2 or a.shape != b.shape:
-        raise InputError(f"{what} must be two 2-D arrays of the same shape; got {a.shape} and {b.shape}")
+        raise InputError(
+            f"{what} must be two 2-D arrays of the same shape; "
+            f"got {shape_text(a.shape)} and {shape_text(b.shape)}"
+        )
     return a, b
 
 
 def _as_mask(mask, shape: tuple[int, int]) -> np.ndarray:
+    """A bool mask of ``shape`` selecting at least one pixel (None = every pixel)."""
     if mask is None:
         return np.ones(shape, bool)
     m = np.asarray(mask)
     if m.shape != shape or m.dtype != bool:
-        raise InputError(f"mask must be a bool array of shape {shape}; got {m.dtype} {m.shape}")
+        raise InputError(
+            f"mask must be a bool array of shape {shape_text(shape)}; got {m.dtype} {shape_text(m.shape)}"
+        )
     if not m.any():
         raise InputError("mask selects no pixel")
     return m
@@ -87,13 +94,12 @@ def ssim_map(a, b, *, data_range: float | None = None) -> np.ndarray:
     not meaningful (the window leaves the image): :func:`ssim` and :func:`laplacian_ssim`
     exclude them.  ``data_range`` None = max - min over both images; it must be > 0.
     """
-    from scipy import ndimage
-
     a, b = _as_pair(a, b)
     side = 2 * SSIM_HALF_WINDOW + 1
     if min(a.shape) < side:
         raise InputError(
-            f"SSIM needs images of at least {side}x{side} pixels (Gaussian window σ {SSIM_SIGMA}); got {a.shape}"
+            f"SSIM needs images of at least {side}x{side} pixels (Gaussian window σ {SSIM_SIGMA}); "
+            f"got {shape_text(a.shape)}"
         )
     L = _data_range(a, b) if data_range is None else float(data_range)
     if not L > 0:
@@ -111,7 +117,8 @@ def ssim_map(a, b, *, data_range: float | None = None) -> np.ndarray:
 
 
 def ssim(a, b, *, data_range: float | None = None) -> float:
-    """Mean SSIM of two 2-D images (Wang et al. 2004: Gaussian window σ 1.5, K1 0.01, K2 0.03, population covariance).
+    """Mean SSIM of two 2-D images (Wang et al. 2004: Gaussian window σ 1.5, K1 0.01, K2 0.03, population
+    covariance).
 
     Equals ``skimage.metrics.structural_similarity(a, b, gaussian_weights=True, sigma=1.5,
     use_sample_covariance=False, data_range=L)``: the map averaged without the 5-pixel border.
@@ -131,10 +138,16 @@ def ssim(a, b, *, data_range: float | None = None) -> float:
 
 
 def gradient(img) -> tuple[np.ndarray, np.ndarray]:
-    """Image gradient ``(d/dy, d/dx)`` (rows, columns) by ``numpy.gradient``: central differences, unit spacing."""
+    """Image gradient ``(d/dy, d/dx)`` of an (h, w) image by ``numpy.gradient`` (central differences).
+
+    Unit pixel spacing; returns two (h, w) float64 arrays: the derivative along the rows, then along
+    the columns.
+    """
     img = np.asarray(img, dtype=np.float64)
     if img.ndim != 2 or min(img.shape) < 2:
-        raise InputError(f"gradient needs a 2-D image of at least 2x2 pixels; got shape {img.shape}")
+        raise InputError(
+            f"gradient needs a 2-D image of at least 2x2 pixels; got shape {shape_text(img.shape)}"
+        )
     gy, gx = np.gradient(img)
     return gy, gx
 
@@ -174,12 +187,13 @@ def relative_gradient_mse(alpha, beta, mask=None) -> float:
 
 
 def laplacian(img) -> np.ndarray:
-    """5-point discrete Laplacian ``f[i-1,j] + f[i+1,j] + f[i,j-1] + f[i,j+1] - 4 f[i,j]`` (edge pixels replicated)."""
-    from scipy import ndimage
+    """5-point discrete Laplacian ``f[i-1,j] + f[i+1,j] + f[i,j-1] + f[i,j+1] - 4 f[i,j]``.
 
+    Edge pixels are replicated (``mode="nearest"``); (h, w) in, (h, w) float64 out.
+    """
     img = np.asarray(img, dtype=np.float64)
     if img.ndim != 2:
-        raise InputError(f"laplacian needs a 2-D image; got shape {img.shape}")
+        raise InputError(f"laplacian needs a 2-D image; got shape {shape_text(img.shape)}")
     return ndimage.laplace(img, mode="nearest")
 
 
