@@ -5,6 +5,7 @@ image's seed mask (:mod:`metrics.sampler`); for each seed k the photo patch
 α_ik is cut from ``left/<frame>.png`` and the render patch β_ik from the cloud
 rendered into the same camera (only the patch windows are rendered); both are
 grayscale and min/max normalised (:mod:`metrics.patches`); then
+(:func:`metrics.seed_scores.score_seed`, measures from :mod:`metrics.similarity`)
 
 * ``mse_ik  = gradient_mse(α, β, circle)``   (mean |∇α - ∇β|² over the circle),
 * ``ssim_ik = laplacian_ssim(α, β, circle)`` (SSIM of the Laplacians, averaged over the circle),
@@ -19,13 +20,20 @@ use :func:`metrics.aggregate.across_panicles`.
 Leave-one-view-out (``leave_one_view_out=True``): camera i is rendered again
 without the points whose source frame is i, so a view cannot score well just
 by re-projecting its own stereo points; reported beside the plain scores.
+
+:func:`score_panicle` reads as its steps: check and prepare the inputs; per frame, load
+the mask, scores and photo (the next frame in a background thread), sample the seeds,
+render their patch windows and score each seed (:mod:`metrics.seed_scores`); assemble the
+per-seed table; summarise it into a :class:`PanicleScore`.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -33,11 +41,19 @@ from typing import Any
 import numpy as np
 
 from metrics.aggregate import panicle_mean
-from metrics.patches import CONTEXT_PX, centre_pixel, cut_patch, half_size, patch_from_crop
-from metrics.render import RENDERERS, get_renderer, prepare_cloud, torch_threads
-from metrics.sampler import SamplerConfig, sample_seeds
-from metrics.similarity import gradient_mse, laplacian_ssim, psnr, relative_gradient_mse
-from reconstruct.check import InputError
+from metrics.patches import CONTEXT_PX
+from metrics.render import (
+    RENDERERS,
+    PreparedCloud,
+    Render,
+    Renderer,
+    get_renderer,
+    prepare_cloud,
+    torch_threads,
+)
+from metrics.sampler import SamplerConfig, SeedSample, sample_seeds
+from metrics.seed_scores import patch_windows, score_seed
+from reconstruct.check import InputError, shape_text
 
 log = logging.getLogger(__name__)
 
@@ -72,14 +88,15 @@ class ScoreConfig:
 
     smooth_sigma_px: float = 1.0
     """Gaussian pre-smoothing (pixels) of both grey patches before the gradient and the Laplacian
-    (derivative-of-Gaussian / Laplacian-of-Gaussian); 0 = the paper's plain operators. Renders of
-    point clouds are speckled per pixel, and plain 3x3 derivatives mostly compare that speckle: on
-    the tiny tier the leave-one-view-out SSIM of plain Laplacians does not respond to pose noise,
-    with 1 px it falls from 0.072 to 0.037 between noise scales 0 and 4 (bench: /tmp/lovo.py in the
-    closing note of issue 3). PSNR is always computed on the unsmoothed patches."""
+    (derivative-of-Gaussian / Laplacian-of-Gaussian); 0 = the paper's plain operators.  Renders of
+    point clouds are speckled per pixel, and plain 3x3 derivatives mostly compare that speckle
+    instead of the seeds' shape (measurements in ``docs/notes/scoring.md``).  PSNR is always
+    computed on the unsmoothed patches."""
+
     torch_threads: int | None = 1
     """torch intra-op threads while scoring (restored after; None = leave torch's setting).  The
-    patch renders are many small tensor ops, faster on one thread than on two busy cores."""
+    patch renders are many small tensor ops, which run faster on one thread than spread over busy
+    cores."""
 
     def __post_init__(self):
         if self.renderer not in RENDERERS:
@@ -90,15 +107,16 @@ class ScoreConfig:
 
 @dataclass(frozen=True)
 class PanicleScore:
-    """Scores of one panicle's reconstruction.
+    """Scores of one panicle's reconstruction (which way each improves: :data:`LOWER_IS_BETTER`).
 
+    panicle_id : the panicle's id.
     ab_mse, ab_ssim, psnr : means over all sampled seeds (NaN never: a panicle without
         seeds raises).  lower ab_mse / higher ab_ssim = better.
     n_seeds : sampled seeds in all images.  n_images : images that contributed a seed.
     renderer, point_size : how β was rendered.
     lovo_ab_mse, lovo_ab_ssim, lovo_psnr : leave-one-view-out means, None when not requested.
     rel_ab_mse, lovo_rel_ab_mse : means of the per-seed relative gradient error
-        (:func:`metrics.scores.relative_gradient_mse`) over the seeds whose photo patch is not flat;
+        (:func:`metrics.similarity.relative_gradient_mse`) over the seeds whose photo patch is not flat;
         the lovo one None when not requested.  Unlike ab_mse they do not grow with how
         textured the photos are, so they are the scores to compare between captures.
     seeds : per-seed columns (:data:`SEED_COLUMNS`), arrays of length n_seeds; ``image`` is
@@ -161,7 +179,8 @@ TABLE_FIELDS = (
     "rel_ab_mse",
     "lovo_rel_ab_mse",
 )
-"""The :class:`PanicleScore` fields that score tables carry: the noise and ablation rows and the report's tables."""
+"""The :class:`PanicleScore` fields that score tables carry: the noise and ablation rows and the report's
+tables."""
 
 LOWER_IS_BETTER = {
     "ab_mse": True,
@@ -178,65 +197,230 @@ reconstruction (the errors), False where a higher one is (the similarities).  Ga
 the report take a score's direction from here."""
 
 
-def _check_inputs(panicle: Any, poses: Any, frame_ids_of_points: Any, n_points: int, config: ScoreConfig):
-    root = getattr(panicle, "root", getattr(panicle, "id", "panicle"))
+_NO_LOVO = (math.nan, math.nan, math.nan, math.nan)
+"""The ``lovo_*`` cells of a seed row when leave-one-view-out was not requested."""
+
+
+def _panicle_name(panicle: Any) -> str:
+    """How messages name a panicle: its folder, else its id."""
+    return getattr(panicle, "root", getattr(panicle, "id", "panicle"))
+
+
+def _frame_ids(panicle: Any) -> list[str]:
+    """The panicle's frame ids, in frame order."""
+    return list(panicle.frame_ids) if hasattr(panicle, "frame_ids") else [f.id for f in panicle.frames]
+
+
+# ---------------------------------------------------------------- step 1: inputs
+
+
+def _check_inputs(
+    panicle: Any, poses: Any, frame_ids_of_points: Any, n_points: int, config: ScoreConfig
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Validate the panicle, the poses and the per-point frame labels; returns ``(poses, labels)``.
+
+    poses : (n_frames, 4, 4) float, ``panicle.poses`` when ``poses`` is None.
+    labels : (n_points,) integer frame index per point, or None.
+    """
+    where = _panicle_name(panicle)
     if not getattr(panicle, "has_masks", False):
         raise InputError(
-            f"{root}: no seed masks (masks/ folder with one uint16 PNG per frame); "
+            f"{where}: no seed masks (masks/ folder with one uint16 PNG per frame); "
             "the αβ scores sample seeds from the masks"
         )
     n_frames = len(panicle.frames)
     P = panicle.poses if poses is None else np.asarray(poses, dtype=np.float64)
     if P.shape != (n_frames, 4, 4):
         raise InputError(
-            f"poses must be ({n_frames}, 4, 4), one camera-to-world pose per frame of {root}; got {P.shape}"
+            f"{where}: poses must be ({n_frames}, 4, 4), one camera-to-world pose per frame; "
+            f"got {shape_text(P.shape)}"
         )
     if not np.all(np.isfinite(P)):
-        raise InputError(f"poses for {root} contain NaN or inf")
-    labels = None
-    if frame_ids_of_points is not None:
-        labels = np.asarray(frame_ids_of_points)
-        if labels.shape != (n_points,) or not np.issubdtype(labels.dtype, np.integer):
-            raise InputError(
-                f"frame_ids_of_points must be ({n_points},) integers (frame index per point); got {labels.dtype} {labels.shape}"
-            )
-        if labels.size and (labels.min() < 0 or labels.max() >= n_frames):
-            raise InputError(
-                f"frame_ids_of_points must index the {n_frames} frames of {root}; got range [{labels.min()}, {labels.max()}]"
-            )
-    elif config.leave_one_view_out:
+        bad = ~np.isfinite(P).all(axis=(1, 2))
         raise InputError(
-            "leave_one_view_out needs frame_ids_of_points (the source frame index of every point)"
+            f"{where}: poses must be finite; {int(bad.sum())} of {n_frames} contain NaN or inf "
+            f"(first: frame {int(np.flatnonzero(bad)[0])})"
+        )
+    if frame_ids_of_points is None:
+        if config.leave_one_view_out:
+            raise InputError(
+                "leave_one_view_out needs frame_ids_of_points (the source frame index of every point)"
+            )
+        return P, None
+    labels = np.asarray(frame_ids_of_points)
+    if labels.shape != (n_points,) or not np.issubdtype(labels.dtype, np.integer):
+        raise InputError(
+            f"{where}: frame_ids_of_points must be ({n_points},) integers (frame index per point); "
+            f"got {labels.dtype} {shape_text(labels.shape)}"
+        )
+    if labels.size and (labels.min() < 0 or labels.max() >= n_frames):
+        raise InputError(
+            f"{where}: frame_ids_of_points must index the {n_frames} frames; "
+            f"got range [{labels.min()}, {labels.max()}]"
         )
     return P, labels
 
 
-def _seed_scores(
-    photo: np.ndarray, window_rgb: np.ndarray, window_depth: np.ndarray, seed, smooth_sigma_px: float = 0.0
-) -> tuple[float, float, float, float, float]:
-    alpha = cut_patch(photo, (seed.u, seed.v), seed.radius_px)
-    beta = patch_from_crop(window_rgb, seed.radius_px, alpha.origin)
-    c = alpha.circle
-    coverage = float((window_depth > 0)[c].mean())
-    a, b = alpha.gray, beta.gray
-    if smooth_sigma_px > 0:
-        from scipy.ndimage import gaussian_filter
+def _prepare_inputs(
+    points: Any, colors: Any, frame_ids_of_points: Any, panicle: Any, poses: Any, config: ScoreConfig
+) -> tuple[PreparedCloud, np.ndarray]:
+    """The validated cloud (labelled with its source frames when given) and the poses to render with."""
+    cloud = prepare_cloud(points, colors, None)
+    P, labels = _check_inputs(panicle, poses, frame_ids_of_points, len(cloud), config)
+    if labels is not None:
+        cloud = prepare_cloud(cloud.points, cloud.colors, labels)
+    return cloud, P
 
-        a = gaussian_filter(a, smooth_sigma_px, mode="nearest", truncate=2.0)
-        b = gaussian_filter(b, smooth_sigma_px, mode="nearest", truncate=2.0)
-    return (
-        gradient_mse(a, b, c),
-        laplacian_ssim(a, b, c),
-        psnr(alpha.gray, beta.gray, c),
-        relative_gradient_mse(a, b, c),
-        coverage,
+
+# ---------------------------------------------------------------- step 2: frames
+
+
+def _load_frame(
+    panicle: Any, frame_ids: list[str], sampler: SamplerConfig, i: int
+) -> tuple[list[SeedSample], np.ndarray | None]:
+    """Sample frame i's seeds from its mask and scores; its photo only when a seed passed."""
+    fid = frame_ids[i]
+    seeds = sample_seeds(panicle.load_mask(fid), panicle.load_scores(fid), sampler, i)
+    photo = panicle.load_left(fid) if seeds else None
+    return seeds, photo
+
+
+@contextlib.contextmanager
+def _prefetch_pool(enabled: bool) -> Iterator[ThreadPoolExecutor | None]:
+    """A one-thread pool for reading ahead (None when disabled); on an error the pending read is dropped."""
+    if not enabled:
+        yield None
+        return
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        try:
+            yield pool
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _loaded_frames(
+    load: Callable[[int], Any], n_frames: int, pool: ThreadPoolExecutor | None
+) -> Iterator[Any]:
+    """``load(i)`` for i in frame order; with a pool, frame i + 1 loads while the caller scores frame i."""
+    if pool is None:
+        for i in range(n_frames):
+            yield load(i)
+        return
+    pending = pool.submit(load, 0)
+    for i in range(n_frames):
+        loaded = pending.result()
+        if i + 1 < n_frames:
+            pending = pool.submit(load, i + 1)
+        yield loaded
+
+
+def _frame_rows(
+    i: int,
+    fid: str,
+    seeds: list[SeedSample],
+    photo: np.ndarray,
+    windows: list[Render],
+    lovo_windows: list[Render] | None,
+    smooth_sigma_px: float,
+) -> list[tuple]:
+    """One row per seed of frame i, in :data:`SEED_COLUMNS` order (plain scores, then leave-one-view-out)."""
+    rows = []
+    for j, s in enumerate(seeds):
+        plain = score_seed(photo, windows[j], s, smooth_sigma_px)
+        if lovo_windows is not None:
+            lm, ls, lp, lr, _ = score_seed(photo, lovo_windows[j], s, smooth_sigma_px)
+        else:
+            lm, ls, lp, lr = _NO_LOVO
+        ident = (i, fid, s.instance, s.u, s.v, s.radius_px, plain.coverage)
+        rows.append(ident + (plain.mse, plain.ssim, plain.psnr, plain.rel_mse, lm, ls, lp, lr))
+    return rows
+
+
+def _score_frames(
+    panicle: Any,
+    frame_ids: list[str],
+    cloud: PreparedCloud,
+    poses: np.ndarray,
+    renderer: Renderer,
+    config: ScoreConfig,
+) -> list[tuple]:
+    """The seed rows of every frame, in frame order (frames without a sampled seed add none)."""
+    calib = panicle.calib
+    camera = (calib.K_left, int(calib.width), int(calib.height))
+    load = functools.partial(_load_frame, panicle, frame_ids, config.sampler)
+    threads = config.torch_threads if renderer.name == "splat" else None
+    rows: list[tuple] = []
+    with torch_threads(threads), _prefetch_pool(config.prefetch and len(frame_ids) > 1) as pool:
+        for i, (seeds, photo) in enumerate(_loaded_frames(load, len(frame_ids), pool)):
+            if not seeds:
+                log.debug(
+                    "%s frame %s: no seed passed the sampler", getattr(panicle, "id", "?"), frame_ids[i]
+                )
+                continue
+            windows = patch_windows(renderer, cloud, camera, poses[i], seeds)
+            lovo = (
+                patch_windows(renderer, cloud, camera, poses[i], seeds, i)
+                if config.leave_one_view_out
+                else None
+            )
+            rows.extend(_frame_rows(i, frame_ids[i], seeds, photo, windows, lovo, config.smooth_sigma_px))
+    return rows
+
+
+# ---------------------------------------------------------------- step 3: the seed table and its summary
+
+
+def _no_seed_error(panicle: Any, n_images: int, sampler: SamplerConfig) -> InputError:
+    """The error for a panicle in which no image yielded a seed, naming the sampler's filters."""
+    return InputError(
+        f"{_panicle_name(panicle)}: no seed passed the sampler in any of {n_images} images "
+        f"(confidence >= {sampler.min_confidence}, centroid within {sampler.band_frac:.0%} of the width "
+        f"from the centre line, patch of +{CONTEXT_PX} px inside the image)"
     )
+
+
+def _seed_table(rows: list[tuple]) -> dict[str, np.ndarray]:
+    """The per-seed columns of :attr:`PanicleScore.seeds` from rows in :data:`SEED_COLUMNS` order."""
+    cols = dict(zip(SEED_COLUMNS, (list(c) for c in zip(*rows))))
+    return {
+        "image": np.asarray(cols["image"], dtype=np.int64),
+        "frame_id": np.asarray(cols["frame_id"], dtype=str),
+        "seed": np.asarray(cols["seed"], dtype=np.int64),
+        **{c: np.asarray(cols[c], dtype=np.float64) for c in SEED_COLUMNS[3:]},
+    }
 
 
 def _finite_mean(values: np.ndarray) -> float:
     """Mean over the seeds where the value is defined (a flat photo patch has no relative error)."""
     v = values[np.isfinite(values)]
     return panicle_mean(v)
+
+
+def _summarise(
+    panicle: Any, seeds: dict[str, np.ndarray], renderer: Renderer, config: ScoreConfig
+) -> PanicleScore:
+    """The panicle's scores: means over the seed table (``lovo_*`` only when requested)."""
+    lovo = config.leave_one_view_out
+    return PanicleScore(
+        panicle_id=str(getattr(panicle, "id", "")),
+        ab_mse=panicle_mean(seeds["mse"]),
+        ab_ssim=panicle_mean(seeds["ssim"]),
+        psnr=panicle_mean(seeds["psnr"]),
+        n_seeds=len(seeds["image"]),
+        n_images=int(np.unique(seeds["image"]).size),
+        renderer=renderer.name,
+        point_size=renderer.point_size,
+        lovo_ab_mse=panicle_mean(seeds["lovo_mse"]) if lovo else None,
+        lovo_ab_ssim=panicle_mean(seeds["lovo_ssim"]) if lovo else None,
+        lovo_psnr=panicle_mean(seeds["lovo_psnr"]) if lovo else None,
+        rel_ab_mse=_finite_mean(seeds["rel_mse"]),
+        lovo_rel_ab_mse=_finite_mean(seeds["lovo_rel_mse"]) if lovo else None,
+        seeds=seeds,
+        config=config,
+    )
+
+
+# ---------------------------------------------------------------- the driver
 
 
 def score_panicle(
@@ -255,122 +439,26 @@ def score_panicle(
     colors : (n, 3) uint8 RGB (or float in [0, 1]).
     frame_ids_of_points : (n,) int frame index (position in ``panicle.frames``) of each
         point's source frame, or None (then leave-one-view-out is unavailable).
-    panicle : a :class:`reconstruct.dataset.Panicle` (anything with ``frames``, ``poses``,
+    panicle : a :class:`reconstruct.io.Panicle` (anything with ``frames``, ``poses``,
         ``calib``, ``has_masks``, ``load_left``, ``load_mask``, ``load_scores``).
     poses : (n_frames, 4, 4) camera-to-world poses of the left camera to render with,
         or None = ``panicle.poses`` (the dataset's arm poses).
     config : :class:`ScoreConfig` (default: K = 10, splat renderer, point size 1).
 
-    Raises ValueError for a panicle without seed masks, for inconsistent inputs, and when
-    no image yields a single sampled seed.
+    Raises InputError (a ValueError) for a panicle without seed masks, for inconsistent
+    inputs, and when no image yields a single sampled seed.
     """
     config = config or ScoreConfig()
-    cloud = prepare_cloud(points, colors, None)
-    P, labels = _check_inputs(panicle, poses, frame_ids_of_points, len(cloud), config)
-    if labels is not None:
-        cloud = prepare_cloud(cloud.points, cloud.colors, labels)
+    cloud, P = _prepare_inputs(points, colors, frame_ids_of_points, panicle, poses, config)
     renderer = get_renderer(config.renderer, point_size=config.point_size, device=config.device)
-    calib = panicle.calib
-    K, W, H = calib.K_left, int(calib.width), int(calib.height)
-    fids = list(panicle.frame_ids) if hasattr(panicle, "frame_ids") else [f.id for f in panicle.frames]
-    lovo = config.leave_one_view_out
-    rows: dict[str, list] = {c: [] for c in SEED_COLUMNS}
-
-    def load(i: int):
-        fid = fids[i]
-        seeds = sample_seeds(panicle.load_mask(fid), panicle.load_scores(fid), config.sampler, i)
-        photo = panicle.load_left(fid) if seeds else None
-        return seeds, photo
-
-    with contextlib.ExitStack() as stack:
-        stack.enter_context(torch_threads(config.torch_threads if renderer.name == "splat" else None))
-        pool = None
-        if config.prefetch and len(fids) > 1:
-            pool = stack.enter_context(ThreadPoolExecutor(max_workers=1))
-            stack.callback(pool.shutdown, wait=True, cancel_futures=True)  # runs first on an error
-        pending = pool.submit(load, 0) if pool else None
-        for i, fid in enumerate(fids):
-            if pool:
-                seeds, photo = pending.result()
-                if i + 1 < len(fids):
-                    pending = pool.submit(load, i + 1)
-            else:
-                seeds, photo = load(i)
-            if not seeds:
-                log.debug("%s frame %s: no seed passed the sampler", getattr(panicle, "id", "?"), fid)
-                continue
-            centres = np.array([centre_pixel((s.u, s.v)) for s in seeds], dtype=np.int64)
-            halves = np.array([half_size(s.radius_px) for s in seeds], dtype=np.int64)
-            wins = renderer.render_patches(cloud, None, K, P[i], W, H, centres, halves)
-            wins_lovo = (
-                renderer.render_patches(cloud, None, K, P[i], W, H, centres, halves, exclude_label=i)
-                if lovo
-                else None
-            )
-            for j, s in enumerate(seeds):
-                mse, ssim_v, psnr_v, rel, cov = _seed_scores(
-                    photo, wins[j].rgb, wins[j].depth, s, config.smooth_sigma_px
-                )
-                if wins_lovo is not None:
-                    lm, ls, lp, lr, _ = _seed_scores(
-                        photo, wins_lovo[j].rgb, wins_lovo[j].depth, s, config.smooth_sigma_px
-                    )
-                else:
-                    lm = ls = lp = lr = math.nan
-                for col, val in zip(
-                    SEED_COLUMNS,
-                    (
-                        i,
-                        fid,
-                        s.instance,
-                        s.u,
-                        s.v,
-                        s.radius_px,
-                        cov,
-                        mse,
-                        ssim_v,
-                        psnr_v,
-                        rel,
-                        lm,
-                        ls,
-                        lp,
-                        lr,
-                    ),
-                ):
-                    rows[col].append(val)
-
-    n_seeds = len(rows["image"])
-    if n_seeds == 0:
-        raise InputError(
-            f"{getattr(panicle, 'root', getattr(panicle, 'id', 'panicle'))}: no seed passed the sampler in any of "
-            f"{len(fids)} images (confidence >= {config.sampler.min_confidence}, centroid within "
-            f"{config.sampler.band_frac:.0%} of the width from the centre line, patch of +{CONTEXT_PX} px inside the image)"
-        )
-    seeds_tab = {
-        "image": np.asarray(rows["image"], dtype=np.int64),
-        "frame_id": np.asarray(rows["frame_id"], dtype=str),
-        "seed": np.asarray(rows["seed"], dtype=np.int64),
-        **{c: np.asarray(rows[c], dtype=np.float64) for c in SEED_COLUMNS[3:]},
-    }
-    result = PanicleScore(
-        panicle_id=str(getattr(panicle, "id", "")),
-        ab_mse=panicle_mean(seeds_tab["mse"]),
-        ab_ssim=panicle_mean(seeds_tab["ssim"]),
-        psnr=panicle_mean(seeds_tab["psnr"]),
-        n_seeds=n_seeds,
-        n_images=int(np.unique(seeds_tab["image"]).size),
-        renderer=renderer.name,
-        point_size=renderer.point_size,
-        lovo_ab_mse=panicle_mean(seeds_tab["lovo_mse"]) if lovo else None,
-        lovo_ab_ssim=panicle_mean(seeds_tab["lovo_ssim"]) if lovo else None,
-        lovo_psnr=panicle_mean(seeds_tab["lovo_psnr"]) if lovo else None,
-        rel_ab_mse=_finite_mean(seeds_tab["rel_mse"]),
-        lovo_rel_ab_mse=_finite_mean(seeds_tab["lovo_rel_mse"]) if lovo else None,
-        seeds=seeds_tab,
-        config=config,
-    )
+    frame_ids = _frame_ids(panicle)
+    rows = _score_frames(panicle, frame_ids, cloud, P, renderer, config)
+    if not rows:
+        raise _no_seed_error(panicle, len(frame_ids), config.sampler)
+    result = _summarise(panicle, _seed_table(rows), renderer, config)
     log.info(
         "%s: ab_mse %.4g ab_ssim %.4g over %d seeds in %d images (%s, point size %d)",
-        result.panicle_id, result.ab_mse, result.ab_ssim, n_seeds, result.n_images, renderer.name, renderer.point_size,
+        result.panicle_id, result.ab_mse, result.ab_ssim, result.n_seeds, result.n_images,
+        renderer.name, renderer.point_size,
     )  # fmt: skip
     return result
