@@ -1,0 +1,54 @@
+"""Ground-truth-free scores of point-cloud reconstructions (the paper's αβ-MSE and αβ-SSIM).
+
+Render a cloud into every camera of a panicle (:mod:`metrics.render`), sample seeds along
+each image's centre line (:mod:`metrics.sampler`), cut photo and render patches around them
+(:mod:`metrics.patches`), compare them (:mod:`metrics.similarity`, also importable as
+:mod:`metrics.scores`; per seed: :mod:`metrics.seed_scores`) and average the per-seed scores
+(:mod:`metrics.aggregate`); :func:`score_panicle` (:mod:`metrics.panicle_score`) runs it all
+for one panicle.
+
+The names below are imported on first use, so that ``import metrics.similarity`` (or any
+other light module) does not load torch, which the splat renderer and the scoring loop need.
+"""
+
+import lazy_loader as _lazy
+
+__getattr__, __dir__, __all__ = _lazy.attach(
+    __name__,
+    submodules=["render", "scores"],
+    submod_attrs={
+        "aggregate": ["MeanCI", "ImageMeans", "across_panicles", "image_means", "mean_ci", "panicle_mean"],
+        "panicle_score": [
+            "LOWER_IS_BETTER",
+            "SEED_COLUMNS",
+            "TABLE_FIELDS",
+            "PanicleScore",
+            "ScoreConfig",
+            "score_panicle",
+        ],
+        "patches": [
+            "CONTEXT_PX",
+            "Patch",
+            "centre_pixel",
+            "circle_mask",
+            "cut_patch",
+            "half_size",
+            "luma",
+            "patch_fits",
+            "patch_from_crop",
+        ],
+        "sampler": ["SamplerConfig", "SeedSample", "candidates", "sample_seeds"],
+        "seed_scores": ["SeedScores", "patch_windows", "score_seed"],
+        "similarity": [
+            "gradient",
+            "gradient_energy",
+            "gradient_mse",
+            "laplacian",
+            "laplacian_ssim",
+            "psnr",
+            "relative_gradient_mse",
+            "ssim",
+            "ssim_map",
+        ],
+    },
+)
