@@ -124,7 +124,8 @@ def test_single_point_lands_at_rounded_projection(name):
 @pytest.mark.parametrize("k", [1, 2, 3, 4])
 @pytest.mark.parametrize("frac", [(0.2, 0.3), (0.7, 0.8), (0.45, 0.55)])
 def test_point_square_matches_rule(name, k, frac):
-    """Size k covers the k x k square of pixels i with u - k/2 < i <= u + k/2 (even k: anchored on floor(u))."""
+    """Size k covers the k x k square of pixels i with u - k/2 < i <= u + k/2 (even k: anchored on
+    floor(u))."""
     r = get_renderer(name, point_size=k)
     u, v = 50 + frac[0], 40 + frac[1]
     Z = 0.5
@@ -277,7 +278,8 @@ def test_render_patches_equal_crops(scene, name, k):
 
 @pytest.mark.parametrize("k", [1, 2, 3, 4])
 def test_splat_single_windows_at_the_border(k):
-    """One window per call (a small key buffer): points whose centre is just outside the image stay clipped."""
+    """One window per call (a small key buffer): points whose centre is just outside the image stay
+    clipped."""
     rng = np.random.default_rng(k)
     n = 6000
     u, v, z = rng.uniform(-4, W + 4, n), rng.uniform(-4, H + 4, n), rng.uniform(0.5, 1.0, n)
@@ -423,7 +425,8 @@ def test_ply_ascii_and_big_endian(tmp_path):
     assert c.colors.tolist() == [[10, 20, 30], [255, 0, 1]] and c.frame.tolist() == [4, 7]
     dt = np.dtype([("x", ">f8"), ("y", ">f8"), ("z", ">f8"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
     arr = np.array([(1.5, 2.5, 3.5, 1, 2, 3)], dtype=dt)
-    head = "ply\nformat binary_big_endian 1.0\nelement vertex 1\nproperty double x\nproperty double y\nproperty double z\n"
+    head = "ply\nformat binary_big_endian 1.0\nelement vertex 1\n"
+    head += "property double x\nproperty double y\nproperty double z\n"
     head += "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
     (tmp_path / "b.ply").write_bytes(head.encode() + arr.tobytes())
     c = read_cloud(tmp_path / "b.ply")
@@ -446,12 +449,15 @@ def test_npz_and_pcd(tmp_path):
 
 def test_cloud_errors_name_the_file(tmp_path):
     good = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+    rgb = "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+    truncated = "ply\nformat binary_little_endian 1.0\nelement vertex 9\n"
+    truncated += "property float x\nproperty float y\nproperty float z\nend_header\n\x00\x00"
     cases = {
         "missing.ply": (None, "file not found"),
         "nocolor.ply": (good + "end_header\n1 2 3\n", "no colours"),
-        "nan.ply": (good + "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\nnan 2 3 1 1 1\n", "NaN"),
+        "nan.ply": (good + rgb + "end_header\nnan 2 3 1 1 1\n", "NaN"),
         "empty.ply": (good.replace("vertex 1", "vertex 0") + "end_header\n", "no points"),
-        "trunc.ply": ("ply\nformat binary_little_endian 1.0\nelement vertex 9\nproperty float x\nproperty float y\nproperty float z\nend_header\n\x00\x00", "truncated"),
+        "trunc.ply": (truncated, "truncated"),
         "junk.ply": ("hello", "not a PLY"),
         "c.xyz": ("1 2 3", "unknown cloud format"),
         "bad.npz": ("not a zip", "corrupt NPZ"),
