@@ -77,7 +77,7 @@ def osmesa_sample_buffers() -> int:
     # OpenGL only now: _offscreen has checked PYOPENGL_PLATFORM and imported it through pyrender.
     from OpenGL import GL
 
-    r._platform.make_current()
+    r._platform.make_current()  # pyrender has no public call to make its context current
     return int(GL.glGetIntegerv(GL.GL_SAMPLE_BUFFERS))
 
 

@@ -1,10 +1,10 @@
 """The ``splat`` back end: a torch z-buffer point splatter, on the CPU or CUDA.
 
-It keeps the contract of :mod:`metrics.render.base` exactly (the tests compare it with the
-numpy projector and with OSMesa):
+It keeps the contract of :mod:`metrics.render.base` up to float32 rounding (the tests compare
+it with a naive float64 loop and with OSMesa):
 
 * Project in float32 with the intrinsics folded into one 3x3 matrix, relative to the
-  cloud's mean (so that float32 keeps sub-millimetre precision far from the origin).
+  cloud's mean (so that the float32 cast keeps its precision far from the world origin).
 * Pack ``key = depth_bits << 32 | point_index`` into one int64: positive float32 bit
   patterns order like the floats, so the smallest key is the nearest point and, among
   equal depths, the lower index.
