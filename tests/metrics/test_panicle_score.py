@@ -1,250 +1,23 @@
-"""Similarity measures (metrics.scores), aggregation (metrics.aggregate) and the panicle score (metrics.score)."""
+"""The panicle score (metrics.panicle_score) on a synthetic panicle folder whose photos are renders of a
+known cloud, and against real pose error on the synthetic tiny tier."""
 
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
-from scipy import ndimage, stats
-from skimage.metrics import structural_similarity
+from scipy import ndimage
 
-from metrics import aggregate as A
+from metrics.aggregate import panicle_mean
 from metrics.panicle_score import SEED_COLUMNS, PanicleScore, ScoreConfig, score_panicle
 from metrics.patches import cut_patch
 from metrics.render import get_renderer, prepare_cloud
 from metrics.sampler import SamplerConfig
-from metrics.similarity import (
-    PSNR_CAP_DB,
-    gradient_energy,
-    gradient_mse,
-    laplacian,
-    laplacian_ssim,
-    psnr,
-    relative_gradient_mse,
-    ssim,
-    ssim_map,
-)
-from reconstruct.camera import look_at, make_K, small_transform
+from metrics.similarity import PSNR_CAP_DB
+from reconstruct.camera import backproject_depth, look_at, make_K, small_transform, transform
 from reconstruct.io import load_panicle, write_json, write_png
-
-
-def skimage_ssim(a, b, L):
-    return structural_similarity(
-        a, b, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=L
-    )
-
-
-def textured(shape=(40, 40), seed=0):
-    rng = np.random.default_rng(seed)
-    return ndimage.gaussian_filter(rng.normal(size=shape), 1.5)
-
-
-# ---------------------------------------------------------------- SSIM
-
-
-def test_ssim_identity():
-    x = textured()
-    assert ssim(x, x) == 1.0
-    assert ssim(np.zeros((20, 20)), np.zeros((20, 20))) == 1.0  # both constant and equal
-
-
-@pytest.mark.parametrize("shape", [(11, 11), (32, 32), (23, 47)])
-@pytest.mark.parametrize("seed", [0, 1])
-def test_ssim_matches_skimage(shape, seed):
-    rng = np.random.default_rng(seed)
-    a = rng.normal(size=shape)
-    b = a + 0.7 * rng.normal(size=shape) - 0.3
-    L = max(a.max(), b.max()) - min(a.min(), b.min())
-    assert abs(ssim(a, b) - skimage_ssim(a, b, L)) < 1e-6
-    assert abs(ssim(a, b, data_range=2.0) - skimage_ssim(a, b, 2.0)) < 1e-6
-    _, full = structural_similarity(
-        a, b, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=L, full=True
-    )
-    assert np.abs(ssim_map(a, b) - full).max() < 1e-9
-
-
-def test_ssim_errors():
-    with pytest.raises(ValueError, match="at least 11x11"):
-        ssim(np.zeros((10, 30)), np.ones((10, 30)))
-    with pytest.raises(ValueError, match="same shape"):
-        ssim(np.zeros((20, 20)), np.zeros((20, 21)))
-
-
-# ---------------------------------------------------------------- gradient MSE, Laplacian, PSNR
-
-
-def test_gradient_mse_matches_naive_loop():
-    rng = np.random.default_rng(3)
-    a, b = rng.random((9, 12)), rng.random((9, 12))
-    mask = rng.random((9, 12)) > 0.4
-
-    def grad(f, r, c):  # central differences inside, one-sided at the border, unit spacing
-        h, w = f.shape
-        gx = (
-            (f[r, c + 1] - f[r, c - 1]) / 2
-            if 0 < c < w - 1
-            else (f[r, 1] - f[r, 0] if c == 0 else f[r, -1] - f[r, -2])
-        )
-        gy = (
-            (f[r + 1, c] - f[r - 1, c]) / 2
-            if 0 < r < h - 1
-            else (f[1, c] - f[0, c] if r == 0 else f[-1, c] - f[-2, c])
-        )
-        return gx, gy
-
-    total, n = 0.0, 0
-    for r in range(9):
-        for c in range(12):
-            if mask[r, c]:
-                ax, ay = grad(a, r, c)
-                bx, by = grad(b, r, c)
-                total += (ax - bx) ** 2 + (ay - by) ** 2
-                n += 1
-    assert gradient_mse(a, b, mask) == pytest.approx(total / n, rel=1e-12)
-    assert gradient_mse(a, a) == 0.0
-    assert gradient_mse(a, a + 5.0) == pytest.approx(0.0, abs=1e-25)  # gradients ignore offsets
-
-
-def test_relative_gradient_mse():
-    rng = np.random.default_rng(5)
-    a, b = textured((20, 24), 1), textured((20, 24), 2)
-    mask = rng.random((20, 24)) > 0.3
-    # energy: the same error with an all-zero beta (np.gradient of zeros is zero)
-    assert gradient_energy(a, mask) == pytest.approx(gradient_mse(a, np.zeros_like(a), mask), rel=1e-14)
-    gy, gx = np.gradient(a)
-    assert gradient_energy(a, mask) == pytest.approx(float(np.mean((gx**2 + gy**2)[mask])), rel=1e-14)
-    assert relative_gradient_mse(a, b, mask) == pytest.approx(
-        gradient_mse(a, b, mask) / gradient_energy(a, mask), rel=1e-14
-    )
-    assert relative_gradient_mse(a, np.full_like(a, 0.7), mask) == pytest.approx(
-        1.0, rel=1e-14
-    )  # an empty render
-    assert relative_gradient_mse(a, a + 0.3, mask) == pytest.approx(0.0, abs=1e-20)
-    # dimensionless: scaling the photo's contrast and the render's by the same factor changes nothing
-    assert relative_gradient_mse(3 * a, 3 * b, mask) == pytest.approx(
-        relative_gradient_mse(a, b, mask), rel=1e-12
-    )
-    assert math.isnan(
-        relative_gradient_mse(np.ones((8, 8)), a[:8, :8])
-    )  # a flat photo: nothing to be relative to
-
-
-def test_laplacian_is_five_point_stencil():
-    f = np.random.default_rng(4).random((7, 8))
-    lap = laplacian(f)
-    for r in range(1, 6):
-        for c in range(1, 7):
-            assert lap[r, c] == pytest.approx(
-                f[r - 1, c] + f[r + 1, c] + f[r, c - 1] + f[r, c + 1] - 4 * f[r, c]
-            )
-
-
-def test_laplacian_ssim_without_mask_is_ssim_of_laplacians():
-    a, b = textured(seed=1), textured(seed=2)
-    la, lb = laplacian(a), laplacian(b)
-    L = max(la.max(), lb.max()) - min(la.min(), lb.min())
-    assert laplacian_ssim(a, b) == pytest.approx(skimage_ssim(la, lb, L), abs=1e-9)
-    assert laplacian_ssim(a, a) == 1.0
-    assert laplacian_ssim(np.ones((20, 20)), np.ones((20, 20)) * 3) == 1.0  # flat: identical Laplacians
-
-
-def test_laplacian_ssim_averages_the_map_over_the_mask():
-    a, b = textured(seed=5), textured(seed=6)
-    mask = np.zeros(a.shape, bool)
-    mask[12:25, 15:30] = True
-    la, lb = laplacian(a), laplacian(b)
-    full = ssim_map(la, lb)
-    assert laplacian_ssim(a, b, mask) == pytest.approx(full[mask].mean(), abs=1e-12)
-    border = np.zeros(a.shape, bool)
-    border[:5] = True
-    with pytest.raises(ValueError, match="5 px from the patch border"):
-        laplacian_ssim(a, b, border)
-
-
-def shift(img, d):
-    return ndimage.shift(img, (0, d), order=1, mode="nearest")
-
-
-def test_scores_respond_monotonically_to_blur_and_shift():
-    x = textured((48, 48), seed=7)
-    x = (x - x.min()) / (x.max() - x.min())
-    mask = np.zeros(x.shape, bool)
-    mask[12:36, 12:36] = True
-    mses = [gradient_mse(x, shift(x, d), mask) for d in (0, 0.5, 1.0, 2.0)]
-    ssims = [laplacian_ssim(x, shift(x, d), mask) for d in (0, 0.5, 1.0, 2.0)]
-    assert mses == sorted(mses) and mses[0] == 0 and len(set(mses)) == 4
-    assert ssims == sorted(ssims, reverse=True) and ssims[0] == 1.0
-    blur_mse = [gradient_mse(x, ndimage.gaussian_filter(x, s), mask) for s in (0.5, 1.0, 2.0, 4.0)]
-    blur_ssim = [laplacian_ssim(x, ndimage.gaussian_filter(x, s), mask) for s in (0.5, 1.0, 2.0, 4.0)]
-    assert blur_mse == sorted(blur_mse)
-    assert blur_ssim == sorted(blur_ssim, reverse=True)
-
-
-def test_psnr():
-    a = np.zeros((4, 4))
-    b = np.full((4, 4), 0.1)
-    assert psnr(a, b) == pytest.approx(20.0)  # 10 log10(1 / 0.01)
-    assert psnr(a, a) == PSNR_CAP_DB
-    mask = np.zeros((4, 4), bool)
-    mask[0, 0] = True
-    b[1:, :] = 1.0
-    assert psnr(a, b, mask) == pytest.approx(20.0)
-    with pytest.raises(ValueError, match="mask selects no pixel"):
-        psnr(a, b, np.zeros((4, 4), bool))
-
-
-# ---------------------------------------------------------------- aggregation
-
-
-@pytest.mark.parametrize("values", [[0.1, 0.4, 0.35, 0.2], list(np.random.default_rng(0).normal(5, 2, 37))])
-@pytest.mark.parametrize("confidence", [0.95, 0.9])
-def test_mean_ci_matches_scipy(values, confidence):
-    ci = A.mean_ci(values, confidence=confidence)
-    v = np.asarray(values)
-    lo, hi = stats.t.interval(confidence, len(v) - 1, loc=v.mean(), scale=stats.sem(v))
-    assert ci.mean == pytest.approx(v.mean()) and ci.low == pytest.approx(lo) and ci.high == pytest.approx(hi)
-    assert ci.n == len(v) and ci.std == pytest.approx(v.std(ddof=1)) and ci.confidence == confidence
-
-
-def test_mean_ci_degenerate_cases():
-    one = A.mean_ci([3.0])
-    assert one.mean == 3.0 and math.isnan(one.low) and math.isnan(one.high)
-    same = A.mean_ci([2.0, 2.0, 2.0])
-    assert (same.low, same.high) == (2.0, 2.0)
-    with pytest.raises(ValueError, match="at least one value"):
-        A.mean_ci([])
-    with pytest.raises(ValueError, match="NaN"):
-        A.mean_ci([1.0, float("nan")])
-
-
-def test_panicle_mean_is_over_all_seeds_not_image_means():
-    image = np.array([0, 0, 0, 1, 2, 2])
-    vals = np.array([1.0, 2.0, 3.0, 10.0, 4.0, 6.0])
-    assert A.panicle_mean(vals) == pytest.approx(26 / 6)  # (1/IK) Σ_i Σ_k
-    im = A.image_means(image, vals)
-    assert (
-        im.images.tolist() == [0, 1, 2]
-        and im.means.tolist() == [2.0, 10.0, 5.0]
-        and im.counts.tolist() == [3, 1, 2]
-    )
-
-
-def test_across_panicles_accepts_mappings_and_results():
-    ci = A.across_panicles({"p1": 0.1, "p2": 0.3, "p3": 0.2})
-    assert ci.mean == pytest.approx(0.2) and ci.n == 3
-
-    class R:
-        def __init__(self, m):
-            self.ab_mse = m
-
-    ci2 = A.across_panicles([R(0.1), R(0.3), R(0.2)], "ab_mse")
-    assert ci2 == ci
-    with pytest.raises(ValueError, match="no metric 'nope'"):
-        A.across_panicles([R(0.1)], "nope")
-
 
 # ---------------------------------------------------------------- score_panicle on a synthetic panicle folder
 
@@ -325,7 +98,7 @@ def test_perfect_reconstruction_scores_perfectly(synthetic):
     assert set(s.seeds) == set(SEED_COLUMNS) and all(len(v) == s.n_seeds for v in s.seeds.values())
     assert (s.seeds["coverage"] > 0.5).all()
     assert s.lovo_ab_mse is None and np.isnan(s.seeds["lovo_mse"]).all()
-    assert s.ab_mse == pytest.approx(A.panicle_mean(s.seeds["mse"]))
+    assert s.ab_mse == pytest.approx(panicle_mean(s.seeds["mse"]))
     assert s.rel_ab_mse == 0.0 and (s.seeds["rel_mse"] == 0.0).all() and s.lovo_rel_ab_mse is None
     out = s.to_json()
     assert {"ab_mse", "ab_ssim", "n_seeds", "n_images", "renderer"} <= set(out)
@@ -341,7 +114,8 @@ def test_reference_renderers_agree_with_splat(synthetic, name):
 
 
 def test_more_pose_noise_scores_worse(synthetic):
-    """The paper's validation: Gaussian pose noise (0.4 mm, 0.0005 rad per unit scale) raises MSE and lowers SSIM.
+    """The paper's validation: Gaussian pose noise (0.4 mm, 0.0005 rad per unit scale) raises MSE and
+    lowers SSIM.
 
     Renders of a point cloud are speckled at the pixel scale, so on these small images the
     scores saturate from scale ~4 on (measured: MSE 0.05-0.06, SSIM 0.06-0.13); test below.
@@ -409,6 +183,12 @@ def test_score_input_errors(synthetic, tmp_path):
     panicle, pts, cols, _, poses = synthetic
     with pytest.raises(ValueError, match=r"poses must be \(6, 4, 4\)"):
         score_panicle(pts, cols, None, panicle, poses[:3], CFG)
+    holed = poses.copy()
+    holed[2, 0, 3] = np.nan
+    with pytest.raises(
+        ValueError, match=r"poses must be finite; 1 of 6 contain NaN or inf \(first: frame 2\)"
+    ):
+        score_panicle(pts, cols, None, panicle, holed, CFG)
     with pytest.raises(ValueError, match="unknown renderer"):
         ScoreConfig(renderer="gl")
     bare = replace(panicle, has_masks=False)
@@ -419,7 +199,7 @@ def test_score_input_errors(synthetic, tmp_path):
         score_panicle(pts, cols, None, panicle, None, strict)
 
 
-# ---------------------------------------------------------------- against real error on the synthetic tiny tier
+# ---------------------------------------------------------------- against real error on the tiny tier
 
 
 def test_true_poses_score_better_than_arm_poses(tiny_panicle):
@@ -430,8 +210,6 @@ def test_true_poses_score_better_than_arm_poses(tiny_panicle):
     arm 0.064, 0.026.  (Per-pixel image noise dominates the Laplacian, so ab_ssim stays low even
     for a perfect cloud at this image size.)
     """
-    from reconstruct.camera import backproject_depth, transform
-
     p = tiny_panicle
     true_poses = p.load_gt_poses()
     pts, cols, frames = [], [], []
