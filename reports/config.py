@@ -1,4 +1,4 @@
-"""TODO: module docstring."""
+"""The report's own settings (:class:`ReportConfig`): splits, seeds and picture sizes, shown on the page."""
 
 from __future__ import annotations
 
@@ -27,6 +27,7 @@ class ReportConfig:
     """Re-render the saved cloud.ply for the rendered seed patches (else photo patches only)."""
 
     def __post_init__(self):
+        """Refuse splits that cannot be drawn (no split, or an empty train or test part)."""
         if self.n_splits < 1 or not 0 < self.test_fraction < 1:
             raise InputError(
                 f"n_splits must be >= 1 and 0 < test_fraction < 1; got {self.n_splits}, {self.test_fraction}"

@@ -2,9 +2,13 @@
 
 Every function takes plain tables or arrays that the report has already
 written to CSV and returns a :class:`matplotlib.figure.Figure`; nothing here
-reads a run folder or computes a statistic (those live in
-:mod:`reports.report` and :mod:`reports.stats`). :func:`save` writes a figure
+reads a run folder (:mod:`reports.run`) or computes a statistic
+(:mod:`reports.analysis`, :mod:`reports.stats`). :func:`save` writes a figure
 as PNG and SVG side by side.
+
+The Agg back end is chosen before pyplot is imported, so that the report draws
+the same files with or without a display; the SVG writer gets a fixed hash salt
+and no date so that its output is the same from run to run.
 
 Conventions: counts in seeds, weights in grams, pose errors in millimetres,
 αβ-MSE and αβ-SSIM unitless (lower MSE / higher SSIM = better match).
@@ -49,9 +53,11 @@ METRIC_LABELS = {
 
 _BLUE, _ORANGE, _GREY, _RED = "#1f77b4", "#ff7f0e", "#7f7f7f", "#d62728"
 _SVG_META = {"Date": None}
+"""SVG metadata: no date, so that the same figure gives the same bytes."""
 
 
 def _style() -> None:
+    """The report's matplotlib style: small fonts, no top/right spines, fixed SVG ids, text as paths."""
     plt.rcParams.update({
         "figure.dpi": 100, "savefig.dpi": 130, "font.size": 9, "axes.titlesize": 10,
         "axes.spines.top": False, "axes.spines.right": False, "svg.hashsalt": "panicle-bench",
@@ -156,6 +162,7 @@ def _fit_panel(
     title: str,
     color: str = _BLUE,
 ) -> None:
+    """Scatter ``x, y`` and the fitted line over the x range; R² and RMSE (``unit``) in the title."""
     x, y = np.asarray(x, float), np.asarray(y, float)
     ax.scatter(x, y, s=16, color=color, edgecolor="white", lw=0.4, zorder=3)
     if np.isfinite(slope) and len(x):

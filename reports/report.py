@@ -1,4 +1,20 @@
-"""TODO: module docstring."""
+"""The HTML report of a run folder (``panicle report RUN --out DIR``).
+
+Reads only what the run wrote (docs/design.md, "Run output"): ``noise.csv``,
+``ablation.csv``, ``validation.csv``, ``<panicle>/count2d.json`` and the
+``<panicle>/<variant>/`` files, plus the dataset's ``panicles.csv`` (ground
+truth count and weight), ``synth.json`` (tier) and, for the qualitative
+figure, the photos and calibration. Nothing of the pipeline is recomputed;
+the one exception is the optional re-render of a saved ``cloud.ply`` for the
+rendered seed patches (reading a result, not making one).
+
+Every number on the page comes from a CSV written beside ``index.html``
+(inputs and results side by side). The work is split in three:
+:mod:`reports.run` reads the run folder, :mod:`reports.analysis` computes the
+confidence intervals, count fits and the 2D view pick (with
+:mod:`reports.stats`), and :mod:`reports.sections` turns each result into one
+section of HTML (:mod:`reports.html`) with its figures (:mod:`reports.figures`).
+"""
 
 from __future__ import annotations
 
@@ -7,8 +23,8 @@ from pathlib import Path
 import pandas as pd
 
 from reports.config import ReportConfig
-from reports.html import CSS, Writer, esc, link, note
-from reports.run import ReportError, scan_run
+from reports.html import PAGE_CSS, Section, Writer, esc, file_link, note
+from reports.run import ReportError, Run, scan_run
 from reports.sections.counts import section_2d3d, section_counts
 from reports.sections.run_info import header, section_timing
 from reports.sections.scores import section_ablation, section_noise, section_validation
@@ -18,7 +34,17 @@ from reports.sections.views import section_qualitative
 def build_report(
     run_dir: Path, out_dir: Path, *, dataset: Path | None = None, config: ReportConfig | None = None
 ) -> Path:
-    """Write ``out_dir/index.html`` with its figures (PNG + SVG) and CSV tables; returns the page's path."""
+    """Write ``out_dir/index.html`` with its figures (PNG + SVG) and CSV tables; returns the page's path.
+
+    Parameters
+    ----------
+    run_dir : the run folder (``panicle reconstruct``, ``noise``, ``ablate`` output).
+    out_dir : the report folder, created if needed; files of an earlier report are overwritten.
+    dataset : the dataset folder, where it is not (or no longer) where ``run.json`` says.
+    config : the report's own settings (:class:`ReportConfig` defaults).
+
+    Raises :class:`ReportError` when the run folder holds no result or a file cannot be read.
+    """
     cfg = config or ReportConfig()
     run = scan_run(Path(run_dir), dataset)
     out = Path(out_dir)
@@ -42,23 +68,31 @@ def build_report(
             "fits.csv",
             "every linear fit on the page: slope, intercept, R², split RMSE (reports.stats)",
         )
+    page = _page(run, cfg, sections, w.files)
+    (out / "index.html").write_text(page, encoding="utf-8")
+    return out / "index.html"
+
+
+def _page(run: Run, cfg: ReportConfig, sections: list[Section], files: list[tuple[str, str]]) -> str:
+    """The whole index.html: header, notes on what is missing, contents, sections and the file list."""
     missing = [s.title for s in sections if s.body and all(b.startswith('<p class="note">') for b in s.body)]
     nav = "".join(f'<li><a href="#{s.id}">{esc(s.title)}</a></li>' for s in sections)
     body = "".join(
         f'<section id="{s.id}"><h2>{esc(s.title)}</h2>{"".join(s.body)}</section>' for s in sections
     )
-    files = "".join(f"<li>{link(n)} — {esc(d)}</li>" for n, d in w.files)
+    file_list = "".join(f"<li>{file_link(n)} — {esc(d)}</li>" for n, d in files)
     top_notes = note("Not in this run: " + esc("; ".join(missing)) + ". See each section.") if missing else ""
     if run.dataset_note:
         top_notes += note(esc(run.dataset_note))
-    page = (
-        f"<!DOCTYPE html><html lang=en><head><meta charset=utf-8><title>panicle-bench report: {esc(run.root.name)}</title>"
-        f'<meta name=viewport content="width=device-width,initial-scale=1"><style>{CSS}</style></head><body>'
+    return (
+        "<!DOCTYPE html><html lang=en><head><meta charset=utf-8><title>panicle-bench report: "
+        f"{esc(run.root.name)}</title>"
+        "<meta name=viewport "
+        f'content="width=device-width,initial-scale=1"><style>{PAGE_CSS}</style></head><body>'
         f"<h1>panicle-bench report: <code>{esc(run.root.name)}</code></h1>"
-        "<p>3D reconstruction, seed counting and ground-truth-free scoring of sorghum panicles. Every number below is "
+        "<p>3D reconstruction, seed counting and ground-truth-free scoring of sorghum panicles. Every number "
+        "below is "
         "reproducible from the CSV files beside this page (listed at the end).</p>"
         f"{header(run, cfg)}{top_notes}<nav><ol>{nav}</ol></nav>{body}"
-        f'<section id="files"><h2>Files</h2><ul>{files}</ul></section></body></html>\n'
+        f'<section id="files"><h2>Files</h2><ul>{file_list}</ul></section></body></html>\n'
     )
-    (out / "index.html").write_text(page, encoding="utf-8")
-    return out / "index.html"

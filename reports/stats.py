@@ -4,9 +4,12 @@
 * :func:`split_rmse` — the paper's "10-fold RMSE using a 75/25 train/test
   split": ``n_splits`` random 75/25 splits (seeded), a line fitted on each
   training part, RMSE on its test part, averaged over the splits.
-* :func:`mean_ci` — mean with a Student-t confidence interval (95 % default),
-  as the paper's error bars ("95 % confidence intervals for the mean of the
-  per-panicle scores").
+* :func:`spearman` — Spearman rank correlation of the finite pairs.
+
+The mean with its Student-t confidence interval (the paper's error bars,
+"95 % confidence intervals for the mean of the per-panicle scores") is
+:func:`metrics.aggregate.mean_ci`; :func:`reports.analysis.ci_rows` applies it
+to table columns with gaps.
 """
 
 from __future__ import annotations
@@ -14,9 +17,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import stats
 
 from metrics.aggregate import MeanCI
-from metrics.aggregate import mean_ci as _mean_ci
+from metrics.aggregate import mean_ci as _aggregate_mean_ci
 from reconstruct.check import InputError
 
 
@@ -25,16 +29,21 @@ class LinearFit:
     """Least-squares line and its coefficient of determination."""
 
     slope: float
+    """Change of y per unit of x."""
     intercept: float
+    """y at x = 0."""
     r2: float
     """1 - SS_res / SS_tot on the fitted data."""
     n: int
+    """Finite (x, y) pairs fitted."""
 
     def predict(self, x) -> np.ndarray:
+        """``slope * x + intercept`` as float64, the shape of ``x``."""
         return self.slope * np.asarray(x, dtype=np.float64) + self.intercept
 
 
 def _xy(x, y) -> tuple[np.ndarray, np.ndarray]:
+    """``x`` and ``y`` as flat float64 arrays of equal length, the pairs with a non-finite member dropped."""
     x = np.asarray(x, dtype=np.float64).ravel()
     y = np.asarray(y, dtype=np.float64).ravel()
     if x.shape != y.shape:
@@ -60,7 +69,8 @@ def split_rmse(x, y, *, n_splits: int = 10, test_fraction: float = 0.25, seed: i
 
     Each split draws ``round(test_fraction * n)`` (at least 1) test points
     without replacement from ``np.random.default_rng(seed)``; the rest (at least
-    2) train the line.
+    2) train the line. A split whose training part has a single distinct x is
+    skipped (no line through it).
     """
     x, y = _xy(x, y)
     n = len(x)
@@ -83,25 +93,24 @@ def split_rmse(x, y, *, n_splits: int = 10, test_fraction: float = 0.25, seed: i
     return float(np.mean(rmses))
 
 
-def mean_ci(values, level: float = 0.95) -> MeanCI:
-    """Mean of the finite ``values`` with a Student-t interval (sample std, n - 1 dof).
+def spearman(x, y) -> float:
+    """Spearman rank correlation of the finite pairs (nan with fewer than 3, or a constant side)."""
+    x, y = _xy(x, y)
+    if len(x) < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return float("nan")
+    return float(stats.spearmanr(x, y).statistic)
 
-    :func:`metrics.aggregate.mean_ci` after dropping NaN/inf (tables have gaps);
-    no finite value gives an all-NaN result, one value a NaN interval.
+
+def mean_ci(values, level: float = 0.95) -> MeanCI:
+    """Compatibility name for ``bench/experiments/ablation.py`` only; the report does not use it.
+
+    :func:`metrics.aggregate.mean_ci` of the finite ``values`` (an all-NaN
+    :class:`~metrics.aggregate.MeanCI` with n = 0 for none). It goes once
+    ``ablation_tables`` calls :func:`metrics.aggregate.mean_ci` itself.
     """
     v = np.asarray(values, dtype=np.float64).ravel()
     v = v[np.isfinite(v)]
     if len(v) == 0:
         nan = float("nan")
         return MeanCI(nan, nan, nan, 0, nan, level)
-    return _mean_ci(v, confidence=level)
-
-
-def spearman(x, y) -> float:
-    """Spearman rank correlation of the finite pairs (nan with fewer than 3)."""
-    from scipy import stats
-
-    x, y = _xy(x, y)
-    if len(x) < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
-        return float("nan")
-    return float(stats.spearmanr(x, y).statistic)
+    return _aggregate_mean_ci(v, confidence=level)

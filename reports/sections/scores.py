@@ -1,43 +1,53 @@
-"""TODO: module docstring."""
+"""The scoring sections: ablation of the pipeline, response to pose noise, and the metric's validation.
+
+Each reads one table of the run (``ablation.csv`` or the variant folders,
+``noise.csv``, ``validation.csv``), writes what it shows as CSV beside the
+page (means with 95 % CIs from :func:`reports.analysis.ci_rows`) and draws
+the paper's bar and response figures.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 from reports import figures
-from reports.analysis import ci_rows, ci_wide
-from reports.html import Section, Writer, esc, figure_html, link, note, table_html
+from reports.analysis import ci_rows
+from reports.html import Section, Writer, ci_table_html, esc, figure_html, file_link, note, table_html
 from reports.run import (
     ERROR_KEYS,
     PAPER_VARIANTS,
     SCORE_KEYS,
-    ReportError,
     Run,
-    has_values,
+    has_finite_values,
+    need_columns,
+    paper_order,
     per_panicle_results,
 )
 
-# ------------------------------------------------------------------ per-panicle tables
+SHOWN_METRICS = ("ab_mse", "ab_ssim", "lovo_rel_ab_mse", "trans_mm_median")
+"""The metrics the ablation and noise figures show, one panel each, where the table has values."""
 
 
-# ------------------------------------------------------------------ sections
+def _shown_metrics(df) -> list[str]:
+    """The :data:`SHOWN_METRICS` with at least one finite value in ``df``."""
+    return [m for m in SHOWN_METRICS if has_finite_values(df, m)]
 
 
 def section_ablation(run: Run, w: Writer) -> Section:
+    """Each variant's mean score over panicles with its 95 % CI (``ablation_*``): the paper's ablation."""
     sec = Section("ablation", "Reconstruction quality: ablation of the pipeline")
     if not run.variants and "ablation" not in run.tables:
         sec.body.append(
             note(
-                "No ablation in this run (no <code>ablation.csv</code> and no <code>&lt;panicle&gt;/&lt;variant&gt;/</code> folders). "
+                "No ablation in this run (no <code>ablation.csv</code> and no "
+                "<code>&lt;panicle&gt;/&lt;variant&gt;/</code> folders). "
                 "Run <code>panicle ablate DATASET --out RUN</code>."
             )
         )
         return sec
     df, source = per_panicle_results(run)
-    metrics = [m for m in ("ab_mse", "ab_ssim", "lovo_rel_ab_mse", "trans_mm_median") if has_values(df, m)]
-    have = set(df["variant"]) if "variant" in df.columns else set()
-    variants = [v for v in PAPER_VARIANTS if v in have] + sorted(have - set(PAPER_VARIANTS))
-    missing = [v for v in PAPER_VARIANTS if v not in have]
+    metrics = _shown_metrics(df)
+    variants = paper_order(df["variant"] if "variant" in df.columns else ())
     cols = [
         c
         for c in ("panicle", "variant", "count", "gt_seed_count") + SCORE_KEYS + ERROR_KEYS
@@ -51,7 +61,8 @@ def section_ablation(run: Run, w: Writer) -> Section:
     if not metrics:
         sec.body.append(
             note(
-                "The variant folders hold no <code>score.json</code> or <code>pose_error.json</code>: nothing to compare "
+                "The variant folders hold no <code>score.json</code> or <code>pose_error.json</code>: "
+                "nothing to compare "
                 "(reconstruct without <code>--no-score</code>)."
             )
         )
@@ -61,11 +72,30 @@ def section_ablation(run: Run, w: Writer) -> Section:
         ci, "ablation_ci.csv", "mean and 95 % CI over panicles per variant and metric (reports.stats.mean_ci)"
     )
     files = w.figure(figures.ablation_bars(ci, variants, metrics), "ablation", "ablation bars")
+    sec.body.append(_ablation_text(metrics))
     sec.body.append(
+        figure_html(
+            files,
+            "ablation bar charts",
+            f"Ablation, {len(variants)} variants, inputs {file_link('ablation_per_panicle.csv')}, "
+            f"values {file_link('ablation_ci.csv')}.",
+        )
+    )
+    sec.body.append(
+        ci_table_html(ci, "variant", metrics, variants, lambda v: figures.VARIANT_LABELS.get(v, v))
+    )
+    sec.body += _ablation_notes(variants, metrics)
+    return sec
+
+
+def _ablation_text(metrics: list[str]) -> str:
+    """The paragraph saying what the ablation bars show (which way each metric improves)."""
+    return (
         "<p>Each pipeline variant's reconstruction scored against the photos without ground truth "
         "(αβ-MSE: lower is better; αβ-SSIM: higher is better"
         + (
-            "; leave-one-view-out relative αβ-MSE, each seed's error over its photo patch's gradient energy and so "
+            "; leave-one-view-out relative αβ-MSE, each seed's error over its photo patch's gradient energy "
+            "and so "
             "comparable between captures: lower is better"
             if "lovo_rel_ab_mse" in metrics
             else ""
@@ -78,31 +108,30 @@ def section_ablation(run: Run, w: Writer) -> Section:
         )
         + ". Bars: mean over panicles; whiskers: 95 % confidence interval of that mean (Student t).</p>"
     )
-    sec.body.append(
-        figure_html(
-            files,
-            "ablation bar charts",
-            f"Ablation, {len(variants)} variants, inputs {link('ablation_per_panicle.csv')}, "
-            f"values {link('ablation_ci.csv')}.",
-        )
-    )
-    sec.body.append(ci_wide(ci, "variant", metrics, variants, lambda v: figures.VARIANT_LABELS.get(v, v)))
+
+
+def _ablation_notes(variants: list[str], metrics: list[str]) -> list[str]:
+    """Notes on the paper's variants the run lacks and on a missing true pose error."""
+    notes = []
+    missing = [v for v in PAPER_VARIANTS if v not in variants]
     if missing:
-        sec.body.append(
+        notes.append(
             note(
                 f"Missing variants: {esc(', '.join(missing))} (run <code>panicle ablate</code> for all five)."
             )
         )
     if "trans_mm_median" not in metrics:
-        sec.body.append(
+        notes.append(
             note(
-                "No true pose error (<code>pose_error.json</code> is written only where the dataset has <code>gt/</code>)."
+                "No true pose error (<code>pose_error.json</code> is written only where the dataset has "
+                "<code>gt/</code>)."
             )
         )
-    return sec
+    return notes
 
 
 def section_noise(run: Run, w: Writer) -> Section:
+    """Each score's mean over panicles per injected pose-noise scale, with 95 % CIs (``noise_*``)."""
     sec = Section("noise", "Metric response to injected pose noise")
     if "noise" not in run.tables:
         sec.body.append(
@@ -110,10 +139,8 @@ def section_noise(run: Run, w: Writer) -> Section:
         )
         return sec
     df = run.tables["noise"]
-    need = [c for c in ("panicle", "scale") if c not in df.columns]
-    if need:
-        raise ReportError(f"{run.root / 'noise.csv'}: no column {need[0]!r}")
-    metrics = [m for m in ("ab_mse", "ab_ssim", "lovo_rel_ab_mse", "trans_mm_median") if has_values(df, m)]
+    need_columns(df, ("panicle", "scale"), run.root / "noise.csv")
+    metrics = _shown_metrics(df)
     cols = [c for c in SCORE_KEYS + ERROR_KEYS if c != "n_seeds" and c in df.columns]
     per = df.groupby(["panicle", "scale"], sort=True)[cols].mean().reset_index()
     per.insert(2, "n_trials", df.groupby(["panicle", "scale"], sort=True).size().to_numpy())
@@ -123,19 +150,22 @@ def section_noise(run: Run, w: Writer) -> Section:
     w.csv(ci, "noise_ci.csv", "mean and 95 % CI over panicles per noise scale and metric")
     files = w.figure(figures.noise_response(ci, metrics), "noise_response", "noise response")
     sec.body.append(
-        "<p>Every camera pose perturbed by Gaussian noise (translation σ = scale × 0.4 mm, rotation σ = scale × 0.0005 rad), "
+        "<p>Every camera pose perturbed by Gaussian noise (translation σ = scale × 0.4 mm, rotation σ = "
+        "scale × 0.0005 rad), "
         "the cloud re-fused and scored. A useful metric rises (MSE) or falls (SSIM) steadily with the noise. "
-        f"{per['panicle'].nunique()} panicles, {len(scales)} scales, up to {int(per['n_trials'].max())} trial(s) each "
+        f"{per['panicle'].nunique()} panicles, {len(scales)} scales, up to {int(per['n_trials'].max())} "
+        "trial(s) each "
         "(trials averaged per panicle first); whiskers: 95 % CI over panicles.</p>"
     )
     sec.body.append(
         figure_html(
             files,
             "metric vs noise scale",
-            f"Noise response; inputs {link('noise_per_panicle.csv')}, values {link('noise_ci.csv')}.",
+            f"Noise response; inputs {file_link('noise_per_panicle.csv')}, values "
+            f"{file_link('noise_ci.csv')}.",
         )
     )
-    sec.body.append(ci_wide(ci, "scale", metrics, scales, lambda s: f"{s:g}"))
+    sec.body.append(ci_table_html(ci, "scale", metrics, scales, lambda s: f"{s:g}"))
     return sec
 
 
@@ -148,9 +178,11 @@ _EXPECTED_SIGN = {
     "rel_ab_mse": 1,
     "lovo_rel_ab_mse": 1,
 }
+"""Sign of the Spearman correlation of a working score with the true error (+1: grows with it, like MSE)."""
 
 
 def section_validation(run: Run, w: Writer) -> Section:
+    """The run's Spearman correlations of each score with the true error, and whether their sign is right."""
     sec = Section("validation", "How far to trust the metric: rank correlation with the true error")
     if "validation" not in run.tables:
         sec.body.append(
@@ -161,9 +193,7 @@ def section_validation(run: Run, w: Writer) -> Section:
         )
         return sec
     df = run.tables["validation"].copy()
-    need = [c for c in ("source", "metric", "against", "n", "spearman") if c not in df.columns]
-    if need:
-        raise ReportError(f"{run.root / 'validation.csv'}: no column {need[0]!r}")
+    need_columns(df, ("source", "metric", "against", "n", "spearman"), run.root / "validation.csv")
     w.copy(run.root / "validation.csv", "validation.csv", "Spearman correlations (copied from the run)")
     sign = df["metric"].map(_EXPECTED_SIGN)
     df["expected sign"] = sign.map({1: "+", -1: "−"}).fillna("")
@@ -172,11 +202,16 @@ def section_validation(run: Run, w: Writer) -> Section:
     )
     sec.body.append(
         "<p>Spearman rank correlation between each ground-truth-free score and the known error "
-        "(noise scale, true pose error, Chamfer distance to the true surface). Errors grow with MSE and shrink with "
-        "SSIM/PSNR, so a trustworthy metric has the expected sign and |ρ| near 1. Rows <code>noise</code> and "
-        "<code>ablation</code> pool every panicle (panicles differ in texture, so their scores differ even at equal "
-        "error; <code>rel_ab_mse</code> and <code>lovo_rel_ab_mse</code> divide each seed's αβ-MSE by its photo "
-        "patch's own gradient energy, which takes out most of that difference); rows <code>*-within</code> average "
+        "(noise scale, true pose error, Chamfer distance to the true surface). Errors grow with MSE and "
+        "shrink with "
+        "SSIM/PSNR, so a trustworthy metric has the expected sign and |ρ| near 1. Rows <code>noise</code> "
+        "and "
+        "<code>ablation</code> pool every panicle (panicles differ in texture, so their scores differ even "
+        "at equal "
+        "error; <code>rel_ab_mse</code> and <code>lovo_rel_ab_mse</code> divide each seed's αβ-MSE by its "
+        "photo "
+        "patch's own gradient energy, which takes out most of that difference); rows <code>*-within</code> "
+        "average "
         "each panicle's own correlation (n = panicles): how well the metric "
         "ranks reconstructions of the same capture, which is how it is used to compare pipelines. Rows "
         "<code>ablation-ceiling</code> are the pooled correlation a metric would reach if it ranked every "

@@ -1,4 +1,4 @@
-"""reports.stats against scikit-learn and scipy."""
+"""reports.stats (and the mean_ci the report uses, metrics.aggregate's) against scikit-learn and scipy."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ from sklearn.linear_model import LinearRegression
 from sklearn.metrics import mean_squared_error, r2_score
 from sklearn.model_selection import ShuffleSplit
 
-from reports.stats import linear_fit, mean_ci, spearman, split_rmse
+from metrics.aggregate import mean_ci
+from reports.stats import linear_fit, spearman, split_rmse
 
 
 @pytest.fixture()
