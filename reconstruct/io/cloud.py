@@ -1,10 +1,17 @@
-"""TODO: module docstring."""
+"""Point-cloud files: one reader for every cloud format, one PLY writer.
+
+:func:`read_cloud` reads ``.ply`` (ASCII or binary, either byte order),
+``.pcd`` (through Open3D) and ``.npz`` clouds into a validated
+:class:`Cloud`; every problem is a :class:`CloudError` of one line naming the
+file.  :func:`write_ply` writes the PLY files of a run folder: binary clouds
+(``cloud.ply``, ``seed_cloud.ply``) and, through :func:`write_seed_sites_ply`,
+the ASCII seed sites of the count (``seed_sites.ply``).
+"""
 
 from __future__ import annotations
 
 import os
 import re
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import NamedTuple
@@ -13,60 +20,6 @@ import numpy as np
 
 from reconstruct.check import InputError, check_points
 from reconstruct.io.files import atomic_path
-
-
-# --------------------------------------------------------------------------- #
-# Output
-# --------------------------------------------------------------------------- #
-def write_seed_sites_ply(path: str | os.PathLike[str], sites: np.ndarray) -> Path:
-    """Write seed sites as an ASCII PLY point cloud (``x, y, z`` as float).
-
-    The file is written to a temporary file in the same folder and moved into
-    place with `os.replace`, so readers never see a partial file.
-
-    Parameters
-    ----------
-    path : str or PathLike
-        Destination ``.ply``; its folder must exist.
-    sites : (k, 3) float, metres
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
-    pts = check_points(sites, what="sites").astype(np.float32)
-    dest = Path(path)
-    if not dest.parent.is_dir():
-        raise InputError(f"cannot write {dest}: folder {dest.parent} does not exist")
-    header = (
-        "ply\n"
-        "format ascii 1.0\n"
-        "comment seed sites from reconstruct.count (metres)\n"
-        f"element vertex {pts.shape[0]}\n"
-        "property float x\n"
-        "property float y\n"
-        "property float z\n"
-        "end_header\n"
-    )
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="ascii", newline="\n") as fh:
-            fh.write(header)
-            # %.9g round-trips float32 exactly.
-            np.savetxt(fh, pts, fmt="%.9g", delimiter=" ")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; make it an ordinary file
-        os.replace(tmp, dest)
-    except Exception:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return dest
-
 
 PLY_TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -94,6 +47,11 @@ class Cloud(NamedTuple):
 
 
 def _finish(path: Path, points, colors, frame, *, require_colors: bool, allow_empty: bool = False) -> Cloud:
+    """Validate and convert a cloud's arrays (any of the formats) into a :class:`Cloud`.
+
+    ``path`` names the file in the errors; ``colors`` None gives black points
+    unless ``require_colors``.
+    """
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise CloudError(f"{path}: points must be (n, 3); got shape {pts.shape}")
@@ -107,21 +65,7 @@ def _finish(path: Path, points, colors, frame, *, require_colors: bool, allow_em
             raise CloudError(f"{path}: no colours (need red, green, blue per point to render the cloud)")
         cols = np.zeros((pts.shape[0], 3), np.uint8)
     else:
-        c = np.asarray(colors)
-        if c.shape != pts.shape:
-            raise CloudError(f"{path}: colours must be ({pts.shape[0]}, 3); got shape {c.shape}")
-        if c.size == 0:
-            cols = np.zeros((0, 3), np.uint8)
-        elif np.issubdtype(c.dtype, np.floating):
-            if not (np.isfinite(c).all() and c.min() >= 0 and c.max() <= 1.0 + 1e-6):
-                raise CloudError(f"{path}: float colours must lie in [0, 1]")
-            cols = np.rint(np.clip(c, 0, 1) * 255).astype(np.uint8)
-        elif c.dtype == np.uint8:
-            cols = c
-        elif np.issubdtype(c.dtype, np.integer) and c.min() >= 0 and c.max() <= 255:
-            cols = c.astype(np.uint8)
-        else:
-            raise CloudError(f"{path}: colours must be uint8 (0-255) or float in [0, 1]; got {c.dtype}")
+        cols = _colors_uint8(path, colors, pts.shape)
     fr = None
     if frame is not None:
         f = np.asarray(frame)
@@ -131,6 +75,24 @@ def _finish(path: Path, points, colors, frame, *, require_colors: bool, allow_em
             raise CloudError(f"{path}: frame indices must be >= 0")
         fr = f.astype(np.int64)
     return Cloud(np.ascontiguousarray(pts), np.ascontiguousarray(cols), fr)
+
+
+def _colors_uint8(path: Path, colors, shape: tuple[int, ...]) -> np.ndarray:
+    """(n, 3) uint8 colours from uint8, integer 0-255 or float [0, 1] ``colors`` of ``shape``."""
+    c = np.asarray(colors)
+    if c.shape != shape:
+        raise CloudError(f"{path}: colours must be ({shape[0]}, 3); got shape {c.shape}")
+    if c.size == 0:
+        return np.zeros((0, 3), np.uint8)
+    if np.issubdtype(c.dtype, np.floating):
+        if not (np.isfinite(c).all() and c.min() >= 0 and c.max() <= 1.0 + 1e-6):
+            raise CloudError(f"{path}: float colours must lie in [0, 1]")
+        return np.rint(np.clip(c, 0, 1) * 255).astype(np.uint8)
+    if c.dtype == np.uint8:
+        return c
+    if np.issubdtype(c.dtype, np.integer) and c.min() >= 0 and c.max() <= 255:
+        return c.astype(np.uint8)
+    raise CloudError(f"{path}: colours must be uint8 (0-255) or float in [0, 1]; got {c.dtype}")
 
 
 def read_cloud(path: str | os.PathLike, *, require_colors: bool = True, allow_empty: bool = False) -> Cloud:
@@ -158,6 +120,7 @@ def read_cloud(path: str | os.PathLike, *, require_colors: bool = True, allow_em
 
 
 def _read_npz(path: Path):
+    """(points, colours or None, frame or None) arrays of an ``.npz`` cloud, unchecked."""
     try:
         with np.load(path, allow_pickle=False) as z:
             keys = set(z.files)
@@ -175,6 +138,8 @@ def _read_npz(path: Path):
 
 
 def _read_pcd(path: Path):
+    """(points, colours (float [0, 1]) or None, None) of a ``.pcd`` cloud, read by Open3D."""
+    # Open3D takes over a second to import and reads nothing else here: only .pcd files pay for it.
     import open3d as o3d
 
     head = path.read_bytes()[:4096]
@@ -188,11 +153,51 @@ def _read_pcd(path: Path):
     return pts, cols, None
 
 
+# ------------------------------------------------------------------ PLY reader
+
 _HEADER_END = re.compile(rb"end_header[ \t]*\r?\n")
+
+PlyProperty = tuple[str, str | None, str]
+"""``(name, list count type or None, value type)`` of one PLY property."""
+PlyElement = tuple[str, int, list[PlyProperty]]
+"""``(name, count, properties)`` of one PLY element."""
 
 
 def _read_ply(path: Path):
+    """(points, colours or None, frame or None) arrays of the ``vertex`` element of a PLY file."""
     raw = path.read_bytes()
+    fmt, elements, body = _ply_header(path, raw)
+    names = [e[0] for e in elements]
+    if "vertex" not in names:
+        raise CloudError(f"{path}: no 'vertex' element")
+    vi = names.index("vertex")
+    props = elements[vi][2]
+    pnames = [p[0] for p in props]
+    for axis in ("x", "y", "z"):
+        if axis not in pnames:
+            raise CloudError(f"{path}: vertex element has no '{axis}' property")
+    for name, lt, t in props:
+        if t not in PLY_TYPES or (lt is not None and lt not in PLY_TYPES):
+            raise CloudError(f"{path}: unknown PLY type in property {name!r}")
+    if fmt == "ascii":
+        table = _ply_ascii_vertices(path, body, elements, vi)
+        get = lambda name: table[:, pnames.index(name)]  # noqa: E731
+    else:
+        arr = _ply_binary_vertices(path, body, elements, vi, ">" if fmt == "binary_big_endian" else "<")
+        get = lambda name: arr[name]  # noqa: E731
+    pts = np.stack([get("x"), get("y"), get("z")], axis=1).astype(np.float64)
+    cols = _ply_colors(path, props, get) if all(c in pnames for c in ("red", "green", "blue")) else None
+    fr = None
+    if "frame" in pnames:
+        ftype = props[pnames.index("frame")][2]
+        if PLY_TYPES[ftype][0] == "f":
+            raise CloudError(f"{path}: 'frame' must be an integer property; got {ftype}")
+        fr = np.asarray(get("frame")).astype(np.int64)
+    return pts, cols, fr
+
+
+def _ply_header(path: Path, raw: bytes) -> tuple[str, list[PlyElement], bytes]:
+    """``(format, elements, body)`` of a PLY file's bytes; ``body`` is what follows ``end_header``."""
     if not raw.startswith(b"ply"):
         raise CloudError(f"{path}: not a PLY file (no 'ply' magic)")
     m = _HEADER_END.search(raw, 0, 1 << 16)
@@ -202,11 +207,8 @@ def _read_ply(path: Path):
         header = raw[: m.start()].decode("ascii").splitlines()
     except UnicodeDecodeError:
         raise CloudError(f"{path}: corrupt PLY header (not ASCII)") from None
-    body = raw[m.end() :]
     fmt = None
-    elements: list[
-        tuple[str, int, list[tuple[str, str | None, str]]]
-    ] = []  # name, count, [(name, list_count_type, type)]
+    elements: list[PlyElement] = []
     for line in header[1:]:
         parts = line.split()
         if not parts or parts[0] in ("comment", "obj_info"):
@@ -229,66 +231,14 @@ def _read_ply(path: Path):
             raise CloudError(f"{path}: corrupt PLY header line {line!r}")
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
         raise CloudError(f"{path}: unsupported PLY format {fmt!r}")
-    names = [e[0] for e in elements]
-    if "vertex" not in names:
-        raise CloudError(f"{path}: no 'vertex' element")
-    vi = names.index("vertex")
-    _, count, props = elements[vi]
-    pnames = [p[0] for p in props]
-    for axis in ("x", "y", "z"):
-        if axis not in pnames:
-            raise CloudError(f"{path}: vertex element has no '{axis}' property")
-    for name, lt, t in props:
-        if t not in PLY_TYPES or (lt is not None and lt not in PLY_TYPES):
-            raise CloudError(f"{path}: unknown PLY type in property {name!r}")
-    if fmt == "ascii":
-        table = _ply_ascii_vertices(path, body, elements, vi)
-        get = lambda name: table[:, pnames.index(name)]  # noqa: E731
-    else:
-        order = "<" if fmt == "binary_little_endian" else ">"
-        offset = 0
-        for name, n_e, pr in elements[:vi]:
-            if any(lt is not None for _, lt, _ in pr):
-                raise CloudError(
-                    f"{path}: cannot skip list properties of element {name!r} before the vertices"
-                )
-            offset += n_e * sum(np.dtype(PLY_TYPES[t]).itemsize for _, _, t in pr)
-        if any(lt is not None for _, lt, _ in props):
-            raise CloudError(f"{path}: list properties in the vertex element are not supported")
-        dtype = np.dtype([(name, order + PLY_TYPES[t]) for name, _, t in props])
-        need = offset + count * dtype.itemsize
-        if len(body) < need:
-            raise CloudError(
-                f"{path}: corrupt PLY (truncated: {len(body)} bytes of data, header needs {need})"
-            )
-        arr = np.frombuffer(body, dtype=dtype, count=count, offset=offset)
-        get = lambda name: arr[name]  # noqa: E731
-    pts = np.stack([get("x"), get("y"), get("z")], axis=1).astype(np.float64)
-    cols = None
-    if all(c in pnames for c in ("red", "green", "blue")):
-        cols = np.stack([get("red"), get("green"), get("blue")], axis=1)
-        kinds = {PLY_TYPES[t][0] for name, _, t in props if name in ("red", "green", "blue")}
-        if kinds <= {"u", "i"}:
-            if cols.size and (cols.min() < 0 or cols.max() > 255):
-                raise CloudError(f"{path}: colour values outside 0-255")
-            cols = cols.astype(np.uint8)
-        elif kinds == {"f"}:
-            cols = cols.astype(np.float64)  # checked to lie in [0, 1] by _finish
-        else:
-            raise CloudError(f"{path}: red, green, blue must all be integer (uchar) or all float")
-    fr = None
-    if "frame" in pnames:
-        ftype = props[pnames.index("frame")][2]
-        if PLY_TYPES[ftype][0] == "f":
-            raise CloudError(f"{path}: 'frame' must be an integer property; got {ftype}")
-        fr = np.asarray(get("frame")).astype(np.int64)
-    return pts, cols, fr
+    return fmt, elements, raw[m.end() :]
 
 
-def _ply_ascii_vertices(path: Path, body: bytes, elements, vi: int) -> np.ndarray:
+def _ply_ascii_vertices(path: Path, body: bytes, elements: list[PlyElement], vi: int) -> np.ndarray:
+    """(count, n properties) float64 table of element ``vi`` of an ASCII PLY body."""
     lines = body.decode("ascii", errors="replace").splitlines()
     skip = 0
-    for name, n_e, _ in elements[:vi]:
+    for _name, n_e, _ in elements[:vi]:
         skip += n_e
     count = elements[vi][1]
     nprop = len(elements[vi][2])
@@ -306,37 +256,153 @@ def _ply_ascii_vertices(path: Path, body: bytes, elements, vi: int) -> np.ndarra
     return table
 
 
-def write_ply(path: str | os.PathLike, points, colors, frame=None) -> None:
-    """Write a binary little-endian PLY atomically: x, y, z float32, red, green, blue uchar, optional int frame.
+def _ply_binary_vertices(
+    path: Path, body: bytes, elements: list[PlyElement], vi: int, order: str
+) -> np.ndarray:
+    """(count,) structured array of element ``vi`` of a binary PLY body; ``order`` ``"<"`` or ``">"``."""
+    offset = 0
+    for name, n_e, pr in elements[:vi]:
+        if any(lt is not None for _, lt, _ in pr):
+            raise CloudError(f"{path}: cannot skip list properties of element {name!r} before the vertices")
+        offset += n_e * sum(np.dtype(PLY_TYPES[t]).itemsize for _, _, t in pr)
+    _, count, props = elements[vi]
+    if any(lt is not None for _, lt, _ in props):
+        raise CloudError(f"{path}: list properties in the vertex element are not supported")
+    dtype = np.dtype([(name, order + PLY_TYPES[t]) for name, _, t in props])
+    need = offset + count * dtype.itemsize
+    if len(body) < need:
+        raise CloudError(f"{path}: corrupt PLY (truncated: {len(body)} bytes of data, header needs {need})")
+    return np.frombuffer(body, dtype=dtype, count=count, offset=offset)
 
-    float32 coordinates keep ~0.1 µm at 1 m, far below any reconstruction error here.
-    An empty cloud is written as a valid PLY with 0 vertices (read it with ``allow_empty=True``).
+
+def _ply_colors(path: Path, props: list[PlyProperty], get) -> np.ndarray:
+    """(n, 3) colours of the red, green, blue properties: uint8 when integer, float64 when float."""
+    cols = np.stack([get("red"), get("green"), get("blue")], axis=1)
+    kinds = {PLY_TYPES[t][0] for name, _, t in props if name in ("red", "green", "blue")}
+    if kinds <= {"u", "i"}:
+        if cols.size and (cols.min() < 0 or cols.max() > 255):
+            raise CloudError(f"{path}: colour values outside 0-255")
+        return cols.astype(np.uint8)
+    if kinds == {"f"}:
+        return cols.astype(np.float64)  # checked to lie in [0, 1] by _finish
+    raise CloudError(f"{path}: red, green, blue must all be integer (uchar) or all float")
+
+
+# ------------------------------------------------------------------ PLY writer
+
+CLOUD_COMMENT = "panicle-bench cloud (metres)"
+"""Header comment of the binary clouds of a run (``cloud.ply``, ``seed_cloud.ply``)."""
+SEED_SITES_COMMENT = "seed sites from reconstruct.count (metres)"
+"""Header comment of ``seed_sites.ply``."""
+_PLY_NAMES = {"<f4": "float", "|u1": "uchar", "<i4": "int"}
+"""PLY type names of the written properties' dtypes."""
+_ASCII_FORMATS = {"<f4": "%.9g", "|u1": "%d", "<i4": "%d"}
+"""ASCII value formats; ``%.9g`` round-trips float32 exactly."""
+
+
+def write_ply(
+    path: str | os.PathLike,
+    points,
+    colors=None,
+    frame=None,
+    *,
+    ascii: bool = False,
+    comment: str = CLOUD_COMMENT,
+    require_colors: bool = True,
+    mode: int | None = None,
+) -> Path:
+    """Write a PLY point cloud atomically (:func:`~reconstruct.io.files.atomic_path`).
+
+    The vertex properties are x, y, z float32, then red, green, blue uchar when
+    ``colors`` is given, then int ``frame`` when ``frame`` is given.  float32
+    coordinates keep ~0.1 µm at 1 m, far below any reconstruction error here.
+    An empty cloud is written as a valid PLY with 0 vertices (read it with
+    ``read_cloud(..., allow_empty=True)``).
+
+    Parameters
+    ----------
+    path : str or PathLike
+        Destination ``.ply`` (its folder is created when missing).
+    points : (n, 3) float, metres
+    colors : (n, 3) uint8, or float in [0, 1]; optional
+        Required unless ``require_colors`` is False (the scorer renders colours).
+    frame : (n,) int, optional
+        Source-frame index of each point (< 2**31).
+    ascii : bool
+        Write ``format ascii 1.0`` (``%.9g`` coordinates) instead of binary little endian.
+    comment : str
+        The header's comment line.
+    require_colors : bool
+        Refuse ``colors=None`` (:class:`CloudError`, as :func:`read_cloud` does).
+    mode : int, optional
+        Permission bits of the file (None: ``atomic_path``'s 0o600).
+
+    Returns
+    -------
+    Path
+        ``path``.
     """
     path = Path(path)
-    cloud = _finish(path, points, colors, frame, require_colors=True, allow_empty=True)
-    n = cloud.points.shape[0]
-    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    cloud = _finish(path, points, colors, frame, require_colors=require_colors, allow_empty=True)
+    if cloud.frame is not None and cloud.frame.size and cloud.frame.max() >= 1 << 31:
+        raise CloudError(f"{path}: frame indices exceed int32")
+    vertices = _vertex_table(cloud, with_colors=colors is not None)
+    fmt = "ascii 1.0" if ascii else "binary_little_endian 1.0"
+    header = ["ply", f"format {fmt}", f"comment {comment}", f"element vertex {len(vertices)}"]
+    header += [f"property {_PLY_NAMES[vertices.dtype[k].str]} {k}" for k in vertices.dtype.names]
+    header.append("end_header")
+    text = "\n".join(header) + "\n"
+    with atomic_path(path, mode=mode) as tmp:
+        if ascii:
+            with open(tmp, "w", encoding="ascii", newline="\n") as fh:
+                fh.write(text)
+                formats = [_ASCII_FORMATS[vertices.dtype[k].str] for k in vertices.dtype.names]
+                np.savetxt(fh, vertices, fmt=formats, delimiter=" ")
+        else:
+            with open(tmp, "wb") as fh:
+                fh.write(text.encode("ascii"))
+                fh.write(vertices.tobytes())
+    return path
+
+
+def _vertex_table(cloud: Cloud, *, with_colors: bool) -> np.ndarray:
+    """(n,) structured array of the properties written.
+
+    x, y, z ``<f4``; red, green, blue ``u1`` when ``with_colors``; frame ``<i4`` when the cloud has one.
+    """
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if with_colors:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
     if cloud.frame is not None:
-        if cloud.frame.size and cloud.frame.max() >= 1 << 31:
-            raise CloudError(f"{path}: frame indices exceed int32")
         fields.append(("frame", "<i4"))
-    arr = np.empty(n, dtype=np.dtype(fields))
+    arr = np.empty(cloud.points.shape[0], dtype=np.dtype(fields))
     arr["x"], arr["y"], arr["z"] = cloud.points[:, 0], cloud.points[:, 1], cloud.points[:, 2]
-    arr["red"], arr["green"], arr["blue"] = cloud.colors[:, 0], cloud.colors[:, 1], cloud.colors[:, 2]
+    if with_colors:
+        arr["red"], arr["green"], arr["blue"] = cloud.colors[:, 0], cloud.colors[:, 1], cloud.colors[:, 2]
     if cloud.frame is not None:
         arr["frame"] = cloud.frame
-    header = [
-        "ply",
-        "format binary_little_endian 1.0",
-        "comment panicle-bench cloud (metres)",
-        f"element vertex {n}",
-    ]
-    header += ["property float x", "property float y", "property float z"]
-    header += ["property uchar red", "property uchar green", "property uchar blue"]
-    if cloud.frame is not None:
-        header.append("property int frame")
-    header.append("end_header")
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            fh.write(("\n".join(header) + "\n").encode("ascii"))
-            fh.write(arr.tobytes())
+    return arr
+
+
+def write_seed_sites_ply(path: str | os.PathLike[str], sites: np.ndarray) -> Path:
+    """Write seed sites as an ASCII PLY point cloud (``x, y, z`` as float), with :func:`write_ply`.
+
+    The file is an ordinary one (mode 0o644): other tools (MeshLab, CloudCompare) open the sites
+    beside the reconstruction.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        Destination ``.ply``; its folder must exist.
+    sites : (k, 3) float, metres
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    pts = check_points(sites, what="sites")
+    dest = Path(path)
+    if not dest.parent.is_dir():
+        raise InputError(f"cannot write {dest}: folder {dest.parent} does not exist")
+    return write_ply(dest, pts, ascii=True, comment=SEED_SITES_COMMENT, require_colors=False, mode=0o644)

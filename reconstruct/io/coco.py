@@ -1,26 +1,30 @@
-"""TODO: module docstring."""
+"""Import COCO instance annotations as a panicle's seed masks (``panicle import coco``).
+
+:func:`import_coco` writes ``masks/<id>.png`` (uint16 instance ids) and
+``scores/<id>.json`` (confidences) of an existing panicle folder from a COCO
+instances file, matching COCO images to frames by file-name stem.  Polygons
+and RLEs are decoded with pycocotools, as the COCO API does.  Both folders
+are replaced together or not at all
+(:func:`~reconstruct.io.files.staged_subfolders`).
+"""
 
 from __future__ import annotations
 
 import json
 import logging
-import os
-import shutil
-import tempfile
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pycocotools import mask as mask_utils
 
 from reconstruct.check import DatasetError
-from reconstruct.io.dataset import load_panicle
-from reconstruct.io.files import write_json, write_png
+from reconstruct.io.dataset import Panicle, load_panicle
+from reconstruct.io.files import staged_subfolders, write_json, write_png
 
 log = logging.getLogger(__name__)
-
-# ------------------------------------------------------------------ import coco
 
 
 @dataclass(frozen=True)
@@ -35,15 +39,8 @@ class CocoImport:
     """``iscrowd`` annotations (groups, not single seeds): not imported."""
 
 
-def _pycocotools_mask():
-    try:
-        from pycocotools import mask as mask_utils
-    except ImportError:  # pragma: no cover - a declared dependency
-        raise DatasetError("panicle import coco needs pycocotools: pip install pycocotools") from None
-    return mask_utils
-
-
 def _choose_category(path: Path, categories: list, wanted: str | None) -> tuple[int, str]:
+    """``(id, name)`` of the seed category: ``wanted`` by name, then by id; the only one when None."""
     cats = []
     for c in categories:
         if not isinstance(c, dict) or "id" not in c:
@@ -53,7 +50,8 @@ def _choose_category(path: Path, categories: list, wanted: str | None) -> tuple[
     if wanted is None:
         if len(cats) != 1:
             raise DatasetError(
-                f"{path}: {len(cats)} categories ({listing}); choose the seed category with --category NAME_OR_ID"
+                f"{path}: {len(cats)} categories ({listing}); "
+                "choose the seed category with --category NAME_OR_ID"
             )
         return cats[0]
     by_name = [c for c in cats if c[1] == wanted]
@@ -65,7 +63,7 @@ def _choose_category(path: Path, categories: list, wanted: str | None) -> tuple[
     raise DatasetError(f"{path}: no category {wanted!r} (have {listing})")
 
 
-def _decode(seg, h: int, w: int, where: str, mask_utils) -> np.ndarray:
+def _decode(seg, h: int, w: int, where: str) -> np.ndarray:
     """pycocotools decoding of one segmentation (COCO API's ``annToRLE`` + ``decode``)."""
     if isinstance(seg, list):
         polys = [list(map(float, p)) for p in seg]
@@ -89,7 +87,7 @@ def _decode(seg, h: int, w: int, where: str, mask_utils) -> np.ndarray:
     return mask_utils.decode(rle)
 
 
-def _decode_segmentation(seg, h: int, w: int, where: str, mask_utils) -> np.ndarray:
+def _decode_segmentation(seg, h: int, w: int, where: str) -> np.ndarray:
     """(h, w) bool mask of a COCO segmentation: polygons, uncompressed RLE or compressed RLE."""
     try:
         with warnings.catch_warnings():
@@ -97,7 +95,7 @@ def _decode_segmentation(seg, h: int, w: int, where: str, mask_utils) -> np.ndar
             warnings.filterwarnings(
                 "ignore", message=r"__array__ implementation", category=DeprecationWarning
             )
-            m = _decode(seg, h, w, where, mask_utils)
+            m = _decode(seg, h, w, where)
     except DatasetError:
         raise
     except (TypeError, ValueError, UnicodeEncodeError) as exc:
@@ -133,9 +131,45 @@ def import_coco(
     gets an all-zero mask. ``iscrowd`` annotations are skipped.
     """
     annotations, panicle_dir = Path(annotations), Path(panicle_dir)
-    mask_utils = _pycocotools_mask()
     panicle = load_panicle(panicle_dir, require_right=False)
     h, w = panicle.calib.height, panicle.calib.width
+    data = _read_instances(annotations)
+    cat_id, cat_name = _choose_category(annotations, _categories(data), category)
+    image_frame, frame_image = _match_images(annotations, data["images"], panicle, (h, w))
+    per_frame, crowd = _group_annotations(annotations, data["annotations"], cat_id, image_frame, panicle)
+    if not replace:
+        _refuse_existing(panicle_dir)
+    empty = [fid for fid in panicle.frame_ids if not per_frame[fid]]
+    bar = progress_factory(len(panicle.frame_ids)) if progress_factory else None
+    try:
+        with staged_subfolders(panicle_dir, ("masks", "scores")) as stage:
+            (stage / "masks").mkdir()
+            (stage / "scores").mkdir()
+            for fid in panicle.frame_ids:
+                mask, scores = _frame_mask(annotations, per_frame[fid], frame_image.get(fid), (h, w))
+                write_png(stage / "masks" / f"{fid}.png", mask)
+                write_json(stage / "scores" / f"{fid}.json", scores)
+                if bar is not None:
+                    bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    if empty:
+        log.info(
+            "%d of %d frames have no %s annotations (all-zero masks)",
+            len(empty),
+            len(panicle.frame_ids),
+            cat_name,
+        )
+    total = sum(len(anns) for anns in per_frame.values())
+    return CocoImport(panicle_dir, cat_name, total, tuple(empty), crowd)
+
+
+# ------------------------------------------------------------------ steps of the import
+
+
+def _read_instances(annotations: Path) -> dict:
+    """The parsed COCO instances file: an object with ``images`` and ``annotations`` lists."""
     if not annotations.is_file():
         raise DatasetError(f"{annotations}: file not found")
     try:
@@ -149,16 +183,31 @@ def import_coco(
             f"{annotations}: expected a COCO instances file: an object with 'images', 'annotations' and "
             "'categories' lists (a bare results list has no file names to match frames by)"
         )
+    return data
+
+
+def _categories(data: dict) -> list:
+    """The file's ``categories``; without any, one per category id the annotations use (named by its id)."""
     categories = data.get("categories")
-    if not isinstance(categories, list) or not categories:  # tolerated: take the ids the annotations use
+    if not isinstance(categories, list) or not categories:
         ids = sorted({a.get("category_id") for a in data["annotations"] if isinstance(a, dict)}, key=str)
         categories = [{"id": i, "name": str(i)} for i in ids]
-    cat_id, cat_name = _choose_category(annotations, categories, category)
-    frames = set(panicle.frame_ids)
+    return categories
 
+
+def _match_images(
+    annotations: Path, images: list, panicle: Panicle, size: tuple[int, int]
+) -> tuple[dict[object, str], dict[str, str]]:
+    """``(COCO image id -> frame id, frame id -> COCO file name)`` by file-name stem.
+
+    Every COCO image must match one frame, no two the same, and have the calibration's size
+    ``(height, width)`` where it says.
+    """
+    h, w = size
+    frames = set(panicle.frame_ids)
     image_frame: dict[object, str] = {}
     frame_image: dict[str, str] = {}
-    for n, im in enumerate(data["images"]):
+    for n, im in enumerate(images):
         if not isinstance(im, dict) or "id" not in im or "file_name" not in im:
             raise DatasetError(f"{annotations}: images[{n}] needs 'id' and 'file_name'")
         name = str(im["file_name"])
@@ -166,7 +215,8 @@ def import_coco(
         if fid not in frames:
             examples = ", ".join(sorted(frames)[:3])
             raise DatasetError(
-                f"{annotations}: image {name!r} (id {im['id']}) matches no frame of {panicle_dir / 'poses.json'} "
+                f"{annotations}: image {name!r} (id {im['id']}) matches no frame of "
+                f"{panicle.root / 'poses.json'} "
                 f"(images are matched by file-name stem; frame ids are {examples}, ...)"
             )
         if fid in frame_image:
@@ -176,14 +226,23 @@ def import_coco(
         if ("width" in im and im["width"] != w) or ("height" in im and im["height"] != h):
             raise DatasetError(
                 f"{annotations}: image {name!r} is {im.get('width')}x{im.get('height')}, "
-                f"{panicle_dir / 'calib.json'} says {w}x{h}"
+                f"{panicle.root / 'calib.json'} says {w}x{h}"
             )
         image_frame[im["id"]] = fid
         frame_image[fid] = name
+    return image_frame, frame_image
 
+
+def _group_annotations(
+    annotations: Path, anns: list, cat_id: object, image_frame: dict[object, str], panicle: Panicle
+) -> tuple[dict[str, list[dict]], int]:
+    """``(frame id -> its annotations of category cat_id, in file order; number of iscrowd ones skipped)``.
+
+    Each annotation kept gains ``_index``, its position in the file (for the messages).
+    """
     per_frame: dict[str, list[dict]] = {fid: [] for fid in panicle.frame_ids}
     crowd = 0
-    for n, ann in enumerate(data["annotations"]):
+    for n, ann in enumerate(anns):
         if not isinstance(ann, dict) or "image_id" not in ann or "category_id" not in ann:
             raise DatasetError(
                 f"{annotations}: annotations[{n}] needs 'image_id', 'category_id' and 'segmentation'"
@@ -192,7 +251,8 @@ def import_coco(
             continue
         if ann["image_id"] not in image_frame:
             raise DatasetError(
-                f"{annotations}: annotations[{n}] refers to image id {ann['image_id']}, which 'images' does not list"
+                f"{annotations}: annotations[{n}] refers to image id {ann['image_id']}, "
+                "which 'images' does not list"
             )
         if ann.get("iscrowd"):
             crowd += 1
@@ -200,77 +260,37 @@ def import_coco(
         if "segmentation" not in ann:
             raise DatasetError(f"{annotations}: annotations[{n}] (id {ann.get('id')}) has no 'segmentation'")
         per_frame[image_frame[ann["image_id"]]].append(dict(ann, _index=n))
+    return per_frame, crowd
 
+
+def _refuse_existing(panicle_dir: Path) -> None:
+    """Refuse to write over a panicle's ``masks/`` or ``scores/`` (``--replace`` allows it)."""
     masks_dir, scores_dir = panicle_dir / "masks", panicle_dir / "scores"
-    if not replace and (masks_dir.exists() or scores_dir.exists()):
+    if masks_dir.exists() or scores_dir.exists():
         raise DatasetError(
             f"{masks_dir}: the panicle already has masks/ or scores/; give --replace to replace them"
         )
-    stage = Path(tempfile.mkdtemp(prefix=".coco-importing-", dir=panicle_dir))
-    total = 0
-    empty: list[str] = []
-    bar = progress_factory(len(panicle.frame_ids)) if progress_factory else None
-    try:
-        (stage / "masks").mkdir()
-        (stage / "scores").mkdir()
-        for fid in panicle.frame_ids:
-            anns = per_frame[fid]
-            if len(anns) > np.iinfo(np.uint16).max:
-                raise DatasetError(
-                    f"{annotations}: image {frame_image[fid]!r} has {len(anns)} instances; a uint16 mask holds 65535"
-                )
-            mask = np.zeros((h, w), dtype=np.uint16)
-            scores: dict[str, float] = {}
-            for k, ann in enumerate(anns, start=1):
-                where = f"{annotations}: annotations[{ann['_index']}] (id {ann.get('id')}, image {frame_image[fid]!r})"
-                m = _decode_segmentation(ann["segmentation"], h, w, where, mask_utils)
-                score = ann.get("score", 1.0)
-                if (
-                    not isinstance(score, (int, float))
-                    or isinstance(score, bool)
-                    or not (0.0 <= score <= 1.0)
-                ):
-                    raise DatasetError(f"{where}: score {score!r} is not a confidence in [0, 1]")
-                mask[m] = k
-                scores[str(k)] = float(score)
-            if not anns:
-                empty.append(fid)
-            total += len(anns)
-            write_png(stage / "masks" / f"{fid}.png", mask)
-            write_json(stage / "scores" / f"{fid}.json", scores)
-            if bar is not None:
-                bar.update(1)
-        _swap_in(stage, panicle_dir, ("masks", "scores"))
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
-        if bar is not None:
-            bar.close()
-    if empty:
-        log.info(
-            "%d of %d frames have no %s annotations (all-zero masks)",
-            len(empty),
-            len(panicle.frame_ids),
-            cat_name,
+
+
+def _frame_mask(
+    annotations: Path, anns: list[dict], image: str | None, size: tuple[int, int]
+) -> tuple[np.ndarray, dict[str, float]]:
+    """``(mask (h, w) uint16, {"<id>": score})`` of one frame's annotations, ids 1..n in order.
+
+    ``image`` is the COCO file name of the frame (for the messages; None when no image matched).
+    """
+    if len(anns) > np.iinfo(np.uint16).max:
+        raise DatasetError(
+            f"{annotations}: image {image!r} has {len(anns)} instances; a uint16 mask holds 65535"
         )
-    return CocoImport(panicle_dir, cat_name, total, tuple(empty), crowd)
-
-
-def _swap_in(stage: Path, folder: Path, names: tuple[str, ...]) -> None:
-    """Move ``stage/<name>`` to ``folder/<name>`` for each name, the old ones aside first; all or nothing."""
-    moved_old: list[tuple[Path, Path]] = []
-    moved_new: list[Path] = []
-    try:
-        for name in names:
-            if (folder / name).exists():
-                old = stage / f"{name}.old"
-                os.rename(folder / name, old)
-                moved_old.append((old, folder / name))
-        for name in names:
-            os.rename(stage / name, folder / name)
-            moved_new.append(folder / name)
-    except BaseException:
-        for p in moved_new:
-            shutil.rmtree(p, ignore_errors=True)
-        for old, orig in moved_old:
-            os.rename(old, orig)
-        raise
+    mask = np.zeros(size, dtype=np.uint16)
+    scores: dict[str, float] = {}
+    for k, ann in enumerate(anns, start=1):
+        where = f"{annotations}: annotations[{ann['_index']}] (id {ann.get('id')}, image {image!r})"
+        m = _decode_segmentation(ann["segmentation"], size[0], size[1], where)
+        score = ann.get("score", 1.0)
+        if not isinstance(score, (int, float)) or isinstance(score, bool) or not (0.0 <= score <= 1.0):
+            raise DatasetError(f"{where}: score {score!r} is not a confidence in [0, 1]")
+        mask[m] = k
+        scores[str(k)] = float(score)
+    return mask, scores

@@ -1,4 +1,11 @@
-"""TODO: module docstring."""
+"""A panicle folder of dataset format v1 (``docs/dataset.md``) and a dataset of them.
+
+:func:`validate_panicle` lists every problem of a panicle folder, one line
+each; :func:`load_panicle` opens a valid one as a :class:`Panicle`, whose
+methods read its images, masks, scores and ground truth on demand (with the
+readers of :mod:`reconstruct.io.formats`).  :func:`load_dataset` opens a
+dataset folder (``panicles.csv`` or every sub-folder with a ``poses.json``).
+"""
 
 from __future__ import annotations
 
@@ -38,6 +45,7 @@ class Panicle:
 
     @property
     def frame_ids(self) -> list[str]:
+        """Frame ids in ``poses.json`` order."""
         return [f.id for f in self.frames]
 
     @property
@@ -46,18 +54,23 @@ class Panicle:
         return np.stack([f.T_world_cam for f in self.frames])
 
     def left_path(self, fid: str) -> Path:
+        """``left/<fid>.png``."""
         return self.root / "left" / f"{fid}.png"
 
     def right_path(self, fid: str) -> Path:
+        """``right/<fid>.png``."""
         return self.root / "right" / f"{fid}.png"
 
     def mask_path(self, fid: str) -> Path:
+        """``masks/<fid>.png`` (seed instance ids)."""
         return self.root / "masks" / f"{fid}.png"
 
     def scores_path(self, fid: str) -> Path:
+        """``scores/<fid>.json`` (instance confidences)."""
         return self.root / "scores" / f"{fid}.json"
 
     def depth_gt_path(self, fid: str) -> Path:
+        """``gt/depth/<fid>.npy`` (ground-truth depth of the left image)."""
         return self.root / "gt" / "depth" / f"{fid}.npy"
 
     def load_left(self, fid: str) -> np.ndarray:
@@ -116,6 +129,7 @@ class Dataset:
     table: dict[str, dict[str, str]] = field(default_factory=dict)
 
     def panicle(self, pid: str, **kwargs) -> Panicle:
+        """:func:`load_panicle` of panicle ``pid`` (``kwargs``: its options)."""
         return load_panicle(self.root / pid, **kwargs)
 
 
@@ -151,42 +165,13 @@ def validate_panicle(path: Path, *, require_right: bool = True) -> list[str]:
         problems.insert(0, monocular_problem(path / "calib.json"))
         require_right = False
     for sub, required in (("left", True), ("right", require_right)):
-        folder = path / sub
-        if not folder.is_dir():
-            if required:
-                problems.append(f"{folder}: folder not found ({sub} images are required)")
-            continue
-        for fid in ids:
-            img = folder / f"{fid}.png"
-            if not img.is_file():
-                if required:
-                    problems.append(f"{img}: missing image for frame {fid} in poses.json")
-                continue
-            try:
-                hw = png_size(img)
-            except DatasetError as exc:
-                problems.append(str(exc))
-                continue
-            if calib is not None and hw != (calib.height, calib.width):
-                problems.append(
-                    f"{img}: image is {hw[1]}x{hw[0]}, calib.json says {calib.width}x{calib.height}"
-                )
-        on_disk = sorted(p.stem for p in folder.glob("*.png"))
-        if required and len(on_disk) != len(ids):
-            problems.append(f"{folder}: {len(on_disk)} images but {path / 'poses.json'} has {len(ids)} poses")
+        problems += _image_problems(path, sub, required, ids, calib)
     masks = path / "masks"
     if masks.is_dir():
         for fid in ids:
             m = masks / f"{fid}.png"
-            if not m.is_file():
-                continue
-            try:
-                hw = png_size(m)
-            except DatasetError as exc:
-                problems.append(str(exc))
-                continue
-            if calib is not None and hw != (calib.height, calib.width):
-                problems.append(f"{m}: mask is {hw[1]}x{hw[0]}, its image is {calib.width}x{calib.height}")
+            if m.is_file():
+                problems += _size_problems(m, calib, "mask is {}, its image is {}")
     scores = path / "scores"
     if scores.is_dir():
         for fid in ids:
@@ -197,6 +182,42 @@ def validate_panicle(path: Path, *, require_right: bool = True) -> list[str]:
                 except DatasetError as exc:
                     problems.append(str(exc))
     return problems
+
+
+def _image_problems(
+    path: Path, sub: str, required: bool, ids: list[str], calib: Calibration | None
+) -> list[str]:
+    """Problems with the images ``path/sub/<id>.png``: missing (when ``required``), not PNG, wrong size,
+    or not one per pose."""
+    folder = path / sub
+    if not folder.is_dir():
+        return [f"{folder}: folder not found ({sub} images are required)"] if required else []
+    problems: list[str] = []
+    for fid in ids:
+        img = folder / f"{fid}.png"
+        if not img.is_file():
+            if required:
+                problems.append(f"{img}: missing image for frame {fid} in poses.json")
+            continue
+        problems += _size_problems(img, calib, "image is {}, calib.json says {}")
+    on_disk = sorted(p.stem for p in folder.glob("*.png"))
+    if required and len(on_disk) != len(ids):
+        problems.append(f"{folder}: {len(on_disk)} images but {path / 'poses.json'} has {len(ids)} poses")
+    return problems
+
+
+def _size_problems(png: Path, calib: Calibration | None, text: str) -> list[str]:
+    """The problem with a PNG's header: not a PNG, or a size other than the calibration's.
+
+    ``text`` words the size mismatch, with ``{}`` for the PNG's and the calibration's ``WxH``.
+    """
+    try:
+        hw = png_size(png)
+    except DatasetError as exc:
+        return [str(exc)]
+    if calib is not None and hw != (calib.height, calib.width):
+        return [f"{png}: " + text.format(f"{hw[1]}x{hw[0]}", f"{calib.width}x{calib.height}")]
+    return []
 
 
 def load_panicle(path: Path, *, require_right: bool = True) -> Panicle:

@@ -1,4 +1,11 @@
-"""TODO: module docstring."""
+"""Per-frame depth and disparity maps made outside the suite.
+
+:func:`load_disparity` reads a precomputed disparity (``.npy`` or ``.pfm``,
+the format of the Middlebury stereo benchmark) for
+``StereoConfig(backend="precomputed")``; :func:`load_depth` reads a depth map
+for ``panicle reconstruct --depth-dir``.  :func:`read_pfm` and
+:func:`write_pfm` are the PFM codec.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from reconstruct.check import DatasetError, InputError
-
-# ------------------------------------------------------------------ precomputed
+from reconstruct.io.files import atomic_path
 
 
 def load_disparity(folder: str | Path, frame_id: str, shape: tuple[int, int]) -> np.ndarray:
@@ -34,7 +40,8 @@ def load_disparity(folder: str | Path, frame_id: str, shape: tuple[int, int]) ->
         path = pfm
     else:
         raise InputError(
-            f"{npy}: no precomputed disparity for frame {frame_id} (looked for {npy.name} and {pfm.name} in {folder})"
+            f"{npy}: no precomputed disparity for frame {frame_id} "
+            f"(looked for {npy.name} and {pfm.name} in {folder})"
         )
     if d.ndim == 3 and d.shape[2] == 1:
         d = d[..., 0]
@@ -78,9 +85,10 @@ def read_pfm(path: str | Path) -> np.ndarray:
 
 
 def write_pfm(path: str | Path, image: np.ndarray) -> None:
-    """Write an (h, w) or (h, w, 3) float image as little-endian PFM (top row first in ``image``)."""
-    from reconstruct.io.files import atomic_path
+    """Write an (h, w) or (h, w, 3) float image as little-endian PFM, atomically.
 
+    The top row of ``image`` comes first (PFM stores rows bottom to top: they are flipped).
+    """
     image = np.asarray(image, dtype="<f4")
     if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
         raise InputError(f"write_pfm needs an (h, w) or (h, w, 3) array; got shape {image.shape}")
@@ -91,7 +99,10 @@ def write_pfm(path: str | Path, image: np.ndarray) -> None:
 
 
 def load_depth(folder: Path, frame_id: str, shape: tuple[int, int]) -> np.ndarray:
-    """``<folder>/<frame_id>.npy`` as (h, w) float64 metres (0 where NaN or <= 0); one-line errors naming the file."""
+    """``<folder>/<frame_id>.npy`` as (h, w) float64 metres (0 where NaN or <= 0).
+
+    ``shape`` is the image's (h, w); problems are :class:`DatasetError` lines naming the file.
+    """
     path = Path(folder) / f"{frame_id}.npy"
     if not path.is_file():
         raise DatasetError(f"{path}: missing depth map for frame {frame_id}")
@@ -101,6 +112,7 @@ def load_depth(folder: Path, frame_id: str, shape: tuple[int, int]) -> np.ndarra
         raise DatasetError(f"{path}: cannot read depth map ({exc})") from None
     if d.shape != tuple(shape):
         raise DatasetError(
-            f"{path}: depth map is {d.shape[1] if d.ndim > 1 else '?'}x{d.shape[0]}, its image is {shape[1]}x{shape[0]}"
+            f"{path}: depth map is {d.shape[1] if d.ndim > 1 else '?'}x{d.shape[0]}, "
+            f"its image is {shape[1]}x{shape[0]}"
         )
     return np.where(np.isfinite(d) & (d > 0), d, 0.0)

@@ -3,7 +3,10 @@
 Every file the suite writes goes through :func:`atomic_path`: the content is
 written to a temporary file in the destination folder and renamed over the
 target only when complete, so an interrupted run never leaves a partial file
-(and a resumed run can trust that any file present is whole).
+(and a resumed run can trust that any file present is whole).  Folders that
+must appear whole (an imported panicle, a panicle's ``masks/`` and
+``scores/``) are built in a staging folder and moved into place with
+:func:`staged_folder` and :func:`staged_subfolders`.
 """
 
 from __future__ import annotations
@@ -11,21 +14,33 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
-from reconstruct.check import InputError
+from reconstruct.check import DatasetError, InputError
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike, *, mode: int | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
 
-    On an exception the temporary file is removed and ``path`` is untouched.
+    On an exception (``BaseException``, so an interrupt too) the temporary file
+    is removed and ``path`` is untouched.  The folder of ``path`` is created
+    when missing.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        The file to write.
+    mode : int, optional
+        Permission bits given to the file before it is renamed into place.
+        None keeps those of :func:`tempfile.mkstemp`, 0o600 (owner only).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -34,6 +49,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        if mode is not None:
+            os.chmod(tmp_path, mode)
         os.replace(tmp_path, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -41,7 +58,102 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
+@contextlib.contextmanager
+def staged_folder(target: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary folder beside ``target``; rename it onto ``target`` on success.
+
+    On any error the temporary folder is removed, and so are the parent
+    folders created for it when they are left empty: a failed write leaves
+    the file system as it was.
+
+    Parameters
+    ----------
+    target : str or PathLike
+        The folder to create; it must not exist.
+
+    Raises
+    ------
+    DatasetError
+        When ``target`` exists or its folder cannot be created.
+    """
+    target = Path(target)
+    if target.exists():
+        raise DatasetError(f"{target}: already exists; write into a new folder (or delete it first)")
+    created: list[Path] = []
+    parent = target.parent
+    while not parent.exists():
+        created.append(parent)
+        parent = parent.parent
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.staging-", dir=target.parent))
+    except OSError as exc:
+        raise DatasetError(f"{target}: cannot create the folder ({exc.strerror})") from None
+    try:
+        yield tmp
+        os.rename(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        for d in created:  # innermost first
+            with contextlib.suppress(OSError):
+                d.rmdir()
+        raise
+
+
+@contextlib.contextmanager
+def staged_subfolders(folder: str | os.PathLike, names: tuple[str, ...]) -> Iterator[Path]:
+    """Replace the sub-folders ``folder/<name>`` all or nothing.
+
+    Yields an empty staging folder inside ``folder`` (``.staging-`` and a
+    random part); the caller builds ``stage/<name>`` for each of ``names``.
+    When the block ends without an error, each ``folder/<name>`` is replaced by
+    ``stage/<name>`` (old ones moved aside first; all or nothing); the staging folder, with the old
+    sub-folders, is removed whatever happens.
+
+    Parameters
+    ----------
+    folder : str or PathLike
+        An existing folder.
+    names : tuple of str
+        The sub-folders to replace (or create, where missing).
+    """
+    folder = Path(folder)
+    stage = Path(tempfile.mkdtemp(prefix=".staging-", dir=folder))
+    try:
+        yield stage
+        _swap_in(stage, folder, names)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def _swap_in(stage: Path, folder: Path, names: tuple[str, ...]) -> None:
+    """Move ``stage/<name>`` to ``folder/<name>`` for each name, all or nothing.
+
+    The existing ``folder/<name>`` are first moved aside to ``stage/<name>.old``
+    (renames in one file system, so each step is atomic); on an error every
+    move made is undone.
+    """
+    moved_old: list[tuple[Path, Path]] = []
+    moved_new: list[Path] = []
+    try:
+        for name in names:
+            if (folder / name).exists():
+                old = stage / f"{name}.old"
+                os.rename(folder / name, old)
+                moved_old.append((old, folder / name))
+        for name in names:
+            os.rename(stage / name, folder / name)
+            moved_new.append(folder / name)
+    except BaseException:
+        for p in moved_new:
+            shutil.rmtree(p, ignore_errors=True)
+        for old, orig in moved_old:
+            os.rename(old, orig)
+        raise
+
+
 def _json_default(obj: Any) -> Any:
+    """JSON form of the numpy scalars and arrays and the paths that results hold."""
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, (np.integer,)):
@@ -78,8 +190,6 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> None:
     RGB arrays are in RGB order (converted for OpenCV).  Output bytes depend
     only on the pixels (fixed compression level), so files are reproducible.
     """
-    import cv2
-
     image = np.asarray(image)
     if image.dtype not in (np.uint8, np.uint16):
         raise InputError(f"PNG must be uint8 or uint16; got {image.dtype} for {path}")

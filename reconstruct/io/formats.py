@@ -1,4 +1,13 @@
-"""TODO: module docstring."""
+"""Readers and writers of the files of dataset format v1 (``docs/dataset.md``).
+
+One function per file kind: ``calib.json`` (:func:`read_calib`), poses files
+(:func:`read_poses`, :func:`write_poses`), images and instance masks
+(:func:`read_image`, :func:`read_mask`, with :func:`read_png_header` to check
+a PNG without decoding it), per-frame confidences (:func:`read_scores`) and
+the ground-truth seeds (:func:`read_gt_seeds`).  Each validates what it reads
+and raises :class:`~reconstruct.check.DatasetError` with one line naming the
+file; :mod:`reconstruct.io.dataset` assembles them into a panicle.
+"""
 
 from __future__ import annotations
 
@@ -7,13 +16,16 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
+import cv2
 import numpy as np
 
 from reconstruct.check import RIGID_TOL, DatasetError, rigidity_error
 from reconstruct.io.files import write_json
 
 FORMAT_VERSION = 1
+"""Version of the dataset format these readers implement."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +60,7 @@ class Calibration:
         return float(np.linalg.norm(self.T_left_right[:3, 3]))
 
     def to_json(self) -> dict:
+        """The ``calib.json`` object of this calibration (nested lists, ``null`` when monocular)."""
         return {
             "width": int(self.width),
             "height": int(self.height),
@@ -60,9 +73,11 @@ class Calibration:
 def monocular_problem(calib_path: Path) -> str:
     """The one line saying that stereo reconstruction needs a stereo calibration."""
     return (
-        f"{calib_path}: monocular calibration (T_left_right is null): stereo reconstruction needs a right camera; "
+        f"{calib_path}: monocular calibration (T_left_right is null): "
+        "stereo reconstruction needs a right camera; "
         "add right/<id>.png and the rig's K_right and T_left_right (metres), give per-frame depth maps with "
-        "`panicle reconstruct --depth-dir DIR`, or score a cloud made elsewhere with `panicle score --cloud FILE --panicle DATASET/ID`"
+        "`panicle reconstruct --depth-dir DIR`, or score a cloud made elsewhere with "
+        "`panicle score --cloud FILE --panicle DATASET/ID`"
     )
 
 
@@ -89,6 +104,7 @@ def read_json(path: Path) -> object:
 
 
 def _matrix(value: object, shape: tuple[int, int], path: Path, what: str) -> np.ndarray:
+    """``value`` as a finite float64 array of ``shape``; ``what`` names it in the error."""
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -166,7 +182,8 @@ def read_poses(path: Path) -> tuple[Frame, ...]:
         err = rigidity_error(T)
         if err > RIGID_TOL:
             raise DatasetError(
-                f"{path}: frame {fid}: T_world_cam is not rigid (deviation {err:.2g} from a rotation + translation)"
+                f"{path}: frame {fid}: T_world_cam is not rigid "
+                f"(deviation {err:.2g} from a rotation + translation)"
             )
         frames.append(Frame(fid, T))
     if not frames:
@@ -187,24 +204,56 @@ def write_poses(path: Path, frame_ids: list[str], poses: np.ndarray, extra: dict
     write_json(path, obj)
 
 
-def png_size(path: Path) -> tuple[int, int]:
-    """(height, width) from a PNG header without decoding the pixels."""
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+"""The eight bytes every PNG file starts with."""
+
+
+class PngHeader(NamedTuple):
+    """The image header (``IHDR`` chunk) of a PNG file."""
+
+    height: int
+    """Image height, pixels."""
+    width: int
+    """Image width, pixels."""
+    bit_depth: int | None
+    """Bits per sample (8 or 16 here); None when the file ends before it (truncated)."""
+    colour_type: int | None
+    """0 gray, 2 RGB, 3 palette, 4 gray + alpha, 6 RGBA; None when the file ends before it."""
+
+
+def read_png_header(path: Path) -> PngHeader | None:
+    """The header of a PNG file without decoding the pixels; None for a file of another format.
+
+    Raises :class:`DatasetError` when the file cannot be read.
+    """
     path = Path(path)
     try:
         with open(path, "rb") as fh:
-            head = fh.read(24)
+            head = fh.read(26)
     except OSError as exc:
         raise DatasetError(f"{path}: cannot read ({exc.strerror})") from None
-    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
-        raise DatasetError(f"{path}: not a PNG file (bad header)")
+    if len(head) < 24 or head[:8] != PNG_SIGNATURE or head[12:16] != b"IHDR":
+        return None
     w = int.from_bytes(head[16:20], "big")
     h = int.from_bytes(head[20:24], "big")
-    return h, w
+    depth, colour = (head[24], head[25]) if len(head) == 26 else (None, None)
+    return PngHeader(h, w, depth, colour)
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    """(height, width) from a PNG header without decoding the pixels.
+
+    Raises :class:`DatasetError` for a file that is not a PNG.
+    """
+    path = Path(path)
+    header = read_png_header(path)
+    if header is None:
+        raise DatasetError(f"{path}: not a PNG file (bad header)")
+    return header.height, header.width
 
 
 def _decode_png(path: Path, flags: int) -> np.ndarray:
-    import cv2
-
+    """Decode a PNG with OpenCV ``flags``; missing, non-PNG or undecodable: :class:`DatasetError`."""
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: file not found")
@@ -217,9 +266,10 @@ def _decode_png(path: Path, flags: int) -> np.ndarray:
 
 
 def read_image(path: Path, *, expect: tuple[int, int] | None = None, color: bool = True) -> np.ndarray:
-    """Read an 8-bit PNG as (h, w, 3) RGB uint8 (or (h, w) gray when ``color=False``)."""
-    import cv2
+    """Read an 8-bit PNG as (h, w, 3) RGB uint8 (or (h, w) gray when ``color=False``).
 
+    ``expect`` : (height, width) the image must have (a mismatch is a :class:`DatasetError`).
+    """
     img = _decode_png(path, cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
     if color:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
@@ -231,9 +281,10 @@ def read_image(path: Path, *, expect: tuple[int, int] | None = None, color: bool
 
 
 def read_mask(path: Path, *, expect: tuple[int, int] | None = None) -> np.ndarray:
-    """Read a seed-instance mask PNG (uint16 or uint8, single channel) as (h, w) int64."""
-    import cv2
+    """Read a seed-instance mask PNG (uint16 or uint8, single channel) as (h, w) int64.
 
+    ``expect`` : (height, width) of its image (a mismatch is a :class:`DatasetError`).
+    """
     img = _decode_png(path, cv2.IMREAD_UNCHANGED)
     if img.ndim != 2:
         raise DatasetError(
@@ -264,10 +315,15 @@ def read_scores(path: Path) -> dict[int, float]:
 
 
 SEED_COLUMNS = ("seed_id", "x", "y", "z", "radius", "mass_mg", "visible")
+"""Columns of ``gt/seeds.csv`` (metres; ``visible`` 0/1)."""
 
 
 def read_gt_seeds(path: Path) -> dict[str, np.ndarray]:
-    """Read ``gt/seeds.csv`` into column arrays."""
+    """Read ``gt/seeds.csv`` into column arrays.
+
+    Returns ``seed_id`` (k,) int64, ``xyz`` (k, 3) float64 metres, ``radius`` (k,) float64
+    metres, ``mass_mg`` (k,) float64 and ``visible`` (k,) bool.
+    """
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: file not found")

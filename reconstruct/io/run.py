@@ -1,4 +1,8 @@
-"""TODO: module docstring."""
+"""The per-frame seed centres of a run folder (``seeds.csv``).
+
+:func:`seed_centres_csv` writes the table the pipeline stores;
+:func:`read_seed_centres` reads its centres back (for a recount).
+"""
 
 from __future__ import annotations
 
@@ -12,6 +16,11 @@ from reconstruct.check import DatasetError
 
 
 def seed_centres_csv(seeds: dict, frame_ids: list[str]) -> str:
+    """Text of ``seeds.csv``: columns frame, instance, x, y, z (metres, world), score; one row per centre.
+
+    ``seeds`` holds the columns of :func:`reconstruct.fuse.seed_centres` (``frame`` indexes
+    ``frame_ids``); coordinates are written with ``repr`` so that they read back exactly.
+    """
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["frame", "instance", "x", "y", "z", "score"])
