@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from reconstruct.check import InputError
 
@@ -39,18 +40,22 @@ class Intrinsics:
 
     @property
     def fx(self) -> float:
+        """Focal length along x, pixels."""
         return float(self.K[0, 0])
 
     @property
     def fy(self) -> float:
+        """Focal length along y, pixels."""
         return float(self.K[1, 1])
 
     @property
     def cx(self) -> float:
+        """Principal point column, pixels."""
         return float(self.K[0, 2])
 
     @property
     def cy(self) -> float:
+        """Principal point row, pixels."""
         return float(self.K[1, 2])
 
 
@@ -114,10 +119,25 @@ def backproject_depth(depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.
     depth = np.asarray(depth, dtype=np.float64)
     valid = np.isfinite(depth) & (depth > 0)
     rows, cols = np.nonzero(valid)
-    z = depth[rows, cols]
+    return backproject_pixels(rows, cols, depth[rows, cols], K), np.stack([rows, cols], axis=1)
+
+
+def backproject_pixels(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Camera-frame points of pixels at known depth: ``x = (col - cx) / fx * z``, ``y = (row - cy) / fy * z``.
+
+    Parameters
+    ----------
+    rows, cols : (n,) int, pixel row and column (OpenCV: the top-left pixel centre is (0, 0)).
+    z : (n,) float64, depth along the optical axis, metres.
+    K : (3, 3) camera matrix (its skew is ignored).
+
+    Returns
+    -------
+    (n, 3) float64, camera frame, metres.
+    """
     x = (cols - K[0, 2]) / K[0, 0] * z
     y = (rows - K[1, 2]) / K[1, 1] * z
-    return np.stack([x, y, z], axis=1), np.stack([rows, cols], axis=1)
+    return np.stack([x, y, z], axis=1)
 
 
 def rotation_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
@@ -133,8 +153,6 @@ def rotation_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
 
 def rotvec_from_rotation(R: np.ndarray) -> np.ndarray:
     """Axis-angle vector (radians) of a (3, 3) rotation matrix."""
-    from scipy.spatial.transform import Rotation
-
     return Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_rotvec()
 
 
@@ -240,19 +258,25 @@ def ring_axis(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 # ------------------------------------------------------------------ working distance
 
-
-def scene_centre(poses: np.ndarray) -> np.ndarray:
-    """Least-squares point closest to every camera's optical axis (world, metres)."""
-    return optical_axes_point(poses)
+scene_centre = optical_axes_point
+"""The former name of :func:`optical_axes_point`, kept while ``reconstruct.count.count2d`` imports it."""
 
 
 def depth_range(poses: np.ndarray, *, rel_margin: float = 0.35) -> tuple[float, float]:
-    """Depth interval (m) around the scene centre seen by every camera, +/- ``rel_margin``."""
-    c = scene_centre(poses)
+    """Depth interval (m) around the scene centre seen by every camera, +/- ``rel_margin``.
+
+    The scene centre is :func:`optical_axes_point`; each camera's depth of it
+    is taken, and the interval from the nearest to the farthest is widened by
+    ``rel_margin`` of each end (the panicle extends around its centre).
+
+    poses : (n, 4, 4) camera-to-world.  Returns ``(z_near, z_far)``, metres.
+    """
+    c = optical_axes_point(poses)
     z = np.array([(invert(T)[:3, :3] @ c + invert(T)[:3, 3])[2] for T in poses])
     z = z[z > 0]
     if len(z) == 0:
         raise InputError(
-            "no camera looks towards the common scene centre; check the poses' convention (camera-to-world, OpenCV)"
+            "no camera looks towards the common scene centre; "
+            "check the poses' convention (camera-to-world, OpenCV)"
         )
     return float(z.min() * (1 - rel_margin)), float(z.max() * (1 + rel_margin))

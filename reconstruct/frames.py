@@ -1,4 +1,12 @@
-"""TODO: module docstring."""
+"""Per-frame point clouds: one stereo pair (or depth map) -> a labelled cloud in the left camera frame.
+
+A stereo pair from a calibrated rig becomes a coloured point cloud in the
+**left camera frame** (OpenCV: x right, y down, z forward, metres), each
+point labelled with the seed instance of the left-image mask it came from
+and that instance's confidence (:func:`frame_cloud`; :func:`depth_frame_cloud`
+does the same from a depth map).  The pipeline caches these clouds, one
+``.npz`` per frame (:func:`save_frame_cloud`, :func:`load_frame_cloud`).
+"""
 
 from __future__ import annotations
 
@@ -11,10 +19,14 @@ from reconstruct import camera as cam
 from reconstruct.check import InputError
 from reconstruct.io import Calibration, atomic_path
 from reconstruct.io.depth import load_disparity
-from reconstruct.rectify import _check_calib_size, _check_pair, rectify_pair
-from reconstruct.stereo import StereoConfig, _bright, _disparity_in_roi, depth_from_disparity, disparity_range
-
-# ------------------------------------------------------------------ clouds
+from reconstruct.rectify import Rectified, check_calib_size, check_pair, rectify_pair
+from reconstruct.stereo import (
+    StereoConfig,
+    bright_pixels,
+    depth_from_disparity,
+    disparity_in_roi,
+    disparity_range,
+)
 
 
 @dataclass(frozen=True)
@@ -39,6 +51,7 @@ class FrameCloud:
     score: np.ndarray
 
     def __len__(self) -> int:
+        """Number of points."""
         return int(self.points.shape[0])
 
     @property
@@ -64,13 +77,13 @@ def frame_cloud(
     Parameters
     ----------
     left, right : (h, w, 3) RGB or (h, w) gray uint8, the calibration's size.
-    calib : the rig; a non-rectified one is rectified first (:func:`rectify_pair`)
+    calib : the rig; a non-rectified one is rectified first (:func:`reconstruct.rectify.rectify_pair`)
         and the points are mapped back to the original left camera frame.
     frame_index : stored in :attr:`FrameCloud.frame`.
     mask : (h, w) int seed instance ids of the left image (0 = background), or None (no seeds).
     scores : instance id -> confidence in [0, 1]; None gives every instance 1.0.
         Every id in ``mask`` needs a score.
-    config : :class:`StereoConfig` (defaults: SGBM, [0, 128) px).
+    config : :class:`~reconstruct.stereo.StereoConfig` (defaults: SGBM, [0, 128) px).
     disparity : (h, w) float disparity of the (rectified) left image, pixels
         (NaN or <= 0 invalid); skips the back end when given.
     frame_id : file stem for ``backend="precomputed"`` (``<disparity_dir>/<frame_id>.npy``).
@@ -82,46 +95,102 @@ def frame_cloud(
     a ``stride`` grid.
     """
     config = config or StereoConfig()
-    left, right = _check_pair(left, right)
-    _check_calib_size(left.shape, calib, "left image")
+    left, right = check_pair(left, right)
+    check_calib_size(left.shape, calib, "left image")
     h, w = left.shape[:2]
+    mask = _checked_mask(mask, scores, (h, w))
+    rect = rectify_pair(left, right, calib)
+    bright = bright_pixels(rect.left, config.min_intensity) if config.min_intensity > 0 else None
+    config, max_depth = _fit_disparity_range(config, rect.calib)
+    disp = _frame_disparity(rect, config, bright, disparity, frame_id, (h, w))
+    z = depth_from_disparity(disp, rect.calib)
+    rows, cols = np.nonzero(_kept_pixels(z, config, max_depth, bright))
+    K = np.asarray(rect.calib.K_left, dtype=np.float64)
+    pts = cam.backproject_pixels(rows, cols, z[rows, cols].astype(np.float64), K)
+    colors = rect.left[rows, cols]
+    if colors.ndim == 1:
+        colors = np.repeat(colors[:, None], 3, axis=1)
+    pts, colors, pix = _to_original_frame(pts, colors, rows, cols, rect, calib)
+    inst, score = _instance_labels(mask, scores, pix)
+    return FrameCloud(
+        points=pts.astype(np.float32),
+        colors=np.ascontiguousarray(colors, dtype=np.uint8),
+        pixels=pix,
+        frame=int(frame_index),
+        instance=inst,
+        score=score,
+    )
+
+
+# ------------------------------------------------------------------ steps of frame_cloud
+
+
+def _checked_mask(mask: np.ndarray | None, scores: dict | None, size: tuple[int, int]) -> np.ndarray | None:
+    """``mask`` as an array after checking it: (h, w) = ``size``, integer ids >= 0; scores need a mask."""
     if scores is not None and mask is None:
         raise InputError("frame_cloud got scores but no mask; scores are per instance id of the mask")
-    if mask is not None:
-        mask = np.asarray(mask)
-        if mask.shape != (h, w):
-            raise InputError(f"mask is {mask.shape}, the left image is {(h, w)}")
-        if not np.issubdtype(mask.dtype, np.integer):
-            raise InputError(f"mask must hold integer instance ids; got dtype {mask.dtype}")
-        if mask.size and mask.min() < 0:
-            raise InputError("mask holds negative instance ids; 0 is background, seeds are >= 1")
-    rect = rectify_pair(left, right, calib)
-    rcal = rect.calib
-    bright = _bright(rect.left, config.min_intensity) if config.min_intensity > 0 else None
+    if mask is None:
+        return None
+    mask = np.asarray(mask)
+    if mask.shape != size:
+        raise InputError(f"mask is {mask.shape}, the left image is {size}")
+    if not np.issubdtype(mask.dtype, np.integer):
+        raise InputError(f"mask must hold integer instance ids; got dtype {mask.dtype}")
+    if mask.size and mask.min() < 0:
+        raise InputError("mask holds negative instance ids; 0 is background, seeds are >= 1")
+    return mask
+
+
+def _fit_disparity_range(config: StereoConfig, rcal: Calibration) -> tuple[StereoConfig, float | None]:
+    """``(config, max depth or None)`` with ``depth_range_m`` turned into the rectified rig's disparities.
+
+    Without ``depth_range_m`` the config is returned as it is; with it, ``z_far``
+    is the largest depth kept unless ``max_depth_m`` is set.
+    """
     max_depth = config.max_depth_m
     if config.depth_range_m is not None:
         lo, n = disparity_range(rcal, *config.depth_range_m)
         if max_depth is None:
             max_depth = float(config.depth_range_m[1])
         config = replace(config, min_disparity=lo, num_disparities=n, depth_range_m=None)
+    return config, max_depth
 
+
+def _frame_disparity(
+    rect: Rectified,
+    config: StereoConfig,
+    bright: np.ndarray | None,
+    disparity: np.ndarray | None,
+    frame_id: str | None,
+    size: tuple[int, int],
+) -> np.ndarray:
+    """(h, w) float32 disparity of the rectified left image, NaN invalid.
+
+    The one given (``disparity``, values <= 0 made NaN), else the precomputed
+    file of ``frame_id``, else SGBM (:func:`reconstruct.stereo.disparity_in_roi`).
+    """
     if disparity is not None:
         disp = np.asarray(disparity, dtype=np.float32)
-        if disp.shape != (h, w):
-            raise InputError(f"disparity is {disp.shape}, the left image is {(h, w)}")
+        if disp.shape != size:
+            raise InputError(f"disparity is {disp.shape}, the left image is {size}")
         disp = disp.copy()
         with np.errstate(invalid="ignore"):
             disp[~np.isfinite(disp) | (disp <= 0)] = np.nan
-    elif config.backend == "precomputed":
+        return disp
+    if config.backend == "precomputed":
         if frame_id is None:
             raise InputError(
-                "frame_cloud with backend='precomputed' needs frame_id (the <frame_id>.npy file stem) or disparity"
+                "frame_cloud with backend='precomputed' needs frame_id (the <frame_id>.npy file stem) "
+                "or disparity"
             )
-        disp = load_disparity(config.disparity_dir, frame_id, (h, w))
-    else:
-        disp = _disparity_in_roi(rect.left, rect.right, config, bright)
+        return load_disparity(config.disparity_dir, frame_id, size)
+    return disparity_in_roi(rect.left, rect.right, config, bright)
 
-    z = depth_from_disparity(disp, rcal)
+
+def _kept_pixels(
+    z: np.ndarray, config: StereoConfig, max_depth: float | None, bright: np.ndarray | None
+) -> np.ndarray:
+    """(h, w) bool: finite depth in ``[min_depth_m, max_depth]``, bright, on the ``stride`` grid."""
     keep = np.isfinite(z) & (z >= config.min_depth_m)
     if max_depth is not None:
         keep &= z <= max_depth
@@ -131,48 +200,53 @@ def frame_cloud(
         grid = np.zeros_like(keep)
         grid[:: config.stride, :: config.stride] = True
         keep &= grid
-    rows, cols = np.nonzero(keep)
-    zz = z[rows, cols].astype(np.float64)
-    K = np.asarray(rcal.K_left, dtype=np.float64)
-    x = (cols - K[0, 2]) / K[0, 0] * zz
-    y = (rows - K[1, 2]) / K[1, 1] * zz
-    pts = np.stack([x, y, zz], axis=1)
-    colors = rect.left[rows, cols]
-    if colors.ndim == 1:
-        colors = np.repeat(colors[:, None], 3, axis=1)
+    return keep
 
+
+def _to_original_frame(
+    pts: np.ndarray,
+    colors: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    rect: Rectified,
+    calib: Calibration,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points of the rectified left camera in the original one, and the original pixel of each.
+
+    pts, colors : (n, 3) points and colours of the rectified pixels ``(rows, cols)``.
+    Without rectification (``rect.map_left`` None) nothing changes; otherwise
+    points that project outside the original image are dropped (with their colours).
+    Returns ``(points (m, 3) float64, colors (m, 3), pixels (m, 2) int64 (row, col))``.
+    """
     if rect.map_left is None:
-        pix = np.stack([rows, cols], axis=1).astype(np.int64)
-    else:
-        pts = pts @ rect.R_orig_rect.T
-        K0 = np.asarray(calib.K_left, dtype=np.float64)
-        u = K0[0, 0] * pts[:, 0] / pts[:, 2] + K0[0, 1] * pts[:, 1] / pts[:, 2] + K0[0, 2]
-        v = K0[1, 1] * pts[:, 1] / pts[:, 2] + K0[1, 2]
-        pc = np.rint(u).astype(np.int64)
-        pr = np.rint(v).astype(np.int64)
-        inside = (pc >= 0) & (pc < w) & (pr >= 0) & (pr < h)
-        pts, colors, pr, pc = pts[inside], colors[inside], pr[inside], pc[inside]
-        pix = np.stack([pr, pc], axis=1)
+        return pts, colors, np.stack([rows, cols], axis=1).astype(np.int64)
+    h, w = calib.height, calib.width
+    pts = pts @ rect.R_orig_rect.T
+    K0 = np.asarray(calib.K_left, dtype=np.float64)
+    u = K0[0, 0] * pts[:, 0] / pts[:, 2] + K0[0, 1] * pts[:, 1] / pts[:, 2] + K0[0, 2]
+    v = K0[1, 1] * pts[:, 1] / pts[:, 2] + K0[1, 2]
+    pc = np.rint(u).astype(np.int64)
+    pr = np.rint(v).astype(np.int64)
+    inside = (pc >= 0) & (pc < w) & (pr >= 0) & (pr < h)
+    pts, colors, pr, pc = pts[inside], colors[inside], pr[inside], pc[inside]
+    return pts, colors, np.stack([pr, pc], axis=1)
 
+
+def _instance_labels(
+    mask: np.ndarray | None, scores: dict[int, float] | None, pix: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(instance (n,) int32, score (n,) float32)`` of the points at pixels ``pix`` (0, 0.0 off seeds)."""
+    n = len(pix)
     if mask is None:
-        inst = np.zeros(len(pts), dtype=np.int32)
-        score = np.zeros(len(pts), dtype=np.float32)
-    else:
-        inst = mask[pix[:, 0], pix[:, 1]].astype(np.int32)
-        ids = np.unique(mask)
-        ids = ids[ids != 0]
-        table = _score_table(ids, scores)
-        score = np.zeros(len(pts), dtype=np.float32)
-        on = inst > 0
-        score[on] = table[np.searchsorted(ids, inst[on])]
-    return FrameCloud(
-        points=pts.astype(np.float32),
-        colors=np.ascontiguousarray(colors, dtype=np.uint8),
-        pixels=pix,
-        frame=int(frame_index),
-        instance=inst,
-        score=score,
-    )
+        return np.zeros(n, dtype=np.int32), np.zeros(n, dtype=np.float32)
+    inst = mask[pix[:, 0], pix[:, 1]].astype(np.int32)
+    ids = np.unique(mask)
+    ids = ids[ids != 0]
+    table = _score_table(ids, scores)
+    score = np.zeros(n, dtype=np.float32)
+    on = inst > 0
+    score[on] = table[np.searchsorted(ids, inst[on])]
+    return inst, score
 
 
 def _score_table(ids: np.ndarray, scores: dict[int, float] | None) -> np.ndarray:
@@ -193,7 +267,13 @@ def _score_table(ids: np.ndarray, scores: dict[int, float] | None) -> np.ndarray
 # ------------------------------------------------------------------ per-frame clouds
 
 
-def _save_frame(path: Path, fc: FrameCloud) -> None:
+def save_frame_cloud(path: Path, fc: FrameCloud) -> None:
+    """Write a frame cloud to ``path`` (``.npz``, uncompressed), atomically.
+
+    Arrays ``points``, ``colors``, ``pixels``, ``frame`` (int64 scalar),
+    ``instance`` and ``score``, in this order, as :func:`numpy.savez` writes
+    them: the cache's bytes are part of a run's fingerprint.
+    """
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             np.savez(
@@ -207,7 +287,8 @@ def _save_frame(path: Path, fc: FrameCloud) -> None:
             )
 
 
-def _load_frame(path: Path) -> FrameCloud:
+def load_frame_cloud(path: Path) -> FrameCloud:
+    """Read a frame cloud written by :func:`save_frame_cloud`."""
     with np.load(path) as z:
         return FrameCloud(
             points=z["points"],
@@ -228,7 +309,18 @@ def depth_frame_cloud(
     mask: np.ndarray | None = None,
     scores: dict[int, float] | None = None,
 ) -> FrameCloud:
-    """A :class:`FrameCloud` from a depth map of the left image (no stereo)."""
+    """A :class:`FrameCloud` from a depth map of the left image (no stereo).
+
+    Parameters
+    ----------
+    left : (h, w, 3) RGB or (h, w) gray uint8, the image the depth map belongs to.
+    depth : (h, w) float, metres along the optical axis; 0 or NaN = no point.
+    K : (3, 3) camera matrix of the left camera.
+    frame_index : stored in :attr:`FrameCloud.frame`.
+    mask : (h, w) int seed instance ids (0 = background), or None (no seeds).
+    scores : instance id -> confidence; None gives every instance 1.0, and an
+        instance missing from ``scores`` gets 0.0.
+    """
     pts, pix = cam.backproject_depth(depth, K)
     r, c = pix[:, 0], pix[:, 1]
     inst = mask[r, c].astype(np.int32) if mask is not None else np.zeros(len(pts), np.int32)

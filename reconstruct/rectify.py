@@ -1,9 +1,20 @@
-"""TODO: module docstring."""
+"""Stereo rectification, and the checks of a stereo pair against its calibration.
+
+:func:`rectify_pair` warps a pair of a general rig (any relative rotation,
+different camera matrices) so that epipolar lines are image rows, with
+OpenCV's ``stereoRectify`` (zero-disparity principal points, only valid
+pixels); a rig that is already rectified (:func:`is_rectified`) is left as
+it is.  Points triangulated from the rectified pair are mapped back to the
+original left camera frame with ``Rectified.R_orig_rect``.  The checks
+(:func:`check_pair`, :func:`check_calib_size`, :func:`check_baseline`) are
+shared by the stereo stage.
+"""
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import cv2
 import numpy as np
 
 from reconstruct.check import InputError
@@ -14,16 +25,17 @@ RECTIFIED_TOL = 1e-9
 the translation is ``(b, 0, 0)``, each within this tolerance (relative for K)."""
 
 
-def _check_baseline(calib: Calibration) -> float:
+def check_baseline(calib: Calibration) -> float:
+    """The rig's baseline, metres; a zero one (a monocular or degenerate rig) is an :class:`InputError`."""
     b = calib.baseline
     if not b > 1e-9:
         raise InputError(f"calibration has a zero baseline ({b} m); stereo depth needs two distinct cameras")
     return b
 
 
-def _fx_baseline(calib: Calibration) -> float:
-    """``fx * b`` (pixels x metres) of the rectified rig."""
-    _check_baseline(calib)
+def fx_baseline(calib: Calibration) -> float:
+    """``fx * b`` (pixels x metres) of the rectified rig: disparity is ``fx * b / z``."""
+    check_baseline(calib)
     rc = rectified_calibration(calib)
     return float(rc.K_left[0, 0]) * rc.baseline
 
@@ -31,7 +43,11 @@ def _fx_baseline(calib: Calibration) -> float:
 # ------------------------------------------------------------------ inputs
 
 
-def _check_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def check_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Check a stereo pair: uint8, (h, w) gray or (h, w, 3) RGB, one shape.
+
+    Returns both C-contiguous, (h, w, 1) images as (h, w).
+    """
     left = np.asarray(left)
     right = np.asarray(right)
     for name, img in (("left", left), ("right", right)):
@@ -46,7 +62,8 @@ def _check_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.nda
     return np.ascontiguousarray(left), np.ascontiguousarray(right)
 
 
-def _check_calib_size(shape: tuple[int, ...], calib: Calibration, what: str) -> None:
+def check_calib_size(shape: tuple[int, ...], calib: Calibration, what: str) -> None:
+    """Refuse an array whose first two dimensions ``shape[:2]`` are not the calibration's (h, w)."""
     if tuple(shape[:2]) != (calib.height, calib.width):
         raise InputError(
             f"{what} is {shape[1]}x{shape[0]} (w x h) but the calibration is {calib.width}x{calib.height}"
@@ -84,6 +101,8 @@ def is_rectified(calib: Calibration, tol: float = RECTIFIED_TOL) -> bool:
 
 
 class _Geometry(NamedTuple):
+    """The rectified calibration and ``cv2.stereoRectify``'s rotations R1, R2 and projections P1, P2."""
+
     calib: Calibration
     R1: np.ndarray
     R2: np.ndarray
@@ -93,9 +112,7 @@ class _Geometry(NamedTuple):
 
 def _rectify_geometry(calib: Calibration) -> _Geometry:
     """``cv2.stereoRectify`` of a non-rectified rig: rectified calibration and OpenCV's R1, R2, P1, P2."""
-    import cv2
-
-    _check_baseline(calib)
+    check_baseline(calib)
     size = (int(calib.width), int(calib.height))
     T_rl = np.linalg.inv(np.asarray(calib.T_left_right, dtype=np.float64))  # X_right = R X_left + t
     Kl = np.asarray(calib.K_left, dtype=np.float64)
@@ -130,7 +147,7 @@ def _rectify_geometry(calib: Calibration) -> _Geometry:
 
 
 def rectified_calibration(calib: Calibration) -> Calibration:
-    """The calibration of the rectified pair :func:`rectify_pair` produces (``calib`` itself when rectified)."""
+    """The calibration of the rectified pair that :func:`rectify_pair` makes (``calib`` when rectified)."""
     return calib if is_rectified(calib) else _rectify_geometry(calib).calib
 
 
@@ -142,16 +159,14 @@ def rectify_pair(left: np.ndarray, right: np.ndarray, calib: Calibration) -> Rec
     distortion (dataset images are undistorted).  Points triangulated from
     the rectified pair are in the *rectified* left camera frame; map them to
     the original left camera frame with ``X = R_orig_rect @ X_rect``
-    (:func:`frame_cloud` does this).
+    (:func:`reconstruct.frames.frame_cloud` does this).
 
     left, right : (h, w[, 3]) uint8 images of the calibration's size.
     Returns a :class:`Rectified`.
     """
-    import cv2
-
-    left, right = _check_pair(left, right)
-    _check_calib_size(left.shape, calib, "left image")
-    _check_baseline(calib)
+    left, right = check_pair(left, right)
+    check_calib_size(left.shape, calib, "left image")
+    check_baseline(calib)
     if is_rectified(calib):
         return Rectified(left, right, calib, np.eye(3), None)
     geo = _rectify_geometry(calib)

@@ -1,18 +1,44 @@
-"""TODO: module docstring."""
+"""Stereo disparity and depth of a rectified pair.
+
+Back ends (``StereoConfig.backend``)
+------------------------------------
+``"sgbm"``
+    OpenCV semi-global block matching (``cv2.StereoSGBM``) on the left image,
+    a second SGBM pass on the horizontally mirrored pair for the right
+    image's disparity (``cv2.ximgproc`` is not part of opencv-python-headless),
+    and a left-right consistency check in numpy (:func:`lr_check`).  Both
+    images are padded on the left by the disparity range first, so SGBM's
+    dead band along the left border (``x < min_disparity + num_disparities``)
+    falls in the padding.
+``"precomputed"``
+    Disparities from any external matcher (RAFT-Stereo in the paper), one
+    file per frame, ``<disparity_dir>/<frame_id>.npy`` or ``.pfm``
+    (:func:`reconstruct.io.load_disparity`).
+
+The disparity range follows from the calibration and the working distance,
+``d = fx * b / z`` (:func:`disparity_range`, :meth:`StereoConfig.for_calibration`).
+A seed is only ~12 px across with little disparity relief, so the defaults
+are small blocks and weak smoothness.  The measurements behind the defaults
+are in ``docs/notes/stereo.md``.  :func:`reconstruct.frames.frame_cloud`
+turns a pair into a labelled point cloud.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from reconstruct.check import InputError
 from reconstruct.io import Calibration
-from reconstruct.rectify import _check_baseline, _check_pair, _fx_baseline, is_rectified
+from reconstruct.rectify import check_baseline, check_pair, fx_baseline, is_rectified
 
 BACKENDS = ("sgbm", "precomputed")
+"""Values of ``StereoConfig.backend``."""
 SGBM_MODES = ("sgbm", "hh", "sgbm_3way", "hh4")
+"""Values of ``StereoConfig.mode`` (OpenCV's ``STEREO_SGBM_MODE_*``)."""
 
 
 # ------------------------------------------------------------------ config
@@ -30,13 +56,13 @@ class StereoConfig:
     """Width of the searched disparity range, pixels; a positive multiple of 16.
     Searched disparities are ``[min_disparity, min_disparity + num_disparities)``."""
     depth_range_m: tuple[float, float] | None = None
-    """``(z_near, z_far)`` metres.  When set, :func:`frame_cloud` derives
+    """``(z_near, z_far)`` metres.  When set, :func:`reconstruct.frames.frame_cloud` derives
     ``min_disparity`` / ``num_disparities`` from the calibration
     (:func:`disparity_range`), overriding the two fields above."""
     block_size: int = 3
     """SGBM matching block side, pixels (odd, >= 1).  A seed is ~12 px across at
     every tier; larger blocks flatten its dome and fatten its borders
-    (median seed-pixel error on tiny: 0.57 % at 3, 0.69 % at 5, 0.96 % at 7)."""
+    (``docs/notes/stereo.md``)."""
     p1_per_block_pixel: int = 2
     """SGBM smoothness penalty for a +-1 px disparity change is
     ``P1 = p1_per_block_pixel * channels * block_size**2`` (OpenCV's recipe uses 8;
@@ -54,8 +80,9 @@ class StereoConfig:
     """Clipping of SGBM's x-derivative prefilter (OpenCV ``preFilterCap``)."""
     mode: str = "sgbm_3way"
     """``"sgbm_3way"``: 3 aggregation paths per pass, fastest, the default.
-    ``"hh"``: full 8-path SGM, ~2.5x slower, ~4x the memory, no better on the
-    synthetic tiers.  ``"sgbm"`` (5 paths) and ``"hh4"`` are OpenCV's others."""
+    ``"hh"``: full 8-path SGM, slower and O(W H D) memory for no better depth on
+    the synthetic tiers (``docs/notes/stereo.md``).  ``"sgbm"`` (5 paths) and
+    ``"hh4"`` are OpenCV's others."""
     lr_check_px: float | None = 1.0
     """Left-right consistency tolerance, pixels: a left disparity d at column x is
     kept when the right disparity at ``round(x - d)`` is within this of d.
@@ -78,9 +105,10 @@ class StereoConfig:
     give a point (``min_intensity``), grown by this margin, plus the disparity
     range to its left in both images; ``None`` matches the whole image. Only
     with ``min_intensity > 0`` (elsewhere no point is kept anyway). A panicle
-    fills a few per cent of a paper-tier frame, so this makes SGBM several
-    times faster; the aggregation paths then start at the box instead of the
-    image border, which changes a few disparities near the box's edge."""
+    fills a few per cent of a paper-tier frame, so this skips most of SGBM's
+    work (``docs/notes/stereo.md``); the aggregation paths then start at the
+    box instead of the image border, which changes a few disparities near the
+    box's edge."""
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -95,7 +123,8 @@ class StereoConfig:
             raise InputError(f"StereoConfig.block_size must be odd and >= 1; got {self.block_size}")
         if not 0 < self.p1_per_block_pixel < self.p2_per_block_pixel:
             raise InputError(
-                f"StereoConfig needs 0 < p1_per_block_pixel < p2_per_block_pixel; got {self.p1_per_block_pixel}, {self.p2_per_block_pixel}"
+                "StereoConfig needs 0 < p1_per_block_pixel < p2_per_block_pixel; "
+                f"got {self.p1_per_block_pixel}, {self.p2_per_block_pixel}"
             )
         if self.lr_check_px is not None and not self.lr_check_px >= 0:
             raise InputError(f"StereoConfig.lr_check_px must be >= 0 or None; got {self.lr_check_px}")
@@ -109,11 +138,13 @@ class StereoConfig:
             zn, zf = self.depth_range_m
             if not 0 < zn < zf:
                 raise InputError(
-                    f"StereoConfig.depth_range_m must be (z_near, z_far) with 0 < z_near < z_far; got {self.depth_range_m}"
+                    "StereoConfig.depth_range_m must be (z_near, z_far) with 0 < z_near < z_far; "
+                    f"got {self.depth_range_m}"
                 )
         if self.backend == "precomputed" and self.disparity_dir is None:
             raise InputError(
-                "StereoConfig(backend='precomputed') needs disparity_dir, the folder of <frame_id>.npy/.pfm files"
+                "StereoConfig(backend='precomputed') needs disparity_dir, "
+                "the folder of <frame_id>.npy/.pfm files"
             )
 
     @property
@@ -126,7 +157,7 @@ class StereoConfig:
     ) -> StereoConfig:
         """A copy whose disparity range covers depths ``depth_range_m = (z_near, z_far)`` metres on this rig.
 
-        The range is that of the rectified pair (:func:`rectified_calibration`);
+        The range is that of the rectified pair (:func:`reconstruct.rectify.rectified_calibration`);
         ``max_depth_m`` becomes ``z_far`` unless already set.
         """
         lo, n = disparity_range(calib, depth_range_m[0], depth_range_m[1], margin_px=margin_px)
@@ -142,14 +173,13 @@ def disparity_range(
     Disparity is ``fx * b / z`` (pixels); the range is widened by ``margin_px``
     on each side and its width rounded up to a multiple of 16 (SGBM's
     requirement).  ``fx`` and ``b`` are the rectified rig's
-    (:func:`rectified_calibration`).  Tiny tier (working distance ~6 cm): about
-    (24, 16); small: about (86, 32).
+    (:func:`reconstruct.rectify.rectified_calibration`).
     """
     if not 0 < z_near < z_far:
         raise InputError(
             f"disparity_range needs 0 < z_near < z_far (metres); got z_near={z_near}, z_far={z_far}"
         )
-    fb = _fx_baseline(calib)
+    fb = fx_baseline(calib)
     d_hi = fb / z_near
     d_lo = fb / z_far
     lo = int(np.floor(d_lo)) - int(margin_px)
@@ -162,8 +192,7 @@ def disparity_range(
 
 
 def _sgbm(config: StereoConfig, channels: int):
-    import cv2
-
+    """The ``cv2.StereoSGBM`` of ``config`` for ``channels``-channel images; searches [0, num_disparities)."""
     modes = {
         "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
         "hh": cv2.STEREO_SGBM_MODE_HH,
@@ -193,8 +222,6 @@ def _match(matcher, left: np.ndarray, right: np.ndarray, min_disp: int, num_disp
     and both are padded on the left by ``num_disp`` columns so the matcher's
     dead band (x < num_disp) lies in the padding.
     """
-    import cv2
-
     h, w = left.shape[:2]
     pad = num_disp
     # Searching d' = d - min_disp: right'(x) = right(x - min_disp).
@@ -229,7 +256,7 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, config: StereoConfig 
     left, right : (h, w, 3) RGB or (h, w) gray, uint8; rectified (epipolar lines are rows,
         a scene point at left column x appears in the right image at x - d).
     config : :class:`StereoConfig`; its SGBM fields and disparity range are used
-        (``depth_range_m`` needs a calibration: use :func:`frame_cloud` or
+        (``depth_range_m`` needs a calibration: use :func:`reconstruct.frames.frame_cloud` or
         :meth:`StereoConfig.for_calibration`).
 
     Returns
@@ -240,14 +267,15 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, config: StereoConfig 
     config = config or StereoConfig()
     if config.backend != "sgbm":
         raise InputError(
-            f"compute_disparity runs SGBM; backend {config.backend!r} disparities are read with load_disparity"
+            f"compute_disparity runs SGBM; backend {config.backend!r} disparities "
+            "are read with load_disparity"
         )
     if config.depth_range_m is not None:
         raise InputError(
             "compute_disparity has no calibration to turn depth_range_m into disparities; "
             "use StereoConfig.for_calibration(calib, depth_range_m) or frame_cloud"
         )
-    left, right = _check_pair(left, right)
+    left, right = check_pair(left, right)
     channels = 1 if left.ndim == 2 else 3
     matcher = _sgbm(config, channels)
     disp = _match(matcher, left, right, config.min_disparity, config.num_disparities)
@@ -260,16 +288,29 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, config: StereoConfig 
     return lr_check(disp, disp_r, config.lr_check_px)
 
 
-def _bright(left: np.ndarray, min_intensity: int) -> np.ndarray:
-    """Pixels of the left image that may give a point (max over channels >= ``min_intensity``)."""
+def bright_pixels(left: np.ndarray, min_intensity: int) -> np.ndarray:
+    """(h, w) bool: pixels of the left image that may give a point (max over channels >= ``min_intensity``).
+
+    left : (h, w) gray or (h, w, 3) RGB uint8.
+    min_intensity : grey level 0-255 (``StereoConfig.min_intensity``).
+    """
     return (left if left.ndim == 2 else left.max(axis=2)) >= min_intensity
 
 
-def _disparity_in_roi(
+def disparity_in_roi(
     left: np.ndarray, right: np.ndarray, config: StereoConfig, bright: np.ndarray | None
 ) -> np.ndarray:
-    """`compute_disparity` of the whole pair, or of the window ``config.roi_margin_px`` selects around
-    ``bright`` (`_bright` of ``left``; None without an intensity threshold) with NaN outside."""
+    """:func:`compute_disparity` of the box around the pixels that can give a point, NaN elsewhere.
+
+    The box is that of ``bright`` grown by ``config.roi_margin_px``, widened to the
+    left by the disparity range (the right-image columns its pixels match); the
+    whole pair is matched when ``roi_margin_px`` is None or ``bright`` is None.
+
+    left, right : rectified pair, as for :func:`compute_disparity`.
+    bright : (h, w) bool :func:`bright_pixels` of ``left``, or None (no intensity threshold).
+
+    Returns (h, w) float32 disparity, pixels, NaN invalid.
+    """
     m = config.roi_margin_px
     if m is None or bright is None:
         return compute_disparity(left, right, config)
@@ -304,7 +345,8 @@ def lr_check(disp_left: np.ndarray, disp_right: np.ndarray, tol_px: float) -> np
     disp_right = np.asarray(disp_right, dtype=np.float32)
     if disp_left.shape != disp_right.shape or disp_left.ndim != 2:
         raise InputError(
-            f"lr_check needs two (h, w) disparities of one shape; got {disp_left.shape} and {disp_right.shape}"
+            "lr_check needs two (h, w) disparities of one shape; "
+            f"got {disp_left.shape} and {disp_right.shape}"
         )
     h, w = disp_left.shape
     out = disp_left.copy()
@@ -328,13 +370,13 @@ def depth_from_disparity(disp: np.ndarray, calib: Calibration) -> np.ndarray:
 
     Returns (h, w) float32 z-depth, metres, NaN where invalid.
     """
-    _check_baseline(calib)
+    check_baseline(calib)
     if not is_rectified(calib):
         raise InputError(
             "depth_from_disparity needs a rectified calibration (K_left == K_right, baseline along x); "
             "pass rectify_pair(...).calib or rectified_calibration(calib)"
         )
-    fb = _fx_baseline(calib)
+    fb = fx_baseline(calib)
     disp = np.asarray(disp, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         z = np.where(np.isfinite(disp) & (disp > 0), fb / disp, np.nan)
