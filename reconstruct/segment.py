@@ -1,11 +1,46 @@
-"""TODO: module docstring."""
+"""Seed instance segmentation of the left images.
+
+The paper segments seeds with a trained CenterMask network.  Here a dataset
+may ship its own instance masks (``masks/<id>.png`` + ``scores/<id>.json``,
+from any network); :func:`frame_instances` uses them when present and falls
+back to the built-in classical segmenter :func:`segment_seeds` otherwise.
+
+The classical segmenter relies on what a flash stereo rig sees: a black
+background, and seeds as bright convex domes (the flash sits at the camera,
+so a seed's rim, turned away from it, is darker than its centre) separated by
+dark crevices.
+
+1. Foreground: max over RGB ``>= background_level``.  Stem and branches are
+   rejected by colour (green: ``(G - R) / V > green_ratio_max``), a paper
+   label by its lack of colour (``(max - min) / V < chroma_min``); grey
+   images skip both colour cues.
+2. Seed cores: pixels at least ``core_rel`` of the smoothed local maximum
+   brightness within a seed diameter; crevices between touching seeds drop out.
+3. Splitting: distance transform of the cores plus the relative brightness,
+   local maxima at least ``peak_distance_frac * r`` apart
+   (``skimage.feature.peak_local_max``), marker watershed
+   (``skimage.segmentation.watershed``) inside the cores.
+4. Instances outside ``[min_area_frac, max_area_frac] * pi r**2`` are dropped;
+   the rest are scored in [0, 1] from area, fill (a moment-based solidity),
+   ellipticity and rim contrast (:func:`instance_scores`).
+
+The seed radius ``r`` (pixels) is given (``seed_radius_px``) or estimated
+from the image by a granulometry (:func:`estimate_seed_radius`).  Its
+precision and recall on the synthetic tiers, and its time, are in
+``docs/notes/segment.md``; :func:`reconstruct.evaluate.instance_precision_recall`
+measures them.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import cv2
 import numpy as np
+from scipy import ndimage as ndi
+from skimage.feature import peak_local_max
+from skimage.segmentation import watershed
 
 from reconstruct.check import InputError
 
@@ -21,13 +56,14 @@ class SegmentConfig:
     False always runs the built-in segmenter."""
     seed_radius_px: float | None = None
     """Expected image radius of a full seed, pixels; None estimates it per image
-    (:func:`estimate_seed_radius`).  Synthetic tiers: about 6.5 px."""
+    (:func:`estimate_seed_radius`)."""
     radius_search_px: tuple[int, int] = (2, 16)
     """Opening-disc radii (pixels) searched by the granulometry when estimating the radius."""
     granulometry_to_radius: float = 1.3
     """Seed radius / granulometry peak radius.  A grey opening removes a dome
-    before the disc reaches the dome's outline; the ratio was measured on the
-    synthetic tiers (median 1.31, 10-90 % 1.20-1.43 over 66 frames)."""
+    before the disc reaches the dome's outline, so the peak radius is smaller
+    than the seed's; the ratio was measured on the synthetic tiers
+    (``docs/notes/segment.md``)."""
     background_level: int = 25
     """Foreground: max over RGB >= this grey level (the flash background is black,
     sensor noise stays below ~10)."""
@@ -60,13 +96,15 @@ class SegmentConfig:
         lo, hi = self.radius_search_px
         if not 1 <= lo < hi:
             raise InputError(
-                f"SegmentConfig.radius_search_px must be (lo, hi) with 1 <= lo < hi; got {self.radius_search_px}"
+                "SegmentConfig.radius_search_px must be (lo, hi) with 1 <= lo < hi; "
+                f"got {self.radius_search_px}"
             )
         if not 0 < self.core_rel < 1:
             raise InputError(f"SegmentConfig.core_rel must be in (0, 1); got {self.core_rel}")
         if not 0 <= self.min_area_frac < self.max_area_frac:
             raise InputError(
-                f"SegmentConfig needs 0 <= min_area_frac < max_area_frac; got {self.min_area_frac}, {self.max_area_frac}"
+                "SegmentConfig needs 0 <= min_area_frac < max_area_frac; "
+                f"got {self.min_area_frac}, {self.max_area_frac}"
             )
         if not 0 <= self.min_score <= 1:
             raise InputError(f"SegmentConfig.min_score must be in [0, 1]; got {self.min_score}")
@@ -85,6 +123,7 @@ class Segmentation(NamedTuple):
 
 
 def _as_rgb(image: np.ndarray) -> np.ndarray:
+    """``image`` as (h, w, 3) uint8 RGB (a gray image repeated into three channels)."""
     image = np.asarray(image)
     if image.dtype != np.uint8:
         raise InputError(f"image must be uint8 RGB; got dtype {image.dtype}")
@@ -123,15 +162,14 @@ def estimate_seed_radius(image: np.ndarray, config: SegmentConfig | None = None)
 
     image : (h, w, 3) uint8 RGB.  Returns a float radius, pixels.
     """
-    import cv2
-
     config = config or SegmentConfig()
     V = _as_rgb(image).max(axis=2)  # uint8: OpenCV's fast morphology path
     ys, xs = np.nonzero(V >= config.background_level)
     lo, hi = config.radius_search_px
     if len(ys) < np.pi * lo**2:
         raise InputError(
-            f"estimate_seed_radius: the image has no foreground (no pixel >= background_level {config.background_level})"
+            "estimate_seed_radius: the image has no foreground "
+            f"(no pixel >= background_level {config.background_level})"
         )
     m = hi + 1
     V = V[max(ys.min() - m, 0) : ys.max() + m + 1, max(xs.min() - m, 0) : xs.max() + m + 1]
@@ -177,8 +215,6 @@ def instance_scores(
     seed_radius_px : expected full-seed radius, pixels.
     Returns id -> score for every id > 0 present.
     """
-    from scipy import ndimage as ndi
-
     labels = np.asarray(labels)
     if labels.shape != np.shape(brightness):
         raise InputError(f"labels {labels.shape} and brightness {np.shape(brightness)} differ in shape")
@@ -186,6 +222,27 @@ def instance_scores(
         return {}
     lab = labels.astype(np.int64)
     n = int(lab.max()) + 1
+    cnt, fill, ratio = _shape_moments(lab, n)
+    V = np.asarray(brightness, dtype=np.float64)
+    contrast = _rim_contrast(lab, V, n, cnt)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a0 = expected_area_frac * np.pi * seed_radius_px**2
+        s_area = np.exp(-(np.log(np.maximum(cnt, 1) / a0) ** 2) / (2 * 0.5**2))
+    s_fill = np.clip((fill - 0.7) / 0.2, 0.0, 1.0)
+    s_ell = np.clip((ratio - 0.3) / 0.4, 0.0, 1.0)
+    s_con = np.clip(contrast / 0.3, 0.0, 1.0)
+    score = np.clip((s_area * s_fill * s_ell * s_con) ** 0.25, 0.0, 1.0)
+    ids = np.nonzero(cnt)[0]
+    return {int(i): float(score[i]) for i in ids if i > 0}
+
+
+def _shape_moments(lab: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(area, fill, minor / major axis)``, each (n,) float64, of the ids 0..n-1 of ``lab``.
+
+    From the pixel moments of each id (one ``bincount`` per moment).  Each
+    variance gains 1/12, the variance of a uniform unit pixel, so that the
+    moments are those of the pixels' area rather than of their centres.
+    """
     rows, cols = np.indices(lab.shape, dtype=np.float64)
     flat = lab.ravel()
 
@@ -203,24 +260,25 @@ def instance_scores(
     l1 = np.maximum(half + disc, 1e-12)
     l2 = np.maximum(half - disc, 1e-12)
     fill = cnt / (4.0 * np.pi * np.sqrt(l1 * l2))
-    ratio = np.sqrt(l2 / l1)
-    V = np.asarray(brightness, dtype=np.float64)
+    return cnt, fill, np.sqrt(l2 / l1)
+
+
+def _rim_contrast(lab: np.ndarray, V: np.ndarray, n: int, cnt: np.ndarray) -> np.ndarray:
+    """(n,) rim contrast ``1 - mean(V on the 1-px ring outside) / mean(V inside)`` of the ids of ``lab``.
+
+    ``cnt`` (n,) is each id's number of pixels.
+
+    The ring of an instance is the background pixels its 3x3 grey dilation
+    reaches (a background pixel next to two instances counts for the larger id).
+    """
     grown = ndi.grey_dilation(lab, size=3)
     ring = (lab == 0) & (grown > 0)
     ring_sum = np.bincount(grown[ring], weights=V[ring], minlength=n)
     ring_cnt = np.bincount(grown[ring], minlength=n)
     with np.errstate(invalid="ignore", divide="ignore"):
-        inside = total(V) / cnt
+        inside = np.bincount(lab.ravel(), weights=np.ravel(V), minlength=n) / cnt
         rim = np.where(ring_cnt > 0, ring_sum / np.maximum(ring_cnt, 1), 0.0)
-        contrast = np.where(inside > 0, 1.0 - rim / inside, 0.0)
-        a0 = expected_area_frac * np.pi * seed_radius_px**2
-        s_area = np.exp(-(np.log(np.maximum(cnt, 1) / a0) ** 2) / (2 * 0.5**2))
-    s_fill = np.clip((fill - 0.7) / 0.2, 0.0, 1.0)
-    s_ell = np.clip((ratio - 0.3) / 0.4, 0.0, 1.0)
-    s_con = np.clip(contrast / 0.3, 0.0, 1.0)
-    score = np.clip((s_area * s_fill * s_ell * s_con) ** 0.25, 0.0, 1.0)
-    ids = np.nonzero(cnt)[0]
-    return {int(i): float(score[i]) for i in ids if i > 0}
+        return np.where(inside > 0, 1.0 - rim / inside, 0.0)
 
 
 # ------------------------------------------------------------------ segmenter
@@ -235,11 +293,6 @@ def segment_seeds(image_rgb: np.ndarray, config: SegmentConfig | None = None) ->
     Returns a :class:`Segmentation`: (h, w) int32 ids 1..n (0 = not a seed) and
     a confidence in [0, 1] per id.
     """
-    import cv2
-    from scipy import ndimage as ndi
-    from skimage.feature import peak_local_max
-    from skimage.segmentation import watershed
-
     config = config or SegmentConfig()
     img = _as_rgb(image_rgb)
     h, w = img.shape[:2]
@@ -294,7 +347,7 @@ def frame_instances(panicle, frame_id: str, config: SegmentConfig | None = None)
     (every instance 1.0 without a scores file) when the mask exists and
     ``config.use_dataset_masks``; otherwise runs :func:`segment_seeds` on the left image.
 
-    panicle : :class:`reconstruct.dataset.Panicle`.
+    panicle : :class:`reconstruct.io.Panicle`.
     Returns a :class:`Segmentation` (mask (h, w) int32, scores id -> [0, 1]).
     Dataset ids are kept as they are (not renumbered).
     """
@@ -310,7 +363,8 @@ def frame_instances(panicle, frame_id: str, config: SegmentConfig | None = None)
         missing = [int(i) for i in ids if i != 0 and int(i) not in scores]
         if missing:
             raise InputError(
-                f"{panicle.scores_path(frame_id)}: no confidence for instance {missing[0]} of {panicle.mask_path(frame_id)}"
+                f"{panicle.scores_path(frame_id)}: no confidence for instance {missing[0]} "
+                f"of {panicle.mask_path(frame_id)}"
                 + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else "")
             )
         present = {int(i) for i in ids if i != 0}
