@@ -1,4 +1,12 @@
-"""TODO: module docstring."""
+"""Errors against the synthetic ground truth: poses, the seed surface, and seed instance masks.
+
+:func:`gt_errors` is what a run records in ``pose_error.json`` when its
+panicle has ground truth (``gt/``): the pose error after the best rigid
+alignment (:func:`pose_errors`) and the Chamfer distance of the reconstructed
+seed points to the ground-truth seed surface (:func:`gt_seed_surface`).
+:func:`instance_precision_recall` scores a seed segmentation against
+ground-truth instance masks.
+"""
 
 from __future__ import annotations
 
@@ -7,13 +15,13 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
 
 from reconstruct import camera as cam
 from reconstruct.check import InputError
 from reconstruct.fuse import FusedCloud
-from reconstruct.io import Panicle
-
-pass
+from reconstruct.io import Panicle, load_panicle
 
 # ------------------------------------------------------------------ errors
 
@@ -25,7 +33,8 @@ def pose_errors(est: np.ndarray, true: np.ndarray) -> dict[str, float]:
     (no scale) of the estimated onto the true camera centres; then for each
     frame the translation error is the centre distance and the rotation error
     the angle of ``R_true.T @ (A @ T_est).R``.
-    Returns ``trans_mm_median``, ``trans_mm_p90`` (millimetres) and ``rot_deg_median``, ``rot_deg_p90`` (degrees).
+    Returns ``trans_mm_median``, ``trans_mm_p90`` (millimetres) and ``rot_deg_median``,
+    ``rot_deg_p90`` (degrees).
     """
     est = np.asarray(est, dtype=np.float64)
     true = np.asarray(true, dtype=np.float64)
@@ -47,7 +56,9 @@ def pose_errors(est: np.ndarray, true: np.ndarray) -> dict[str, float]:
 
 
 def gt_seed_surface(panicle: Panicle) -> np.ndarray:
-    """(m, 3) world points of the GT seed surface: GT depth inside GT seed masks, back-projected with the true poses.
+    """(m, 3) world points of the GT seed surface.
+
+    The GT depth inside the GT seed masks, back-projected with the true poses.
 
     Cached per panicle folder (the noise harness asks for it once per scale and trial); read-only.
     """
@@ -56,8 +67,7 @@ def gt_seed_surface(panicle: Panicle) -> np.ndarray:
 
 @functools.lru_cache(maxsize=4)
 def _gt_seed_surface(root: str) -> np.ndarray:
-    from reconstruct.io import load_panicle
-
+    """:func:`gt_seed_surface` of the panicle folder ``root``, cached by path."""
     panicle = load_panicle(Path(root), require_right=False)
     true = panicle.load_gt_poses()
     gt_pts = []
@@ -86,8 +96,6 @@ def gt_errors(
     uses), then ``chamfer_mm`` = mean of the two directed mean nearest-neighbour
     distances, in millimetres (both sides subsampled to ``max_points``, seeded).
     """
-    from scipy.spatial import cKDTree
-
     true = panicle.load_gt_poses()
     err = pose_errors(poses, true)
     A = cam.umeyama(poses[:, :3, 3], true[:, :3, 3])
@@ -169,8 +177,6 @@ def instance_precision_recall(
 
     Returns :class:`PrecisionRecall`.
     """
-    from scipy.optimize import linear_sum_assignment
-
     if not 0 < iou <= 1:
         raise InputError(f"iou threshold must be in (0, 1]; got {iou}")
     pid, _pa, _gid, garea, table = instance_iou(pred_mask, gt_mask)

@@ -60,6 +60,7 @@ class FusedCloud:
     instance: np.ndarray
 
     def __len__(self) -> int:
+        """Number of points."""
         return len(self.points)
 
 
@@ -103,26 +104,8 @@ def voxel_mean(
     vox = np.cumsum(new_vox) - 1
     n_vox = int(new_vox.sum())
     cnt = np.bincount(vox, minlength=n_vox).astype(np.float64)
-    P = (
-        np.stack(
-            [
-                np.bincount(vox, weights=points[order, d].astype(np.float64), minlength=n_vox)
-                for d in range(3)
-            ],
-            1,
-        )
-        / cnt[:, None]
-    )
-    C = (
-        np.stack(
-            [
-                np.bincount(vox, weights=colors[order, d].astype(np.float64), minlength=n_vox)
-                for d in range(3)
-            ],
-            1,
-        )
-        / cnt[:, None]
-    )
+    P = _voxel_means(points[order], vox, cnt)
+    C = _voxel_means(colors[order], vox, cnt)
     # runs of equal (voxel, frame): their length is that frame's share of the voxel
     start = np.concatenate([[True], (k[1:] != k[:-1]) | (f[1:] != f[:-1])])
     run_idx = np.nonzero(start)[0]
@@ -138,6 +121,16 @@ def voxel_mean(
         f[chosen].astype(np.int32),
         instance[order][chosen].astype(np.int32),
     )
+
+
+def _voxel_means(values: np.ndarray, vox: np.ndarray, cnt: np.ndarray) -> np.ndarray:
+    """(n_vox, 3) float64 mean of ``values`` (m, 3) per voxel ``vox`` (m,) of ``cnt`` (n_vox,) points.
+
+    The sums are float64 ``bincount`` s, one per column.
+    """
+    n_vox = len(cnt)
+    sums = [np.bincount(vox, weights=values[:, d].astype(np.float64), minlength=n_vox) for d in range(3)]
+    return np.stack(sums, 1) / cnt[:, None]
 
 
 def fuse(frames: Sequence, poses: np.ndarray, config: FuseConfig | None = None) -> FusedCloud:
@@ -162,11 +155,11 @@ def fuse(frames: Sequence, poses: np.ndarray, config: FuseConfig | None = None) 
         inst.append(np.asarray(f.instance, dtype=np.int32))
     if not pts:
         raise InputError("no frame has any valid 3D point: nothing to fuse")
-    P, C, F, I = np.concatenate(pts), np.concatenate(cols), np.concatenate(fr), np.concatenate(inst)
+    P, C, F, N = np.concatenate(pts), np.concatenate(cols), np.concatenate(fr), np.concatenate(inst)
     if config.mode == "mean" and config.voxel_m > 0:
-        return voxel_mean(P, C, F, I, config.voxel_m)
+        return voxel_mean(P, C, F, N, config.voxel_m)
     keep = voxel_first(P, config.voxel_m)
-    return FusedCloud(P[keep], C[keep], F[keep], I[keep])
+    return FusedCloud(P[keep], C[keep], F[keep], N[keep])
 
 
 def grouped_median(values: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

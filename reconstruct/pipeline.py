@@ -1,7 +1,22 @@
-"""TODO: module docstring."""
+"""The reconstruction pipeline end to end, and its five ablation variants.
+
+Stages (one module each): stereo (``reconstruct.stereo``) -> per-frame clouds
+(``reconstruct.frames``) labelled with seed instances (``reconstruct.segment``)
+-> registration (``reconstruct.register``: IoU shift search, seed ICP, pose
+graph LM) -> fusion (``reconstruct.fuse``) -> counting (``reconstruct.count``).
+
+A variant is a :class:`PipelineConfig` (:func:`variant_config`); nothing
+branches on the variant's name. Per-frame clouds do not depend on the
+variant and are cached once per panicle (:func:`frame_clouds`), so the five
+variants, the noise harness and a resumed run all reuse them.
+:func:`write_reconstruction` writes a run folder (``docs/design.md``, "The run
+folder"); :func:`recount_folder` counts a finished one again.
+"""
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -15,12 +30,23 @@ from reconstruct.camera import depth_range
 from reconstruct.check import DatasetError, InputError
 from reconstruct.count import CountConfig, TotalConfig, count_seeds, estimate_total
 from reconstruct.evaluate import gt_errors
-from reconstruct.frames import FrameCloud, _load_frame, _save_frame, depth_frame_cloud, frame_cloud
+from reconstruct.frames import FrameCloud, depth_frame_cloud, frame_cloud, load_frame_cloud, save_frame_cloud
 from reconstruct.fuse import FuseConfig, FusedCloud, fuse, seed_centres
-from reconstruct.io import Panicle, write_json, write_poses, write_seed_sites_ply, write_text
-from reconstruct.io.depth import load_depth
-from reconstruct.io.run import read_seed_centres, seed_centres_csv
-from reconstruct.provenance import provenance
+from reconstruct.io import (
+    Panicle,
+    load_depth,
+    monocular_problem,
+    read_cloud,
+    read_poses,
+    read_seed_centres,
+    seed_centres_csv,
+    write_json,
+    write_ply,
+    write_poses,
+    write_seed_sites_ply,
+    write_text,
+)
+from reconstruct.provenance import config_dict, provenance
 from reconstruct.register import VARIANTS, RegisterConfig, make_frame, register
 from reconstruct.segment import SegmentConfig, frame_instances
 from reconstruct.stereo import StereoConfig
@@ -40,7 +66,8 @@ class PipelineConfig:
     stereo: StereoConfig = field(default_factory=StereoConfig)
     """Stereo matching; its disparity range is fitted to each panicle's working distance."""
     segment: SegmentConfig = field(default_factory=SegmentConfig)
-    """Seed instances: the dataset's masks when present (``use_dataset_masks``), else the built-in segmenter."""
+    """Seed instances: the dataset's masks when present (``use_dataset_masks``), else the built-in
+    segmenter."""
     register: RegisterConfig = field(default_factory=RegisterConfig)
     """Pose refinement; the variants differ only here."""
     fuse: FuseConfig = field(default_factory=FuseConfig)
@@ -79,11 +106,6 @@ def _register_overrides(reg: RegisterConfig) -> dict:
 
 def frames_key(config: PipelineConfig) -> str:
     """Short hash of the settings a frame cloud depends on (stereo, segmentation), naming its cache folder."""
-    import hashlib
-    import json
-
-    from reconstruct.provenance import config_dict
-
     text = json.dumps(
         {
             "stereo": config_dict(config.stereo),
@@ -114,8 +136,6 @@ def frame_clouds(
     of a panicle's frames per worker; the cache is the same.
     """
     if panicle.calib.monocular and config.depth_dir is None:
-        from reconstruct.io import monocular_problem
-
         raise DatasetError(monocular_problem(panicle.root / "calib.json"))
     if cache_dir is not None:
         cache_dir = Path(cache_dir) / frames_key(config)
@@ -128,50 +148,50 @@ def frame_clouds(
             continue
         path = cache_dir / f"{fid}.npz" if cache_dir else None
         if path is not None and path.is_file():
-            out.append(_load_frame(path))
+            fc = load_frame_cloud(path)
         else:
-            if (
-                not panicle.right_path(fid).is_file()
-                and stereo.backend == "sgbm"
-                and config.depth_dir is None
-            ):
-                raise DatasetError(
-                    f"{panicle.right_path(fid)}: missing right image; stereo needs both images "
-                    "(or give --disparity-dir with precomputed disparities)"
-                )
-            seg = frame_instances(panicle, fid, config.segment)
-            left = panicle.load_left(fid)
-            if config.depth_dir is not None:
-                fc = depth_frame_cloud(
-                    left,
-                    load_depth(Path(config.depth_dir), fid, left.shape[:2]),
-                    panicle.calib.K_left,
-                    frame_index=i,
-                    mask=seg.mask,
-                    scores=seg.scores,
-                )
-            else:
-                right = panicle.load_right(fid) if stereo.backend == "sgbm" else left
-                fc = frame_cloud(
-                    left,
-                    right,
-                    panicle.calib,
-                    frame_index=i,
-                    mask=seg.mask,
-                    scores=seg.scores,
-                    config=stereo,
-                    frame_id=fid,
-                )
+            fc = _make_frame_cloud(panicle, i, config, stereo)
             if path is not None:
-                _save_frame(path, fc)
-            out.append(fc)
-        if len(out[-1].points) == 0:
+                save_frame_cloud(path, fc)
+        out.append(fc)
+        if len(fc.points) == 0:
             log.warning("%s frame %s: no valid disparity; frame skipped", panicle.id, fid)
-        elif not np.any(out[-1].instance > 0):
+        elif not np.any(fc.instance > 0):
             log.warning("%s frame %s: no seeds in this frame", panicle.id, fid)
         if progress:
             progress()
     return out
+
+
+def _make_frame_cloud(panicle: Panicle, i: int, config: PipelineConfig, stereo: StereoConfig) -> FrameCloud:
+    """The cloud of frame ``i``: its seed instances, then stereo (``stereo``) or its depth map.
+
+    ``stereo`` is ``config.stereo`` with the disparity range fitted to the panicle.
+    """
+    fid = panicle.frame_ids[i]
+    if not panicle.right_path(fid).is_file() and stereo.backend == "sgbm" and config.depth_dir is None:
+        raise DatasetError(
+            f"{panicle.right_path(fid)}: missing right image; stereo needs both images "
+            "(or give --disparity-dir with precomputed disparities)"
+        )
+    seg = frame_instances(panicle, fid, config.segment)
+    left = panicle.load_left(fid)
+    if config.depth_dir is not None:
+        depth = load_depth(Path(config.depth_dir), fid, left.shape[:2])
+        return depth_frame_cloud(
+            left, depth, panicle.calib.K_left, frame_index=i, mask=seg.mask, scores=seg.scores
+        )
+    right = panicle.load_right(fid) if stereo.backend == "sgbm" else left
+    return frame_cloud(
+        left,
+        right,
+        panicle.calib,
+        frame_index=i,
+        mask=seg.mask,
+        scores=seg.scores,
+        config=stereo,
+        frame_id=fid,
+    )
 
 
 # ------------------------------------------------------------------ one reconstruction
@@ -208,7 +228,8 @@ def reconstruct_panicle(
 ) -> Reconstruction:
     """Register, fuse and count one panicle from its per-frame clouds; write the run layout to ``out_dir``.
 
-    ``workers``: threads for registration (:func:`reconstruct.register.register`); the result does not depend on it.
+    ``workers``: threads for registration (:func:`reconstruct.register.register`); the result does
+    not depend on it.
     """
     timing: dict[str, float] = {}
     usable = _usable(frames)
@@ -260,9 +281,12 @@ def reconstruct_panicle(
 def write_reconstruction(
     out_dir: Path, panicle: Panicle, rec: Reconstruction, config: PipelineConfig
 ) -> None:
-    """The run layout of DESIGN.md for one panicle x variant (``run.json`` last: it marks completion)."""
-    from reconstruct.io import write_ply
+    """Write the run folder of one panicle x variant (``docs/design.md``, "The run folder").
 
+    ``cloud.ply``, ``poses.json``, ``seeds.csv``, ``seed_cloud.ply``, ``count.json``,
+    ``seed_sites.ply``, ``pose_error.json`` (with ground truth), ``timing.json``, and
+    ``run.json`` (config and provenance) last: it marks the folder complete.
+    """
     out_dir = Path(out_dir)
     write_ply(out_dir / "cloud.ply", rec.cloud.points, rec.cloud.colors, rec.cloud.frame)
     write_poses(out_dir / "poses.json", panicle.frame_ids, rec.poses)
@@ -291,7 +315,8 @@ def write_reconstruction(
 
 
 def count_json(count, total=None) -> dict:
-    """Content of ``count.json``: the count of `count_seeds`, and its completion with hidden seeds under ``total``."""
+    """Content of ``count.json``: the count of `count_seeds`, and its completion with hidden seeds
+    under ``total``."""
     out = count.to_json_dict()
     if total is not None:
         out["total_estimate"] = round(float(total.total), 1)
@@ -303,8 +328,6 @@ def recount_folder(folder: Path, config: CountConfig | None = None, total_config
     """Count a finished reconstruction folder again from ``seeds.csv``, ``seed_cloud.ply`` and ``poses.json``;
     rewrites count.json and seed_sites.ply. Returns the :class:`~reconstruct.count.SeedCount` and the
     :class:`~reconstruct.count.TotalEstimate` (None without a seed cloud or poses)."""
-    from reconstruct.io import read_cloud, read_poses
-
     folder = Path(folder)
     centres = read_seed_centres(folder / "seeds.csv")
     mask_points = None

@@ -11,17 +11,17 @@ import datetime as _dt
 import functools
 import platform
 import subprocess
+from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
 _ROOT = Path(__file__).resolve().parents[1]
+"""The source tree (its git commit is recorded)."""
 
 
 def package_version() -> str:
     """Installed version of panicle-bench (``0+unknown`` when not installed)."""
     try:
-        from importlib.metadata import version
-
         return version("panicle-bench")
     except Exception:  # noqa: BLE001 - metadata missing when run from a bare checkout
         return "0+unknown"
@@ -47,7 +47,10 @@ def git_commit() -> str:
 
 
 def versions() -> dict[str, str]:
-    """Versions of the libraries that decide the numbers."""
+    """Versions of the libraries that decide the numbers (``missing`` for one not installed).
+
+    Each library is imported (by name, hence ``__import__``) to read its ``__version__``.
+    """
     out = {"python": platform.python_version(), "panicle-bench": package_version()}
     for mod in ("numpy", "scipy", "open3d", "cv2", "skimage", "torch", "pyrender", "sklearn"):
         try:

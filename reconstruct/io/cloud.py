@@ -347,11 +347,7 @@ def write_ply(
     if cloud.frame is not None and cloud.frame.size and cloud.frame.max() >= 1 << 31:
         raise CloudError(f"{path}: frame indices exceed int32")
     vertices = _vertex_table(cloud, with_colors=colors is not None)
-    fmt = "ascii 1.0" if ascii else "binary_little_endian 1.0"
-    header = ["ply", f"format {fmt}", f"comment {comment}", f"element vertex {len(vertices)}"]
-    header += [f"property {_PLY_NAMES[vertices.dtype[k].str]} {k}" for k in vertices.dtype.names]
-    header.append("end_header")
-    text = "\n".join(header) + "\n"
+    text = _ply_header_text("ascii 1.0" if ascii else "binary_little_endian 1.0", comment, vertices)
     with atomic_path(path, mode=mode) as tmp:
         if ascii:
             with open(tmp, "w", encoding="ascii", newline="\n") as fh:
@@ -363,6 +359,14 @@ def write_ply(
                 fh.write(text.encode("ascii"))
                 fh.write(vertices.tobytes())
     return path
+
+
+def _ply_header_text(fmt: str, comment: str, vertices: np.ndarray) -> str:
+    """The header of a PLY file of format ``fmt`` whose vertex element is ``vertices`` (structured)."""
+    header = ["ply", f"format {fmt}", f"comment {comment}", f"element vertex {len(vertices)}"]
+    header += [f"property {_PLY_NAMES[vertices.dtype[k].str]} {k}" for k in vertices.dtype.names]
+    header.append("end_header")
+    return "\n".join(header) + "\n"
 
 
 def _vertex_table(cloud: Cloud, *, with_colors: bool) -> np.ndarray:
