@@ -6,9 +6,10 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from reconstruct import camera as cam
-from reconstruct.fuse import FuseConfig, fuse, grouped_median, seed_centres, voxel_first
+from reconstruct.fuse import FuseConfig, fuse, grouped_median, seed_centres, voxel_first, voxel_mean
 
 
 def test_voxel_first_matches_naive():
@@ -119,8 +120,6 @@ def test_seed_centres_match_a_seed_by_seed_reference():
 
 @pytest.mark.parametrize("frames_in_order", [False, True])
 def test_voxel_mean_matches_naive(frames_in_order):
-    from reconstruct.fuse import voxel_mean
-
     rng = np.random.default_rng(1)
     n = 4000
     P = rng.uniform(0, 0.006, size=(n, 3))
@@ -128,13 +127,12 @@ def test_voxel_mean_matches_naive(frames_in_order):
     F = rng.integers(0, 4, size=n).astype(np.int32)
     if frames_in_order:  # as fuse() concatenates them (a faster path)
         F = np.sort(F)
-    I = rng.integers(0, 9, size=n).astype(np.int32)
-    got = voxel_mean(P, C, F, I, 0.001)
+    N = rng.integers(0, 9, size=n).astype(np.int32)
+    got = voxel_mean(P, C, F, N, 0.001)
     groups = {}
     for i in range(n):
         groups.setdefault(tuple(np.floor(P[i] / 0.001).astype(int)), []).append(i)
     assert len(got.points) == len(groups)
-    from scipy.spatial import cKDTree
 
     tree = cKDTree(got.points.astype(np.float64))
     for idx in groups.values():
@@ -145,4 +143,4 @@ def test_voxel_mean_matches_naive(frames_in_order):
         frames, counts = np.unique(F[idx], return_counts=True)
         major = frames[np.argmax(counts)]  # argmax takes the lowest frame among ties
         assert got.frame[j] == major
-        assert got.instance[j] == I[[i for i in idx if F[i] == major][0]]
+        assert got.instance[j] == N[[i for i in idx if F[i] == major][0]]

@@ -1,16 +1,21 @@
-"""End-to-end reconstruction on the tiny tier: every variant runs and writes the run layout; bad input exits 2."""
+"""End-to-end reconstruction on the tiny tier: every variant runs and writes the run layout; bad input
+exits 2."""
 
 from __future__ import annotations
 
 import json
 import shutil
 
+import cv2
 import numpy as np
 import pytest
 
 from bench.cli import main
-from reconstruct.camera import depth_range, scene_centre
-from reconstruct.pipeline import VARIANT_NAMES, variant_config
+from reconstruct.camera import depth_range, look_at, optical_axes_point
+from reconstruct.count import count_seeds
+from reconstruct.fuse import fuse, seed_centres
+from reconstruct.io import load_panicle, read_cloud
+from reconstruct.pipeline import VARIANT_NAMES, PipelineConfig, frame_clouds, variant_config
 
 
 def test_variants_are_configs():
@@ -24,13 +29,11 @@ def test_variants_are_configs():
 
 
 def test_scene_centre_closed_form():
-    from reconstruct.camera import look_at
-
     target = np.array([0.01, -0.02, 0.3])
     poses = np.stack(
         [look_at(target + 0.2 * np.array([np.cos(a), np.sin(a), 0.1]), target) for a in np.linspace(0, 6, 7)]
     )
-    np.testing.assert_allclose(scene_centre(poses), target, atol=1e-9)
+    np.testing.assert_allclose(optical_axes_point(poses), target, atol=1e-9)
     lo, hi = depth_range(poses, rel_margin=0.0)
     assert lo == pytest.approx(np.linalg.norm(0.2 * np.array([1, 0, 0.1])), rel=1e-9) == hi
 
@@ -56,8 +59,6 @@ def tiny_run(tiny_dataset, tmp_path_factory):
 
 @pytest.mark.slow
 def test_every_variant_writes_the_run_layout(tiny_run, tiny_dataset):
-    from reconstruct.io import read_cloud
-
     for v in VARIANT_NAMES:
         d = tiny_run / "p000" / v
         for name in (
@@ -131,9 +132,8 @@ def test_missing_right_images_exit_2(tiny_dataset, tmp_path, capsys):
 
 
 def _blank_frames(ds_panicle, frame_ids, what):
-    """Overwrite the left images (``what="left"``: no valid disparity) or the seed masks (``"masks"``: no seeds)."""
-    import cv2
-
+    """Overwrite the left images (``what="left"``: no valid disparity) or the seed masks (``"masks"``:
+    no seeds)."""
     for fid in frame_ids:
         path = ds_panicle / what / f"{fid}.png"
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
@@ -177,12 +177,7 @@ def test_unknown_panicle_and_variant_exit_2(tiny_dataset, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_count_with_true_poses_is_within_10_percent_of_visible_seeds(tiny_run, tiny_dataset):
-    """Issue 5: GT masks, stereo clouds, true poses -> 3D count within 10 % of the GT visible seeds."""
-    from reconstruct.count import count_seeds
-    from reconstruct.fuse import fuse, seed_centres
-    from reconstruct.io import load_panicle
-    from reconstruct.pipeline import PipelineConfig, frame_clouds
-
+    """GT masks, stereo clouds, true poses -> 3D count within 10 % of the GT visible seeds."""
     p = load_panicle(tiny_dataset / "p000")
     frames = frame_clouds(p, PipelineConfig(), cache_dir=tiny_run / "p000" / "_frames")
     true = p.load_gt_poses()
@@ -195,7 +190,7 @@ def test_count_with_true_poses_is_within_10_percent_of_visible_seeds(tiny_run, t
 
 @pytest.mark.slow
 def test_monocular_capture_reconstructs_from_depth_maps(tiny_dataset, tmp_path, capsys):
-    """Issue 9: no right images + --depth-dir reconstructs; without it, one line naming --depth-dir, exit 2."""
+    """No right images + --depth-dir reconstructs; without it, one line naming --depth-dir, exit 2."""
     ds = tmp_path / "mono"
     shutil.copytree(tiny_dataset / "p000", ds / "p000", ignore=shutil.ignore_patterns("right"))
     calib = json.loads((ds / "p000" / "calib.json").read_text())

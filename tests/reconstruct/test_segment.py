@@ -8,7 +8,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy import ndimage as ndi
 
+from bench import synthetic as synth
 from reconstruct import segment as sg
 from reconstruct.evaluate import PrecisionRecall, instance_iou, instance_precision_recall
 from reconstruct.io import load_panicle
@@ -172,7 +174,6 @@ def test_output_ids_contiguous_and_scores_in_range(tiny_panicle):
     vals = np.array(list(seg.scores.values()))
     assert np.all((vals >= 0) & (vals <= 1)) and vals.std() > 0
     # Every instance is one connected piece.
-    from scipy import ndimage as ndi
 
     for i in range(1, n + 1, 7):
         assert ndi.label(seg.mask == i)[1] == 1
@@ -223,8 +224,6 @@ def small_panicle(tmp_path_factory):
     The pose spacing is scaled so the ring radius, hence the camera distance,
     focal length and seed size in pixels, are those of the small tier (~7 s).
     """
-    from bench import synthetic as synth
-
     tier = synth.TIERS["small"]
     few = replace(tier, n_views=6, pose_spacing_m=tier.pose_spacing_m * tier.n_views / 6)
     config = replace(synth.make_config("small", n_panicles=1, seed=1), tier=few)

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
+from scipy import ndimage as ndi
 
 from reconstruct import camera as cam
 from reconstruct import stereo as st
@@ -27,8 +30,6 @@ def _calib(fx=300.0, w=320, h=240, b=0.06, T=None, K_right=None) -> Calibration:
 
 def _texture(rng, h, w, scale=2.0) -> np.ndarray:
     """Smooth random texture, uint8 (h, w): white noise blurred by ``scale`` px."""
-    from scipy import ndimage as ndi
-
     t = ndi.gaussian_filter(rng.normal(size=(h, w)), scale)
     t = (t - t.min()) / (t.max() - t.min())
     return np.clip(20 + 215 * t, 0, 255).astype(np.uint8)
@@ -36,8 +37,6 @@ def _texture(rng, h, w, scale=2.0) -> np.ndarray:
 
 def _sample(tex: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Bilinear lookup of a (h, w) texture at float pixel coordinates (clamped)."""
-    from scipy import ndimage as ndi
-
     return ndi.map_coordinates(
         tex.astype(np.float64), [y.ravel(), x.ravel()], order=1, mode="nearest"
     ).reshape(x.shape)
@@ -354,8 +353,6 @@ def _render_plane(calib: Calibration, tex: np.ndarray, z0: float, which: str) ->
 
 
 def test_rectify_rotated_rig_puts_points_on_one_row():
-    import cv2
-
     calib = _rotated_rig()
     assert not st.is_rectified(calib)
     rng = np.random.default_rng(1)
@@ -459,8 +456,6 @@ def test_disparity_range_of_a_rotated_rig_uses_the_rectified_geometry():
 def test_roi_matching_agrees_with_the_whole_image(tiny_panicle):
     """Matching inside the bright box (the default) against the whole image: the same points, up to a few
     disparities near the box edge, where SGBM's aggregation paths now start."""
-    from dataclasses import replace
-
     fid = tiny_panicle.frame_ids[3]
     left, right = tiny_panicle.load_left(fid), tiny_panicle.load_right(fid)
     cfg = st.StereoConfig()

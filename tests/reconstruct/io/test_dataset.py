@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import cv2
 import numpy as np
 import pytest
 
@@ -92,8 +93,6 @@ def test_zero_baseline(panicle_copy):
 
 
 def test_mask_size_differs(panicle_copy):
-    import cv2
-
     cv2.imwrite(str(panicle_copy / "masks" / "002.png"), np.zeros((10, 12), np.uint16))
     line = _one_problem(panicle_copy, "mask is 12x10")
     assert "002.png" in line

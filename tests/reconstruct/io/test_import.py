@@ -1,4 +1,5 @@
-"""`panicle import colmap` / `panicle import coco`: round trips through writers that follow the formats' specs.
+"""`panicle import colmap` / `panicle import coco`: round trips through writers that follow the formats'
+specs.
 
 The COLMAP writers below follow COLMAP's documented model format (cameras /
 images, text and binary: ``src/colmap/scene/reconstruction_io.cc``): world-to-
@@ -18,11 +19,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from pycocotools import mask as mask_utils
 
 from bench.cli import main
 from reconstruct import camera as cam
 from reconstruct.check import DatasetError
-from reconstruct.io import Calibration, load_panicle, read_calib, read_poses
+from reconstruct.io import Calibration, load_panicle, read_calib, read_poses, write_ply
 
 # ------------------------------------------------------------------ writers (the tests' oracles)
 
@@ -114,8 +116,6 @@ def uncompressed_rle(m: np.ndarray) -> dict:
 
 
 def compressed_rle(m: np.ndarray) -> dict:
-    from pycocotools import mask as mask_utils
-
     rle = mask_utils.encode(np.asfortranarray(m.astype(np.uint8)))
     return {"size": rle["size"], "counts": rle["counts"].decode("ascii")}
 
@@ -183,7 +183,8 @@ def write_coco(path: Path, panicle, *, style: str, skip_frames=(), omit_scores=F
 
 @pytest.fixture(scope="module")
 def source(tiny_dataset, tmp_path_factory) -> Path:
-    """A copy of tiny p000 whose scores are varied (the synthetic ones are all 1.0), so their round trip means something."""
+    """A copy of tiny p000 whose scores are varied (the synthetic ones are all 1.0), so that their round
+    trip means something."""
     src = tmp_path_factory.mktemp("src") / "data" / "p000"
     shutil.copytree(tiny_dataset / "p000", src)
     rng = np.random.default_rng(9)
@@ -386,9 +387,8 @@ def test_coco_polygons_default_score_and_empty_frames(source, roundtrip, tmp_pat
 
 
 def test_same_score_as_original(roundtrip, tmp_path):
-    """A cloud back-projected from GT depth (true poses) scores identically on the original and the imported panicle."""
-    from reconstruct.io import write_ply
-
+    """A cloud back-projected from GT depth (true poses) scores identically on the original and the
+    imported panicle."""
     src = load_panicle(roundtrip["source"])
     T_true = src.load_gt_poses()
     pts, cols, frame = [], [], []
