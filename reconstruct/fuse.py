@@ -41,6 +41,7 @@ class FuseConfig:
     """How a voxel is reduced: ``"mean"`` or ``"first"`` (see the module docstring)."""
 
     def __post_init__(self) -> None:
+        """Refuse an unknown ``mode``."""
         if self.mode not in ("mean", "first"):
             raise InputError(f"FuseConfig.mode must be 'mean' or 'first'; got {self.mode!r}")
 

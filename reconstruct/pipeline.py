@@ -215,6 +215,7 @@ class Reconstruction:
 
 
 def _usable(frames: list[FrameCloud]) -> np.ndarray:
+    """(n,) bool: frames with at least one point."""
     return np.array([len(f.points) > 0 for f in frames])
 
 

@@ -91,6 +91,7 @@ class SegmentConfig:
     """Instances scoring below this are dropped."""
 
     def __post_init__(self) -> None:
+        """Refuse values the segmenter cannot use (:class:`InputError`, one line naming the field)."""
         if self.seed_radius_px is not None and not self.seed_radius_px > 0:
             raise InputError(f"SegmentConfig.seed_radius_px must be > 0 or None; got {self.seed_radius_px}")
         lo, hi = self.radius_search_px
@@ -247,6 +248,7 @@ def _shape_moments(lab: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.
     flat = lab.ravel()
 
     def total(w=None):
+        """Per-id sum of ``w`` (of 1 when None)."""
         return np.bincount(flat, weights=None if w is None else np.ravel(w), minlength=n)
 
     cnt = total()

@@ -111,6 +111,7 @@ class StereoConfig:
     box's edge."""
 
     def __post_init__(self) -> None:
+        """Refuse values SGBM cannot use (:class:`InputError`, one line naming the field)."""
         if self.backend not in BACKENDS:
             raise InputError(f"StereoConfig.backend must be one of {BACKENDS}; got {self.backend!r}")
         if self.mode not in SGBM_MODES:

@@ -6,7 +6,8 @@ dataset format v1: ``left/<id>.png`` (and ``right/`` with a stereo rig),
 ``calib.json`` and ``poses.json``.  The folder is built in a staging folder
 and renamed into place only once it validates
 (:func:`~reconstruct.io.files.staged_folder`), so a failed import leaves
-nothing behind.
+nothing behind.  See ``docs/bring-your-own-data.md``; scoring does not depend
+on the model's unit, stereo reconstruction does (``scale``).
 """
 
 from __future__ import annotations

@@ -2,11 +2,22 @@
 
 :func:`read_colmap_model` reads a model folder into a :class:`ColmapModel`;
 :func:`colmap_K` and :func:`colmap_T_world_cam` turn its entries into the
-dataset's camera matrix and camera-to-world pose conventions
-(``reconstruct.camera``).  The file formats are those of COLMAP's
-documentation (https://colmap.github.io/format.html); every problem is a
-:class:`~reconstruct.check.DatasetError` of one line naming the file.
-:mod:`reconstruct.io.colmap` builds a panicle folder from a model.
+dataset's conventions (``reconstruct.camera``).  The file formats are those
+of COLMAP's documentation (https://colmap.github.io/format.html); every
+problem is a :class:`~reconstruct.check.DatasetError` of one line naming the
+file.  :mod:`reconstruct.io.colmap` builds a panicle folder from a model.
+
+Conventions converted here
+--------------------------
+* COLMAP stores world-to-camera ``(R(qvec), t)`` with ``X_cam = R X_world + t``
+  (OpenCV axes: x right, y down, z forward); the dataset stores the
+  camera-to-world ``T_world_cam = inv([R | t])``.
+* COLMAP puts the centre of the top-left pixel at (0.5, 0.5), the dataset at
+  (0, 0): ``cx = cx_colmap - 0.5``, ``cy = cy_colmap - 0.5``.
+* Only undistorted cameras (``PINHOLE``, ``SIMPLE_PINHOLE``) are imported;
+  ``colmap image_undistorter`` makes them from any other model.
+* A sparse model's unit is whatever the reconstruction chose (COLMAP has no
+  scale); the importer's ``scale`` multiplies the camera centres into metres.
 """
 
 from __future__ import annotations
@@ -234,6 +245,7 @@ class _Reader:
     """Little-endian struct reader over a whole file; running out of bytes is a corrupt file."""
 
     def __init__(self, path: Path):
+        """Read all of ``path``; an unreadable file is a :class:`DatasetError`."""
         self.path = path
         try:
             self.buf = path.read_bytes()

@@ -1,10 +1,24 @@
 """A panicle folder of dataset format v1 (``docs/dataset.md``) and a dataset of them.
 
+Layout (units metres, OpenCV camera convention)::
+
+    <dataset>/
+      panicles.csv             panicle_id, variety, gt_seed_count, gt_seed_weight_g (GT columns optional)
+      <panicle_id>/
+        calib.json             width, height, K_left, K_right, T_left_right (right camera in left frame;
+                               K_right and T_left_right null for a monocular capture)
+        poses.json             {"frames": [{"id": "000", "T_world_cam": 4x4}, ...]}
+        left/000.png  right/000.png
+        masks/000.png          optional, uint16 seed instance ids, 0 = background
+        scores/000.json        optional, {"<instance id>": confidence in [0, 1]}
+        gt/                    synthetic only: poses_true.json, seeds.csv, depth/000.npy
+
 :func:`validate_panicle` lists every problem of a panicle folder, one line
-each; :func:`load_panicle` opens a valid one as a :class:`Panicle`, whose
-methods read its images, masks, scores and ground truth on demand (with the
-readers of :mod:`reconstruct.io.formats`).  :func:`load_dataset` opens a
-dataset folder (``panicles.csv`` or every sub-folder with a ``poses.json``).
+each, naming the file; :func:`load_panicle` raises on the first and opens a
+valid folder as a :class:`Panicle`, whose methods read its images, masks,
+scores and ground truth on demand (with the readers of
+:mod:`reconstruct.io.formats`).  :func:`load_dataset` opens a dataset folder
+(``panicles.csv`` or every sub-folder with a ``poses.json``).
 """
 
 from __future__ import annotations
