@@ -258,10 +258,6 @@ def ring_axis(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 # ------------------------------------------------------------------ working distance
 
-scene_centre = optical_axes_point
-"""The former name of :func:`optical_axes_point`, kept while ``reconstruct.count.count2d`` imports it."""
-
-
 def depth_range(poses: np.ndarray, *, rel_margin: float = 0.35) -> tuple[float, float]:
     """Depth interval (m) around the scene centre seen by every camera, +/- ``rel_margin``.
 

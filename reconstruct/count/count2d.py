@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from reconstruct.camera import scene_centre
+from reconstruct.camera import optical_axes_point
 from reconstruct.io import Panicle
 from reconstruct.segment import SegmentConfig, frame_instances
 
@@ -36,7 +36,7 @@ def view_azimuths(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     The axis passes through the point closest to all optical axes, along the
     mean of the cameras' "up" directions (-y in OpenCV).
     """
-    c = scene_centre(poses)
+    c = optical_axes_point(poses)
     up = -poses[:, :3, 1].mean(axis=0)
     up /= np.linalg.norm(up)
     ref = poses[0, :3, 3] - c
