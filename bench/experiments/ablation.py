@@ -1,4 +1,5 @@
-"""TODO: module docstring."""
+"""The ablation tables: every variant on every panicle (``ablation.csv``) and its summary per variant
+(``ablation_summary.csv``: mean and 95 % Student-t confidence interval over the panicles)."""
 
 from __future__ import annotations
 
@@ -7,63 +8,54 @@ from typing import Any
 
 import numpy as np
 
-from bench.experiments.scoring import SCORE_FIELDS
-from bench.experiments.tables import table_csv
+from bench.experiments.scoring import SCORES
+from bench.experiments.tables import GT_ERROR_COLUMNS, TRUE_ERRORS, table_csv
+from metrics.panicle_score import TABLE_FIELDS
+from reports.stats import mean_ci
 
 ABLATION_COLUMNS = (
-    ("panicle", "variant")
-    + SCORE_FIELDS
-    + (
-        "count",
-        "clusters",
-        "gt_seed_count",
-        "trans_mm_median",
-        "trans_mm_p90",
-        "rot_deg_median",
-        "rot_deg_p90",
-        "chamfer_mm",
-    )
+    ("panicle", "variant") + TABLE_FIELDS + ("count", "clusters", "gt_seed_count") + GT_ERROR_COLUMNS
 )
-SUMMARY_METRICS = (
-    "ab_mse",
-    "ab_ssim",
-    "psnr",
-    "lovo_ab_mse",
-    "lovo_ab_ssim",
-    "rel_ab_mse",
-    "lovo_rel_ab_mse",
-    "trans_mm_median",
-    "rot_deg_median",
-    "chamfer_mm",
-    "count_error",
-    "count_total_error",
-)
+"""The columns of ``ablation.csv`` before the count errors (:data:`COUNT_ERROR_COLUMNS`)."""
+COUNT_ERROR_COLUMNS = ("count_error", "count_total", "count_total_error")
+"""The count columns :func:`ablation_tables` adds where the ground-truth count is known."""
+SUMMARY_METRICS = SCORES + TRUE_ERRORS + ("count_error", "count_total_error")
+"""The columns the summary averages per variant."""
 
 
-def ablation_tables(rows: list[dict], variants: Sequence[str], gt_counts: dict[str, int]) -> tuple[str, str]:
-    """``ablation.csv`` and ``ablation_summary.csv`` (mean and 95 % Student-t CI over panicles per variant)."""
-    from reports.stats import mean_ci
-
+def with_count_errors(rows: list[dict], gt_counts: dict[str, int]) -> None:
+    """Add ``gt_seed_count``, ``count_error`` and ``count_total_error`` to the rows of panicles with a
+    ground-truth count (in place)."""
     for r in rows:
         if r["panicle"] in gt_counts:
             r["gt_seed_count"] = gt_counts[r["panicle"]]
             r["count_error"] = r["count"] - gt_counts[r["panicle"]]
             if r.get("count_total") is not None:
                 r["count_total_error"] = round(r["count_total"] - gt_counts[r["panicle"]], 1)
-    summary = []
-    for v in variants:
-        sel = [r for r in rows if r["variant"] == v]
-        out: dict[str, Any] = {"variant": v, "n_panicles": len(sel)}
-        for m in SUMMARY_METRICS:
-            vals = [r.get(m) for r in sel if r.get(m) is not None]
-            ci = mean_ci(np.array(vals, dtype=np.float64)) if vals else None
-            out[f"{m}_mean"] = ci.mean if ci else None
-            out[f"{m}_ci_low"] = ci.low if ci else None
-            out[f"{m}_ci_high"] = ci.high if ci else None
-        summary.append(out)
+
+
+def summary_row(variant: str, rows: list[dict]) -> dict[str, Any]:
+    """Mean and 95 % CI of each :data:`SUMMARY_METRICS` over one variant's rows (None where no row has it)."""
+    out: dict[str, Any] = {"variant": variant, "n_panicles": len(rows)}
+    for m in SUMMARY_METRICS:
+        vals = [r.get(m) for r in rows if r.get(m) is not None]
+        ci = mean_ci(np.array(vals, dtype=np.float64)) if vals else None
+        out[f"{m}_mean"] = ci.mean if ci else None
+        out[f"{m}_ci_low"] = ci.low if ci else None
+        out[f"{m}_ci_high"] = ci.high if ci else None
+    return out
+
+
+def ablation_tables(rows: list[dict], variants: Sequence[str], gt_counts: dict[str, int]) -> tuple[str, str]:
+    """``ablation.csv`` and ``ablation_summary.csv`` (mean and 95 % Student-t CI over panicles per variant).
+
+    rows : one per panicle x variant (:func:`bench.experiments.reconstruct_run`); the count errors
+        are added to them in place.
+    gt_counts : ground-truth seed count per panicle id (panicles without one get no count error).
+    """
+    with_count_errors(rows, gt_counts)
+    summary = [summary_row(v, [r for r in rows if r["variant"] == v]) for v in variants]
     cols = ["variant", "n_panicles"] + [
         f"{m}_{s}" for m in SUMMARY_METRICS for s in ("mean", "ci_low", "ci_high")
     ]
-    return table_csv(rows, ABLATION_COLUMNS + ("count_error", "count_total", "count_total_error")), table_csv(
-        summary, cols
-    )
+    return table_csv(rows, ABLATION_COLUMNS + COUNT_ERROR_COLUMNS), table_csv(summary, cols)

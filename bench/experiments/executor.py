@@ -1,14 +1,26 @@
-"""TODO: module docstring."""
+"""Where the experiments' units run: in this process, in a pool of worker processes, or on a Dask cluster.
+
+Work is split into units (panicle x variant, or panicle x noise scale x trial) that run on a
+``concurrent.futures`` executor: a local process pool (``--jobs N``) or a Dask cluster
+(``--scheduler ADDRESS``; dask.distributed's ``Client.get_executor()`` is a concurrent.futures
+Executor).  Results come back in unit order, whatever order the units finish in.
+"""
 
 from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
 import logging
+import multiprocessing as mp
 import os
 import sys
-from collections.abc import Callable, Sequence
+import time
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
+
+import cv2
+import torch
+from tqdm import tqdm
 
 log = logging.getLogger(__name__)
 
@@ -25,7 +37,7 @@ _THREAD_VARS = (
 
 
 @contextlib.contextmanager
-def executor(jobs: int = 1, scheduler: str | None = None):
+def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[cf.Executor]:
     """A concurrent.futures Executor: in-process (jobs=1), a process pool, or a Dask cluster.
 
     Pool workers are started with one thread per library (OpenMP, BLAS,
@@ -33,6 +45,7 @@ def executor(jobs: int = 1, scheduler: str | None = None):
     """
     if scheduler:
         try:
+            # dask is an optional extra (pip install '.[dask]'): imported only when a cluster is asked for.
             from dask.distributed import Client
         except ImportError:
             raise RuntimeError(
@@ -47,8 +60,6 @@ def executor(jobs: int = 1, scheduler: str | None = None):
     if jobs <= 1:
         yield _InlineExecutor()
         return
-    import multiprocessing as mp
-
     saved = {k: os.environ.get(k) for k in _THREAD_VARS}
     for k in _THREAD_VARS:
         os.environ[k] = "1"
@@ -66,19 +77,10 @@ def executor(jobs: int = 1, scheduler: str | None = None):
 
 
 def _worker_init() -> None:
+    """Start-up of a pool worker: one thread for torch and OpenCV (the pool is the parallelism)."""
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
-    try:
-        import cv2
-
-        cv2.setNumThreads(1)  # OpenCV's own thread pool ignores OMP_NUM_THREADS
-    except ImportError:  # pragma: no cover
-        pass
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)  # OpenCV's own thread pool ignores OMP_NUM_THREADS
 
 
 class _InlineExecutor(cf.Executor):
@@ -107,10 +109,6 @@ def run_units(
     ``ex``: an open executor to reuse (a pool's workers then start once for several stages); else one is made
     from ``jobs`` / ``scheduler`` for this call.
     """
-    import time
-
-    from tqdm import tqdm
-
     results: list[Any] = [None] * len(units)
     if not units:
         return results

@@ -1,4 +1,18 @@
-"""TODO: module docstring."""
+"""Pose-noise injection: the metric's response to known camera error (the paper's Fig. "Response of
+chosen metrics to introduced noise").
+
+Noise model: every camera pose is multiplied on the right by a homogeneous transform with
+translations ``(x, y, z) ~ N(0, scale * 0.4 mm)`` and rotations ``(theta, phi, psi) ~ N(0, scale *
+0.0005 rad)`` (an axis-angle vector with those per-axis deviations).  The same standard-normal draws
+are used for every scale of a (panicle, trial), so the scales differ only in magnitude.  The
+unperturbed poses are the true poses where ``gt/`` exists (the response is then to known error),
+else the dataset's poses.  The cloud is re-fused from the per-frame stereo clouds with the perturbed
+poses, rendered with those poses and scored (:func:`perturb_poses`, then :func:`fuse_and_score`).
+
+Each (panicle, scale, trial) is one unit whose row is one JSON file written atomically; a re-run
+skips the units whose file exists, and ``noise.csv`` is always rebuilt from the unit files in a
+fixed order.
+"""
 
 from __future__ import annotations
 
@@ -6,30 +20,38 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from bench.experiments.executor import executor, run_units
-from bench.experiments.reconstruction import open_panicle, prepare_unit, stereo_units
-from bench.experiments.scoring import SCORE_FIELDS, score_cloud
-from bench.experiments.tables import table_csv
-from reconstruct.io import write_json, write_text
+from bench.experiments.reconstruction import panicle_frames, prepare_unit, stereo_units
+from bench.experiments.scoring import score_cloud
+from bench.experiments.tables import GT_ERROR_COLUMNS, table_csv
+from metrics.panicle_score import TABLE_FIELDS, PanicleScore, ScoreConfig
+from reconstruct.camera import small_transform
+from reconstruct.evaluate import gt_errors
+from reconstruct.frames import FrameCloud
+from reconstruct.fuse import FuseConfig, FusedCloud, fuse
+from reconstruct.io import Panicle, write_json, write_text
+from reconstruct.pipeline import PipelineConfig
 
 TRANS_SIGMA_M = 0.0004
 """Translation noise per axis at scale 1 (the paper: 0.4 mm)."""
 ROT_SIGMA_RAD = 0.0005
 """Rotation noise per axis at scale 1 (the paper: 0.0005 rad)."""
 DEFAULT_SCALES = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0)
+"""``panicle noise``'s default scales."""
 
 
 # ------------------------------------------------------------------ noise injection
 
 
 def noise_transforms(n_frames: int, scale: float, seed: int, panicle_index: int, trial: int) -> np.ndarray:
-    """(n_frames, 4, 4) right-multiplied pose perturbations at ``scale`` (see the module docstring)."""
-    from reconstruct.camera import small_transform
+    """(n_frames, 4, 4) right-multiplied pose perturbations at ``scale`` (see the module docstring).
 
+    The draws depend on ``(seed, panicle_index, trial)`` only, not on ``scale``.
+    """
     rng = np.random.default_rng(np.random.SeedSequence([seed, panicle_index, trial]))
     z = rng.standard_normal((n_frames, 6))
     return np.stack(
@@ -37,56 +59,99 @@ def noise_transforms(n_frames: int, scale: float, seed: int, panicle_index: int,
     )
 
 
+def perturb_poses(poses: np.ndarray, scale: float, seed: int, panicle_index: int, trial: int) -> np.ndarray:
+    """(n, 4, 4) camera-to-world ``poses``, each multiplied on the right by its :func:`noise_transforms`."""
+    return np.einsum("nij,njk->nik", poses, noise_transforms(len(poses), scale, seed, panicle_index, trial))
+
+
+class FusedScore(NamedTuple):
+    """Frame clouds fused again with given poses, and what was measured on the result."""
+
+    poses: np.ndarray
+    """(n, 4, 4) the camera-to-world poses used to fuse (and to render, for the score)."""
+    cloud: FusedCloud
+    score: PanicleScore | None
+    """The score rendered with ``poses``; None where no score config was given."""
+    gt_errors: dict | None
+    """:func:`reconstruct.evaluate.gt_errors` of ``poses`` and ``cloud``; None where not asked for or
+    the panicle has no ``gt/``."""
+
+
+def fuse_and_score(
+    panicle: Panicle,
+    frames: Sequence[FrameCloud],
+    poses: np.ndarray,
+    fuse_config: FuseConfig | None = None,
+    *,
+    score: ScoreConfig | None = None,
+    gt_seed: int | None = None,
+) -> FusedScore:
+    """Fuse ``frames`` with ``poses``; score the cloud and measure its GT errors.
+
+    The one re-fusion of the noise runs, of ``panicle check --pose-noise`` and of
+    ``bench.perf.metric_bias``, so that all three measure the same thing.
+
+    Parameters
+    ----------
+    frames : the panicle's per-frame clouds (camera frame), one per pose.
+    poses : (n, 4, 4) camera-to-world poses to fuse with (and to render with, for the score).
+    fuse_config : the fusion settings (None: the default :class:`reconstruct.fuse.FuseConfig`).
+    score : the score to compute; None skips it.
+    gt_seed : the seed of :func:`reconstruct.evaluate.gt_errors`' subsampling; None skips the GT
+        errors (so does a panicle without ``gt/``).
+    """
+    cloud = fuse(frames, poses, fuse_config)
+    s = None if score is None else score_cloud(panicle, cloud.points, cloud.colors, cloud.frame, poses, score)
+    errors = None
+    if gt_seed is not None and panicle.has_gt:
+        errors = gt_errors(panicle, poses, cloud, seed=gt_seed)
+    return FusedScore(poses, cloud, s, errors)
+
+
 @dataclass(frozen=True)
 class NoiseUnit:
+    """One panicle x noise scale x trial of a noise run."""
+
     dataset: str
     run: str
     panicle: str
     panicle_index: int
+    """The panicle's position in the run (part of the noise draw's seed)."""
     scale: float
     trial: int
     seed: int
+    """The run's noise seed (``--seed``)."""
     base: Any
+    """The :class:`reconstruct.pipeline.PipelineConfig` of the frame clouds and the fusion."""
     score: Any
+    """The :class:`metrics.panicle_score.ScoreConfig`."""
 
     @property
     def path(self) -> Path:
+        """The unit's row: ``run/noise/<panicle>/s<scale>_t<trial>.json``."""
         return Path(self.run) / "noise" / self.panicle / f"s{self.scale:g}_t{self.trial}.json"
 
 
 def noise_unit(u: NoiseUnit) -> dict:
     """Perturb, re-fuse, render, score one (panicle, scale, trial); writes its JSON row."""
-    from reconstruct.evaluate import gt_errors
-    from reconstruct.fuse import fuse
-    from reconstruct.pipeline import frame_clouds
-
-    p = open_panicle(
-        u.dataset, u.panicle, require_right=u.base.stereo.backend == "sgbm" and u.base.depth_dir is None
-    )
-    frames = frame_clouds(p, u.base, cache_dir=Path(u.run) / u.panicle / "_frames")
+    p, frames = panicle_frames(u.dataset, u.run, u.panicle, u.base)
     base_poses = p.load_gt_poses() if p.has_gt else p.poses
-    poses = np.einsum(
-        "nij,njk->nik", base_poses, noise_transforms(len(frames), u.scale, u.seed, u.panicle_index, u.trial)
-    )
-    cloud = fuse(frames, poses, u.base.fuse)
-    s = score_cloud(p, cloud.points, cloud.colors, cloud.frame, poses, u.score)
+    poses = perturb_poses(base_poses, u.scale, u.seed, u.panicle_index, u.trial)
+    r = fuse_and_score(p, frames, poses, u.base.fuse, score=u.score, gt_seed=u.seed)
     row: dict[str, Any] = {
         "panicle": u.panicle,
         "scale": u.scale,
         "trial": u.trial,
-        **{k: getattr(s, k) for k in SCORE_FIELDS},
+        **{k: getattr(r.score, k) for k in TABLE_FIELDS},
     }
-    if p.has_gt:
-        row.update(gt_errors(p, poses, cloud, seed=u.seed))
+    if r.gt_errors is not None:
+        row.update(r.gt_errors)
     write_json(u.path, row)
     return row
 
 
-NOISE_COLUMNS = (
-    ("panicle", "scale", "trial")
-    + SCORE_FIELDS
-    + ("trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
-)
+NOISE_COLUMNS = ("panicle", "scale", "trial") + TABLE_FIELDS + GT_ERROR_COLUMNS
+"""The columns of ``noise.csv``."""
 
 
 def noise_run(
@@ -96,8 +161,8 @@ def noise_run(
     scales: Sequence[float],
     trials: int,
     seed: int,
-    base,
-    score,
+    base: PipelineConfig,
+    score: ScoreConfig,
     *,
     jobs: int = 1,
     scheduler: str | None = None,

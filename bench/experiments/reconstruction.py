@@ -1,4 +1,11 @@
-"""TODO: module docstring."""
+"""Reconstruction runs: the per-frame stereo clouds of each panicle, then one unit per panicle x variant.
+
+A run folder holds ``<panicle>/_frames/`` (the cached stereo clouds, made once per panicle and shared
+by every variant and noise trial) and ``<panicle>/<variant>/`` (one reconstruction: cloud, poses,
+count, score; ``run.json`` written last marks it complete).  A re-run skips the complete units and
+the table rows are always read back from the files (:func:`read_recon_row`), so a resumed run and a
+fresh one give the same tables.
+"""
 
 from __future__ import annotations
 
@@ -9,39 +16,64 @@ from pathlib import Path
 from typing import Any
 
 from bench.experiments.executor import executor, run_units
-from bench.experiments.scoring import SCORE_FIELDS, score_cloud, score_json, seed_rows_csv
-from reconstruct.io import write_json, write_text
+from bench.experiments.scoring import score_cloud, score_json, seed_rows_csv
+from metrics.panicle_score import TABLE_FIELDS, ScoreConfig
+from reconstruct.count import count2d
+from reconstruct.frames import FrameCloud
+from reconstruct.io import Panicle, load_panicle, read_poses, write_json, write_text
+from reconstruct.pipeline import (
+    PipelineConfig,
+    frame_clouds,
+    reconstruct_panicle,
+    variant_config,
+    write_reconstruction,
+)
 
 # ------------------------------------------------------------------ shared pieces
 
 
-def open_panicle(dataset: str, pid: str, require_right: bool = True):
-    from reconstruct.io import load_panicle
-
+def open_panicle(dataset: str, pid: str, require_right: bool = True) -> Panicle:
+    """The panicle folder ``dataset/pid``, loaded (``require_right``: its right images must exist)."""
     return load_panicle(Path(dataset) / pid, require_right=require_right)
+
+
+def panicle_frames(
+    dataset: str, run: str, pid: str, base: PipelineConfig, only: Sequence[int] | None = None
+) -> tuple[Panicle, list[FrameCloud]]:
+    """A panicle and its per-frame clouds (all, or the frames ``only``), cached in ``run/pid/_frames``.
+
+    Right images are needed only where SGBM stereo makes the depth (not with precomputed
+    disparities or depth maps).
+    """
+    p = open_panicle(dataset, pid, require_right=base.stereo.backend == "sgbm" and base.depth_dir is None)
+    frames = frame_clouds(
+        p, base, cache_dir=Path(run) / pid / "_frames", only=None if only is None else set(only)
+    )
+    return p, frames
 
 
 def prepare_frames(dataset: str, run: str, pid: str, base, only: Sequence[int] | None = None) -> int:
     """Per-frame clouds (cached) of one panicle, or of the frames ``only``, and the 2D count baseline
     (``count2d.json``, with the first chunk); returns the number of frames made."""
-    from reconstruct.count import count2d
-    from reconstruct.pipeline import frame_clouds
-
-    p = open_panicle(dataset, pid, require_right=base.stereo.backend == "sgbm" and base.depth_dir is None)
-    frames = frame_clouds(
-        p, base, cache_dir=Path(run) / pid / "_frames", only=None if only is None else set(only)
-    )
+    p, frames = panicle_frames(dataset, run, pid, base, only)
     c2 = Path(run) / pid / "count2d.json"
     if (only is None or 0 in only) and not c2.is_file():
         write_json(c2, count2d(p, base.segment))
     return len(frames)
 
 
+def prepare_unit(args: tuple) -> int:
+    """:func:`prepare_frames` of one :func:`stereo_units` tuple (a picklable unit function)."""
+    return prepare_frames(*args)
+
+
 def stereo_units(dataset: Path, run: Path, pids: Sequence[str], base, jobs: int) -> list[tuple]:
     """Stereo work of ``pids`` cut into frame chunks: with fewer panicles than twice the workers, each
-    panicle's frames are split (contiguously) so that every worker has work; else one unit per panicle."""
-    from reconstruct.io import read_poses
+    panicle's frames are split (contiguously) so that every worker has work; else one unit per panicle.
 
+    Each unit is ``(dataset, run, pid, base, frame indices or None)``: the arguments of
+    :func:`prepare_frames`.
+    """
     per = max(1, -(-2 * max(1, jobs) // max(1, len(pids))))
     out = []
     for pid in pids:
@@ -65,28 +97,25 @@ class ReconUnit:
     panicle: str
     variant: str
     base: Any
+    """The :class:`reconstruct.pipeline.PipelineConfig` the variant's config is made from."""
     score: Any = None
-    """A metrics.score.ScoreConfig, or None to skip scoring."""
+    """A :class:`metrics.panicle_score.ScoreConfig`, or None to skip scoring."""
     threads: int = 1
     """Registration threads (more than 1 when there are fewer units than workers; no effect on the result)."""
 
     @property
     def folder(self) -> Path:
+        """``run/<panicle>/<variant>``."""
         return Path(self.run) / self.panicle / self.variant
 
 
 def recon_unit(u: ReconUnit) -> str:
-    """Reconstruct, count and score one panicle x variant into its folder (``run.json`` last); returns the folder.
+    """Reconstruct, count and score one panicle x variant into its folder (``run.json`` last).
 
-    The table row is read back from the files (:func:`read_recon_row`), so a resumed run and a fresh one give the
-    same tables.
+    Returns the folder.  The table row is read back from the files (:func:`read_recon_row`), so a
+    resumed run and a fresh one give the same tables.
     """
-    from reconstruct.pipeline import frame_clouds, reconstruct_panicle, variant_config, write_reconstruction
-
-    p = open_panicle(
-        u.dataset, u.panicle, require_right=u.base.stereo.backend == "sgbm" and u.base.depth_dir is None
-    )
-    frames = frame_clouds(p, u.base, cache_dir=Path(u.run) / u.panicle / "_frames")
+    p, frames = panicle_frames(u.dataset, u.run, u.panicle, u.base)
     cfg = variant_config(u.variant, u.base)
     folder = u.folder
     rec = reconstruct_panicle(p, frames, cfg, out_dir=None, workers=u.threads)
@@ -99,6 +128,7 @@ def recon_unit(u: ReconUnit) -> str:
 
 
 def unit_done(folder: Path, need_score: bool) -> bool:
+    """Whether a unit's folder is complete (``run.json``, and ``score.json`` where a score is asked for)."""
     return (folder / "run.json").is_file() and (not need_score or (folder / "score.json").is_file())
 
 
@@ -111,13 +141,16 @@ def reconstruct_run(
     run: Path,
     panicle_ids: Sequence[str],
     variants: Sequence[str],
-    base,
+    base: PipelineConfig,
     *,
-    score=None,
+    score: ScoreConfig | None = None,
     jobs: int = 1,
     scheduler: str | None = None,
 ) -> list[dict]:
-    """All panicle x variant units not yet done; per-frame clouds first (one unit per panicle)."""
+    """All panicle x variant units not yet done; per-frame clouds first (one unit per panicle).
+
+    Returns the table rows of every unit (done before or now), panicle-major in the given orders.
+    """
     units = [ReconUnit(str(dataset), str(run), pid, v, base, score) for pid in panicle_ids for v in variants]
     todo = [u for u in units if not unit_done(u.folder, score is not None)]
     if todo and not scheduler and len(todo) < jobs:  # idle cores: each unit registers on several threads
@@ -131,10 +164,6 @@ def reconstruct_run(
     return [read_recon_row(u.folder, u.panicle, u.variant) for u in units]
 
 
-def prepare_unit(args) -> int:
-    return prepare_frames(*args)
-
-
 def read_recon_row(folder: Path, pid: str, variant: str) -> dict:
     """The ablation-table row of a finished unit, from its files."""
     row: dict[str, Any] = {"panicle": pid, "variant": variant}
@@ -144,7 +173,7 @@ def read_recon_row(folder: Path, pid: str, variant: str) -> dict:
     row["count_total"] = c.get("total_estimate")
     if (folder / "score.json").is_file():
         s = json.loads((folder / "score.json").read_text())
-        for k in SCORE_FIELDS:
+        for k in TABLE_FIELDS:
             row[k] = s.get(k)
     if (folder / "pose_error.json").is_file():
         row.update(json.loads((folder / "pose_error.json").read_text()))

@@ -1,23 +1,47 @@
-"""TODO: module docstring."""
+"""Scoring a cloud for the experiments: the score, its ``score.json`` and per-seed CSV, the score columns.
+
+:data:`SCORES` are the columns of :data:`metrics.panicle_score.TABLE_FIELDS` that are scores (each
+with a direction in :data:`metrics.panicle_score.LOWER_IS_BETTER`; ``n_seeds`` is a count): the
+scores that the ablation summary averages and that validation correlates with the true error.
+"""
 
 from __future__ import annotations
 
 import csv
 import io
 
-from metrics.panicle_score import TABLE_FIELDS
+import numpy as np
+
+from metrics.panicle_score import LOWER_IS_BETTER, TABLE_FIELDS, PanicleScore, ScoreConfig, score_panicle
+from reconstruct.io import Panicle
+from reconstruct.provenance import provenance
+
+SCORES = tuple(f for f in TABLE_FIELDS if f in LOWER_IS_BETTER)
+"""The scores among the table fields, in table order (``ab_mse``, ``ab_ssim``, ``psnr``, ...)."""
 
 
-def score_cloud(panicle, points, colors, frame, poses, score_config):
-    """Score a cloud against a panicle's photos (:class:`metrics.score.PanicleScore`)."""
-    from metrics.panicle_score import score_panicle
+def score_cloud(
+    panicle: Panicle,
+    points: np.ndarray,
+    colors: np.ndarray,
+    frame: np.ndarray | None,
+    poses: np.ndarray | None,
+    score_config: ScoreConfig,
+) -> PanicleScore:
+    """Score a cloud against a panicle's photos (:func:`metrics.panicle_score.score_panicle`).
 
+    Parameters
+    ----------
+    points : (n, 3) float, metres, world frame.
+    colors : (n, 3) uint8 RGB.
+    frame : (n,) int source frame of each point (for the leave-one-view-out score), or None.
+    poses : (m, 4, 4) camera-to-world poses to render with; None for the panicle's own.
+    """
     return score_panicle(points, colors, frame, panicle, poses, score_config)
 
 
-def score_json(s, extra: dict | None = None) -> dict:
-    from reconstruct.provenance import provenance
-
+def score_json(s: PanicleScore, extra: dict | None = None) -> dict:
+    """The content of ``score.json``: the score, ``extra`` keys, and the provenance of its config and seed."""
     out = s.to_json()
     cfg = out.pop("config", None)
     out.update(extra or {})
@@ -25,11 +49,8 @@ def score_json(s, extra: dict | None = None) -> dict:
     return out
 
 
-SCORE_FIELDS = TABLE_FIELDS
-"""The scores of a :class:`metrics.score.PanicleScore` that go into the noise and ablation rows."""
-
-
-def seed_rows_csv(s) -> str:
+def seed_rows_csv(s: PanicleScore) -> str:
+    """``score_seeds.csv``: one row per sampled seed (empty text when no seed was sampled)."""
     rows = s.seed_rows()
     buf = io.StringIO()
     if rows:

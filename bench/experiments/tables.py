@@ -1,4 +1,8 @@
-"""TODO: module docstring."""
+"""The experiments' CSV tables: fixed column order, numbers written exactly (``repr``) and read back.
+
+Every table (``noise.csv``, ``ablation.csv``, ``validation.csv``, ...) is rebuilt from the unit files
+in a fixed order, so a resumed run writes the same bytes as an uninterrupted one.
+"""
 
 from __future__ import annotations
 
@@ -10,10 +14,14 @@ from typing import Any
 
 import numpy as np
 
-# ------------------------------------------------------------------ tables
+GT_ERROR_COLUMNS = ("trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
+"""The columns of :func:`reconstruct.evaluate.gt_errors` (pose error in mm and degrees, Chamfer distance)."""
+TRUE_ERRORS = ("trans_mm_median", "rot_deg_median", "chamfer_mm")
+"""The true errors that validation ranks the scores against and the ablation summary averages."""
 
 
-def _fmt(v: Any) -> str:
+def format_value(v: Any) -> str:
+    """One CSV cell: empty for None, ``repr`` of floats (round-trips exactly), ``nan`` for NaN."""
     if v is None:
         return ""
     if isinstance(v, (bool, np.bool_)):
@@ -31,23 +39,24 @@ def table_csv(rows: Iterable[dict], columns: Sequence[str]) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(columns)
     for r in rows:
-        w.writerow([_fmt(r.get(c)) for c in columns])
+        w.writerow([format_value(r.get(c)) for c in columns])
     return buf.getvalue()
+
+
+def parse_value(v: str) -> int | float | str | None:
+    """One CSV cell read back: None for empty, else an int, a float, or the text."""
+    if v == "":
+        return None
+    try:
+        return int(v)
+    except ValueError:
+        try:
+            return float(v)
+        except ValueError:
+            return v
 
 
 def read_csv_rows(path: Path) -> list[dict]:
     """Rows of a table written by :func:`table_csv`, numbers parsed back."""
-
-    def conv(v: str):
-        if v == "":
-            return None
-        try:
-            return int(v)
-        except ValueError:
-            try:
-                return float(v)
-            except ValueError:
-                return v
-
     with open(path, newline="") as fh:
-        return [{k: conv(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+        return [{k: parse_value(v) for k, v in r.items()} for r in csv.DictReader(fh)]

@@ -216,15 +216,113 @@ def test_chunked_stereo_writes_the_same_frames(tiny_dataset, frames_run, tmp_pat
 
 
 def test_score_tables_share_one_field_list():
-    """The harness's rows and the report's tables carry the same PanicleScore fields (one list, in metrics.score)."""
+    """The harness's rows and the report's tables carry the same PanicleScore fields (one list, in
+    metrics.panicle_score)."""
     from dataclasses import fields
 
-    from bench.experiments import ABLATION_COLUMNS, NOISE_COLUMNS, SCORE_FIELDS
+    from bench.experiments import ABLATION_COLUMNS, NOISE_COLUMNS
     from metrics.panicle_score import TABLE_FIELDS, PanicleScore
     from reports.sections.scores import SCORE_KEYS
 
     assert set(TABLE_FIELDS) <= {f.name for f in fields(PanicleScore)} and len(set(TABLE_FIELDS)) == len(
         TABLE_FIELDS
     )
-    assert SCORE_FIELDS is TABLE_FIELDS and SCORE_KEYS is TABLE_FIELDS
+    # The harness has no list of its own: its columns hold TABLE_FIELDS itself, in its order.
+    n = len(TABLE_FIELDS)
+    assert NOISE_COLUMNS[3 : 3 + n] == TABLE_FIELDS and ABLATION_COLUMNS[2 : 2 + n] == TABLE_FIELDS
+    assert SCORE_KEYS is TABLE_FIELDS
     assert all(k in NOISE_COLUMNS and k in ABLATION_COLUMNS for k in TABLE_FIELDS)
+
+
+def test_score_lists_derive_from_the_metrics_lists():
+    """Lists with an order of their own (validation's rows) hold exactly metrics.panicle_score's scores."""
+    from bench.experiments import SCORES, SUMMARY_METRICS, TRUE_ERRORS, VALIDATION_METRICS
+    from metrics.panicle_score import LOWER_IS_BETTER, TABLE_FIELDS
+
+    assert SCORES == tuple(f for f in TABLE_FIELDS if f in LOWER_IS_BETTER)
+    assert sorted(VALIDATION_METRICS) == sorted(SCORES)
+    assert SUMMARY_METRICS[: len(SCORES)] == SCORES
+    assert SUMMARY_METRICS[len(SCORES) : len(SCORES) + len(TRUE_ERRORS)] == TRUE_ERRORS
+
+
+def test_table_columns_are_frozen():
+    """The column and row orders of noise.csv, ablation.csv, ablation_summary.csv and validation.csv,
+    written out (frozen: a change here changes the bytes of every run's tables)."""
+    from bench.experiments import (
+        ABLATION_COLUMNS,
+        COUNT_ERROR_COLUMNS,
+        NOISE_COLUMNS,
+        SUMMARY_METRICS,
+        VALIDATION_COLUMNS,
+        VALIDATION_METRICS,
+    )
+
+    scores = (
+        "ab_mse",
+        "ab_ssim",
+        "psnr",
+        "n_seeds",
+        "lovo_ab_mse",
+        "lovo_ab_ssim",
+        "rel_ab_mse",
+        "lovo_rel_ab_mse",
+    )
+    errors = ("trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
+    assert NOISE_COLUMNS == ("panicle", "scale", "trial") + scores + errors
+    assert ABLATION_COLUMNS + COUNT_ERROR_COLUMNS == (
+        ("panicle", "variant")
+        + scores
+        + ("count", "clusters", "gt_seed_count")
+        + errors
+        + ("count_error", "count_total", "count_total_error")
+    )
+    assert SUMMARY_METRICS == (
+        "ab_mse",
+        "ab_ssim",
+        "psnr",
+        "lovo_ab_mse",
+        "lovo_ab_ssim",
+        "rel_ab_mse",
+        "lovo_rel_ab_mse",
+        "trans_mm_median",
+        "rot_deg_median",
+        "chamfer_mm",
+        "count_error",
+        "count_total_error",
+    )
+    assert VALIDATION_METRICS == (
+        "ab_mse",
+        "ab_ssim",
+        "lovo_ab_mse",
+        "lovo_ab_ssim",
+        "psnr",
+        "rel_ab_mse",
+        "lovo_rel_ab_mse",
+    )
+    assert VALIDATION_COLUMNS == ("source", "metric", "against", "n", "spearman")
+
+
+def test_perturb_poses_right_multiplies_the_noise_transforms():
+    """perturb_poses applies the noise model as the noise runs, the gate and metric_bias did inline."""
+    poses = np.stack(
+        [cam.look_at([0.4 * np.cos(a), 0.4 * np.sin(a), 0.0], [0.0, 0.0, 0.0]) for a in range(5)]
+    )
+    want = np.einsum("nij,njk->nik", poses, harness.noise_transforms(5, 2.0, 7, 1, 0))
+    np.testing.assert_array_equal(harness.perturb_poses(poses, 2.0, 7, 1, 0), want)
+    np.testing.assert_array_equal(harness.perturb_poses(poses, 0.0, 7, 1, 0), poses)
+
+
+def test_fuse_and_score_skips_what_is_not_asked_for(tiny_dataset, frames_run):
+    from reconstruct.fuse import fuse
+    from reconstruct.io import load_panicle
+    from reconstruct.pipeline import PipelineConfig, frame_clouds
+
+    base = PipelineConfig()
+    p = load_panicle(tiny_dataset / "p000")
+    frames = frame_clouds(p, base, cache_dir=frames_run / "p000" / "_frames")
+    poses = p.load_gt_poses()
+    r = harness.fuse_and_score(p, frames, poses, base.fuse)
+    assert r.score is None and r.gt_errors is None and r.poses is poses
+    np.testing.assert_array_equal(r.cloud.points, fuse(frames, poses, base.fuse).points)
+    r = harness.fuse_and_score(p, frames, poses, base.fuse, gt_seed=0)
+    assert r.score is None and r.gt_errors["trans_mm_median"] < 1e-6
