@@ -21,7 +21,7 @@ Tolerances are measured, not chosen, and recorded in the baseline:
   draw of panicles would give.
 
 A figure is worse when it moves in its bad direction by more than
-``tol = k_sigma * sigma_run + rel_floor * |baseline|``, where ``k_sigma`` = 4
+``tol = k_sigma * sigma_run + rel_floor * |baseline|`` (or is no longer finite), where ``k_sigma`` = 4
 (a 4-sigma excursion of the sampler noise has probability < 1e-4 per figure)
 and ``rel_floor`` = 0.1: figures that are exactly reproducible (pose error,
 count) would otherwise fail on any float-level change; 10 % is a third of the
@@ -31,7 +31,6 @@ count) would otherwise fail on any float-level change; 10 % is a third of the
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -41,24 +40,37 @@ from xml.sax.saxutils import escape
 
 import numpy as np
 
-from reconstruct.check import InputError
-from reconstruct.io import write_json, write_text
+from bench import synthetic as synth
+from bench.experiments import fuse_and_score, perturb_poses
+from bench.gate.compare import compare_figures
+from metrics.panicle_score import LOWER_IS_BETTER as SCORE_LOWER_IS_BETTER
+from metrics.panicle_score import PanicleScore, ScoreConfig, score_panicle
+from metrics.sampler import SamplerConfig
+from reconstruct.check import DatasetError, InputError
+from reconstruct.io import load_dataset, load_panicle, write_json, write_text
+from reconstruct.pipeline import PipelineConfig, frame_clouds, reconstruct_panicle, variant_config
+from reconstruct.provenance import provenance
 
+SCORE_FIGURES = ("ab_mse", "lovo_ab_mse", "lovo_rel_ab_mse", "ab_ssim", "lovo_ab_ssim")
+"""The scores gated (their direction from :data:`metrics.panicle_score.LOWER_IS_BETTER`)."""
+ERROR_FIGURES = ("trans_mm_median", "rot_deg_median", "count_rel_error")
+"""The true errors gated (true pose error, |count - GT| / GT): lower is better."""
+FIGURES = SCORE_FIGURES + ERROR_FIGURES
+"""Tracked figures, in the order a baseline file lists them."""
 LOWER_IS_BETTER = {
-    "ab_mse": True,
-    "lovo_ab_mse": True,
-    "lovo_rel_ab_mse": True,
-    "ab_ssim": False,
-    "lovo_ab_ssim": False,
-    "trans_mm_median": True,
-    "rot_deg_median": True,
-    "count_rel_error": True,
+    **{m: SCORE_LOWER_IS_BETTER[m] for m in SCORE_FIGURES},
+    **dict.fromkeys(ERROR_FIGURES, True),
 }
-"""Tracked figures.  A baseline written before a figure was tracked simply does not gate it (``compare`` walks the baseline)."""
-FIGURES = tuple(LOWER_IS_BETTER)
+"""Which way each tracked figure improves.  A baseline written before a figure was tracked simply does
+not gate it (:func:`compare` walks the baseline)."""
 K_SIGMA = 4.0
+"""Tolerance in run-to-run standard deviations (see the module docstring)."""
 REL_FLOOR = 0.1
+"""Tolerance floor, relative to the baseline value (see the module docstring)."""
 BASELINE_VERSION = 1
+"""The baseline file's ``format``."""
+NOISE_SEED = 99
+"""Seed of the pose noise of ``--pose-noise`` (trial 0 of :func:`bench.experiments.noise_transforms`)."""
 
 
 @dataclass(frozen=True)
@@ -80,18 +92,22 @@ class CheckConfig:
 
 
 def _coerce(text: str, current: Any) -> Any:
+    """``text`` as a value of ``current``'s type (bool, int, float, a tuple of them, or text)."""
     if isinstance(current, bool):
         if text.lower() in ("1", "true", "yes", "on"):
             return True
         if text.lower() in ("0", "false", "no", "off"):
             return False
         raise InputError(f"expected a boolean, got {text!r}")
-    if isinstance(current, int):
-        return int(text)
-    if isinstance(current, float):
-        return float(text)
-    if isinstance(current, tuple):
-        return tuple(type(current[0])(t) for t in text.split(",")) if current else tuple(text.split(","))
+    try:
+        if isinstance(current, int):
+            return int(text)
+        if isinstance(current, float):
+            return float(text)
+        if isinstance(current, tuple):
+            return tuple(type(current[0])(t) for t in text.split(",")) if current else tuple(text.split(","))
+    except ValueError as exc:  # the user's text is not a number: int() and float() say which
+        raise InputError(str(exc)) from None
     return text
 
 
@@ -116,8 +132,6 @@ def apply_overrides(base, overrides: Sequence[tuple[str, str]]):
 
 def ensure_data(work: Path, config: CheckConfig) -> Path:
     """The seeded synthetic dataset (synthesised once into ``work``)."""
-    from bench import synthetic as synth
-
     data = work / f"data-{config.tier}-s{config.data_seed}-n{config.n_panicles or 'default'}"
     if not (data / "synth.json").is_file():
         synth.synth_dataset(data, synth.make_config(config.tier, config.n_panicles, seed=config.data_seed))
@@ -125,11 +139,11 @@ def ensure_data(work: Path, config: CheckConfig) -> Path:
 
 
 def reconstruct_all(data: Path, run: Path, config: CheckConfig) -> dict:
-    """Reconstruct every panicle x variant (fresh: the point of the gate is to rerun the pipeline)."""
-    from bench.experiments import noise_transforms
-    from reconstruct.io import load_dataset, load_panicle
-    from reconstruct.pipeline import PipelineConfig, frame_clouds, reconstruct_panicle, variant_config
+    """Reconstruct every panicle x variant (fresh: the point of the gate is to rerun the pipeline).
 
+    Returns ``{(panicle id, variant): (panicle, reconstruction, GT seed count)}``; with
+    ``config.pose_noise_scale`` the refined poses are perturbed and the cloud fused again with them.
+    """
     base = apply_overrides(PipelineConfig(), config.overrides)
     ds = load_dataset(data)
     out = {}
@@ -138,42 +152,31 @@ def reconstruct_all(data: Path, run: Path, config: CheckConfig) -> dict:
         frames = frame_clouds(p, base, cache_dir=run / pid / "_frames")
         for v in config.variants:
             rec = reconstruct_panicle(p, frames, apply_overrides(variant_config(v, base), config.overrides))
-            poses = rec.poses
             if config.pose_noise_scale > 0:
-                from reconstruct.evaluate import gt_errors
-                from reconstruct.fuse import fuse
-                from reconstruct.pipeline import Reconstruction
-
-                poses = np.einsum(
-                    "nij,njk->nik", poses, noise_transforms(len(poses), config.pose_noise_scale, 99, k, 0)
-                )
-                cloud = fuse(frames, poses, base.fuse)
-                rec = Reconstruction(
-                    poses, cloud, rec.seeds, rec.count, gt_errors(p, poses, cloud), rec.timing
-                )
+                poses = perturb_poses(rec.poses, config.pose_noise_scale, NOISE_SEED, k, 0)
+                noisy = fuse_and_score(p, frames, poses, base.fuse, gt_seed=0)
+                rec = replace(rec, poses=noisy.poses, cloud=noisy.cloud, pose_error=noisy.gt_errors)
             out[(pid, v)] = (p, rec, int(ds.table[pid]["gt_seed_count"]))
     return out
 
 
+def unit_figures(s: PanicleScore, pose_error: dict, count: int, gt_count: int) -> dict[str, float]:
+    """The :data:`FIGURES` of one reconstruction: its scores, true pose error and relative count error."""
+    return {
+        **{m: getattr(s, m) for m in SCORE_FIGURES},
+        "trans_mm_median": pose_error["trans_mm_median"],
+        "rot_deg_median": pose_error["rot_deg_median"],
+        "count_rel_error": abs(count - gt_count) / gt_count,
+    }
+
+
 def score_all(recs: dict, run_seed: int) -> dict[str, dict[str, float]]:
     """Figures per ``<panicle>/<variant>`` and ``overall/<variant>``."""
-    from metrics.panicle_score import ScoreConfig, score_panicle
-    from metrics.sampler import SamplerConfig
-
     cfg = ScoreConfig(sampler=replace(SamplerConfig(), seed=run_seed), leave_one_view_out=True)
     figs: dict[str, dict[str, float]] = {}
     for (pid, v), (p, rec, gt) in recs.items():
         s = score_panicle(rec.cloud.points, rec.cloud.colors, rec.cloud.frame, p, rec.poses, cfg)
-        figs[f"{pid}/{v}"] = {
-            "ab_mse": s.ab_mse,
-            "lovo_ab_mse": s.lovo_ab_mse,
-            "lovo_rel_ab_mse": s.lovo_rel_ab_mse,
-            "ab_ssim": s.ab_ssim,
-            "lovo_ab_ssim": s.lovo_ab_ssim,
-            "trans_mm_median": rec.pose_error["trans_mm_median"],
-            "rot_deg_median": rec.pose_error["rot_deg_median"],
-            "count_rel_error": abs(rec.count.count - gt) / gt,
-        }
+        figs[f"{pid}/{v}"] = unit_figures(s, rec.pose_error, rec.count.count, gt)
     for v in sorted({k.split("/")[1] for k in figs}):
         rows = [f for k, f in figs.items() if k.endswith("/" + v)]
         figs[f"overall/{v}"] = {m: float(np.mean([r[m] for r in rows])) for m in FIGURES}
@@ -191,8 +194,6 @@ def measure(work: Path, config: CheckConfig, run_seeds: Sequence[int]) -> tuple[
 
 def build_baseline(samples: list[dict], config: CheckConfig, seconds: float) -> dict:
     """Baseline file content: value, spreads and tolerance of every figure."""
-    from reconstruct.provenance import provenance
-
     keys = list(samples[0])
     panicle_keys = [k for k in keys if not k.startswith("overall/")]
     figures = {}
@@ -236,44 +237,57 @@ def build_baseline(samples: list[dict], config: CheckConfig, seconds: float) -> 
     }
 
 
+def _missing_row(key: str) -> dict:
+    return {
+        "figure": key,
+        "metric": "*",
+        "baseline": None,
+        "value": None,
+        "delta": None,
+        "tolerance": None,
+        "worse": True,
+        "note": "missing from this run",
+    }
+
+
 def compare(figs: dict, baseline: dict) -> list[dict]:
-    """Every tracked figure with its delta; ``worse`` where it moved beyond tolerance in the bad direction."""
+    """Every tracked figure with its delta; ``worse`` where it moved beyond tolerance in the bad direction.
+
+    figs : ``{"<panicle>/<variant>" or "overall/<variant>": {figure: value}}`` (:func:`score_all`).
+    baseline : the baseline file's content (:func:`load_baseline`); its figures, tolerances and
+        directions are what is compared (:func:`bench.gate.compare.compare_figures`), in its order.
+    Returns one row per figure (``figure``, ``metric``, ``baseline``, ``value``, ``delta``,
+    ``tolerance``, ``worse``, ``note``); a group missing from ``figs`` is one worse row.
+    """
     out = []
     for key, ms in baseline["figures"].items():
         if key not in figs:
-            out.append(
-                {
-                    "figure": key,
-                    "metric": "*",
-                    "baseline": None,
-                    "value": None,
-                    "delta": None,
-                    "tolerance": None,
-                    "worse": True,
-                    "note": "missing from this run",
-                }
-            )
+            out.append(_missing_row(key))
             continue
-        for m, b in ms.items():
-            v = figs[key][m]
-            bad = (v - b["value"]) if b["worse_if"] == "higher" else (b["value"] - v)
-            worse = (not math.isfinite(v)) or bad > b["tolerance"]
-            out.append(
-                {
-                    "figure": key,
-                    "metric": m,
-                    "baseline": b["value"],
-                    "value": v,
-                    "delta": v - b["value"],
-                    "tolerance": b["tolerance"],
-                    "worse": bool(worse),
-                    "note": "",
-                }
-            )
+        rows = compare_figures(
+            figs[key],
+            {m: b["value"] for m, b in ms.items()},
+            {m: b["worse_if"] == "higher" for m, b in ms.items()},
+            {m: b["tolerance"] for m, b in ms.items()},
+        )
+        out += [
+            {
+                "figure": key,
+                "metric": c.name,
+                "baseline": c.baseline,
+                "value": c.value,
+                "delta": c.delta,
+                "tolerance": c.tolerance,
+                "worse": c.worse,
+                "note": "",
+            }
+            for c in rows
+        ]
     return out
 
 
 def table(rows: list[dict], only_worse: bool) -> str:
+    """The rows of :func:`compare` as a text table (only the worse ones with ``only_worse``)."""
     rows = [r for r in rows if r["worse"] or not only_worse]
     lines = [
         f"{'figure':24s} {'metric':16s} {'baseline':>12s} {'now':>12s} {'change':>9s} {'tolerance':>10s}"
@@ -286,8 +300,8 @@ def table(rows: list[dict], only_worse: bool) -> str:
             continue
         rel = f"{100 * r['delta'] / abs(r['baseline']):+.1f}%" if r["baseline"] else "n/a"
         lines.append(
-            f"{r['figure']:24s} {r['metric']:16s} {r['baseline']:12.5g} {r['value']:12.5g} {rel:>9s} {r['tolerance']:10.3g}"
-            + ("  WORSE" if r["worse"] else "")
+            f"{r['figure']:24s} {r['metric']:16s} {r['baseline']:12.5g} {r['value']:12.5g} {rel:>9s} "
+            f"{r['tolerance']:10.3g}" + ("  WORSE" if r["worse"] else "")
         )
     return "\n".join(lines)
 
@@ -296,7 +310,8 @@ def junit_xml(rows: list[dict], seconds: float) -> str:
     """A JUnit report: one test case per figure x metric, failed where worse."""
     n_fail = sum(r["worse"] for r in rows)
     parts = [
-        f'<?xml version="1.0" encoding="UTF-8"?>\n<testsuite name="panicle check" tests="{len(rows)}" failures="{n_fail}" time="{seconds:.1f}">'
+        f'<?xml version="1.0" encoding="UTF-8"?>\n<testsuite name="panicle check" tests="{len(rows)}" '
+        f'failures="{n_fail}" time="{seconds:.1f}">'
     ]
     for r in rows:
         name = escape(f"{r['figure']} {r['metric']}", {'"': "&quot;"})
@@ -314,8 +329,7 @@ def junit_xml(rows: list[dict], seconds: float) -> str:
 
 
 def load_baseline(path: Path) -> dict:
-    from reconstruct.check import DatasetError
-
+    """A baseline file's content; :class:`DatasetError` when it is missing, corrupt or of another format."""
     if not path.is_file():
         raise DatasetError(
             f"{path}: baseline not found (create it with `panicle check --update --baseline {path}`)"
@@ -330,8 +344,10 @@ def load_baseline(path: Path) -> dict:
 
 
 def write_baseline(path: Path, baseline: dict) -> None:
+    """Write a baseline (:func:`build_baseline`) as JSON."""
     write_json(path, baseline)
 
 
 def write_junit(path: Path, rows: list[dict], seconds: float) -> None:
+    """Write :func:`junit_xml` of the rows."""
     write_text(path, junit_xml(rows, seconds))

@@ -1,6 +1,6 @@
 """Gate a user's own reconstruction on its ``panicle score`` output.
 
-    python -m bench.score_gate NEW_SCORE.json BASELINE_SCORE.json [--tolerance 0.05] [--update]
+    python -m bench.gate.score_gate NEW_SCORE.json BASELINE_SCORE.json [--tolerance 0.05] [--update]
 
 Compares αβ-MSE, its leave-one-view-out and relative versions (lower is
 better) and αβ-SSIM (higher is better) of a fresh ``score.json`` with a stored one; a
@@ -18,30 +18,26 @@ import shutil
 import sys
 from pathlib import Path
 
-FIGURES = {
-    "ab_mse": True,
-    "lovo_ab_mse": True,
-    "ab_ssim": False,
-    "lovo_ab_ssim": False,
-    "rel_ab_mse": True,
-    "lovo_rel_ab_mse": True,
-}
-"""figure -> lower is better (a figure missing from either file, as in scores made before it existed, is skipped)."""
+from bench.gate.compare import Comparison, compare_figures
+from metrics.panicle_score import LOWER_IS_BETTER
+
+FIGURES = ("ab_mse", "lovo_ab_mse", "ab_ssim", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse")
+"""The scores gated, in the order they are printed (their direction from
+:data:`metrics.panicle_score.LOWER_IS_BETTER`).  A figure missing from either file, as in scores made
+before it existed, is skipped."""
 
 
-def compare(new: dict, base: dict, tolerance: float) -> list[tuple[str, float, float, bool]]:
-    out = []
-    for key, lower in FIGURES.items():
-        if base.get(key) is None or new.get(key) is None:
-            continue
-        b, v = float(base[key]), float(new[key])
-        bad = (v - b) if lower else (b - v)
-        out.append((key, b, v, bad > tolerance * abs(b)))
-    return out
+def compare(new: dict, base: dict, tolerance: float) -> list[Comparison]:
+    """The :data:`FIGURES` that both score.json contents have, each with ``tolerance * |baseline|``."""
+    shared = [k for k in FIGURES if base.get(k) is not None and new.get(k) is not None]
+    b = {k: float(base[k]) for k in shared}
+    v = {k: float(new[k]) for k in shared}
+    return compare_figures(v, b, LOWER_IS_BETTER, {k: tolerance * abs(b[k]) for k in shared})
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.score_gate", description=__doc__.splitlines()[0])
+    """Run the gate; returns the exit code (0 nothing worse, 1 a figure worse, 2 bad input)."""
+    ap = argparse.ArgumentParser(prog="python -m bench.gate.score_gate", description=__doc__.splitlines()[0])
     ap.add_argument("new")
     ap.add_argument("baseline")
     ap.add_argument("--tolerance", type=float, default=0.05, help="relative tolerance (default 0.05)")
@@ -62,9 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     if not rows:
         print(f"score_gate: error: {args.new} and {args.baseline} share no score figure", file=sys.stderr)
         return 2
-    for key, b, v, worse in rows:
-        print(f"{key:14s} baseline {b:.5g}  now {v:.5g}  {'WORSE' if worse else 'ok'}")
-    return 1 if any(w for *_, w in rows) else 0
+    for r in rows:
+        print(f"{r.name:14s} baseline {r.baseline:.5g}  now {r.value:.5g}  {'WORSE' if r.worse else 'ok'}")
+    return 1 if any(r.worse for r in rows) else 0
 
 
 if __name__ == "__main__":

@@ -122,7 +122,8 @@ def test_thirty_percent_pose_error_is_caught(baseline, capsys):
 
 
 def test_relative_score_is_gated(baseline):
-    """The baseline tracks lovo_rel_ab_mse (worse when higher); a 30 % rise is flagged, its run-to-run spread is not."""
+    """The baseline tracks lovo_rel_ab_mse (worse when higher); a 30 % rise is flagged, its run-to-run
+    spread is not."""
     path, _ = baseline
     figs = json.loads(path.read_text())["figures"]
     b = figs["overall/ours"]["lovo_rel_ab_mse"]
@@ -159,3 +160,61 @@ def test_score_gate(tmp_path, capsys):
     base.write_text(json.dumps({"ab_mse": 0.010, "ab_ssim": 0.20}))
     assert score_gate.main([str(new), str(base), "--tolerance", "0.05"]) == 0
     assert score_gate.main([str(tmp_path / "missing.json"), str(base)]) == 2
+
+
+def test_gated_figures_take_their_directions_from_metrics():
+    """Both gates list their figures in an order of their own (baseline files, printed lines) and take
+    each score's direction from metrics.panicle_score.LOWER_IS_BETTER."""
+    from bench.gate import score_gate
+    from metrics.panicle_score import LOWER_IS_BETTER, TABLE_FIELDS
+
+    assert gate.FIGURES == (
+        "ab_mse",
+        "lovo_ab_mse",
+        "lovo_rel_ab_mse",
+        "ab_ssim",
+        "lovo_ab_ssim",
+        "trans_mm_median",
+        "rot_deg_median",
+        "count_rel_error",
+    )
+    assert tuple(gate.LOWER_IS_BETTER) == gate.FIGURES
+    assert all(gate.LOWER_IS_BETTER[m] is LOWER_IS_BETTER[m] for m in gate.SCORE_FIGURES)
+    assert all(gate.LOWER_IS_BETTER[m] for m in gate.ERROR_FIGURES)
+    assert set(gate.SCORE_FIGURES) <= set(TABLE_FIELDS)
+    assert score_gate.FIGURES == (
+        "ab_mse",
+        "lovo_ab_mse",
+        "ab_ssim",
+        "lovo_ab_ssim",
+        "rel_ab_mse",
+        "lovo_rel_ab_mse",
+    )
+    assert set(score_gate.FIGURES) <= set(TABLE_FIELDS) & set(LOWER_IS_BETTER)
+
+
+def test_both_gates_share_one_comparison():
+    """compare_figures: worse beyond the tolerance in the bad direction, or not finite; in baseline order."""
+    rows = gate.compare_figures(
+        {"err": 1.2, "sim": 0.5, "nan": float("nan")},
+        {"sim": 0.6, "err": 1.0, "nan": 1.0},
+        {"err": True, "sim": False, "nan": True},
+        {"err": 0.25, "sim": 0.05, "nan": 10.0},
+    )
+    assert [(r.name, r.worse) for r in rows] == [("sim", True), ("err", False), ("nan", True)]
+    assert rows[1].delta == pytest.approx(0.2)
+    with pytest.raises(KeyError):
+        gate.compare_figures({}, {"err": 1.0}, {"err": True}, {"err": 0.1})
+
+
+def test_score_gate_prints_one_line_per_shared_figure(tmp_path, capsys):
+    from bench.gate import score_gate
+
+    base, new = tmp_path / "b.json", tmp_path / "n.json"
+    base.write_text(json.dumps({"ab_ssim": 0.20, "ab_mse": 0.010, "psnr": 12.0}))
+    new.write_text(json.dumps({"ab_mse": 0.0104, "ab_ssim": 0.18, "lovo_ab_mse": 0.02}))
+    assert score_gate.main([str(new), str(base), "--tolerance", "0.05"]) == 1
+    assert capsys.readouterr().out.splitlines() == [
+        "ab_mse         baseline 0.01  now 0.0104  ok",
+        "ab_ssim        baseline 0.2  now 0.18  WORSE",
+    ]
