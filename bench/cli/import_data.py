@@ -1,0 +1,66 @@
+"""``panicle import``: bring your own capture (a COLMAP sparse model, a segmenter's COCO instance masks)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from bench.cli.common import EXIT_OK, progress
+from reconstruct.io import import_coco, import_colmap
+
+
+def run(args: argparse.Namespace) -> int:
+    """A COLMAP sparse model -> a panicle folder; COCO instance masks -> its masks/ + scores/."""
+    if args.source == "colmap":
+        return colmap(args)
+    return coco(args)
+
+
+def colmap(args: argparse.Namespace) -> int:
+    """``panicle import colmap``: poses, calib.json and left images of a new panicle folder."""
+    res = import_colmap(
+        args.model,
+        args.images,
+        args.out,
+        scale=args.scale,
+        rig=args.rig,
+        right_dir=args.right_images,
+        progress_factory=lambda n: progress(n, "import colmap"),
+    )
+    kind = "monocular" if res.calib.monocular else f"stereo, baseline {res.calib.baseline * 1000:.1f} mm"
+    skipped = (
+        f"; {res.skipped_images} unregistered images in {args.images} skipped" if res.skipped_images else ""
+    )
+    table = f"; added to {Path(args.out).parent / 'panicles.csv'}" if res.added_to_table else ""
+    print(
+        f"wrote {res.folder}: {len(res.frame_ids)} frames "
+        f"({kind}, {res.calib.width}x{res.calib.height}){skipped}{table}"
+    )
+    if res.calib.monocular:
+        print(
+            f"next: panicle import coco ANNOTATIONS.json --dataset {res.folder}, then "
+            f"panicle score --cloud CLOUD.ply --panicle {res.folder}"
+        )
+    return EXIT_OK
+
+
+def coco(args: argparse.Namespace) -> int:
+    """``panicle import coco``: one category's instances as the panicle's masks/ and scores/."""
+    res = import_coco(
+        args.annotations,
+        args.dataset,
+        category=args.category,
+        replace=args.replace,
+        progress_factory=lambda n: progress(n, "import coco"),
+    )
+    empty = (
+        f", {len(res.frames_without_annotations)} frames without any (all-zero masks)"
+        if res.frames_without_annotations
+        else ""
+    )
+    crowd = f", {res.skipped_crowd} iscrowd annotations skipped" if res.skipped_crowd else ""
+    print(
+        f"wrote {Path(args.dataset) / 'masks'} and {Path(args.dataset) / 'scores'}: {res.n_instances} "
+        f"'{res.category}' instances{empty}{crowd}"
+    )
+    return EXIT_OK

@@ -1,0 +1,68 @@
+"""Parsed command-line options turned into the configs of the stages (variants, pipeline, panicles, score)."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+from metrics.panicle_score import ScoreConfig
+from metrics.sampler import SamplerConfig
+from reconstruct.check import InputError
+from reconstruct.io import Dataset, load_dataset
+from reconstruct.pipeline import VARIANT_NAMES, PipelineConfig
+from reconstruct.segment import SegmentConfig
+from reconstruct.stereo import StereoConfig
+
+
+def variants(names: list[str] | None) -> list[str]:
+    """Variant names from repeated and/or comma-separated options (default ``["ours"]``), each checked."""
+    names = names or ["ours"]
+    flat = [n for item in names for n in item.split(",") if n]
+    bad = [n for n in flat if n not in VARIANT_NAMES]
+    if bad:
+        raise InputError(f"unknown variant {bad[0]!r}; choose from {', '.join(VARIANT_NAMES)}")
+    return flat
+
+
+def pipeline_base(args: argparse.Namespace) -> PipelineConfig:
+    """The pipeline config that ``--own-segmentation``, ``--depth-dir`` and ``--disparity-dir`` ask for."""
+    base = PipelineConfig()
+    if getattr(args, "own_segmentation", False):
+        base = replace(base, segment=SegmentConfig(use_dataset_masks=False))
+    if getattr(args, "depth_dir", None):
+        d = Path(args.depth_dir)
+        if not d.is_dir():
+            raise InputError(f"{d}: --depth-dir is not a folder")
+        base = replace(base, depth_dir=d, fit_depth_range=False)
+    if getattr(args, "disparity_dir", None):
+        d = Path(args.disparity_dir)
+        if not d.is_dir():
+            raise InputError(f"{d}: --disparity-dir is not a folder")
+        base = replace(
+            base, stereo=StereoConfig(backend="precomputed", disparity_dir=d), fit_depth_range=False
+        )
+    return base
+
+
+def select_panicles(dataset: Path, wanted: list[str] | None) -> tuple[Dataset, list[str]]:
+    """The dataset and the ids of the panicles ``--panicle`` names (all without it), in dataset order."""
+    ds = load_dataset(dataset)
+    ids = list(ds.panicle_ids)
+    if wanted:
+        missing = [p for p in wanted if p not in ids]
+        if missing:
+            raise InputError(f"{dataset}: no panicle {missing[0]!r} (have {', '.join(ids)})")
+        ids = [p for p in ids if p in wanted]
+    return ds, ids
+
+
+def score_config(args: argparse.Namespace) -> ScoreConfig:
+    """The score config of the ``scoring`` options (``--renderer``, ``--k``, ``--point-size``, ...)."""
+    return ScoreConfig(
+        sampler=replace(SamplerConfig(), k=args.k, seed=args.score_seed),
+        renderer=args.renderer,
+        point_size=args.point_size,
+        leave_one_view_out=not args.no_lovo,
+        smooth_sigma_px=args.smooth,
+    )

@@ -1,0 +1,417 @@
+"""The ``panicle`` command line: one argparse sub-parser per command, and the module that runs each.
+
+The parser only describes the command line; it imports none of the commands' modules, so that
+``panicle --help`` and a usage error answer without loading the pipeline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+COMMANDS = {
+    "synth": "bench.cli.synth",
+    "reconstruct": "bench.cli.reconstruct",
+    "count": "bench.cli.count",
+    "score": "bench.cli.score",
+    "noise": "bench.cli.noise",
+    "ablate": "bench.cli.ablate",
+    "validate": "bench.cli.validate",
+    "report": "bench.cli.report",
+    "check": "bench.cli.check",
+    "import": "bench.cli.import_data",
+    "demo": "bench.cli.demo",
+}
+"""Command name -> the module whose ``run(args) -> int`` carries it out (imported by name when it runs)."""
+
+DEFAULT_BASELINE = Path(__file__).resolve().parents[1] / "baselines" / "tiny.json"
+"""``panicle check``'s baseline: the tiny tier's, shipped with the package."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``panicle`` parser; ``args.command`` names the command (a key of :data:`COMMANDS`)."""
+    p = argparse.ArgumentParser(
+        prog="panicle",
+        description="Reconstruct sorghum panicles in 3D, count their seeds, and score reconstructions "
+        "without ground truth.",
+    )
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for add in (
+        add_synth,
+        add_reconstruct,
+        add_count,
+        add_score,
+        add_noise,
+        add_ablate,
+        add_validate,
+        add_report,
+        add_check,
+        add_import,
+        add_demo,
+    ):
+        add(sub)
+    return p
+
+
+def add_synth(sub) -> None:
+    s = sub.add_parser(
+        "synth",
+        help="generate a synthetic dataset with full ground truth",
+        description="Write a synthetic dataset (format v1 plus gt/) of procedurally grown panicles.",
+    )
+    s.add_argument("out", metavar="OUT", help="dataset folder to write (resumes when partly written)")
+    s.add_argument(
+        "--tier", choices=("tiny", "small", "paper"), default="tiny", help="benchmark tier (default tiny)"
+    )
+    s.add_argument(
+        "--panicles", type=int, default=None, metavar="N", help="number of panicles (default: the tier's)"
+    )
+    s.add_argument("--seed", type=int, default=0, metavar="S", help="master random seed (default 0)")
+    s.add_argument(
+        "--lighting",
+        choices=("flash", "ambient"),
+        default="flash",
+        help="flash: a point light on the rig, shading moves with the camera (default, as the paper's "
+        "flash stereo camera); ambient: uniform light, every view sees a surface point alike",
+    )
+
+
+def add_reconstruct(sub) -> None:
+    r = sub.add_parser(
+        "reconstruct",
+        help="stereo -> registration -> fused cloud -> seed count, per variant",
+        description="Reconstruct panicles of a dataset into RUN/<panicle>/<variant>/ "
+        "(resumes finished units).",
+    )
+    add_dataset_args(r)
+    r.add_argument(
+        "--variant",
+        action="append",
+        metavar="NAME",
+        help="ours, no-shift, no-final-opt, full-cloud-icp, arm-kinematics "
+        "(repeatable or comma-separated; default ours)",
+    )
+    r.add_argument(
+        "--disparity-dir",
+        metavar="DIR",
+        help="precomputed disparities <DIR>/<frame_id>.npy|.pfm instead of SGBM",
+    )
+    r.add_argument(
+        "--depth-dir",
+        metavar="DIR",
+        help="per-frame depth maps <DIR>/<frame_id>.npy (metres, left camera) instead of stereo; "
+        "works for monocular captures",
+    )
+    r.add_argument("--no-score", action="store_true", help="skip the ground-truth-free score")
+    add_score_args(r)
+    add_parallel_args(r)
+
+
+def add_count(sub) -> None:
+    c = sub.add_parser(
+        "count",
+        help="re-count the seeds of every reconstruction in a run",
+        description="Count seeds (DBSCAN + 3D Gaussian density + Algorithm 1) from each "
+        "RUN/<panicle>/<variant>/seeds.csv.",
+    )
+    c.add_argument("run", metavar="RUN")
+
+
+def add_score(sub) -> None:
+    sc = sub.add_parser(
+        "score",
+        help="score a point cloud against its photos, without ground truth",
+        description="Render the cloud into every camera and compare seed patches with the photos "
+        "(ab-MSE, ab-SSIM).",
+    )
+    sc.add_argument(
+        "--cloud",
+        metavar="FILE",
+        help="cloud to score: PLY (x, y, z, red, green, blue, optional int frame), PCD or NPZ",
+    )
+    sc.add_argument(
+        "--panicle", metavar="DATASET/ID", help="the panicle folder with the photos, poses, masks"
+    )
+    sc.add_argument(
+        "--poses", metavar="FILE", help="poses to render with (default: the panicle's poses.json)"
+    )
+    sc.add_argument("--out", metavar="FILE", help="score.json to write (default: beside the cloud)")
+    sc.add_argument(
+        "--dataset", metavar="RUN", help="score every <panicle>/<variant>/cloud.ply of a run folder"
+    )
+    add_score_args(sc)
+
+
+def add_noise(sub) -> None:
+    n = sub.add_parser(
+        "noise",
+        help="metric response to injected pose noise",
+        description="Perturb every camera pose, re-fuse, re-render and score, per panicle x scale x trial.",
+    )
+    add_dataset_args(n)
+    n.add_argument(
+        "--scales", default="0,1,2,4,8,16", help="noise scales (x 0.4 mm, x 0.0005 rad); default 0,1,2,4,8,16"
+    )
+    n.add_argument(
+        "--trials",
+        type=int,
+        default=3,
+        metavar="T",
+        help="trials per scale (default 3: with 1, a trial's noise draw and seed sample move the per-panicle "
+        "means enough to cost validate's noise correlations a few hundredths)",
+    )
+    n.add_argument("--seed", type=int, default=0, metavar="S", help="noise seed (default 0)")
+    add_score_args(n)
+    add_parallel_args(n)
+
+
+def add_ablate(sub) -> None:
+    a = sub.add_parser(
+        "ablate",
+        help="the paper's ablation: five pipeline variants, scored",
+        description="Run the variants on every panicle; write ablation.csv and ablation_summary.csv "
+        "(mean, 95 % CI).",
+    )
+    add_dataset_args(a)
+    a.add_argument("--variants", metavar="NAME,...", help="default: all five")
+    add_score_args(a)
+    add_parallel_args(a)
+
+
+def add_validate(sub) -> None:
+    v = sub.add_parser(
+        "validate",
+        help="how far to trust the metric: Spearman vs true error (synthetic data)",
+        description="Rank correlation between each metric and the true pose error / Chamfer distance, "
+        "from noise.csv and ablation.csv.",
+    )
+    v.add_argument("run", metavar="RUN")
+
+
+def add_report(sub) -> None:
+    rp = sub.add_parser(
+        "report",
+        help="HTML report of a run: ablation, noise response, count fits, 2D vs 3D",
+        description="Read a run folder (never recomputing it) and write DIR/index.html with PNG/SVG "
+        "figures and CSV tables.",
+    )
+    rp.add_argument(
+        "run", metavar="RUN", help="run folder written by reconstruct / noise / ablate / validate"
+    )
+    rp.add_argument("--out", required=True, metavar="DIR", help="folder for index.html, figures and tables")
+    rp.add_argument(
+        "--dataset",
+        metavar="DATASET",
+        help="dataset folder (default: the one recorded in the run's run.json)",
+    )
+
+
+def add_check(sub) -> None:
+    k = sub.add_parser(
+        "check",
+        help="CI regression gate: fail when reconstructions got worse than a baseline",
+        description="Run the pipeline on a fixed seeded synthetic tier and compare every tracked figure "
+        "with the baseline; exit 1 with a table of what got worse.",
+    )
+    k.add_argument("--baseline", default=str(DEFAULT_BASELINE), metavar="FILE")
+    k.add_argument(
+        "--update",
+        action="store_true",
+        help="measure and rewrite the baseline (tolerances from run-seed spread)",
+    )
+    k.add_argument("--junit", metavar="FILE", help="write a JUnit XML report")
+    k.add_argument(
+        "--tier",
+        choices=("tiny", "small"),
+        default="tiny",
+        help="with --update: tier to gate on (default tiny)",
+    )
+    k.add_argument(
+        "--panicles", type=int, default=None, metavar="N", help="with --update: panicles of the tier"
+    )
+    k.add_argument("--data-seed", type=int, default=0, metavar="S", help="with --update: synthetic data seed")
+    k.add_argument(
+        "--variants",
+        metavar="NAME,...",
+        help="variants to gate (default: the baseline's; with --update: ours)",
+    )
+    k.add_argument(
+        "--run-seeds",
+        type=int,
+        default=5,
+        metavar="N",
+        help="with --update: run seeds measured for the spread (default 5)",
+    )
+    k.add_argument("--run-seed", type=int, default=0, metavar="S", help="this run's sampler seed (default 0)")
+    k.add_argument(
+        "--work", metavar="DIR", help="keep the synthetic data and runs here (default: a temporary folder)"
+    )
+    k.add_argument(
+        "--set",
+        action="append",
+        metavar="FIELD=VALUE",
+        help="override a pipeline config field, e.g. register.enabled=false",
+    )
+    k.add_argument(
+        "--pose-noise",
+        type=float,
+        default=0.0,
+        metavar="SCALE",
+        help="degrade refined poses by the noise model (gate self-test)",
+    )
+
+
+def add_import(sub) -> None:
+    im = sub.add_parser(
+        "import",
+        help="bring your own capture: COLMAP poses + images, COCO seed masks",
+        description="Write dataset format v1 from a COLMAP sparse model (import colmap), then add a "
+        "segmenter's COCO instance masks to it (import coco). See docs/bring-your-own-data.md.",
+    )
+    im_sub = im.add_subparsers(dest="source", metavar="FORMAT")
+    im_sub.required = True
+    add_import_colmap(im_sub)
+    add_import_coco(im_sub)
+
+
+def add_import_colmap(im_sub) -> None:
+    ic = im_sub.add_parser(
+        "colmap",
+        help="a COLMAP sparse model (.bin or .txt) + its images -> DATASET/ID",
+        description="Poses (camera-to-world), calib.json and left/<id>.png from an undistorted "
+        "(PINHOLE / SIMPLE_PINHOLE) COLMAP model; frame ids are the image names' stems.",
+    )
+    ic.add_argument(
+        "model",
+        metavar="MODEL_DIR",
+        help="folder with cameras.bin + images.bin (or cameras.txt + images.txt)",
+    )
+    ic.add_argument(
+        "images", metavar="IMAGES_DIR", help="the images the model was made from (COLMAP's --image_path)"
+    )
+    ic.add_argument(
+        "--out", required=True, metavar="DATASET/ID", help="panicle folder to create (must not exist)"
+    )
+    ic.add_argument(
+        "--scale",
+        type=float,
+        default=1.0,
+        metavar="M",
+        help="metres per model unit (default 1: the model is metric)",
+    )
+    ic.add_argument(
+        "--rig",
+        metavar="CALIB.json",
+        help="stereo rig calib.json (metres); with --right-images (default: monocular)",
+    )
+    ic.add_argument(
+        "--right-images", metavar="DIR", help="right images, named like the left ones (with --rig)"
+    )
+
+
+def add_import_coco(im_sub) -> None:
+    io_ = im_sub.add_parser(
+        "coco",
+        help="COCO instance annotations -> masks/ + scores/ of DATASET/ID",
+        description="Polygons and RLE (compressed or not) of one category -> uint16 instance masks "
+        "(1..n per image) and confidences (the 'score' field, 1.0 when absent); images "
+        "are matched to frames by file-name stem.",
+    )
+    io_.add_argument(
+        "annotations",
+        metavar="ANNOTATIONS.json",
+        help="COCO instances file (images, annotations, categories)",
+    )
+    io_.add_argument(
+        "--dataset", required=True, metavar="DATASET/ID", help="the panicle folder to add masks to"
+    )
+    io_.add_argument(
+        "--category", metavar="NAME_OR_ID", help="the seed category (needed when the file has several)"
+    )
+    io_.add_argument(
+        "--replace", action="store_true", help="replace the panicle's existing masks/ and scores/"
+    )
+
+
+def add_demo(sub) -> None:
+    d = sub.add_parser(
+        "demo",
+        help="the whole suite on built-in synthetic data, ending in an HTML report",
+        description="synth -> reconstruct all variants -> count -> score -> noise sweep -> validate "
+        "-> report.",
+    )
+    d.add_argument(
+        "--out", default="demo-out", metavar="DIR", help="output folder (default demo-out; resumes)"
+    )
+    d.add_argument("--tier", choices=("tiny", "small"), default="tiny")
+    d.add_argument("--seed", type=int, default=0, metavar="S")
+    d.add_argument(
+        "--jobs",
+        type=int,
+        default=min(2, os.cpu_count() or 1),
+        metavar="N",
+        help="worker processes (default 2)",
+    )
+
+
+def add_dataset_args(p: argparse.ArgumentParser) -> None:
+    """DATASET, --out, --panicle and --own-segmentation: the same for reconstruct, noise and ablate."""
+    p.add_argument("dataset", metavar="DATASET", help="dataset folder (format v1)")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="RUN",
+        help="run folder to write (finished units are kept and skipped)",
+    )
+    p.add_argument("--panicle", action="append", metavar="ID", help="only this panicle (repeatable)")
+    p.add_argument(
+        "--own-segmentation",
+        action="store_true",
+        help="ignore the dataset's masks/ and use the built-in segmenter",
+    )
+
+
+def add_score_args(p: argparse.ArgumentParser) -> None:
+    """The ``scoring`` options (renderer, seeds per image, point size, LOVO, smoothing, sampler seed)."""
+    g = p.add_argument_group("scoring")
+    g.add_argument(
+        "--renderer",
+        choices=("splat", "osmesa", "numpy"),
+        default="splat",
+        help="renderer for the score (default splat)",
+    )
+    g.add_argument("--k", type=int, default=10, metavar="K", help="seeds sampled per image (default 10)")
+    g.add_argument(
+        "--point-size", type=int, default=1, metavar="PX", help="rendered point size in pixels (default 1)"
+    )
+    g.add_argument(
+        "--no-lovo",
+        action="store_true",
+        help="skip the leave-one-view-out score (camera i rendered without frame i's points; "
+        "needs a per-point frame id)",
+    )
+    g.add_argument(
+        "--smooth",
+        type=float,
+        default=1.0,
+        metavar="PX",
+        help="Gaussian smoothing of both patches before gradient/Laplacian, pixels "
+        "(default 1; 0 = the paper's plain operators)",
+    )
+    g.add_argument(
+        "--score-seed", type=int, default=0, metavar="S", help="seed of the seed sampler (default 0)"
+    )
+
+
+def add_parallel_args(p: argparse.ArgumentParser) -> None:
+    """``--jobs`` and ``--scheduler``: where the units of reconstruct, noise and ablate run."""
+    g = p.add_argument_group("parallel")
+    g.add_argument("--jobs", type=int, default=1, metavar="N", help="local worker processes (default 1)")
+    g.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run units on a Dask cluster (dask.distributed scheduler address)",
+    )

@@ -1,0 +1,74 @@
+"""The ``panicle`` command itself: lazy command modules, and which errors become exit code 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import types
+
+import pytest
+
+from bench.cli import COMMANDS, main
+from reconstruct.check import DatasetError, InputError
+
+
+def test_help_imports_no_heavy_library():
+    """`panicle --help` imports no command module, hence none of torch, Open3D, scikit-learn."""
+    code = (
+        "import sys\n"
+        "from bench.cli import main\n"
+        "try:\n"
+        "    main(['--help'])\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "heavy = ('torch', 'open3d', 'sklearn', 'bench.experiments', 'reconstruct.pipeline')\n"
+        "print(sorted(m for m in heavy if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.splitlines()[-1] == "[]"
+
+
+def test_every_command_has_a_module():
+    import importlib.util
+
+    assert all(importlib.util.find_spec(m) is not None for m in COMMANDS.values())
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    assert main(["validate", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err
+    assert err == f"panicle validate: error: {tmp_path / 'none'}: no noise.csv or ablation.csv " + (
+        "(run `panicle noise` or `panicle ablate` first)\n"
+    )
+
+
+def _command(monkeypatch, exc: BaseException) -> None:
+    """Make `panicle validate` run a stand-in command that raises ``exc``."""
+
+    def run(args):
+        raise exc
+
+    module = types.ModuleType("fake_command")
+    module.run = run
+    monkeypatch.setitem(sys.modules, "fake_command", module)
+    monkeypatch.setitem(COMMANDS, "validate", "fake_command")
+
+
+@pytest.mark.parametrize("exc", [InputError("bad --thing"), DatasetError("data.csv: bad --thing")])
+def test_input_errors_exit_2(monkeypatch, capsys, exc):
+    _command(monkeypatch, exc)
+    assert main(["validate", "RUN"]) == 2
+    assert capsys.readouterr().err == f"panicle validate: error: {exc}\n"
+
+
+def test_other_errors_are_bugs_with_a_traceback(monkeypatch):
+    """A ValueError that is not an InputError is not bad input: it propagates (traceback, exit 1)."""
+    _command(monkeypatch, ValueError("a bug"))
+    with pytest.raises(ValueError, match="a bug"):
+        main(["validate", "RUN"])
+
+
+def test_interrupt_exits_130(monkeypatch, capsys):
+    _command(monkeypatch, KeyboardInterrupt())
+    assert main(["validate", "RUN"]) == 130
+    assert capsys.readouterr().err == "interrupted\n"
