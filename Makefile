@@ -40,7 +40,7 @@ demo: setup
 	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/panicle demo --out demo-out --tier tiny
 
 bench-render: setup
-	$(VPY) bench/perf_render.py
+	$(VPY) -m bench.perf.render
 
 clean:
 	rm -rf $(VENV) demo-out .pytest_cache

@@ -1,13 +1,18 @@
 """Benchmark of counting: ``count_seeds`` and ``estimate_total`` on a finished reconstruction folder.
 
-    .venv/bin/python bench/perf_count.py RUN/PANICLE/VARIANT [--repeats 5] [--out bench/results/perf_count.json]
+    python -m bench.perf.count RUN/PANICLE/VARIANT [--repeats 5] [--out bench/results/perf_count.json]
 
 Reads the folder's ``seeds.csv`` (per-frame seed centres), ``seed_cloud.ply``
 (the fused seed-mask points) and ``poses.json``, as ``panicle count`` does, and
 times the counting alone: the first call in the process (which also pays the
-one-off import of scikit-learn inside ``count_seeds``, about 1 s) and then
+one-off import of scikit-learn inside ``count_seeds``) and then
 ``--repeats`` calls, with the time of each step of ``count_seeds``. Every call
 must give the same count.
+
+The steps are timed where ``count_seeds`` looks them up: for the benchmark's duration every
+binding of a step's function in the modules of :mod:`reconstruct.count` (found in ``sys.modules``)
+is replaced by a timing wrapper, so the timing follows the steps to whichever module defines or
+imports them.
 
 For a paper-tier panicle, make the folder with
 ``panicle synth DS --tier paper --panicles 1`` and
@@ -17,67 +22,96 @@ For a paper-tier panicle, make the folder with
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib
+import inspect
 import os
+import pkgutil
 import statistics
 import sys
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import ModuleType
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import numpy as np
 
-import numpy as np  # noqa: E402
+import reconstruct.count as count_pkg
+from reconstruct import camera as cam
+from reconstruct.io import read_cloud, read_poses, read_seed_centres, write_json
 
-import reconstruct.count as count_mod  # noqa: E402
-from reconstruct.io import write_json
-
-STEPS = ("_assign_to_nearest", "gaussian_density", "local_maxima_indices")
-
-
-def _timed(steps: dict[str, float]):
-    """Wrap the steps of count_seeds so that each call adds its time to ``steps``."""
-    originals = {name: getattr(count_mod, name) for name in STEPS}
-
-    def wrap(name):
-        fn = originals[name]
-
-        def timed(*a, **k):
-            t0 = time.perf_counter()
-            try:
-                return fn(*a, **k)
-            finally:
-                steps[name] = steps.get(name, 0.0) + time.perf_counter() - t0
-
-        return timed
-
-    for name in STEPS:
-        setattr(count_mod, name, wrap(name))
-    return originals
+STEPS = ("assign_to_nearest", "gaussian_density", "local_maxima_indices")
+"""The steps of ``count_seeds`` timed, by function name (a leading underscore, a private helper's, is
+allowed: the benchmark times the implementation, not the API)."""
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("folder", type=Path, help="a reconstruction folder (RUN/PANICLE/VARIANT)")
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--out", default="bench/results/perf_count.json")
-    args = ap.parse_args()
+def step_bindings(name: str) -> list[tuple[ModuleType, str]]:
+    """Every ``(module, attribute)`` of :mod:`reconstruct.count` bound to the function of step ``name``."""
+    for info in pkgutil.walk_packages(count_pkg.__path__, count_pkg.__name__ + "."):
+        importlib.import_module(info.name)
+    prefix = count_pkg.__name__ + "."
+    modules = [m for k, m in list(sys.modules.items()) if k == count_pkg.__name__ or k.startswith(prefix)]
+    out = []
+    for module in modules:
+        for attr in (name, "_" + name):
+            if inspect.isfunction(module.__dict__.get(attr)):
+                out.append((module, attr))
+    if not out:
+        raise SystemExit(f"no function {name!r} in {count_pkg.__name__}: update {__name__}.STEPS")
+    return out
 
-    from reconstruct import camera as cam
-    from reconstruct.io import read_cloud, read_poses, read_seed_centres
 
-    centres = read_seed_centres(args.folder / "seeds.csv")
-    mask = read_cloud(args.folder / "seed_cloud.ply", require_colors=False).points.astype(np.float64)
-    axis = cam.ring_axis(np.stack([f.T_world_cam for f in read_poses(args.folder / "poses.json")]))
-    steps: dict[str, float] = {}
-    originals = _timed(steps)
-    rows = []
+def _timer(fn: Callable, name: str, steps: dict[str, float], depth: dict[str, int]) -> Callable:
+    """``fn`` adding its wall time to ``steps[name]`` (outermost calls only, if a step calls itself)."""
+
+    def timed(*a, **k):
+        if depth[name]:
+            return fn(*a, **k)
+        depth[name] += 1
+        t0 = time.perf_counter()
+        try:
+            return fn(*a, **k)
+        finally:
+            depth[name] -= 1
+            steps[name] = steps.get(name, 0.0) + time.perf_counter() - t0
+
+    return timed
+
+
+@contextlib.contextmanager
+def timed_steps(steps: dict[str, float]) -> Iterator[None]:
+    """Within the block, every call of a :data:`STEPS` function adds its time to ``steps[step]``."""
+    depth = dict.fromkeys(STEPS, 0)
+    patched = [(module, attr, name) for name in STEPS for module, attr in step_bindings(name)]
+    originals = [getattr(module, attr) for module, attr, _ in patched]
     try:
-        for k in range(args.repeats + 1):
+        for (module, attr, name), fn in zip(patched, originals):
+            setattr(module, attr, _timer(fn, name, steps, depth))
+        yield
+    finally:
+        for (module, attr, _), fn in zip(patched, originals):
+            setattr(module, attr, fn)
+
+
+def load_inputs(folder: Path) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """Seed centres, seed-mask points (float64) and the ring axis of a reconstruction folder."""
+    centres = read_seed_centres(folder / "seeds.csv")
+    mask = read_cloud(folder / "seed_cloud.ply", require_colors=False).points.astype(np.float64)
+    axis = cam.ring_axis(np.stack([f.T_world_cam for f in read_poses(folder / "poses.json")]))
+    return centres, mask, axis
+
+
+def time_calls(centres: np.ndarray, mask: np.ndarray, axis: tuple, repeats: int) -> list[dict]:
+    """One row per call (the first, then ``repeats``): times of the count, its steps and the completion."""
+    steps: dict[str, float] = {}
+    rows = []
+    with timed_steps(steps):
+        for k in range(repeats + 1):
             steps.clear()
             t0 = time.perf_counter()
-            res = count_mod.count_seeds(centres, mask)
+            res = count_pkg.count_seeds(centres, mask)
             t1 = time.perf_counter()
-            total = count_mod.estimate_total(res.sites, mask, *axis)
+            total = count_pkg.estimate_total(res.sites, mask, *axis)
             t2 = time.perf_counter()
             rows.append(
                 {
@@ -86,31 +120,51 @@ def main() -> None:
                     "total_s": t2 - t1,
                     "count": res.count,
                     "total": round(float(total.total), 1),
-                    **{f"{n.strip('_')}_s": steps.get(n, 0.0) for n in STEPS},
+                    **{f"{n}_s": steps.get(n, 0.0) for n in STEPS},
                 }
             )
-    finally:
-        for name, fn in originals.items():
-            setattr(count_mod, name, fn)
-    if len({r["count"] for r in rows}) != 1:
-        raise SystemExit(f"counts differ between calls: {[r['count'] for r in rows]}")
+    return rows
+
+
+def print_rows(rows: list[dict], n_centres: int, n_mask: int) -> None:
+    """The per-call table."""
     print(
-        f"{len(centres)} seed centres, {len(mask)} seed-mask points, count {rows[0]['count']}, "
+        f"{n_centres} seed centres, {n_mask} seed-mask points, count {rows[0]['count']}, "
         f"completed {rows[0]['total']}"
     )
     print(f"{'call':28s} {'count s':>8s} {'assign':>7s} {'density':>8s} {'maxima':>7s} {'total s':>8s}")
     for r in rows:
         print(
-            f"{r['call']:28s} {r['count_s']:8.2f} {r['assign_to_nearest_s']:7.2f} {r['gaussian_density_s']:8.2f} "
-            f"{r['local_maxima_indices_s']:7.2f} {r['total_s']:8.2f}"
+            f"{r['call']:28s} {r['count_s']:8.2f} {r['assign_to_nearest_s']:7.2f} "
+            f"{r['gaussian_density_s']:8.2f} {r['local_maxima_indices_s']:7.2f} {r['total_s']:8.2f}"
         )
+
+
+def summarise(rows: list[dict]) -> dict[str, float]:
+    """Median, min and max of the repeated calls' count times (the first call's without repeats), and the
+    first call's."""
     rep = [r["count_s"] for r in rows[1:]] or [rows[0]["count_s"]]
-    summary = {
+    return {
         "median_s": statistics.median(rep),
         "min_s": min(rep),
         "max_s": max(rep),
         "first_s": rows[0]["count_s"],
     }
+
+
+def main() -> None:
+    """Time the counting of one folder; prints the table and writes ``--out``."""
+    ap = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0])
+    ap.add_argument("folder", type=Path, help="a reconstruction folder (RUN/PANICLE/VARIANT)")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--out", default="bench/results/perf_count.json")
+    args = ap.parse_args()
+    centres, mask, axis = load_inputs(args.folder)
+    rows = time_calls(centres, mask, axis, args.repeats)
+    if len({r["count"] for r in rows}) != 1:
+        raise SystemExit(f"counts differ between calls: {[r['count'] for r in rows]}")
+    print_rows(rows, len(centres), len(mask))
+    summary = summarise(rows)
     print(
         f"count_seeds after the first call: median {summary['median_s']:.2f} s "
         f"(min {summary['min_s']:.2f}, max {summary['max_s']:.2f}); first call {summary['first_s']:.2f} s"

@@ -1,6 +1,6 @@
 """Benchmark of ``--jobs``: wall time of the same ablation with 1 and with N worker processes.
 
-    .venv/bin/python bench/perf_jobs.py DATASET [--panicles 4] [--variants ours,arm-kinematics] \
+    python -m bench.perf.jobs DATASET [--panicles 4] [--variants ours,arm-kinematics] \
         [--jobs 1,2] [--out bench/results/perf_jobs.json]
 
 Each configuration runs ``panicle ablate DATASET --out FRESH --own-segmentation``
@@ -23,15 +23,13 @@ power budget); the harness's speed-up is reported beside that ceiling.
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import os
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from reconstruct.io import write_json
 
@@ -58,7 +56,7 @@ def run_once(
         cmd += ["--panicle", p]
     env = dict(os.environ, PYOPENGL_PLATFORM="osmesa", TQDM_DISABLE="1")
     t0 = time.perf_counter()
-    subprocess.run(cmd, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - t0, (out / "ablation.csv").read_bytes()
 
 
@@ -71,8 +69,6 @@ def _spin(n: int) -> int:
 
 def hardware_ceiling(jobs: int, n: int = 20_000_000, repeats: int = 3) -> float:
     """Best-of-``repeats`` speed-up of ``jobs`` processes over one on CPU-bound pure Python."""
-    import multiprocessing as mp
-
     best = 0.0
     with mp.get_context("spawn").Pool(jobs) as pool:
         pool.map(_spin, [1000] * jobs)  # workers started
@@ -88,7 +84,7 @@ def hardware_ceiling(jobs: int, n: int = 20_000_000, repeats: int = 3) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0])
     ap.add_argument("dataset", type=Path)
     ap.add_argument("--panicles", type=int, default=4, help="the first N panicles of the dataset")
     ap.add_argument("--variants", default="ours,arm-kinematics")
@@ -112,7 +108,8 @@ def main() -> None:
         r["speedup"] = t1 / r["wall_s"]
         r["hardware_ceiling"] = ceiling[r["jobs"]]
         print(
-            f"{r['jobs']:4d} {r['wall_s']:8.1f} {r['speedup']:8.2f}x {r['hardware_ceiling']:15.2f}x {str(r['same_table']):>11s}"
+            f"{r['jobs']:4d} {r['wall_s']:8.1f} {r['speedup']:8.2f}x {r['hardware_ceiling']:15.2f}x "
+            f"{str(r['same_table']):>11s}"
         )
     write_json(
         Path(args.out),

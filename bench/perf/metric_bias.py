@@ -1,20 +1,21 @@
 """Where does the score's optimum lie? The αβ scores of a perfect-geometry cloud under known pose errors.
 
-    .venv/bin/python bench/metric_bias.py DATASET [DATASET ...] [--panicle p000]
+    python -m bench.perf.metric_bias DATASET [DATASET ...] [--panicle p000]
         [--out bench/results/metric_bias.json]
 
 For one synthetic panicle of each DATASET (same ``--seed`` and tier, e.g. one made with
 ``panicle synth --lighting flash`` and one with ``--lighting ambient``), every frame's
 cloud is built from the ground truth: GT depth at every pixel that has one, coloured
 from the left photo, seed instances from ``masks/``.  The clouds are fused (default
-:class:`reconstruct.fuse.FuseConfig`) and scored (:class:`metrics.score.ScoreConfig` as `panicle score` has it, leave-one-view-out on)
-with
+:class:`reconstruct.fuse.FuseConfig`) and scored (:class:`metrics.panicle_score.ScoreConfig` as
+``panicle score`` has it, leave-one-view-out on; :func:`bench.experiments.fuse_and_score`) with
 
 * the true poses;
 * the true poses with every camera moved ``d`` along its own optical axis (a systematic
   error no rigid alignment removes; ``d`` = -0.3, -0.1, +0.1, +0.3 mm);
 * the true poses perturbed as ``panicle noise`` does at scales 0.25, 0.5, 1 and 2
-  (translation sigma = scale x 0.4 mm, rotation sigma = scale x 0.5 mrad; seed 0, trial 0).
+  (:func:`bench.experiments.perturb_poses`: translation sigma = scale x 0.4 mm, rotation sigma =
+  scale x 0.5 mrad; seed 0, trial 0).
 
 A score that measures geometric error is best at the true poses.  The table says, per
 dataset and score, which poses scored best and by how much the true poses trail them.
@@ -33,28 +34,33 @@ its centre.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from reconstruct.io import write_json
+from bench.experiments import fuse_and_score, perturb_poses
+from metrics.panicle_score import LOWER_IS_BETTER, ScoreConfig
+from metrics.render import get_renderer, prepare_cloud
+from reconstruct import camera as cam
+from reconstruct.evaluate import pose_errors
+from reconstruct.frames import FrameCloud
+from reconstruct.fuse import FusedCloud
+from reconstruct.io import Panicle, load_panicle, write_json
 
 SCORES = ("lovo_ab_ssim", "lovo_ab_mse", "lovo_rel_ab_mse", "ab_ssim", "ab_mse")
-HIGHER_IS_BETTER = {"lovo_ab_ssim", "ab_ssim"}
+"""The scores compared, in the order of the table's columns (directions from
+:data:`metrics.panicle_score.LOWER_IS_BETTER`)."""
 AXIAL_MM = (-0.3, -0.1, 0.1, 0.3)
+"""Shifts of every camera along its own optical axis, mm."""
 NOISE_SCALES = (0.25, 0.5, 1.0, 2.0)
+"""``panicle noise`` scales applied to the true poses."""
 
 
-def gt_frame_clouds(panicle) -> list:
+def gt_frame_clouds(panicle: Panicle) -> list[FrameCloud]:
     """Per-frame clouds from the GT depth (left camera frame), coloured from the left photos."""
-    from reconstruct import camera as cam
-    from reconstruct.frames import FrameCloud
-
     K = panicle.calib.K_left
     out = []
     for i, fid in enumerate(panicle.frame_ids):
@@ -70,29 +76,31 @@ def gt_frame_clouds(panicle) -> list:
 
 
 def perturbations(true: np.ndarray) -> list[tuple[str, np.ndarray]]:
-    """``(label, poses)``: the truth, axial shifts and noise-harness perturbations of it."""
-    from bench.experiments import noise_transforms
-    from reconstruct.camera import rigid
+    """``(label, poses)``: the truth, axial shifts and noise-harness perturbations of it.
 
+    true : (n, 4, 4) the true camera-to-world poses.
+    """
     out = [("true poses", true)]
     for d in AXIAL_MM:
         out.append(
             (
                 f"axial {d:+.1f} mm",
-                np.einsum("nab,bc->nac", true, rigid(None, np.array([0.0, 0.0, d / 1000.0]))),
+                np.einsum("nab,bc->nac", true, cam.rigid(None, np.array([0.0, 0.0, d / 1000.0]))),
             )
         )
     for s in NOISE_SCALES:
-        out.append(
-            (f"noise scale {s:g}", np.einsum("nab,nbc->nac", true, noise_transforms(len(true), s, 0, 0, 0)))
-        )
+        out.append((f"noise scale {s:g}", perturb_poses(true, s, 0, 0, 0)))
     return out
 
 
-def outline_errors(panicle, cloud, poses: np.ndarray, every: int, tol_m: float = 5e-4) -> dict[str, float]:
-    """Shares of the photos' seed pixels that leave-one-view-out renders draw as a nearer / a farther other seed."""
-    from metrics.render import get_renderer, prepare_cloud
+def outline_errors(
+    panicle: Panicle, cloud: FusedCloud, poses: np.ndarray, every: int, tol_m: float = 5e-4
+) -> dict[str, float]:
+    """Shares of the photos' seed pixels that leave-one-view-out renders draw as a nearer / farther seed.
 
+    Every ``every``-th camera is rendered (splat, the cloud coloured by seed id); ``tol_m`` (metres) is
+    how far in front of or behind the photo's depth another seed must be drawn to count.
+    """
     ids = cloud.instance.astype(np.int64)
     code = np.stack([ids & 255, (ids >> 8) & 255, (ids >> 16) & 255], axis=1).astype(np.uint8)
     prepared = prepare_cloud(cloud.points, code, cloud.frame)
@@ -115,54 +123,60 @@ def outline_errors(panicle, cloud, poses: np.ndarray, every: int, tol_m: float =
     return {"nearer_seed": nearer / max(total, 1), "seed_behind": behind / max(total, 1)}
 
 
-def measure(dataset: Path, pid: str, every: int = 4) -> dict:
-    from metrics.panicle_score import ScoreConfig, score_panicle
-    from reconstruct.evaluate import pose_errors
-    from reconstruct.fuse import fuse
-    from reconstruct.io import load_panicle
-
-    p = load_panicle(dataset / pid, require_right=False)
-    frames = gt_frame_clouds(p)
-    true = p.load_gt_poses()
-    lighting = "?"
+def lighting(dataset: Path) -> str:
+    """The lighting a synthetic dataset was made with (``synth.json``), ``?`` where it has none."""
     synth_json = dataset / "synth.json"
-    if synth_json.is_file():
-        import json
+    if not synth_json.is_file():
+        return "?"
+    return json.loads(synth_json.read_text())["config"].get("lighting", "flash")
 
-        lighting = json.loads(synth_json.read_text())["config"].get("lighting", "flash")
-    rows = []
-    for label, poses in perturbations(true):
-        t0 = time.perf_counter()
-        cloud = fuse(frames, poses)
-        s = score_panicle(
-            cloud.points, cloud.colors, cloud.frame, p, poses, ScoreConfig(leave_one_view_out=True)
-        )
-        err = pose_errors(poses, true)["trans_mm_median"] if label != "true poses" else 0.0
-        rows.append(
-            {
-                "poses": label,
-                "trans_mm_median": err,
-                "points": len(cloud.points),
-                **{k: getattr(s, k) for k in SCORES},
-                **outline_errors(p, cloud, poses, every),
-                "seconds": time.perf_counter() - t0,
-            }
-        )
+
+def best_poses(rows: list[dict]) -> dict[str, dict]:
+    """Per score: which poses scored best, its value, the true poses' value (row 0), whether they are best."""
     best = {}
     for k in SCORES:
         vals = np.array([r[k] for r in rows])
-        i = int(np.argmax(vals) if k in HIGHER_IS_BETTER else np.argmin(vals))
+        i = int(np.argmin(vals) if LOWER_IS_BETTER[k] else np.argmax(vals))
         best[k] = {
             "poses": rows[i]["poses"],
             "value": float(vals[i]),
             "true": float(vals[0]),
             "true_is_best": i == 0,
         }
-    return {"dataset": str(dataset), "panicle": pid, "lighting": lighting, "rows": rows, "best": best}
+    return best
+
+
+def measure(dataset: Path, pid: str, every: int = 4) -> dict:
+    """Scores and outline errors of one panicle's GT-depth cloud under each :func:`perturbations` pose set."""
+    p = load_panicle(dataset / pid, require_right=False)
+    frames = gt_frame_clouds(p)
+    true = p.load_gt_poses()
+    rows = []
+    for label, poses in perturbations(true):
+        t0 = time.perf_counter()
+        r = fuse_and_score(p, frames, poses, score=ScoreConfig(leave_one_view_out=True))
+        err = pose_errors(poses, true)["trans_mm_median"] if label != "true poses" else 0.0
+        rows.append(
+            {
+                "poses": label,
+                "trans_mm_median": err,
+                "points": len(r.cloud.points),
+                **{k: getattr(r.score, k) for k in SCORES},
+                **outline_errors(p, r.cloud, poses, every),
+                "seconds": time.perf_counter() - t0,
+            }
+        )
+    return {
+        "dataset": str(dataset),
+        "panicle": pid,
+        "lighting": lighting(dataset),
+        "rows": rows,
+        "best": best_poses(rows),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__.split("\n\n")[0])
     ap.add_argument("datasets", nargs="+", type=Path, metavar="DATASET")
     ap.add_argument("--panicle", default="p000")
     ap.add_argument(
@@ -172,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         metavar="K",
         help="outline statistics from every K-th camera (default 4)",
     )
-    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "metric_bias.json")
+    ap.add_argument("--out", type=Path, default=Path("bench/results/metric_bias.json"))
     args = ap.parse_args(argv)
     results = []
     for ds in args.datasets:

@@ -1,7 +1,7 @@
 """Benchmark of the renderers and of scoring one panicle.
 
-    .venv/bin/python bench/perf_render.py [--sizes 100000,1000000,3000000] [--reps 5]
-                                          [--splat-threads 1,2] [--out bench/results/perf_render.json]
+    python -m bench.perf.render [--sizes 100000,1000000,3000000] [--reps 5]
+                                [--splat-threads 1,2] [--out bench/results/perf_render.json]
 
 1. ms per camera for each renderer (osmesa, splat, numpy) at each cloud size,
    1440 x 1080, point size 1 and 3: the median of ``--reps`` full renders of a
@@ -31,16 +31,15 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import numpy as np  # noqa: E402
+import numpy as np
+import torch
 
 from metrics.panicle_score import ScoreConfig, score_panicle
 from metrics.render import RENDERERS, get_renderer, prepare_cloud, torch_threads
-from metrics.sampler import SamplerConfig  # noqa: E402
-from reconstruct.camera import look_at, make_K  # noqa: E402
+from metrics.sampler import SamplerConfig
+from reconstruct.camera import look_at, make_K
 from reconstruct.io import Calibration, Frame, load_panicle, write_json, write_png
+from reconstruct.provenance import git_commit, versions
 
 log = logging.getLogger("perf_render")
 
@@ -51,7 +50,10 @@ SEEDS = 3000
 
 
 def panicle_cloud(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """n points on SEEDS textured seed spheres (4 mm) on a spindle; returns points, colours, seed id per point."""
+    """n points on SEEDS textured seed spheres (4 mm) on a spindle.
+
+    Returns points (n, 3) metres, colours (n, 3) uint8 and the seed id (1..SEEDS) of each point.
+    """
     rng = np.random.default_rng(seed)
     th = rng.uniform(0, 2 * np.pi, SEEDS)
     z = rng.uniform(-0.1, 0.1, SEEDS)
@@ -87,48 +89,55 @@ def timed(fn, reps: int) -> tuple[float, list[float]]:
     return statistics.median(times), times
 
 
-def bench_renderers(sizes: list[int], reps: int, names: list[str], splat_threads: list[int]) -> list[dict]:
-    rows = []
+def time_renderer(
+    name: str, threads: int | None, k: int, pts: np.ndarray, cols: np.ndarray, reps: int
+) -> dict:
+    """One case: ``prepare`` once, then the median of ``reps`` full renders (for splat also of 10 patches)."""
     T = ring_poses()[0]
     centres = np.stack(
         [np.full(10, WIDTH // 2) + np.arange(10) * 7 - 35, np.linspace(200, 880, 10)], axis=1
     ).astype(int)
+    with torch_threads(threads):
+        r = get_renderer(name, point_size=k)
+        t0 = time.perf_counter()
+        cloud = prepare_cloud(pts, cols)
+        if name == "splat":
+            r._data(cloud)  # device copy + Morton order, once per cloud
+        prep = time.perf_counter() - t0
+        med, times = timed(lambda: r.render(cloud, None, K_BENCH, T, WIDTH, HEIGHT), reps)
+        row = {
+            "renderer": name,
+            "torch_threads": threads,
+            "points": len(pts),
+            "point_size": k,
+            "ms_median": med * 1e3,
+            "ms_all": [t * 1e3 for t in times],
+            "prepare_s": prep,
+        }
+        if name == "splat":
+            pm, _ = timed(lambda: r.render_patches(cloud, None, K_BENCH, T, WIDTH, HEIGHT, centres, 20), reps)
+            row["patches10_ms_median"] = pm * 1e3
+    return row
+
+
+def bench_renderers(sizes: list[int], reps: int, names: list[str], splat_threads: list[int]) -> list[dict]:
+    """:func:`time_renderer` for every cloud size x renderer (x torch threads for splat) x point size 1, 3."""
+    rows = []
     for n in sizes:
         pts, cols, _ = panicle_cloud(n)
         for name in names:
             for threads in splat_threads if name == "splat" else [None]:
                 for k in (1, 3):
-                    with torch_threads(threads):
-                        r = get_renderer(name, point_size=k)
-                        t0 = time.perf_counter()
-                        cloud = prepare_cloud(pts, cols)
-                        if name == "splat":
-                            r._data(cloud)  # device copy + Morton order, once per cloud
-                        prep = time.perf_counter() - t0
-                        med, times = timed(lambda: r.render(cloud, None, K_BENCH, T, WIDTH, HEIGHT), reps)
-                        row = {"renderer": name, "torch_threads": threads, "points": n, "point_size": k,
-                               "ms_median": med * 1e3, "ms_all": [t * 1e3 for t in times], "prepare_s": prep}  # fmt: skip
-                        if name == "splat":
-                            pm, _ = timed(
-                                lambda: r.render_patches(cloud, None, K_BENCH, T, WIDTH, HEIGHT, centres, 20),
-                                reps,
-                            )
-                            row["patches10_ms_median"] = pm * 1e3
+                    row = time_renderer(name, threads, k, pts, cols, reps)
                     rows.append(row)
-                    log.info(
-                        "%s%s n=%d k=%d: %.1f ms",
-                        name,
-                        f" ({threads} threads)" if threads else "",
-                        n,
-                        k,
-                        med * 1e3,
-                    )
+                    thr = f" ({threads} threads)" if threads else ""
+                    log.info("%s%s n=%d k=%d: %.1f ms", name, thr, n, k, row["ms_median"])
     return rows
 
 
 @dataclass
 class MemoryPanicle:
-    """An in-memory stand-in for reconstruct.dataset.Panicle (same attributes used by score_panicle)."""
+    """An in-memory stand-in for :class:`reconstruct.io.Panicle` (the attributes score_panicle uses)."""
 
     id: str
     root: str
@@ -183,8 +192,13 @@ def make_panicle(n: int) -> tuple[MemoryPanicle, np.ndarray, np.ndarray, np.ndar
 
 
 def write_panicle(p: MemoryPanicle, root: Path) -> Path:
-    calib = {"width": WIDTH, "height": HEIGHT, "K_left": K_BENCH, "K_right": K_BENCH,
-             "T_left_right": [[1, 0, 0, 0.05], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}  # fmt: skip
+    calib = {
+        "width": WIDTH,
+        "height": HEIGHT,
+        "K_left": K_BENCH,
+        "K_right": K_BENCH,
+        "T_left_right": [[1, 0, 0, 0.05], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+    }
     write_json(root / "calib.json", calib)
     write_json(
         root / "poses.json", {"frames": [{"id": f.id, "T_world_cam": f.T_world_cam} for f in p.frames]}
@@ -196,29 +210,41 @@ def write_panicle(p: MemoryPanicle, root: Path) -> Path:
     return root
 
 
+def timed_score(pts: np.ndarray, cols: np.ndarray, frame, panicle, cfg: ScoreConfig) -> dict:
+    """Score the cloud once: the seconds it took, the seeds sampled and the two scores."""
+    t0 = time.perf_counter()
+    s = score_panicle(pts, cols, frame, panicle, None, cfg)
+    return {
+        "seconds": time.perf_counter() - t0,
+        "n_seeds": s.n_seeds,
+        "ab_mse": s.ab_mse,
+        "ab_ssim": s.ab_ssim,
+    }
+
+
 def bench_score(n: int, names: list[str]) -> list[dict]:
+    """Seconds to score one panicle of ``n`` points per renderer and point size, from memory and from PNGs."""
     panicle, pts, cols, frame_of_point = make_panicle(n)
     rows = []
     cases = [(name, k, False) for name in names if name != "numpy" for k in (1, 3)] + [("splat", 1, True)]
     for name, k, lovo in cases:
         cfg = ScoreConfig(sampler=SamplerConfig(k=10), renderer=name, point_size=k, leave_one_view_out=lovo)
-        t0 = time.perf_counter()
-        s = score_panicle(pts, cols, frame_of_point, panicle, None, cfg)
-        dt = time.perf_counter() - t0
-        rows.append({"renderer": name, "point_size": k, "lovo": lovo, "source": "memory", "points": n, "views": VIEWS,
-                     "seconds": dt, "n_seeds": s.n_seeds, "ab_mse": s.ab_mse, "ab_ssim": s.ab_ssim})  # fmt: skip
-        log.info("score %s k=%d lovo=%s (memory): %.2f s, %d seeds", name, k, lovo, dt, s.n_seeds)
+        res = timed_score(pts, cols, frame_of_point, panicle, cfg)
+        case = {"renderer": name, "point_size": k, "lovo": lovo, "source": "memory"}
+        rows.append({**case, "points": n, "views": VIEWS, **res})
+        log.info(
+            "score %s k=%d lovo=%s (memory): %.2f s, %d seeds", name, k, lovo, res["seconds"], res["n_seeds"]
+        )
     with tempfile.TemporaryDirectory() as tmp:
         disk = load_panicle(write_panicle(panicle, Path(tmp) / "bench"), require_right=False)
         for prefetch in (True, False):
-            cfg = ScoreConfig(sampler=SamplerConfig(k=10), prefetch=prefetch)
-            t0 = time.perf_counter()
-            s = score_panicle(pts, cols, None, disk, None, cfg)
-            dt = time.perf_counter() - t0
-            rows.append({"renderer": "splat", "point_size": 1, "lovo": False, "points": n, "views": VIEWS,
-                         "source": "png" + ("" if prefetch else " (no prefetch)"), "seconds": dt,
-                         "n_seeds": s.n_seeds, "ab_mse": s.ab_mse, "ab_ssim": s.ab_ssim})  # fmt: skip
-            log.info("score splat from PNG files (prefetch %s): %.2f s", prefetch, dt)
+            res = timed_score(
+                pts, cols, None, disk, ScoreConfig(sampler=SamplerConfig(k=10), prefetch=prefetch)
+            )
+            source = "png" + ("" if prefetch else " (no prefetch)")
+            case = {"renderer": "splat", "point_size": 1, "lovo": False}
+            rows.append({**case, "points": n, "views": VIEWS, "source": source, **res})
+            log.info("score splat from PNG files (prefetch %s): %.2f s", prefetch, res["seconds"])
     return rows
 
 
@@ -268,12 +294,13 @@ def print_tables(render_rows: list[dict], score_rows: list[dict]) -> None:
         for r in score_rows:
             lovo = " + LOVO" if r["lovo"] else ""
             print(
-                f"  {r['renderer']:>6} size {r['point_size']}{lovo:<7} from {r['source']:<18} {r['seconds']:6.2f} s  ({r['n_seeds']} seeds)"
+                f"  {r['renderer']:>6} size {r['point_size']}{lovo:<7} from {r['source']:<18} "
+                f"{r['seconds']:6.2f} s  ({r['n_seeds']} seeds)"
             )
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", default="100000,1000000,3000000", help="cloud sizes, comma separated")
     ap.add_argument("--reps", type=int, default=5, help="timed renders per case (median reported)")
     ap.add_argument("--renderers", default=",".join(RENDERERS), help="renderers to time")
@@ -283,14 +310,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--score-points", type=int, default=1_000_000, help="cloud size for the panicle score (0 = skip)"
     )
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "perf_render.json"))
+    ap.add_argument("--out", default="bench/results/perf_render.json")
     args = ap.parse_args(argv)
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")  # before the osmesa renderer imports OpenGL
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL logs "Platform import failed" at exit
-    import torch
-
-    from reconstruct.provenance import git_commit, versions
-
     names = [n for n in args.renderers.split(",") if n]
     sizes = [int(float(s)) for s in args.sizes.split(",") if s]
     load_before = os.getloadavg()
@@ -311,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
             "loadavg_before": load_before,
             "loadavg_after": os.getloadavg(),
             "cuda": torch.cuda.is_available(),
-        },  # fmt: skip
+        },
         "versions": versions(),
         "git_commit": git_commit(),
         "render": render_rows,

@@ -1,6 +1,6 @@
 """Benchmark of the synthetic generator: time per tier and seed visibility per variety.
 
-    .venv/bin/python bench/perf_synth.py [--tier small] [--out bench/results/perf_synth.json]
+    python -m bench.perf.synth [--tier small] [--out bench/results/perf_synth.json]
 
 Visibility is measured with the ray caster alone (the same masks that
 ``panicle synth`` writes, without rendering the photos): for each of the ten
@@ -14,22 +14,19 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from bench import synthetic as synth  # noqa: E402
-from reconstruct import camera as cam  # noqa: E402
+from bench import synthetic as synth
+from reconstruct import camera as cam
 from reconstruct.io import write_json
 
 
 def visible_fraction(tier: synth.Tier, variety: synth.Variety, seed: int) -> tuple[int, float]:
+    """Seeds of one panicle grown at the tier's mid-range count, and the share seen in a left view or more."""
     rng = np.random.default_rng(seed)
     target = int(np.mean(tier.seeds_range))
     model = synth.build_panicle(rng, tier, variety, target)
@@ -55,7 +52,9 @@ def visible_fraction(tier: synth.Tier, variety: synth.Variety, seed: int) -> tup
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    """Visibility per variety and the synth time of a tier; prints the table and writes ``--out``."""
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")  # before the photo renderer imports OpenGL
+    ap = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0])
     ap.add_argument("--tier", default="small", choices=list(synth.TIERS))
     ap.add_argument("--time-tier", default="tiny", choices=list(synth.TIERS))
     ap.add_argument("--time-panicles", type=int, default=None)
