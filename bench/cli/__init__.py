@@ -14,16 +14,12 @@ import logging
 import os
 import sys
 
-from bench.cli.common import EXIT_BAD_INPUT
+from bench.cli.common import EXIT_BAD_INPUT, EXIT_INTERRUPTED
 from bench.cli.parser import COMMANDS, build_parser
-from reconstruct.check import InputError
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-
-EXIT_INTERRUPTED = 130
-"""Ctrl-C: the shell's code for a process ended by SIGINT (128 + 2)."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,10 +28,13 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )
+    # What the command needs is imported only now that it runs: its module by name (pip's command
+    # registry does the same) and the error vocabulary (reconstruct.check imports numpy).  So
+    # `panicle --help` and a usage error answer in a fraction of a second, and the light commands
+    # start without torch, Open3D or scikit-learn, which the heavy commands' modules import at their top.
+    from reconstruct.check import InputError
+
     try:
-        # The command's module is imported by name only now, when it runs (pip's command registry
-        # does the same): `panicle --help`, a usage error and the light commands then start without
-        # importing torch, Open3D or scikit-learn, which the heavy commands' modules import at their top.
         command = importlib.import_module(COMMANDS[args.command])
         return int(command.run(args) or 0)
     except InputError as exc:

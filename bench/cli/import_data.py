@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench.cli.common import EXIT_OK, progress
+from bench.cli.common import EXIT_OK
+from bench.cli.progress import progress
 from reconstruct.io import import_coco, import_colmap
 
 

@@ -7,7 +7,8 @@ import time
 from pathlib import Path
 
 from bench import synthetic as synth
-from bench.cli.common import EXIT_OK, progress
+from bench.cli.common import EXIT_OK
+from bench.cli.progress import progress
 from reconstruct.check import InputError
 
 
