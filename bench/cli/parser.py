@@ -57,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def add_synth(sub) -> None:
+    """Add ``panicle synth`` to ``sub`` (the parent parser's sub-parsers)."""
     s = sub.add_parser(
         "synth",
         help="generate a synthetic dataset with full ground truth",
@@ -80,6 +81,7 @@ def add_synth(sub) -> None:
 
 
 def add_reconstruct(sub) -> None:
+    """Add ``panicle reconstruct`` to ``sub`` (the parent parser's sub-parsers)."""
     r = sub.add_parser(
         "reconstruct",
         help="stereo -> registration -> fused cloud -> seed count, per variant",
@@ -111,6 +113,7 @@ def add_reconstruct(sub) -> None:
 
 
 def add_count(sub) -> None:
+    """Add ``panicle count`` to ``sub`` (the parent parser's sub-parsers)."""
     c = sub.add_parser(
         "count",
         help="re-count the seeds of every reconstruction in a run",
@@ -121,6 +124,7 @@ def add_count(sub) -> None:
 
 
 def add_score(sub) -> None:
+    """Add ``panicle score`` to ``sub`` (the parent parser's sub-parsers)."""
     sc = sub.add_parser(
         "score",
         help="score a point cloud against its photos, without ground truth",
@@ -146,6 +150,7 @@ def add_score(sub) -> None:
 
 
 def add_noise(sub) -> None:
+    """Add ``panicle noise`` to ``sub`` (the parent parser's sub-parsers)."""
     n = sub.add_parser(
         "noise",
         help="metric response to injected pose noise",
@@ -169,6 +174,7 @@ def add_noise(sub) -> None:
 
 
 def add_ablate(sub) -> None:
+    """Add ``panicle ablate`` to ``sub`` (the parent parser's sub-parsers)."""
     a = sub.add_parser(
         "ablate",
         help="the paper's ablation: five pipeline variants, scored",
@@ -182,6 +188,7 @@ def add_ablate(sub) -> None:
 
 
 def add_validate(sub) -> None:
+    """Add ``panicle validate`` to ``sub`` (the parent parser's sub-parsers)."""
     v = sub.add_parser(
         "validate",
         help="how far to trust the metric: Spearman vs true error (synthetic data)",
@@ -192,6 +199,7 @@ def add_validate(sub) -> None:
 
 
 def add_report(sub) -> None:
+    """Add ``panicle report`` to ``sub`` (the parent parser's sub-parsers)."""
     rp = sub.add_parser(
         "report",
         help="HTML report of a run: ablation, noise response, count fits, 2D vs 3D",
@@ -210,6 +218,7 @@ def add_report(sub) -> None:
 
 
 def add_check(sub) -> None:
+    """Add ``panicle check`` to ``sub`` (the parent parser's sub-parsers)."""
     k = sub.add_parser(
         "check",
         help="CI regression gate: fail when reconstructions got worse than a baseline",
@@ -265,6 +274,7 @@ def add_check(sub) -> None:
 
 
 def add_import(sub) -> None:
+    """Add ``panicle import`` to ``sub`` (the parent parser's sub-parsers)."""
     im = sub.add_parser(
         "import",
         help="bring your own capture: COLMAP poses + images, COCO seed masks",
@@ -278,6 +288,7 @@ def add_import(sub) -> None:
 
 
 def add_import_colmap(im_sub) -> None:
+    """Add ``panicle import colmap`` to ``im_sub`` (the parent parser's sub-parsers)."""
     ic = im_sub.add_parser(
         "colmap",
         help="a COLMAP sparse model (.bin or .txt) + its images -> DATASET/ID",
@@ -313,6 +324,7 @@ def add_import_colmap(im_sub) -> None:
 
 
 def add_import_coco(im_sub) -> None:
+    """Add ``panicle import coco`` to ``im_sub`` (the parent parser's sub-parsers)."""
     io_ = im_sub.add_parser(
         "coco",
         help="COCO instance annotations -> masks/ + scores/ of DATASET/ID",
@@ -337,6 +349,7 @@ def add_import_coco(im_sub) -> None:
 
 
 def add_demo(sub) -> None:
+    """Add ``panicle demo`` to ``sub`` (the parent parser's sub-parsers)."""
     d = sub.add_parser(
         "demo",
         help="the whole suite on built-in synthetic data, ending in an HTML report",

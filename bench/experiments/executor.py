@@ -87,6 +87,7 @@ class _InlineExecutor(cf.Executor):
     """Runs each call at submit time, in this process (``--jobs 1``: easy to debug, no pickling)."""
 
     def submit(self, fn, /, *args, **kwargs):
+        """Run ``fn(*args, **kwargs)`` now; its result or exception is in the returned future."""
         fut: cf.Future = cf.Future()
         try:
             fut.set_result(fn(*args, **kwargs))

@@ -65,6 +65,7 @@ def _timer(fn: Callable, name: str, steps: dict[str, float], depth: dict[str, in
     """``fn`` adding its wall time to ``steps[name]`` (outermost calls only, if a step calls itself)."""
 
     def timed(*a, **k):
+        """``fn(*a, **k)``, timed."""
         if depth[name]:
             return fn(*a, **k)
         depth[name] += 1

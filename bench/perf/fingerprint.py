@@ -140,6 +140,7 @@ def differences(before: dict[str, str], now: dict[str, str]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Fingerprint this tree (and REV or a recorded file); exit 1 when any output differs."""
     ap = argparse.ArgumentParser(prog="python -m bench.perf.fingerprint", description=__doc__.splitlines()[0])
     ap.add_argument("--work", required=True, type=Path, help="scratch folder (emptied before each run)")
     g = ap.add_mutually_exclusive_group(required=True)

@@ -37,6 +37,7 @@ from reconstruct.io import write_json
 def run_once(
     dataset: Path, panicles: list[str], variants: str, jobs: int, workdir: Path
 ) -> tuple[float, bytes]:
+    """``panicle ablate`` with ``--jobs jobs`` into a fresh folder: its wall time and ``ablation.csv``."""
     out = workdir / f"jobs{jobs}"
     cmd = [
         sys.executable,
@@ -84,6 +85,7 @@ def hardware_ceiling(jobs: int, n: int = 20_000_000, repeats: int = 3) -> float:
 
 
 def main() -> None:
+    """Time the ablation at each ``--jobs``; prints the table and writes ``--out``."""
     ap = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0])
     ap.add_argument("dataset", type=Path)
     ap.add_argument("--panicles", type=int, default=4, help="the first N panicles of the dataset")

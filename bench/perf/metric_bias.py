@@ -176,6 +176,7 @@ def measure(dataset: Path, pid: str, every: int = 4) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Measure each dataset's panicle; prints the tables and writes ``--out`` (exit 2 without GT depth)."""
     ap = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__.split("\n\n")[0])
     ap.add_argument("datasets", nargs="+", type=Path, metavar="DATASET")
     ap.add_argument("--panicle", default="p000")

@@ -80,6 +80,7 @@ def ring_poses(n: int = VIEWS, dist: float = 0.4) -> np.ndarray:
 
 
 def timed(fn, reps: int) -> tuple[float, list[float]]:
+    """Median and all of ``reps`` timed calls of ``fn`` (seconds), after one warm-up call."""
     fn()  # warm-up (allocations, GL context, lazy imports)
     times = []
     for _ in range(reps):
@@ -167,6 +168,8 @@ class MemoryPanicle:
 
 
 def make_panicle(n: int) -> tuple[MemoryPanicle, np.ndarray, np.ndarray, np.ndarray]:
+    """A panicle whose photos and masks are splat renders of an ``n``-point cloud; the cloud's points,
+    colours and a random source frame per point."""
     pts, cols, ids = panicle_cloud(n, seed=1)
     poses = ring_poses()
     r = get_renderer("splat", point_size=2)
@@ -192,6 +195,7 @@ def make_panicle(n: int) -> tuple[MemoryPanicle, np.ndarray, np.ndarray, np.ndar
 
 
 def write_panicle(p: MemoryPanicle, root: Path) -> Path:
+    """Write the in-memory panicle as a dataset v1 panicle folder (PNG photos and masks); returns it."""
     calib = {
         "width": WIDTH,
         "height": HEIGHT,
@@ -249,6 +253,7 @@ def bench_score(n: int, names: list[str]) -> list[dict]:
 
 
 def print_tables(render_rows: list[dict], score_rows: list[dict]) -> None:
+    """The render table (ms per camera per size and renderer) and the score table."""
     sizes = sorted({r["points"] for r in render_rows})
     cols = []  # (label, renderer, threads)
     for r in render_rows:
@@ -300,6 +305,7 @@ def print_tables(render_rows: list[dict], score_rows: list[dict]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Time the renderers and the score; prints the tables and writes ``--out``."""
     ap = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", default="100000,1000000,3000000", help="cloud sizes, comma separated")
     ap.add_argument("--reps", type=int, default=5, help="timed renders per case (median reported)")
