@@ -1,0 +1,45 @@
+"""The ``panicle`` command.
+
+Exit codes: 0 success, 1 a failed check, 2 bad input (one line naming the
+file and the problem on stderr, nothing written).  Bad input is exactly a
+:class:`reconstruct.check.InputError` (its subclasses ``DatasetError``,
+``CloudError`` and ``ReportError`` included); any other exception is a bug and
+surfaces as a traceback (exit 1).
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+import sys
+
+from bench.cli.common import EXIT_BAD_INPUT, EXIT_INTERRUPTED
+from bench.cli.parser import COMMANDS, build_parser
+
+__all__ = ["main", "build_parser", "COMMANDS"]
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one ``panicle`` command line (``sys.argv[1:]`` when ``argv`` is None); returns the exit code."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
+    )
+    # What the command needs is imported only now that it runs: its module by name (pip's command
+    # registry does the same) and the error vocabulary (reconstruct.check imports numpy).  So
+    # `panicle --help` and a usage error answer in a fraction of a second, and the light commands
+    # start without torch, Open3D or scikit-learn, which the heavy commands' modules import at their top.
+    from reconstruct.check import InputError
+
+    try:
+        command = importlib.import_module(COMMANDS[args.command])
+        return int(command.run(args) or 0)
+    except InputError as exc:
+        print(f"panicle {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED

@@ -1,0 +1,11 @@
+"""The exit codes of every command (this module imports nothing: ``panicle --help`` loads it)."""
+
+EXIT_OK = 0
+"""The command did what it was asked."""
+EXIT_CHECK_FAILED = 1
+"""A check ran and failed (``panicle check``: a figure got worse).  Python exits with 1 too on an
+uncaught exception, which is a bug: its traceback is printed."""
+EXIT_BAD_INPUT = 2
+"""Bad input: one line on stderr names the file or option and the problem, nothing is written."""
+EXIT_INTERRUPTED = 130
+"""Ctrl-C: the shell's code for a process ended by SIGINT (128 + 2)."""
