@@ -19,9 +19,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
     submod_attrs={
         "aggregate": ["MeanCI", "ImageMeans", "across_panicles", "image_means", "mean_ci", "panicle_mean"],
         "panicle_score": [
-            "LOWER_IS_BETTER",
             "SEED_COLUMNS",
-            "TABLE_FIELDS",
             "PanicleScore",
             "ScoreConfig",
             "score_panicle",
@@ -38,6 +36,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
             "patch_from_crop",
         ],
         "sampler": ["SamplerConfig", "SeedSample", "candidates", "sample_seeds"],
+        "score_fields": ["LOWER_IS_BETTER", "TABLE_FIELDS"],
         "seed_scores": ["SeedScores", "patch_windows", "score_seed"],
         "similarity": [
             "gradient",

@@ -169,34 +169,6 @@ class PanicleScore:
         return [{k: cols[k][j] for k in SEED_COLUMNS} for j in range(self.n_seeds)]
 
 
-TABLE_FIELDS = (
-    "ab_mse",
-    "ab_ssim",
-    "psnr",
-    "n_seeds",
-    "lovo_ab_mse",
-    "lovo_ab_ssim",
-    "rel_ab_mse",
-    "lovo_rel_ab_mse",
-)
-"""The :class:`PanicleScore` fields that score tables carry: the noise and ablation rows and the report's
-tables."""
-
-LOWER_IS_BETTER = {
-    "ab_mse": True,
-    "ab_ssim": False,
-    "psnr": False,
-    "lovo_ab_mse": True,
-    "lovo_ab_ssim": False,
-    "lovo_psnr": False,
-    "rel_ab_mse": True,
-    "lovo_rel_ab_mse": True,
-}
-"""Which way each score of a :class:`PanicleScore` improves: True where a lower value is a better
-reconstruction (the errors), False where a higher one is (the similarities).  Gates, validation and
-the report take a score's direction from here."""
-
-
 _NO_LOVO = (math.nan, math.nan, math.nan, math.nan)
 """The ``lovo_*`` cells of a seed row when leave-one-view-out was not requested."""
 

@@ -258,6 +258,7 @@ def ring_axis(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 # ------------------------------------------------------------------ working distance
 
+
 def depth_range(poses: np.ndarray, *, rel_margin: float = 0.35) -> tuple[float, float]:
     """Depth interval (m) around the scene centre seen by every camera, +/- ``rel_margin``.
 

@@ -79,8 +79,8 @@ def check_points(points: Any, *, what: str = "points", dims: int = 3, where: str
     bad = ~np.isfinite(arr).all(axis=1)
     if bad.any():
         raise InputError(
-            f"{_prefix(where)}{what} must be finite; {int(bad.sum())} of {arr.shape[0]} rows contain NaN or inf "
-            f"(first: row {int(np.flatnonzero(bad)[0])})"
+            f"{_prefix(where)}{what} must be finite; {int(bad.sum())} of {arr.shape[0]} rows contain "
+            f"NaN or inf (first: row {int(np.flatnonzero(bad)[0])})"
         )
     return arr
 

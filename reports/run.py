@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from metrics.panicle_score import TABLE_FIELDS
+from metrics.score_fields import TABLE_FIELDS
 from reconstruct.check import InputError
 from reconstruct.io import Cloud, read_cloud
 

@@ -16,6 +16,7 @@ import sys
 
 from bench.cli.common import EXIT_BAD_INPUT, EXIT_INTERRUPTED
 from bench.cli.parser import COMMANDS, build_parser
+from reconstruct.check import InputError
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
@@ -28,12 +29,9 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )
-    # What the command needs is imported only now that it runs: its module by name (pip's command
-    # registry does the same) and the error vocabulary (reconstruct.check imports numpy).  So
-    # `panicle --help` and a usage error answer in a fraction of a second, and the light commands
-    # start without torch, Open3D or scikit-learn, which the heavy commands' modules import at their top.
-    from reconstruct.check import InputError
-
+    # The command's module is imported by name only now that it runs (pip's command registry does the
+    # same), so `panicle --help` and a usage error answer in a fraction of a second, and the light
+    # commands start without torch, Open3D or scikit-learn, which the heavy commands' modules import.
     try:
         command = importlib.import_module(COMMANDS[args.command])
         return int(command.run(args) or 0)

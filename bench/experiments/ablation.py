@@ -10,7 +10,7 @@ import numpy as np
 
 from bench.experiments.scoring import SCORES
 from bench.experiments.tables import GT_ERROR_COLUMNS, TRUE_ERRORS, table_csv
-from metrics.panicle_score import TABLE_FIELDS
+from metrics.score_fields import TABLE_FIELDS
 from reports.stats import mean_ci
 
 ABLATION_COLUMNS = (

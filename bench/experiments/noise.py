@@ -28,7 +28,8 @@ from bench.experiments.executor import executor, run_units
 from bench.experiments.reconstruction import panicle_frames, prepare_unit, stereo_units
 from bench.experiments.scoring import score_cloud
 from bench.experiments.tables import GT_ERROR_COLUMNS, table_csv
-from metrics.panicle_score import TABLE_FIELDS, PanicleScore, ScoreConfig
+from metrics.panicle_score import PanicleScore, ScoreConfig
+from metrics.score_fields import TABLE_FIELDS
 from reconstruct.camera import small_transform
 from reconstruct.evaluate import gt_errors
 from reconstruct.frames import FrameCloud

@@ -17,7 +17,8 @@ from typing import Any
 
 from bench.experiments.executor import executor, run_units
 from bench.experiments.scoring import score_cloud, score_json, seed_rows_csv
-from metrics.panicle_score import TABLE_FIELDS, ScoreConfig
+from metrics.panicle_score import ScoreConfig
+from metrics.score_fields import TABLE_FIELDS
 from reconstruct.count import count2d
 from reconstruct.frames import FrameCloud
 from reconstruct.io import Panicle, load_panicle, read_poses, write_json, write_text

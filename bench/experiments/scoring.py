@@ -1,7 +1,7 @@
 """Scoring a cloud for the experiments: the score, its ``score.json`` and per-seed CSV, the score columns.
 
-:data:`SCORES` are the columns of :data:`metrics.panicle_score.TABLE_FIELDS` that are scores (each
-with a direction in :data:`metrics.panicle_score.LOWER_IS_BETTER`; ``n_seeds`` is a count): the
+:data:`SCORES` are the columns of :data:`metrics.score_fields.TABLE_FIELDS` that are scores (each
+with a direction in :data:`metrics.score_fields.LOWER_IS_BETTER`; ``n_seeds`` is a count): the
 scores that the ablation summary averages and that validation correlates with the true error.
 """
 
@@ -12,7 +12,8 @@ import io
 
 import numpy as np
 
-from metrics.panicle_score import LOWER_IS_BETTER, TABLE_FIELDS, PanicleScore, ScoreConfig, score_panicle
+from metrics.panicle_score import PanicleScore, ScoreConfig, score_panicle
+from metrics.score_fields import LOWER_IS_BETTER, TABLE_FIELDS
 from reconstruct.io import Panicle
 from reconstruct.provenance import provenance
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from bench.experiments.tables import TRUE_ERRORS
-from metrics.panicle_score import LOWER_IS_BETTER
+from metrics.score_fields import LOWER_IS_BETTER
 from reports.stats import spearman
 
 VALIDATION_METRICS = (

@@ -43,16 +43,16 @@ import numpy as np
 from bench import synthetic as synth
 from bench.experiments import fuse_and_score, perturb_poses
 from bench.gate.compare import compare_figures
-from metrics.panicle_score import LOWER_IS_BETTER as SCORE_LOWER_IS_BETTER
 from metrics.panicle_score import PanicleScore, ScoreConfig, score_panicle
 from metrics.sampler import SamplerConfig
+from metrics.score_fields import LOWER_IS_BETTER as SCORE_LOWER_IS_BETTER
 from reconstruct.check import DatasetError, InputError
 from reconstruct.io import load_dataset, load_panicle, write_json, write_text
 from reconstruct.pipeline import PipelineConfig, frame_clouds, reconstruct_panicle, variant_config
 from reconstruct.provenance import provenance
 
 SCORE_FIGURES = ("ab_mse", "lovo_ab_mse", "lovo_rel_ab_mse", "ab_ssim", "lovo_ab_ssim")
-"""The scores gated (their direction from :data:`metrics.panicle_score.LOWER_IS_BETTER`)."""
+"""The scores gated (their direction from :data:`metrics.score_fields.LOWER_IS_BETTER`)."""
 ERROR_FIGURES = ("trans_mm_median", "rot_deg_median", "count_rel_error")
 """The true errors gated (true pose error, |count - GT| / GT): lower is better."""
 FIGURES = SCORE_FIGURES + ERROR_FIGURES

@@ -19,11 +19,11 @@ import sys
 from pathlib import Path
 
 from bench.gate.compare import Comparison, compare_figures
-from metrics.panicle_score import LOWER_IS_BETTER
+from metrics.score_fields import LOWER_IS_BETTER
 
 FIGURES = ("ab_mse", "lovo_ab_mse", "ab_ssim", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse")
 """The scores gated, in the order they are printed (their direction from
-:data:`metrics.panicle_score.LOWER_IS_BETTER`).  A figure missing from either file, as in scores made
+:data:`metrics.score_fields.LOWER_IS_BETTER`).  A figure missing from either file, as in scores made
 before it existed, is skipped."""
 
 

@@ -42,8 +42,9 @@ from pathlib import Path
 import numpy as np
 
 from bench.experiments import fuse_and_score, perturb_poses
-from metrics.panicle_score import LOWER_IS_BETTER, ScoreConfig
+from metrics.panicle_score import ScoreConfig
 from metrics.render import get_renderer, prepare_cloud
+from metrics.score_fields import LOWER_IS_BETTER
 from reconstruct import camera as cam
 from reconstruct.evaluate import pose_errors
 from reconstruct.frames import FrameCloud
@@ -52,7 +53,7 @@ from reconstruct.io import Panicle, load_panicle, write_json
 
 SCORES = ("lovo_ab_ssim", "lovo_ab_mse", "lovo_rel_ab_mse", "ab_ssim", "ab_mse")
 """The scores compared, in the order of the table's columns (directions from
-:data:`metrics.panicle_score.LOWER_IS_BETTER`)."""
+:data:`metrics.score_fields.LOWER_IS_BETTER`)."""
 AXIAL_MM = (-0.3, -0.1, 0.1, 0.3)
 """Shifts of every camera along its own optical axis, mm."""
 NOISE_SCALES = (0.25, 0.5, 1.0, 2.0)

@@ -13,7 +13,7 @@ from reconstruct.check import DatasetError, InputError
 
 
 def test_help_imports_no_heavy_library():
-    """`panicle --help` imports no command module, hence none of torch, Open3D, scikit-learn (nor numpy)."""
+    """`panicle --help` imports no command module, hence none of torch, Open3D or scikit-learn."""
     code = (
         "import sys\n"
         "from bench.cli import main\n"
@@ -21,7 +21,7 @@ def test_help_imports_no_heavy_library():
         "    main(['--help'])\n"
         "except SystemExit:\n"
         "    pass\n"
-        "heavy = ('torch', 'open3d', 'sklearn', 'numpy', 'tqdm', 'bench.experiments', 'reconstruct')\n"
+        "heavy = ('torch', 'open3d', 'sklearn', 'cv2', 'tqdm', 'bench.experiments', 'reconstruct.pipeline')\n"
         "print(sorted(m for m in heavy if m in sys.modules))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

@@ -221,7 +221,8 @@ def test_score_tables_share_one_field_list():
     from dataclasses import fields
 
     from bench.experiments import ABLATION_COLUMNS, NOISE_COLUMNS
-    from metrics.panicle_score import TABLE_FIELDS, PanicleScore
+    from metrics.panicle_score import PanicleScore
+    from metrics.score_fields import TABLE_FIELDS
     from reports.sections.scores import SCORE_KEYS
 
     assert set(TABLE_FIELDS) <= {f.name for f in fields(PanicleScore)} and len(set(TABLE_FIELDS)) == len(
@@ -237,7 +238,7 @@ def test_score_tables_share_one_field_list():
 def test_score_lists_derive_from_the_metrics_lists():
     """Lists with an order of their own (validation's rows) hold exactly metrics.panicle_score's scores."""
     from bench.experiments import SCORES, SUMMARY_METRICS, TRUE_ERRORS, VALIDATION_METRICS
-    from metrics.panicle_score import LOWER_IS_BETTER, TABLE_FIELDS
+    from metrics.score_fields import LOWER_IS_BETTER, TABLE_FIELDS
 
     assert SCORES == tuple(f for f in TABLE_FIELDS if f in LOWER_IS_BETTER)
     assert sorted(VALIDATION_METRICS) == sorted(SCORES)

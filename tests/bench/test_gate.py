@@ -164,9 +164,9 @@ def test_score_gate(tmp_path, capsys):
 
 def test_gated_figures_take_their_directions_from_metrics():
     """Both gates list their figures in an order of their own (baseline files, printed lines) and take
-    each score's direction from metrics.panicle_score.LOWER_IS_BETTER."""
+    each score's direction from metrics.score_fields.LOWER_IS_BETTER."""
     from bench.gate import score_gate
-    from metrics.panicle_score import LOWER_IS_BETTER, TABLE_FIELDS
+    from metrics.score_fields import LOWER_IS_BETTER, TABLE_FIELDS
 
     assert gate.FIGURES == (
         "ab_mse",
