@@ -49,7 +49,6 @@ from metrics.render import (
     Renderer,
     get_renderer,
     prepare_cloud,
-    torch_threads,
 )
 from metrics.sampler import SamplerConfig, SeedSample, sample_seeds
 from metrics.seed_scores import patch_windows, score_seed
@@ -94,9 +93,9 @@ class ScoreConfig:
     computed on the unsmoothed patches."""
 
     torch_threads: int | None = 1
-    """torch intra-op threads while scoring (restored after; None = leave torch's setting).  The
-    patch renders are many small tensor ops, which run faster on one thread than spread over busy
-    cores."""
+    """The splat renderer's torch intra-op threads while scoring (restored after; None = leave torch's
+    setting).  The patch renders are many small tensor ops, which run faster on one thread than spread
+    over busy cores."""
 
     def __post_init__(self):
         if self.renderer not in RENDERERS:
@@ -320,9 +319,9 @@ def _score_frames(
     calib = panicle.calib
     camera = (calib.K_left, int(calib.width), int(calib.height))
     load = functools.partial(_load_frame, panicle, frame_ids, config.sampler)
-    threads = config.torch_threads if renderer.name == "splat" else None
     rows: list[tuple] = []
-    with torch_threads(threads), _prefetch_pool(config.prefetch and len(frame_ids) > 1) as pool:
+    prefetch = config.prefetch and len(frame_ids) > 1
+    with renderer.threads(config.torch_threads), _prefetch_pool(prefetch) as pool:
         for i, (seeds, photo) in enumerate(_loaded_frames(load, len(frame_ids), pool)):
             if not seeds:
                 log.debug(

@@ -63,26 +63,36 @@ def shape_text(shape: tuple[int, ...]) -> str:
     return str(tuple(int(s) for s in shape))
 
 
+def _finite_float64(arr: np.ndarray, expected: str, what: str, where: str | None) -> np.ndarray:
+    """``arr`` (already of the right shape) as C-contiguous float64, refusing non-numbers and NaN / inf.
+
+    ``expected`` names the shape in the dtype message; a non-finite value is reported by its row
+    (the first axis), as the count of rows that hold one.
+    """
+    if arr.dtype.kind not in "fiu":
+        raise InputError(f"{_prefix(where)}{what} must be {expected}; got dtype {arr.dtype}")
+    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    bad = ~np.isfinite(arr).all(axis=tuple(range(1, arr.ndim)))
+    if bad.any():
+        rows = "rows contain" if arr.ndim > 1 else "are"
+        first = "row" if arr.ndim > 1 else "index"
+        raise InputError(
+            f"{_prefix(where)}{what} must be finite; {int(bad.sum())} of {arr.shape[0]} {rows} "
+            f"NaN or inf (first: {first} {int(np.flatnonzero(bad)[0])})"
+        )
+    return arr
+
+
 def check_points(points: Any, *, what: str = "points", dims: int = 3, where: str | None = None) -> np.ndarray:
     """Validate an (n, dims) array of finite coordinates (metres); returns it as C-contiguous float64.
 
     Integer coordinates are accepted (and converted); booleans, strings and objects are not.
     """
     arr = np.asarray(points)
+    expected = f"(n, {dims}) float"
     if arr.ndim != 2 or arr.shape[1] != dims:
-        raise InputError(
-            f"{_prefix(where)}{what} must be (n, {dims}) float; got shape {shape_text(arr.shape)}"
-        )
-    if arr.dtype.kind not in "fiu":
-        raise InputError(f"{_prefix(where)}{what} must be (n, {dims}) float; got dtype {arr.dtype}")
-    arr = np.ascontiguousarray(arr, dtype=np.float64)
-    bad = ~np.isfinite(arr).all(axis=1)
-    if bad.any():
-        raise InputError(
-            f"{_prefix(where)}{what} must be finite; {int(bad.sum())} of {arr.shape[0]} rows contain "
-            f"NaN or inf (first: row {int(np.flatnonzero(bad)[0])})"
-        )
-    return arr
+        raise InputError(f"{_prefix(where)}{what} must be {expected}; got shape {shape_text(arr.shape)}")
+    return _finite_float64(arr, expected, what, where)
 
 
 def check_values(values: Any, n: int, *, what: str = "values", where: str | None = None) -> np.ndarray:
@@ -92,16 +102,7 @@ def check_values(values: Any, n: int, *, what: str = "values", where: str | None
         raise InputError(
             f"{_prefix(where)}{what} must be (n,) = ({n},), one per point; got shape {shape_text(arr.shape)}"
         )
-    if arr.dtype.kind not in "fiu":
-        raise InputError(f"{_prefix(where)}{what} must be numbers; got dtype {arr.dtype}")
-    arr = np.ascontiguousarray(arr, dtype=np.float64)
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        raise InputError(
-            f"{_prefix(where)}{what} must be finite; {int(bad.sum())} of {n} are NaN or inf "
-            f"(first: index {int(np.flatnonzero(bad)[0])})"
-        )
-    return arr
+    return _finite_float64(arr, "numbers", what, where)
 
 
 def check_positive(value: Any, *, what: str, where: str | None = None) -> float:

@@ -31,6 +31,6 @@ __getattr__, __dir__, __all__ = _lazy.attach(
             "write_baseline",
             "write_junit",
         ],
-        "compare": ["Comparison", "compare_figures"],
+        "comparison": ["Comparison", "compare_figures"],
     },
 )

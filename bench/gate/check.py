@@ -42,7 +42,7 @@ import numpy as np
 
 from bench import synthetic as synth
 from bench.experiments import fuse_and_score, perturb_poses
-from bench.gate.compare import compare_figures
+from bench.gate.comparison import compare_figures
 from metrics.panicle_score import PanicleScore, ScoreConfig, score_panicle
 from metrics.sampler import SamplerConfig
 from metrics.score_fields import LOWER_IS_BETTER as SCORE_LOWER_IS_BETTER
@@ -255,7 +255,7 @@ def compare(figs: dict, baseline: dict) -> list[dict]:
 
     figs : ``{"<panicle>/<variant>" or "overall/<variant>": {figure: value}}`` (:func:`score_all`).
     baseline : the baseline file's content (:func:`load_baseline`); its figures, tolerances and
-        directions are what is compared (:func:`bench.gate.compare.compare_figures`), in its order.
+        directions are what is compared (:func:`bench.gate.comparison.compare_figures`), in its order.
     Returns one row per figure (``figure``, ``metric``, ``baseline``, ``value``, ``delta``,
     ``tolerance``, ``worse``, ``note``); a group missing from ``figs`` is one worse row.
     """

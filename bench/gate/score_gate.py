@@ -18,7 +18,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from bench.gate.compare import Comparison, compare_figures
+from bench.gate.comparison import Comparison, compare_figures
 from metrics.score_fields import LOWER_IS_BETTER
 
 FIGURES = ("ab_mse", "lovo_ab_mse", "ab_ssim", "lovo_ab_ssim", "rel_ab_mse", "lovo_rel_ab_mse")

@@ -25,40 +25,17 @@ triangles), ``rig`` (cameras and kinematic poses), ``views`` (photos and
 ray-cast truth), ``writer`` (the dataset's files).
 """
 
-from bench.synthetic.botany import PanicleModel, build_panicle
-from bench.synthetic.config import (
-    LIGHTINGS,
-    TIERS,
-    VARIETIES,
-    SynthConfig,
-    Tier,
-    Variety,
-    make_config,
-)
-from bench.synthetic.mesh import SceneMesh, build_scene_mesh
-from bench.synthetic.rig import KinematicPoses, Rig, kinematic_poses, make_rig
-from bench.synthetic.views import centres_seen, raycast_views, render_views
-from bench.synthetic.writer import synth_dataset, synth_panicle
+import lazy_loader as _lazy
 
-__all__ = [
-    "Tier",
-    "TIERS",
-    "Variety",
-    "VARIETIES",
-    "SynthConfig",
-    "LIGHTINGS",
-    "make_config",
-    "PanicleModel",
-    "build_panicle",
-    "SceneMesh",
-    "build_scene_mesh",
-    "Rig",
-    "make_rig",
-    "KinematicPoses",
-    "kinematic_poses",
-    "render_views",
-    "raycast_views",
-    "centres_seen",
-    "synth_panicle",
-    "synth_dataset",
-]
+# Imported on first use, so that importing one module of the package does not import the others.
+__getattr__, __dir__, __all__ = _lazy.attach(
+    __name__,
+    submod_attrs={
+        "botany": ["PanicleModel", "build_panicle"],
+        "config": ["LIGHTINGS", "TIERS", "VARIETIES", "SynthConfig", "Tier", "Variety", "make_config"],
+        "mesh": ["SceneMesh", "build_scene_mesh"],
+        "rig": ["KinematicPoses", "Rig", "kinematic_poses", "make_rig"],
+        "views": ["centres_seen", "raycast_views", "render_views"],
+        "writer": ["synth_dataset", "synth_panicle"],
+    },
+)

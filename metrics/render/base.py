@@ -27,6 +27,7 @@ only the windows of :meth:`Renderer.render_patches`.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -130,6 +131,15 @@ class Renderer:
     def prepare(self, points: Any, colors: Any) -> PreparedCloud:
         """Validate and convert a cloud once (see :func:`prepare_cloud`)."""
         return prepare_cloud(points, colors)
+
+    def threads(self, n: int | None) -> contextlib.AbstractContextManager:
+        """A context in which the back end computes on at most ``n`` threads (None: its own setting).
+
+        Only back ends with a thread pool of their own override it (the splat renderer's torch
+        intra-op threads); here it changes nothing.  Callers limit threads through the renderer, so
+        that they never import a back end's library themselves.
+        """
+        return contextlib.nullcontext()
 
     def render(
         self,

@@ -230,6 +230,10 @@ class SplatRenderer(Renderer):
     def __repr__(self) -> str:
         return f"SplatRenderer(point_size={self.point_size}, device={str(self.device)!r})"
 
+    def threads(self, n: int | None) -> contextlib.AbstractContextManager:
+        """torch's intra-op threads limited to ``n`` inside the block (:func:`torch_threads`)."""
+        return torch_threads(n)
+
     # -- data
 
     def _data(self, cloud: PreparedCloud) -> _SplatData:

@@ -11,33 +11,16 @@
 - `count2d`: the paper's 2D baseline (instances per image, four views 90 degrees apart).
 """
 
-from reconstruct.count.count2d import (
-    Count2DConfig,
-    count2d,
-    fully_inside,
-    image_count,
-    views_90,
-)
-from reconstruct.count.count3d import CountConfig, SeedCount, count_seeds
-from reconstruct.count.density import gaussian_density, gaussian_density_brute
-from reconstruct.count.maxima import algorithm1_literal, local_maxima, local_maxima_indices
-from reconstruct.count.total import TotalConfig, TotalEstimate, estimate_total
+import lazy_loader as _lazy
 
-__all__ = [
-    "local_maxima_indices",
-    "local_maxima",
-    "algorithm1_literal",
-    "gaussian_density",
-    "gaussian_density_brute",
-    "CountConfig",
-    "SeedCount",
-    "count_seeds",
-    "TotalConfig",
-    "TotalEstimate",
-    "estimate_total",
-    "Count2DConfig",
-    "views_90",
-    "image_count",
-    "fully_inside",
-    "count2d",
-]
+# Imported on first use, so that importing one module of the package does not import the others.
+__getattr__, __dir__, __all__ = _lazy.attach(
+    __name__,
+    submod_attrs={
+        "count2d": ["Count2DConfig", "count2d", "fully_inside", "image_count", "views_90"],
+        "count3d": ["CountConfig", "SeedCount", "count_seeds"],
+        "density": ["gaussian_density", "gaussian_density_brute"],
+        "maxima": ["algorithm1_literal", "local_maxima", "local_maxima_indices"],
+        "total": ["TotalConfig", "TotalEstimate", "estimate_total"],
+    },
+)

@@ -49,85 +49,45 @@ poses in the world frame of the priors by applying the rigid transform that best
 camera centres with the prior camera centres (Umeyama, no scale; :func:`anchor_to_priors`).
 """
 
-from reconstruct.register.config import VARIANTS, RegisterConfig, variant
-from reconstruct.register.driver import EdgeResult, Registration, register
-from reconstruct.register.frames import RegFrame, frame_from_depth, make_frame
-from reconstruct.register.graph import GraphEdge, frame_graph
-from reconstruct.register.icp import IcpCloud, icp_clouds, pairwise_icp, prepare_icp_cloud
-from reconstruct.register.landmarks import (
-    LandmarkConfig,
-    Landmarks,
-    empty_landmarks,
-    fit_seed,
-    fit_seeds,
-    frame_landmarks,
-)
-from reconstruct.register.matching import (
-    LandmarkFit,
-    RigidFit,
-    mutual_matches,
-    register_landmarks,
-    rigid_fit,
-    translation_vote,
-)
-from reconstruct.register.pair import PairResult, correction, landmark_pair
-from reconstruct.register.posegraph import (
-    Constraint,
-    GraphResult,
-    anchor_to_priors,
-    chain_poses,
-    fuse_relative,
-    line_process_distance,
-    optimize_pose_graph,
-    prior_information,
-)
-from reconstruct.register.shift import MaskShift, ShiftResult, mask_shift, shift_search
-from reconstruct.register.silhouette import label_image, silhouette_edges, silhouette_incidence
+import lazy_loader as _lazy
 
-__all__ = [
-    "LandmarkConfig",
-    "Landmarks",
-    "empty_landmarks",
-    "label_image",
-    "silhouette_edges",
-    "silhouette_incidence",
-    "fit_seed",
-    "fit_seeds",
-    "frame_landmarks",
-    "LandmarkFit",
-    "mutual_matches",
-    "translation_vote",
-    "RigidFit",
-    "rigid_fit",
-    "register_landmarks",
-    "RegisterConfig",
-    "VARIANTS",
-    "variant",
-    "RegFrame",
-    "make_frame",
-    "frame_from_depth",
-    "GraphEdge",
-    "frame_graph",
-    "MaskShift",
-    "mask_shift",
-    "ShiftResult",
-    "shift_search",
-    "PairResult",
-    "correction",
-    "landmark_pair",
-    "IcpCloud",
-    "prepare_icp_cloud",
-    "icp_clouds",
-    "pairwise_icp",
-    "Constraint",
-    "GraphResult",
-    "optimize_pose_graph",
-    "chain_poses",
-    "anchor_to_priors",
-    "prior_information",
-    "fuse_relative",
-    "line_process_distance",
-    "EdgeResult",
-    "Registration",
-    "register",
-]
+# Imported on first use, so that importing one module of the package does not import the others.
+__getattr__, __dir__, __all__ = _lazy.attach(
+    __name__,
+    submod_attrs={
+        "config": ["VARIANTS", "RegisterConfig", "variant"],
+        "driver": ["EdgeResult", "Registration", "register"],
+        "frames": ["RegFrame", "frame_from_depth", "make_frame"],
+        "graph": ["GraphEdge", "frame_graph"],
+        "icp": ["IcpCloud", "icp_clouds", "pairwise_icp", "prepare_icp_cloud"],
+        "landmarks": [
+            "LandmarkConfig",
+            "Landmarks",
+            "empty_landmarks",
+            "fit_seed",
+            "fit_seeds",
+            "frame_landmarks",
+        ],
+        "matching": [
+            "LandmarkFit",
+            "RigidFit",
+            "mutual_matches",
+            "register_landmarks",
+            "rigid_fit",
+            "translation_vote",
+        ],
+        "pair": ["PairResult", "correction", "landmark_pair"],
+        "posegraph": [
+            "Constraint",
+            "GraphResult",
+            "anchor_to_priors",
+            "chain_poses",
+            "fuse_relative",
+            "line_process_distance",
+            "optimize_pose_graph",
+            "prior_information",
+        ],
+        "shift": ["MaskShift", "ShiftResult", "mask_shift", "shift_search"],
+        "silhouette": ["label_image", "silhouette_edges", "silhouette_incidence"],
+    },
+)

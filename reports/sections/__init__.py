@@ -1,17 +1,14 @@
 """The report's sections, one function each, from a scanned run folder to HTML."""
 
-from reports.sections.counts import section_2d3d, section_counts
-from reports.sections.run_info import header, section_timing
-from reports.sections.scores import section_ablation, section_noise, section_validation
-from reports.sections.views import section_qualitative
+import lazy_loader as _lazy
 
-__all__ = [
-    "section_ablation",
-    "section_noise",
-    "section_validation",
-    "section_counts",
-    "section_2d3d",
-    "section_qualitative",
-    "section_timing",
-    "header",
-]
+# Imported on first use, so that importing one module of the package does not import the others.
+__getattr__, __dir__, __all__ = _lazy.attach(
+    __name__,
+    submod_attrs={
+        "counts": ["section_2d3d", "section_counts"],
+        "run_info": ["header", "section_timing"],
+        "scores": ["section_ablation", "section_noise", "section_validation"],
+        "views": ["section_qualitative"],
+    },
+)

@@ -1,4 +1,4 @@
-"""Renderers (metrics.render) and cloud files (reconstruct.io.cloud).
+"""Renderers (metrics.render).
 
 Oracles: a naive per-point loop written here (independent of metrics.render),
 closed-form projections of single points, and the back ends against each other.
@@ -14,7 +14,6 @@ import pytest
 from metrics import render as R
 from metrics.render import RENDERERS, get_renderer, prepare_cloud
 from reconstruct.camera import look_at, make_K, rigid
-from reconstruct.io import CloudError, read_cloud, write_ply
 
 W, H = 160, 120
 K = make_K(150.0, 155.0, 79.3, 60.2)
@@ -383,92 +382,3 @@ def test_morton_order_is_a_permutation():
     # consecutive points are close: mean step far below the mean distance of random pairs
     step = np.linalg.norm(np.diff(pts[order], axis=0), axis=1).mean()
     assert step < 0.3 * np.linalg.norm(pts[:500] - pts[500:], axis=1).mean()
-
-
-# ---------------------------------------------------------------- cloud files
-
-
-def test_ply_roundtrip_binary(tmp_path):
-    rng = np.random.default_rng(1)
-    pts = rng.normal(size=(100, 3))
-    cols = rng.integers(0, 256, (100, 3), dtype=np.uint8)
-    frame = rng.integers(0, 85, 100)
-    write_ply(tmp_path / "c.ply", pts, cols, frame)
-    c = read_cloud(tmp_path / "c.ply")
-    assert (
-        np.allclose(c.points, pts, atol=1e-6)
-        and np.array_equal(c.colors, cols)
-        and np.array_equal(c.frame, frame)
-    )
-    write_ply(tmp_path / "d.ply", pts, cols)
-    assert read_cloud(tmp_path / "d.ply").frame is None
-    write_ply(
-        tmp_path / "e.ply", np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), np.zeros(0, np.int32)
-    )
-    e = read_cloud(tmp_path / "e.ply", allow_empty=True)
-    assert e.points.shape == (0, 3) and e.frame.shape == (0,)
-    with pytest.raises(CloudError, match="no points"):
-        read_cloud(tmp_path / "e.ply")
-    assert not list(tmp_path.glob(".*tmp*"))  # atomic: no temporary left behind
-
-
-def test_ply_ascii_and_big_endian(tmp_path):
-    ascii_ply = (
-        "ply\nformat ascii 1.0\ncomment made by hand\nelement vertex 2\nproperty float x\nproperty float y\n"
-        "property float z\nproperty float nx\nproperty uchar red\nproperty uchar green\nproperty uchar blue\n"
-        "property int frame\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n"
-        "0.1 0.2 0.3 0 10 20 30 4\n-1 -2 -3 0 255 0 1 7\n"
-    )
-    (tmp_path / "a.ply").write_text(ascii_ply)
-    c = read_cloud(tmp_path / "a.ply")
-    assert np.allclose(c.points, [[0.1, 0.2, 0.3], [-1, -2, -3]])
-    assert c.colors.tolist() == [[10, 20, 30], [255, 0, 1]] and c.frame.tolist() == [4, 7]
-    dt = np.dtype([("x", ">f8"), ("y", ">f8"), ("z", ">f8"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
-    arr = np.array([(1.5, 2.5, 3.5, 1, 2, 3)], dtype=dt)
-    head = "ply\nformat binary_big_endian 1.0\nelement vertex 1\n"
-    head += "property double x\nproperty double y\nproperty double z\n"
-    head += "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
-    (tmp_path / "b.ply").write_bytes(head.encode() + arr.tobytes())
-    c = read_cloud(tmp_path / "b.ply")
-    assert c.points.tolist() == [[1.5, 2.5, 3.5]] and c.colors.tolist() == [[1, 2, 3]]
-
-
-def test_npz_and_pcd(tmp_path):
-    o3d = pytest.importorskip("open3d")
-    pts = np.random.default_rng(2).normal(size=(50, 3))
-    cols = np.random.default_rng(3).integers(0, 256, (50, 3), dtype=np.uint8)
-    np.savez(tmp_path / "c.npz", points=pts, colors=cols, frame=np.arange(50))
-    c = read_cloud(tmp_path / "c.npz")
-    assert np.array_equal(c.points, pts) and np.array_equal(c.frame, np.arange(50))
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    pcd.colors = o3d.utility.Vector3dVector(cols / 255.0)
-    o3d.io.write_point_cloud(str(tmp_path / "c.pcd"), pcd)
-    c = read_cloud(tmp_path / "c.pcd")
-    assert np.allclose(c.points, pts, atol=1e-6) and np.array_equal(c.colors, cols) and c.frame is None
-
-
-def test_cloud_errors_name_the_file(tmp_path):
-    good = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
-    rgb = "property uchar red\nproperty uchar green\nproperty uchar blue\n"
-    truncated = "ply\nformat binary_little_endian 1.0\nelement vertex 9\n"
-    truncated += "property float x\nproperty float y\nproperty float z\nend_header\n\x00\x00"
-    cases = {
-        "missing.ply": (None, "file not found"),
-        "nocolor.ply": (good + "end_header\n1 2 3\n", "no colours"),
-        "nan.ply": (good + rgb + "end_header\nnan 2 3 1 1 1\n", "NaN"),
-        "empty.ply": (good.replace("vertex 1", "vertex 0") + "end_header\n", "no points"),
-        "trunc.ply": (truncated, "truncated"),
-        "junk.ply": ("hello", "not a PLY"),
-        "c.xyz": ("1 2 3", "unknown cloud format"),
-        "bad.npz": ("not a zip", "corrupt NPZ"),
-        "bad.pcd": ("garbage", "corrupt PCD"),
-    }  # fmt: skip
-    for name, (text, msg) in cases.items():
-        path = tmp_path / name
-        if text is not None:
-            path.write_text(text)
-        with pytest.raises(CloudError, match=msg) as err:
-            read_cloud(path)
-        assert str(path) in str(err.value) and "\n" not in str(err.value)
-    with pytest.raises(ValueError, match="no colours"):
-        write_ply(tmp_path / "x.ply", np.zeros((2, 3)), None)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import os
 
 import numpy as np
 import pytest
@@ -25,7 +24,6 @@ from reconstruct.count import (
     count_seeds,
     gaussian_density_brute,
 )
-from reconstruct.io import write_seed_sites_ply
 
 
 # --------------------------------------------------------------------------- #
@@ -383,47 +381,3 @@ def test_result_json_and_immutability():
 # --------------------------------------------------------------------------- #
 # PLY output
 # --------------------------------------------------------------------------- #
-def _read_ascii_ply(path):
-    with open(path, encoding="ascii") as fh:
-        lines = fh.read().splitlines()
-    end = lines.index("end_header")
-    header = lines[:end]
-    assert header[0] == "ply" and "format ascii 1.0" in header
-    n = int(next(h for h in header if h.startswith("element vertex")).split()[-1])
-    assert [h for h in header if h.startswith("property")] == [
-        "property float x",
-        "property float y",
-        "property float z",
-    ]
-    body = lines[end + 1 :]
-    assert len(body) == n
-    return np.array([[float(v) for v in row.split()] for row in body]).reshape(n, 3)
-
-
-def test_write_seed_sites_ply_round_trip(tmp_path):
-    import open3d as o3d
-
-    rng = np.random.default_rng(0)
-    sites = rng.uniform(-0.1, 0.3, (17, 3))
-    path = tmp_path / "sites.ply"
-    (tmp_path / "sites.ply").write_text("old content")  # replaced atomically
-    assert write_seed_sites_ply(path, sites) == path
-    got = _read_ascii_ply(path)
-    # %.9g is exact for float32
-    np.testing.assert_array_equal(got.astype(np.float32), sites.astype(np.float32))
-    cloud = o3d.io.read_point_cloud(str(path))
-    np.testing.assert_allclose(np.asarray(cloud.points), sites, rtol=0, atol=1e-7)
-    assert sorted(os.listdir(tmp_path)) == ["sites.ply"]  # no temp file left
-    assert oct(path.stat().st_mode & 0o777) == "0o644"
-    write_seed_sites_ply(str(path), np.empty((0, 3)))
-    assert _read_ascii_ply(path).shape == (0, 3)
-
-
-def test_write_seed_sites_ply_rejects_bad_input(tmp_path):
-    with pytest.raises(ValueError, match="folder .* does not exist"):
-        write_seed_sites_ply(tmp_path / "missing" / "s.ply", np.zeros((1, 3)))
-    with pytest.raises(ValueError, match=r"sites must be finite; 1 of \d+ rows contain NaN"):
-        write_seed_sites_ply(tmp_path / "s.ply", np.array([[0.0, np.nan, 0]]))
-    with pytest.raises(ValueError, match=r"sites must be \(n, 3\) float; got shape"):
-        write_seed_sites_ply(tmp_path / "s.ply", np.zeros((2, 2)))
-    assert os.listdir(tmp_path) == []
