@@ -4,22 +4,32 @@ A stereo pair from a calibrated rig becomes a coloured point cloud in the
 **left camera frame** (OpenCV: x right, y down, z forward, metres), each
 point labelled with the seed instance of the left-image mask it came from
 and that instance's confidence (:func:`frame_cloud`; :func:`depth_frame_cloud`
-does the same from a depth map).  The pipeline caches these clouds, one
-``.npz`` per frame (:func:`save_frame_cloud`, :func:`load_frame_cloud`).
+does the same from a depth map).  :func:`frame_clouds` makes every frame's cloud of a panicle and
+caches them, one ``.npz`` per frame (:func:`save_frame_cloud`, :func:`load_frame_cloud`) in a folder
+named after the settings they depend on (:func:`frames_key`), so that every ablation variant, the
+noise harness and a resumed run reuse them.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import logging
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
 from reconstruct import camera as cam
-from reconstruct.check import InputError
-from reconstruct.io import Calibration, atomic_path
+from reconstruct.camera import depth_range
+from reconstruct.check import DatasetError, InputError
+from reconstruct.io import Calibration, Panicle, atomic_path, load_depth, monocular_problem
 from reconstruct.io.depth import load_disparity
+from reconstruct.provenance import config_dict
 from reconstruct.rectify import Rectified, check_calib_size, check_pair, rectify_pair
+from reconstruct.segment import SegmentConfig, frame_instances
 from reconstruct.stereo import (
     StereoConfig,
     bright_pixels,
@@ -27,6 +37,8 @@ from reconstruct.stereo import (
     disparity_in_roi,
     disparity_range,
 )
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -336,4 +348,117 @@ def depth_frame_cloud(
         frame=int(frame_index),
         instance=inst,
         score=score,
+    )
+
+
+class FrameSettings(Protocol):
+    """The settings a frame cloud depends on; a :class:`reconstruct.pipeline.PipelineConfig` has them."""
+
+    @property
+    def stereo(self) -> StereoConfig:
+        """Stereo matching (its disparity range is fitted to the panicle when ``fit_depth_range``)."""
+
+    @property
+    def segment(self) -> SegmentConfig:
+        """Seed instances: the dataset's masks or the built-in segmenter."""
+
+    @property
+    def fit_depth_range(self) -> bool:
+        """Fit the stereo disparity range to the depth range the poses imply."""
+
+    @property
+    def depth_dir(self) -> Path | None:
+        """Per-frame depth maps ``<depth_dir>/<frame id>.npy`` used instead of stereo, or None."""
+
+
+# ------------------------------------------------------------------ the frames of a panicle
+
+
+def frames_key(config: FrameSettings) -> str:
+    """Short hash of the settings a frame cloud depends on (stereo, segmentation), naming its cache folder."""
+    text = json.dumps(
+        {
+            "stereo": config_dict(config.stereo),
+            "segment": config_dict(config.segment),
+            "fit_depth_range": config.fit_depth_range,
+            "depth_dir": str(config.depth_dir),
+        },
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha1(text.encode()).hexdigest()[:12]
+
+
+def frame_clouds(
+    panicle: Panicle,
+    config: FrameSettings,
+    cache_dir: Path | None = None,
+    progress: Callable[[], None] | None = None,
+    only: Sequence[int] | None = None,
+) -> list[FrameCloud]:
+    """Stereo clouds of every frame (left camera frame), from the cache when present.
+
+    The cache lives in ``cache_dir/<frames_key(config)>/<frame id>.npz``, so
+    runs with other stereo or segmentation settings never read each other's
+    clouds. Frames without valid depth or without seeds are kept (empty or
+    seedless) with a warning; the caller decides whether enough frames remain.
+    ``only``: the indices of the frames to make (and return), e.g. one chunk
+    of a panicle's frames per worker; the cache is the same.
+    """
+    if panicle.calib.monocular and config.depth_dir is None:
+        raise DatasetError(monocular_problem(panicle.root / "calib.json"))
+    if cache_dir is not None:
+        cache_dir = Path(cache_dir) / frames_key(config)
+    stereo = config.stereo
+    if config.fit_depth_range and stereo.backend == "sgbm":
+        stereo = stereo.for_calibration(panicle.calib, depth_range(panicle.poses))
+    out = []
+    for i, fid in enumerate(panicle.frame_ids):
+        if only is not None and i not in only:
+            continue
+        path = cache_dir / f"{fid}.npz" if cache_dir else None
+        if path is not None and path.is_file():
+            fc = load_frame_cloud(path)
+        else:
+            fc = _make_frame_cloud(panicle, i, config, stereo)
+            if path is not None:
+                save_frame_cloud(path, fc)
+        out.append(fc)
+        if len(fc.points) == 0:
+            log.warning("%s frame %s: no valid disparity; frame skipped", panicle.id, fid)
+        elif not np.any(fc.instance > 0):
+            log.warning("%s frame %s: no seeds in this frame", panicle.id, fid)
+        if progress:
+            progress()
+    return out
+
+
+def _make_frame_cloud(panicle: Panicle, i: int, config: FrameSettings, stereo: StereoConfig) -> FrameCloud:
+    """The cloud of frame ``i``: its seed instances, then stereo (``stereo``) or its depth map.
+
+    ``stereo`` is ``config.stereo`` with the disparity range fitted to the panicle.
+    """
+    fid = panicle.frame_ids[i]
+    if not panicle.right_path(fid).is_file() and stereo.backend == "sgbm" and config.depth_dir is None:
+        raise DatasetError(
+            f"{panicle.right_path(fid)}: missing right image; stereo needs both images "
+            "(or give --disparity-dir with precomputed disparities)"
+        )
+    seg = frame_instances(panicle, fid, config.segment)
+    left = panicle.load_left(fid)
+    if config.depth_dir is not None:
+        depth = load_depth(Path(config.depth_dir), fid, left.shape[:2])
+        return depth_frame_cloud(
+            left, depth, panicle.calib.K_left, frame_index=i, mask=seg.mask, scores=seg.scores
+        )
+    right = panicle.load_right(fid) if stereo.backend == "sgbm" else left
+    return frame_cloud(
+        left,
+        right,
+        panicle.calib,
+        frame_index=i,
+        mask=seg.mask,
+        scores=seg.scores,
+        config=stereo,
+        frame_id=fid,
     )

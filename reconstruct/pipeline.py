@@ -15,27 +15,21 @@ folder"); :func:`recount_folder` counts a finished one again.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import time
-from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from reconstruct import camera as cam
-from reconstruct.camera import depth_range
 from reconstruct.check import DatasetError, InputError
 from reconstruct.count import CountConfig, TotalConfig, count_seeds, estimate_total
 from reconstruct.evaluate import gt_errors
-from reconstruct.frames import FrameCloud, depth_frame_cloud, frame_cloud, load_frame_cloud, save_frame_cloud
+from reconstruct.frames import FrameCloud
 from reconstruct.fuse import FuseConfig, FusedCloud, fuse, seed_centres
 from reconstruct.io import (
     Panicle,
-    load_depth,
-    monocular_problem,
     read_cloud,
     read_poses,
     read_seed_centres,
@@ -46,9 +40,9 @@ from reconstruct.io import (
     write_seed_sites_ply,
     write_text,
 )
-from reconstruct.provenance import config_dict, provenance
+from reconstruct.provenance import provenance
 from reconstruct.register import VARIANTS, RegisterConfig, make_frame, register
-from reconstruct.segment import SegmentConfig, frame_instances
+from reconstruct.segment import SegmentConfig
 from reconstruct.stereo import StereoConfig
 
 log = logging.getLogger(__name__)
@@ -102,96 +96,6 @@ def _register_overrides(reg: RegisterConfig) -> dict:
         for k in reg.__dataclass_fields__
         if k not in switches and getattr(reg, k) != getattr(default, k)
     }
-
-
-def frames_key(config: PipelineConfig) -> str:
-    """Short hash of the settings a frame cloud depends on (stereo, segmentation), naming its cache folder."""
-    text = json.dumps(
-        {
-            "stereo": config_dict(config.stereo),
-            "segment": config_dict(config.segment),
-            "fit_depth_range": config.fit_depth_range,
-            "depth_dir": str(config.depth_dir),
-        },
-        sort_keys=True,
-        default=str,
-    )
-    return hashlib.sha1(text.encode()).hexdigest()[:12]
-
-
-def frame_clouds(
-    panicle: Panicle,
-    config: PipelineConfig,
-    cache_dir: Path | None = None,
-    progress: Callable[[], None] | None = None,
-    only: Sequence[int] | None = None,
-) -> list[FrameCloud]:
-    """Stereo clouds of every frame (left camera frame), from the cache when present.
-
-    The cache lives in ``cache_dir/<frames_key(config)>/<frame id>.npz``, so
-    runs with other stereo or segmentation settings never read each other's
-    clouds. Frames without valid depth or without seeds are kept (empty or
-    seedless) with a warning; the caller decides whether enough frames remain.
-    ``only``: the indices of the frames to make (and return), e.g. one chunk
-    of a panicle's frames per worker; the cache is the same.
-    """
-    if panicle.calib.monocular and config.depth_dir is None:
-        raise DatasetError(monocular_problem(panicle.root / "calib.json"))
-    if cache_dir is not None:
-        cache_dir = Path(cache_dir) / frames_key(config)
-    stereo = config.stereo
-    if config.fit_depth_range and stereo.backend == "sgbm":
-        stereo = stereo.for_calibration(panicle.calib, depth_range(panicle.poses))
-    out = []
-    for i, fid in enumerate(panicle.frame_ids):
-        if only is not None and i not in only:
-            continue
-        path = cache_dir / f"{fid}.npz" if cache_dir else None
-        if path is not None and path.is_file():
-            fc = load_frame_cloud(path)
-        else:
-            fc = _make_frame_cloud(panicle, i, config, stereo)
-            if path is not None:
-                save_frame_cloud(path, fc)
-        out.append(fc)
-        if len(fc.points) == 0:
-            log.warning("%s frame %s: no valid disparity; frame skipped", panicle.id, fid)
-        elif not np.any(fc.instance > 0):
-            log.warning("%s frame %s: no seeds in this frame", panicle.id, fid)
-        if progress:
-            progress()
-    return out
-
-
-def _make_frame_cloud(panicle: Panicle, i: int, config: PipelineConfig, stereo: StereoConfig) -> FrameCloud:
-    """The cloud of frame ``i``: its seed instances, then stereo (``stereo``) or its depth map.
-
-    ``stereo`` is ``config.stereo`` with the disparity range fitted to the panicle.
-    """
-    fid = panicle.frame_ids[i]
-    if not panicle.right_path(fid).is_file() and stereo.backend == "sgbm" and config.depth_dir is None:
-        raise DatasetError(
-            f"{panicle.right_path(fid)}: missing right image; stereo needs both images "
-            "(or give --disparity-dir with precomputed disparities)"
-        )
-    seg = frame_instances(panicle, fid, config.segment)
-    left = panicle.load_left(fid)
-    if config.depth_dir is not None:
-        depth = load_depth(Path(config.depth_dir), fid, left.shape[:2])
-        return depth_frame_cloud(
-            left, depth, panicle.calib.K_left, frame_index=i, mask=seg.mask, scores=seg.scores
-        )
-    right = panicle.load_right(fid) if stereo.backend == "sgbm" else left
-    return frame_cloud(
-        left,
-        right,
-        panicle.calib,
-        frame_index=i,
-        mask=seg.mask,
-        scores=seg.scores,
-        config=stereo,
-        frame_id=fid,
-    )
 
 
 # ------------------------------------------------------------------ one reconstruction

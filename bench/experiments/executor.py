@@ -19,7 +19,6 @@ from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import cv2
-import torch
 from tqdm import tqdm
 
 log = logging.getLogger(__name__)
@@ -77,9 +76,13 @@ def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[cf.Executo
 
 
 def _worker_init() -> None:
-    """Start-up of a pool worker: one thread for torch and OpenCV (the pool is the parallelism)."""
+    """Start-up of a pool worker: one thread for OpenCV (the pool is the parallelism).
+
+    torch, OpenMP, BLAS and llvmpipe take their one thread from the environment the pool was started
+    with (:data:`_THREAD_VARS`; torch reads ``OMP_NUM_THREADS`` when it is imported), so a worker that
+    never scores does not import torch.
+    """
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-    torch.set_num_threads(1)
     cv2.setNumThreads(1)  # OpenCV's own thread pool ignores OMP_NUM_THREADS
 
 

@@ -20,12 +20,12 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from bench.experiments.executor import executor, run_units
-from bench.experiments.reconstruction import panicle_frames, prepare_unit, stereo_units
+from bench.experiments.frames import panicle_frames, prepare_unit, stereo_units
 from bench.experiments.scoring import score_cloud
 from bench.experiments.tables import GT_ERROR_COLUMNS, table_csv
 from metrics.panicle_score import PanicleScore, ScoreConfig
@@ -35,7 +35,9 @@ from reconstruct.evaluate import gt_errors
 from reconstruct.frames import FrameCloud
 from reconstruct.fuse import FuseConfig, FusedCloud, fuse
 from reconstruct.io import Panicle, write_json, write_text
-from reconstruct.pipeline import PipelineConfig
+
+if TYPE_CHECKING:  # only an annotation here: the pipeline's registration and counting are not needed
+    from reconstruct.pipeline import PipelineConfig
 
 TRANS_SIGMA_M = 0.0004
 """Translation noise per axis at scale 1 (the paper: 0.4 mm)."""

@@ -16,75 +16,17 @@ from pathlib import Path
 from typing import Any
 
 from bench.experiments.executor import executor, run_units
+from bench.experiments.frames import panicle_frames, prepare_unit, stereo_units
 from bench.experiments.scoring import score_cloud, score_json, seed_rows_csv
 from metrics.panicle_score import ScoreConfig
 from metrics.score_fields import TABLE_FIELDS
-from reconstruct.count import count2d
-from reconstruct.frames import FrameCloud
-from reconstruct.io import Panicle, load_panicle, read_poses, write_json, write_text
+from reconstruct.io import write_json, write_text
 from reconstruct.pipeline import (
     PipelineConfig,
-    frame_clouds,
     reconstruct_panicle,
     variant_config,
     write_reconstruction,
 )
-
-# ------------------------------------------------------------------ shared pieces
-
-
-def open_panicle(dataset: str, pid: str, require_right: bool = True) -> Panicle:
-    """The panicle folder ``dataset/pid``, loaded (``require_right``: its right images must exist)."""
-    return load_panicle(Path(dataset) / pid, require_right=require_right)
-
-
-def panicle_frames(
-    dataset: str, run: str, pid: str, base: PipelineConfig, only: Sequence[int] | None = None
-) -> tuple[Panicle, list[FrameCloud]]:
-    """A panicle and its per-frame clouds (all, or the frames ``only``), cached in ``run/pid/_frames``.
-
-    Right images are needed only where SGBM stereo makes the depth (not with precomputed
-    disparities or depth maps).
-    """
-    p = open_panicle(dataset, pid, require_right=base.stereo.backend == "sgbm" and base.depth_dir is None)
-    frames = frame_clouds(
-        p, base, cache_dir=Path(run) / pid / "_frames", only=None if only is None else set(only)
-    )
-    return p, frames
-
-
-def prepare_frames(dataset: str, run: str, pid: str, base, only: Sequence[int] | None = None) -> int:
-    """Per-frame clouds (cached) of one panicle, or of the frames ``only``, and the 2D count baseline
-    (``count2d.json``, with the first chunk); returns the number of frames made."""
-    p, frames = panicle_frames(dataset, run, pid, base, only)
-    c2 = Path(run) / pid / "count2d.json"
-    if (only is None or 0 in only) and not c2.is_file():
-        write_json(c2, count2d(p, base.segment))
-    return len(frames)
-
-
-def prepare_unit(args: tuple) -> int:
-    """:func:`prepare_frames` of one :func:`stereo_units` tuple (a picklable unit function)."""
-    return prepare_frames(*args)
-
-
-def stereo_units(dataset: Path, run: Path, pids: Sequence[str], base, jobs: int) -> list[tuple]:
-    """Stereo work of ``pids`` cut into frame chunks: with fewer panicles than twice the workers, each
-    panicle's frames are split (contiguously) so that every worker has work; else one unit per panicle.
-
-    Each unit is ``(dataset, run, pid, base, frame indices or None)``: the arguments of
-    :func:`prepare_frames`.
-    """
-    per = max(1, -(-2 * max(1, jobs) // max(1, len(pids))))
-    out = []
-    for pid in pids:
-        n = len(read_poses(Path(dataset) / pid / "poses.json"))
-        k = min(per, n)
-        for c in range(k):
-            idx = list(range(c * n // k, (c + 1) * n // k))
-            out.append((str(dataset), str(run), pid, base, None if k == 1 else idx))
-    return out
-
 
 # ------------------------------------------------------------------ reconstruct + score (ablation units)
 

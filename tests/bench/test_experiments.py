@@ -48,9 +48,10 @@ def frames_run(tiny_dataset, tmp_path_factory):
 
 def test_scale_zero_reproduces_the_unperturbed_score(tiny_dataset, frames_run):
     from metrics.panicle_score import ScoreConfig
+    from reconstruct.frames import frame_clouds
     from reconstruct.fuse import fuse
     from reconstruct.io import load_panicle
-    from reconstruct.pipeline import PipelineConfig, frame_clouds
+    from reconstruct.pipeline import PipelineConfig
 
     base, score = PipelineConfig(), ScoreConfig()
     row = harness.noise_unit(
@@ -314,9 +315,10 @@ def test_perturb_poses_right_multiplies_the_noise_transforms():
 
 
 def test_fuse_and_score_skips_what_is_not_asked_for(tiny_dataset, frames_run):
+    from reconstruct.frames import frame_clouds
     from reconstruct.fuse import fuse
     from reconstruct.io import load_panicle
-    from reconstruct.pipeline import PipelineConfig, frame_clouds
+    from reconstruct.pipeline import PipelineConfig
 
     base = PipelineConfig()
     p = load_panicle(tiny_dataset / "p000")

@@ -13,9 +13,10 @@ import pytest
 from bench.cli import main
 from reconstruct.camera import depth_range, look_at, optical_axes_point
 from reconstruct.count import count_seeds
+from reconstruct.frames import frame_clouds
 from reconstruct.fuse import fuse, seed_centres
 from reconstruct.io import load_panicle, read_cloud
-from reconstruct.pipeline import VARIANT_NAMES, PipelineConfig, frame_clouds, variant_config
+from reconstruct.pipeline import VARIANT_NAMES, PipelineConfig, variant_config
 
 
 def test_variants_are_configs():

@@ -502,7 +502,8 @@ def test_variant_switches_take_effect(tiny_frames):
 def tiny_stereo_frames(tiny_panicle):
     """SGBM frame clouds of tiny p000 (the pipeline's stereo and dataset masks), as the pipeline
     registers them."""
-    from reconstruct.pipeline import PipelineConfig, frame_clouds
+    from reconstruct.frames import frame_clouds
+    from reconstruct.pipeline import PipelineConfig
 
     p = tiny_panicle
     clouds = frame_clouds(p, PipelineConfig())
