@@ -7,7 +7,7 @@ graph LM) -> fusion (``reconstruct.fuse``) -> counting (``reconstruct.count``).
 
 A variant is a :class:`PipelineConfig` (:func:`variant_config`); nothing
 branches on the variant's name. Per-frame clouds do not depend on the
-variant and are cached once per panicle (:func:`frame_clouds`), so the five
+variant and are cached once per panicle (:func:`reconstruct.frames.frame_clouds`), so the five
 variants, the noise harness and a resumed run all reuse them.
 :func:`write_reconstruction` writes a run folder (``docs/design.md``, "The run
 folder"); :func:`recount_folder` counts a finished one again.
