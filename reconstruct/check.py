@@ -116,6 +116,34 @@ def check_positive(value: Any, *, what: str, where: str | None = None) -> float:
     return v
 
 
+def check_labels(
+    labels: Any, n: int, *, what: str = "labels", where: str | None = None, upper: int | None = None
+) -> np.ndarray:
+    """Validate one integer label per point (a frame index, a cluster, an instance); returns (n,) int64.
+
+    ``upper``: the labels must then index something of that length, ``0 <= label < upper``.
+    """
+    arr = np.asarray(labels)
+    if arr.shape != (n,) or arr.dtype.kind not in "iu":
+        raise InputError(
+            f"{_prefix(where)}{what} must be (n,) = ({n},) integers; got shape {shape_text(arr.shape)}, "
+            f"dtype {arr.dtype}"
+        )
+    arr = arr.astype(np.int64, copy=False)
+    if upper is not None and arr.size and (arr.min() < 0 or arr.max() >= upper):
+        raise InputError(
+            f"{_prefix(where)}{what} must lie in [0, {upper}); got range [{arr.min()}, {arr.max()}]"
+        )
+    return arr
+
+
+def check_int(value: Any, *, what: str, minimum: int, where: str | None = None) -> int:
+    """Validate an integer (not a bool) of at least ``minimum``; returns it as an int."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise InputError(f"{_prefix(where)}{what} must be an integer >= {minimum}; got {value!r}")
+    return int(value)
+
+
 def check_colors(colors: Any, n: int, *, what: str = "colors") -> np.ndarray:
     """Validate (n, 3) RGB colours: uint8, or float in [0, 1] (scaled by 255 and rounded).  Returns uint8."""
     arr = np.asarray(colors)
