@@ -10,7 +10,6 @@ are replaced together or not at all
 
 from __future__ import annotations
 
-import json
 import logging
 import warnings
 from collections.abc import Callable
@@ -23,6 +22,7 @@ from pycocotools import mask as mask_utils
 from reconstruct.check import DatasetError
 from reconstruct.io.dataset import Panicle, load_panicle
 from reconstruct.io.files import staged_subfolders, write_json, write_png
+from reconstruct.io.formats import read_json
 
 log = logging.getLogger(__name__)
 
@@ -169,13 +169,12 @@ def import_coco(
 
 
 def _read_instances(annotations: Path) -> dict:
-    """The parsed COCO instances file: an object with ``images`` and ``annotations`` lists."""
-    if not annotations.is_file():
-        raise DatasetError(f"{annotations}: file not found")
-    try:
-        data = json.loads(annotations.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DatasetError(f"{annotations}: corrupt JSON ({exc})") from None
+    """The parsed COCO instances file: an object with ``images`` and ``annotations`` lists.
+
+    A missing or corrupt file is refused by :func:`~reconstruct.io.formats.read_json`; the shape
+    is checked here.
+    """
+    data = read_json(annotations)
     if not isinstance(data, dict) or not all(
         isinstance(data.get(k), list) for k in ("images", "annotations")
     ):
