@@ -21,7 +21,7 @@ from pycocotools import mask as mask_utils
 
 from reconstruct.check import DatasetError
 from reconstruct.io.dataset import Panicle, load_panicle
-from reconstruct.io.files import staged_subfolders, write_json, write_png
+from reconstruct.io.files import progress_bar, staged_subfolders, write_json, write_png
 from reconstruct.io.formats import read_json
 
 log = logging.getLogger(__name__)
@@ -140,20 +140,17 @@ def import_coco(
     if not replace:
         _refuse_existing(panicle_dir)
     empty = [fid for fid in panicle.frame_ids if not per_frame[fid]]
-    bar = progress_factory(len(panicle.frame_ids)) if progress_factory else None
-    try:
-        with staged_subfolders(panicle_dir, ("masks", "scores")) as stage:
-            (stage / "masks").mkdir()
-            (stage / "scores").mkdir()
-            for fid in panicle.frame_ids:
-                mask, scores = _frame_mask(annotations, per_frame[fid], frame_image.get(fid), (h, w))
-                write_png(stage / "masks" / f"{fid}.png", mask)
-                write_json(stage / "scores" / f"{fid}.json", scores)
-                if bar is not None:
-                    bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
+    with (
+        progress_bar(progress_factory, len(panicle.frame_ids)) as bar,
+        staged_subfolders(panicle_dir, ("masks", "scores")) as stage,
+    ):
+        (stage / "masks").mkdir()
+        (stage / "scores").mkdir()
+        for fid in panicle.frame_ids:
+            mask, scores = _frame_mask(annotations, per_frame[fid], frame_image.get(fid), (h, w))
+            write_png(stage / "masks" / f"{fid}.png", mask)
+            write_json(stage / "scores" / f"{fid}.json", scores)
+            bar.update(1)
     if empty:
         log.info(
             "%d of %d frames have no %s annotations (all-zero masks)",

@@ -12,13 +12,12 @@ on the model's unit, stereo reconstruction does (``scale``).
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import logging
 import math
 import shutil
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,7 +33,7 @@ from reconstruct.io.colmap_model import (
     read_colmap_model,
 )
 from reconstruct.io.dataset import validate_panicle
-from reconstruct.io.files import staged_folder, write_json, write_png, write_text
+from reconstruct.io.files import progress_bar, staged_folder, write_json, write_png, write_text
 from reconstruct.io.formats import Calibration, read_calib, read_png_header, write_poses
 
 log = logging.getLogger(__name__)
@@ -98,10 +97,8 @@ def import_colmap(
     calib, rights = _calibration(rig, right_dir, images, K, size, cams_file)
     skipped = _unregistered_images(images_dir, sources)
     poses = np.stack([colmap_T_world_cam(im, scale) for im in images])
-    bar = progress_factory(len(ids) * (2 if rights else 1)) if progress_factory else None
-    if out.exists():
-        raise DatasetError(f"{out}: already exists; import into a new folder (or delete it first)")
-    with staged_folder(out) as tmp, _closing(bar):
+    steps = len(ids) * (2 if rights else 1)
+    with staged_folder(out, action="import") as tmp, progress_bar(progress_factory, steps) as bar:
         for sub, srcs, what in (("left", sources, str(cams_file)), ("right", rights, str(rig))):
             _copy_images(tmp / sub, ids, srcs, size, what, bar)
         source = {
@@ -246,8 +243,7 @@ def _copy_images(
     folder.mkdir()
     for fid, src in zip(ids, sources):
         _copy_image(src, folder / f"{fid}.png", size, what)
-        if bar is not None:
-            bar.update(1)
+        bar.update(1)
 
 
 def _copy_image(src: Path, dst: Path, size: tuple[int, int], what: str) -> None:
@@ -281,16 +277,6 @@ def _write_metadata(
     problems = validate_panicle(tmp, require_right=not calib.monocular)
     if problems:
         raise DatasetError(problems[0].replace(str(tmp), str(out)))
-
-
-@contextlib.contextmanager
-def _closing(bar) -> Iterator[None]:
-    """Close the progress bar ``bar`` (None: nothing) when the block ends."""
-    try:
-        yield
-    finally:
-        if bar is not None:
-            bar.close()
 
 
 def _register_in_table(dataset: Path, pid: str) -> bool:

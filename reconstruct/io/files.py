@@ -6,7 +6,9 @@ target only when complete, so an interrupted run never leaves a partial file
 (and a resumed run can trust that any file present is whole).  Folders that
 must appear whole (an imported panicle, a panicle's ``masks/`` and
 ``scores/``) are built in a staging folder and moved into place with
-:func:`staged_folder` and :func:`staged_subfolders`.
+:func:`staged_folder` and :func:`staged_subfolders`; :func:`progress_bar` is
+the optional progress bar of the writers that take a ``progress_factory``
+(the importers).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -59,7 +61,7 @@ def atomic_path(path: str | os.PathLike, *, mode: int | None = None) -> Iterator
 
 
 @contextlib.contextmanager
-def staged_folder(target: str | os.PathLike) -> Iterator[Path]:
+def staged_folder(target: str | os.PathLike, *, action: str = "write") -> Iterator[Path]:
     """Yield a temporary folder beside ``target``; rename it onto ``target`` on success.
 
     On any error the temporary folder is removed, and so are the parent
@@ -70,6 +72,9 @@ def staged_folder(target: str | os.PathLike) -> Iterator[Path]:
     ----------
     target : str or PathLike
         The folder to create; it must not exist.
+    action : str
+        What the caller does, for the message when ``target`` exists
+        (``"<target>: already exists; <action> into a new folder (or delete it first)"``).
 
     Raises
     ------
@@ -78,7 +83,7 @@ def staged_folder(target: str | os.PathLike) -> Iterator[Path]:
     """
     target = Path(target)
     if target.exists():
-        raise DatasetError(f"{target}: already exists; write into a new folder (or delete it first)")
+        raise DatasetError(f"{target}: already exists; {action} into a new folder (or delete it first)")
     created: list[Path] = []
     parent = target.parent
     while not parent.exists():
@@ -124,6 +129,35 @@ def staged_subfolders(folder: str | os.PathLike, names: tuple[str, ...]) -> Iter
         _swap_in(stage, folder, names)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+
+
+class _NoProgress:
+    """The progress bar of a caller that gave none: shows nothing."""
+
+    def update(self, n: int) -> None:
+        """Count ``n`` more steps (nothing to show)."""
+
+    def close(self) -> None:
+        """End the bar (nothing to close)."""
+
+
+@contextlib.contextmanager
+def progress_bar(factory: Callable[[int], Any] | None, total: int) -> Iterator[Any]:
+    """Yield ``factory(total)`` and close it when the block ends, however it ends.
+
+    Parameters
+    ----------
+    factory : callable, optional
+        ``factory(total)`` returns a bar with ``update(n)`` and ``close()`` (a tqdm bar, say);
+        None yields a bar that shows nothing, so that callers update it unconditionally.
+    total : int
+        The number of steps the block will count.
+    """
+    bar = factory(total) if factory else _NoProgress()
+    try:
+        yield bar
+    finally:
+        bar.close()
 
 
 def _swap_in(stage: Path, folder: Path, names: tuple[str, ...]) -> None:
