@@ -18,7 +18,14 @@ __getattr__, __dir__, __all__ = _lazy.attach(
         "cloud": ["Cloud", "CloudError", "read_cloud", "write_ply", "write_seed_sites_ply"],
         "coco": ["CocoImport", "import_coco"],
         "colmap": ["ColmapImport", "import_colmap"],
-        "dataset": ["Dataset", "Panicle", "load_dataset", "load_panicle", "validate_panicle"],
+        "dataset": [
+            "Dataset",
+            "Panicle",
+            "load_dataset",
+            "load_panicle",
+            "read_panicle_table",
+            "validate_panicle",
+        ],
         "depth": ["load_depth", "load_disparity", "read_pfm", "write_pfm"],
         "files": [
             "atomic_path",

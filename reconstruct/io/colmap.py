@@ -32,7 +32,7 @@ from reconstruct.io.colmap_model import (
     colmap_T_world_cam,
     read_colmap_model,
 )
-from reconstruct.io.dataset import validate_panicle
+from reconstruct.io.dataset import read_panicle_table, validate_panicle
 from reconstruct.io.files import progress_bar, staged_folder, write_json, write_png, write_text
 from reconstruct.io.formats import Calibration, read_calib, read_png_header, write_poses
 
@@ -284,12 +284,7 @@ def _register_in_table(dataset: Path, pid: str) -> bool:
     table = dataset / "panicles.csv"
     if not table.is_file():
         return False
-    with open(table, newline="") as fh:
-        reader = csv.DictReader(fh)
-        fields = list(reader.fieldnames or [])
-        rows = list(reader)
-    if "panicle_id" not in fields:
-        raise DatasetError(f"{table}: expected a header with a 'panicle_id' column")
+    fields, rows = read_panicle_table(table)
     if any(r.get("panicle_id") == pid for r in rows):
         return False
     rows.append({f: (pid if f == "panicle_id" else "") for f in fields})

@@ -18,7 +18,8 @@ each, naming the file; :func:`load_panicle` raises on the first and opens a
 valid folder as a :class:`Panicle`, whose methods read its images, masks,
 scores and ground truth on demand (with the readers of
 :mod:`reconstruct.io.formats`).  :func:`load_dataset` opens a dataset folder
-(``panicles.csv`` or every sub-folder with a ``poses.json``).
+(``panicles.csv``, read by :func:`read_panicle_table`, or every sub-folder
+with a ``poses.json``).
 """
 
 from __future__ import annotations
@@ -250,6 +251,29 @@ def load_panicle(path: Path, *, require_right: bool = True) -> Panicle:
     return Panicle(path, path.name, calib, frames, has_right, has_masks, has_scores, has_gt)
 
 
+def read_panicle_table(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+    """The header and the rows of a dataset's ``panicles.csv``.
+
+    Parameters
+    ----------
+    path : Path
+        The table; its header must have a ``panicle_id`` column (else :class:`DatasetError`).
+
+    Returns
+    -------
+    fields : list of str
+        The column names, in file order.
+    rows : list of dict
+        One ``{column: text}`` per row (``csv.DictReader``'s rows).
+    """
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        fields = list(reader.fieldnames or [])
+        if "panicle_id" not in fields:
+            raise DatasetError(f"{path}: expected a header with a 'panicle_id' column")
+        return fields, list(reader)
+
+
 def load_dataset(root: Path) -> Dataset:
     """Open a dataset folder: ``panicles.csv`` when present, else every sub-folder with a poses.json."""
     root = Path(root)
@@ -258,12 +282,9 @@ def load_dataset(root: Path) -> Dataset:
     table_path = root / "panicles.csv"
     table: dict[str, dict[str, str]] = {}
     if table_path.is_file():
-        with open(table_path, newline="") as fh:
-            reader = csv.DictReader(fh)
-            if reader.fieldnames is None or "panicle_id" not in reader.fieldnames:
-                raise DatasetError(f"{table_path}: expected a header with a 'panicle_id' column")
-            for row in reader:
-                table[row["panicle_id"]] = row
+        _, rows = read_panicle_table(table_path)
+        for row in rows:
+            table[row["panicle_id"]] = row
         ids = tuple(table)
         for pid in ids:
             if not (root / pid).is_dir():
