@@ -50,6 +50,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
             "read_image",
             "read_json",
             "read_mask",
+            "read_npy",
             "read_png_header",
             "read_poses",
             "read_scores",

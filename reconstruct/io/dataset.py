@@ -40,6 +40,7 @@ from reconstruct.io.formats import (
     read_gt_seeds,
     read_image,
     read_mask,
+    read_npy,
     read_poses,
     read_scores,
 )
@@ -124,10 +125,7 @@ class Panicle:
     def load_gt_depth(self, fid: str) -> np.ndarray:
         """(h, w) float32 GT depth of the left image, metres, 0 = nothing."""
         path = self.depth_gt_path(fid)
-        try:
-            d = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise DatasetError(f"{path}: cannot read depth ({exc})") from None
+        d = read_npy(path, "depth")
         if d.shape != (self.calib.height, self.calib.width):
             raise DatasetError(
                 f"{path}: depth is {d.shape}, image is {(self.calib.height, self.calib.width)}"

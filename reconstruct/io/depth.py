@@ -4,7 +4,8 @@
 the format of the Middlebury stereo benchmark) for
 ``StereoConfig(backend="precomputed")``; :func:`load_depth` reads a depth map
 for ``panicle reconstruct --depth-dir``.  :func:`read_pfm` and
-:func:`write_pfm` are the PFM codec.
+:func:`write_pfm` are the PFM codec.  A problem with a file is a
+:class:`~reconstruct.check.DatasetError` of one line naming it.
 """
 
 from __future__ import annotations
@@ -16,39 +17,51 @@ import numpy as np
 
 from reconstruct.check import DatasetError, InputError
 from reconstruct.io.files import atomic_path
+from reconstruct.io.formats import read_npy
 
 
 def load_disparity(folder: str | Path, frame_id: str, shape: tuple[int, int]) -> np.ndarray:
     """Read one precomputed disparity: ``<folder>/<frame_id>.npy`` (preferred) or ``.pfm``.
 
-    folder : folder of per-frame disparities (pixels of the rectified left image).
-    frame_id : the frame's id (file stem).
-    shape : expected ``(h, w)``.
+    Parameters
+    ----------
+    folder : str or Path
+        Folder of per-frame disparities (pixels of the rectified left image).
+    frame_id : str
+        The frame's id (the file stem).
+    shape : (int, int)
+        The expected ``(h, w)``; an (h, w, 1) array is accepted as (h, w).
 
-    Returns (h, w) float32, pixels; NaN where the file holds NaN, inf or <= 0.
+    Returns
+    -------
+    ndarray
+        (h, w) float32 disparity, pixels; NaN where the file holds NaN, inf or <= 0.
+
+    Raises
+    ------
+    DatasetError
+        No file for the frame, an unreadable file, another shape or a non-numeric array
+        (one line naming the file).
     """
     folder = Path(folder)
     npy, pfm = folder / f"{frame_id}.npy", folder / f"{frame_id}.pfm"
     if npy.is_file():
-        try:
-            d = np.load(npy, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{npy}: cannot read disparity ({exc})") from None
+        d = read_npy(npy, "disparity")
         path = npy
     elif pfm.is_file():
         d = read_pfm(pfm)
         path = pfm
     else:
-        raise InputError(
+        raise DatasetError(
             f"{npy}: no precomputed disparity for frame {frame_id} "
             f"(looked for {npy.name} and {pfm.name} in {folder})"
         )
     if d.ndim == 3 and d.shape[2] == 1:
         d = d[..., 0]
     if d.shape != tuple(shape):
-        raise InputError(f"{path}: disparity is {d.shape}, expected (h, w) = {tuple(shape)}")
+        raise DatasetError(f"{path}: disparity is {d.shape}, expected (h, w) = {tuple(shape)}")
     if not np.issubdtype(d.dtype, np.number) or np.iscomplexobj(d):
-        raise InputError(f"{path}: disparity must be a real numeric array; got dtype {d.dtype}")
+        raise DatasetError(f"{path}: disparity must be a real numeric array; got dtype {d.dtype}")
     d = d.astype(np.float32)
     with np.errstate(invalid="ignore"):
         d[~np.isfinite(d) | (d <= 0)] = np.nan
@@ -56,29 +69,35 @@ def load_disparity(folder: str | Path, frame_id: str, shape: tuple[int, int]) ->
 
 
 def read_pfm(path: str | Path) -> np.ndarray:
-    """Read a PFM image (``Pf`` gray or ``PF`` colour) as float32, top row first."""
+    """Read a PFM image (``Pf`` gray or ``PF`` colour) as float32, top row first.
+
+    Returns (h, w) float32 for ``Pf``, (h, w, 3) for ``PF``; an unreadable, malformed or truncated
+    file is a :class:`DatasetError` naming it.
+    """
     path = Path(path)
     try:
         data = path.read_bytes()
     except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+        raise DatasetError(f"{path}: cannot read ({exc.strerror})") from None
     head = re.match(rb"(P[fF])\s+(\d+)\s+(\d+)\s+([-+0-9.eE]+)\s", data)
     if head is None:
-        raise InputError(f"{path}: not a PFM file (bad header; expected 'Pf' or 'PF', width, height, scale)")
+        raise DatasetError(
+            f"{path}: not a PFM file (bad header; expected 'Pf' or 'PF', width, height, scale)"
+        )
     kind = head.group(1).decode("ascii")
     w, h = int(head.group(2)), int(head.group(3))
     try:
         scale = float(head.group(4))
     except ValueError:
-        raise InputError(f"{path}: not a PFM file (bad scale {head.group(4)!r})") from None
+        raise DatasetError(f"{path}: not a PFM file (bad scale {head.group(4)!r})") from None
     pos = head.end()
     if w <= 0 or h <= 0 or scale == 0:
-        raise InputError(f"{path}: bad PFM header (width {w}, height {h}, scale {scale})")
+        raise DatasetError(f"{path}: bad PFM header (width {w}, height {h}, scale {scale})")
     c = 3 if kind == "PF" else 1
     dtype = np.dtype("<f4" if scale < 0 else ">f4")
     n = w * h * c
     if len(data) - pos < n * 4:
-        raise InputError(f"{path}: truncated PFM ({len(data) - pos} data bytes, expected {n * 4})")
+        raise DatasetError(f"{path}: truncated PFM ({len(data) - pos} data bytes, expected {n * 4})")
     arr = np.frombuffer(data, dtype=dtype, count=n, offset=pos).astype(np.float32)
     arr = arr.reshape((h, w, c) if c == 3 else (h, w))
     return np.ascontiguousarray(arr[::-1])
@@ -99,17 +118,31 @@ def write_pfm(path: str | Path, image: np.ndarray) -> None:
 
 
 def load_depth(folder: Path, frame_id: str, shape: tuple[int, int]) -> np.ndarray:
-    """``<folder>/<frame_id>.npy`` as (h, w) float64 metres (0 where NaN or <= 0).
+    """Read one frame's depth map ``<folder>/<frame_id>.npy`` (metres along the left camera's optical axis).
 
-    ``shape`` is the image's (h, w); problems are :class:`DatasetError` lines naming the file.
+    Parameters
+    ----------
+    folder : Path
+        Folder of per-frame depth maps.
+    frame_id : str
+        The frame's id (the file stem).
+    shape : (int, int)
+        The image's ``(h, w)``, which the depth map must have.
+
+    Returns
+    -------
+    ndarray
+        (h, w) float64 depth, metres; 0 where the file holds NaN, inf or <= 0.
+
+    Raises
+    ------
+    DatasetError
+        A missing or unreadable file, or another size (one line naming the file).
     """
     path = Path(folder) / f"{frame_id}.npy"
     if not path.is_file():
         raise DatasetError(f"{path}: missing depth map for frame {frame_id}")
-    try:
-        d = np.load(path, allow_pickle=False).astype(np.float64)
-    except (OSError, ValueError) as exc:
-        raise DatasetError(f"{path}: cannot read depth map ({exc})") from None
+    d = read_npy(path, "depth map", np.float64)
     if d.shape != tuple(shape):
         raise DatasetError(
             f"{path}: depth map is {d.shape[1] if d.ndim > 1 else '?'}x{d.shape[0]}, "

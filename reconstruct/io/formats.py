@@ -103,6 +103,26 @@ def read_json(path: Path) -> object:
         raise DatasetError(f"{path}: corrupt JSON ({exc})") from None
 
 
+def read_npy(path: Path, what: str, dtype: np.dtype | type | None = None) -> np.ndarray:
+    """The array of a ``.npy`` file (pickled objects refused), optionally converted to ``dtype``.
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+    what : str
+        What it holds, for the message: a file that cannot be read (or whose values do not
+        convert to ``dtype``) is a :class:`DatasetError` ``"<path>: cannot read <what> (<reason>)"``.
+    dtype : numpy dtype, optional
+        The dtype to convert to (None: as stored).
+    """
+    try:
+        arr = np.load(path, allow_pickle=False)
+        return arr if dtype is None else arr.astype(dtype)
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"{path}: cannot read {what} ({exc})") from None
+
+
 def _matrix(value: object, shape: tuple[int, int], path: Path, what: str) -> np.ndarray:
     """``value`` as a finite float64 array of ``shape``; ``what`` names it in the error."""
     try:
