@@ -52,7 +52,7 @@ from metrics.render import (
 )
 from metrics.sampler import SamplerConfig, SeedSample, sample_seeds
 from metrics.seed_scores import patch_windows, score_seed
-from reconstruct.check import InputError, shape_text
+from reconstruct.check import InputError, check_labels, shape_text
 
 log = logging.getLogger(__name__)
 
@@ -191,7 +191,7 @@ def _check_inputs(
     """Validate the panicle, the poses and the per-point frame labels; returns ``(poses, labels)``.
 
     poses : (n_frames, 4, 4) float, ``panicle.poses`` when ``poses`` is None.
-    labels : (n_points,) integer frame index per point, or None.
+    labels : (n_points,) int64 frame index per point, or None.
     """
     where = _panicle_name(panicle)
     if not getattr(panicle, "has_masks", False):
@@ -218,28 +218,24 @@ def _check_inputs(
                 "leave_one_view_out needs frame_ids_of_points (the source frame index of every point)"
             )
         return P, None
-    labels = np.asarray(frame_ids_of_points)
-    if labels.shape != (n_points,) or not np.issubdtype(labels.dtype, np.integer):
-        raise InputError(
-            f"{where}: frame_ids_of_points must be ({n_points},) integers (frame index per point); "
-            f"got {labels.dtype} {shape_text(labels.shape)}"
-        )
-    if labels.size and (labels.min() < 0 or labels.max() >= n_frames):
-        raise InputError(
-            f"{where}: frame_ids_of_points must index the {n_frames} frames; "
-            f"got range [{labels.min()}, {labels.max()}]"
-        )
+    labels = check_labels(
+        frame_ids_of_points, n_points, what="frame_ids_of_points", where=str(where), upper=n_frames
+    )
     return P, labels
 
 
 def _prepare_inputs(
     points: Any, colors: Any, frame_ids_of_points: Any, panicle: Any, poses: Any, config: ScoreConfig
 ) -> tuple[PreparedCloud, np.ndarray]:
-    """The validated cloud (labelled with its source frames when given) and the poses to render with."""
+    """The validated cloud (labelled with its source frames when given) and the poses to render with.
+
+    The labels are checked once, against the panicle's frames (:func:`_check_inputs`), and given to
+    the prepared cloud as they are.
+    """
     cloud = prepare_cloud(points, colors, None)
     P, labels = _check_inputs(panicle, poses, frame_ids_of_points, len(cloud), config)
     if labels is not None:
-        cloud = prepare_cloud(cloud.points, cloud.colors, labels)
+        cloud = PreparedCloud(cloud.points, cloud.colors, labels)
     return cloud, P
 
 

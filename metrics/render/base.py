@@ -34,7 +34,15 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from reconstruct.camera import invert
-from reconstruct.check import InputError, check_camera, check_colors, check_points, check_windows, shape_text
+from reconstruct.check import (
+    InputError,
+    check_camera,
+    check_colors,
+    check_labels,
+    check_points,
+    check_windows,
+    shape_text,
+)
 
 NEAR_M = 1e-3
 """Points at camera depth ``z <= NEAR_M`` metres are not drawn (the GL near plane never goes closer)."""
@@ -83,15 +91,7 @@ def prepare_cloud(points: Any, colors: Any, labels: Any = None) -> PreparedCloud
             raise InputError("pass colors=None (and no labels) with a PreparedCloud: it carries its own")
         return points
     pts = check_points(points)
-    lab = None
-    if labels is not None:
-        lab = np.asarray(labels)
-        if lab.shape != (pts.shape[0],) or not np.issubdtype(lab.dtype, np.integer):
-            raise InputError(
-                f"labels must be ({pts.shape[0]},) integers (one per point); "
-                f"got {lab.dtype} {shape_text(lab.shape)}"
-            )
-        lab = lab.astype(np.int64)
+    lab = None if labels is None else check_labels(labels, pts.shape[0])
     return PreparedCloud(pts, check_colors(colors, pts.shape[0]), lab)
 
 

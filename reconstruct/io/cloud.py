@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from reconstruct.check import InputError, check_points
+from reconstruct.check import InputError, check_labels, check_points
 from reconstruct.io.files import atomic_path
 
 PLY_TYPES = {
@@ -66,15 +66,23 @@ def _finish(path: Path, points, colors, frame, *, require_colors: bool, allow_em
         cols = np.zeros((pts.shape[0], 3), np.uint8)
     else:
         cols = _colors_uint8(path, colors, pts.shape)
-    fr = None
-    if frame is not None:
-        f = np.asarray(frame)
-        if f.shape != (pts.shape[0],) or not np.issubdtype(f.dtype, np.integer):
-            raise CloudError(f"{path}: frame must be one integer per point; got {f.dtype} {f.shape}")
-        if f.size and f.min() < 0:
-            raise CloudError(f"{path}: frame indices must be >= 0")
-        fr = f.astype(np.int64)
+    fr = None if frame is None else _frame_int64(path, frame, pts.shape[0])
     return Cloud(np.ascontiguousarray(pts), np.ascontiguousarray(cols), fr)
+
+
+def _frame_int64(path: Path, frame, n: int) -> np.ndarray:
+    """(n,) int64 source-frame indices >= 0 from ``frame`` (:func:`~reconstruct.check.check_labels`).
+
+    The check's :class:`~reconstruct.check.InputError` becomes a :class:`CloudError`, as every problem
+    with a cloud file is.
+    """
+    try:
+        fr = check_labels(frame, n, what="frame", where=str(path))
+    except InputError as exc:
+        raise CloudError(str(exc)) from None
+    if fr.size and fr.min() < 0:
+        raise CloudError(f"{path}: frame indices must be >= 0")
+    return fr
 
 
 def _colors_uint8(path: Path, colors, shape: tuple[int, ...]) -> np.ndarray:

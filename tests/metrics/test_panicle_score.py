@@ -175,8 +175,12 @@ def test_leave_one_view_out(synthetic):
     assert s.rel_ab_mse == 0.0 < s.lovo_rel_ab_mse  # the full cloud is the photo here
     with pytest.raises(ValueError, match="leave_one_view_out needs frame_ids_of_points"):
         score_panicle(pts, cols, None, panicle, None, replace(CFG, leave_one_view_out=True))
-    with pytest.raises(ValueError, match="must index the 6 frames"):
+    with pytest.raises(ValueError, match=r"frame_ids_of_points must lie in \[0, 6\); got range \[10, 15\]"):
         score_panicle(pts, cols, frames + 10, panicle, None, CFG)
+    with pytest.raises(
+        ValueError, match=r"frame_ids_of_points must be \(n,\) = \(\d+,\) integers; got shape \(5,\), dtype"
+    ):
+        score_panicle(pts, cols, frames[:5], panicle, None, CFG)
 
 
 def test_score_input_errors(synthetic, tmp_path):

@@ -100,6 +100,19 @@ def test_input_validation(name):
         r.render(np.zeros((1, 3)), np.zeros((1, 3), np.uint8), K, T, 0, H)
 
 
+def test_labels_validated_once_per_cloud():
+    pts, cols = np.zeros((4, 3)), np.zeros((4, 3), np.uint8)
+    assert prepare_cloud(pts, cols, np.arange(4, dtype=np.int32)).labels.dtype == np.int64
+    with pytest.raises(
+        ValueError, match=r"labels must be \(n,\) = \(4,\) integers; got shape \(3,\), dtype int64"
+    ):
+        prepare_cloud(pts, cols, np.arange(3))
+    with pytest.raises(
+        ValueError, match=r"labels must be \(n,\) = \(4,\) integers; got shape \(4,\), dtype float64"
+    ):
+        prepare_cloud(pts, cols, np.zeros(4))
+
+
 # ---------------------------------------------------------------- closed form
 
 

@@ -125,6 +125,29 @@ def test_cloud_errors_name_the_file(tmp_path):
         write_ply(tmp_path / "x.ply", np.zeros((2, 3)), None)
 
 
+def test_frame_property_is_one_index_per_point(tmp_path):
+    pts, cols = np.zeros((3, 3)), np.zeros((3, 3), np.uint8)
+    path = tmp_path / "x.ply"
+    with pytest.raises(
+        CloudError, match=r"x\.ply: frame must be \(n,\) = \(3,\) integers; got shape \(3,\), dtype float64"
+    ):
+        write_ply(path, pts, cols, np.zeros(3))
+    with pytest.raises(
+        CloudError, match=r"x\.ply: frame must be \(n,\) = \(3,\) integers; got shape \(2,\), dtype int64"
+    ):
+        write_ply(path, pts, cols, np.zeros(2, np.int64))
+    with pytest.raises(CloudError, match=r"x\.ply: frame indices must be >= 0"):
+        write_ply(path, pts, cols, np.array([0, -1, 2]))
+    with pytest.raises(CloudError, match=r"x\.ply: frame indices exceed int32"):
+        write_ply(path, pts, cols, np.array([0, 1 << 31, 2]))
+    np.savez(tmp_path / "f.npz", points=pts, colors=cols, frame=np.array([0.5, 1.0, 2.0]))
+    with pytest.raises(
+        CloudError, match=r"f\.npz: frame must be \(n,\) = \(3,\) integers; got shape \(3,\), dtype"
+    ):
+        read_cloud(tmp_path / "f.npz")
+    assert not path.exists()
+
+
 def _read_ascii_ply(path):
     with open(path, encoding="ascii") as fh:
         lines = fh.read().splitlines()
