@@ -95,14 +95,21 @@ def prepare_cloud(points: Any, colors: Any, labels: Any = None) -> PreparedCloud
     return PreparedCloud(pts, check_colors(colors, pts.shape[0]), lab)
 
 
-def without_label(cloud: PreparedCloud, label: int | None) -> PreparedCloud:
-    """The cloud minus the points labelled ``label`` (a new PreparedCloud; the cloud itself for None)."""
-    if label is None:
-        return cloud
-    if cloud.labels is None:
+def check_exclude_label(cloud: PreparedCloud, label: int | None) -> None:
+    """Refuse ``exclude_label`` for a cloud without labels (:class:`InputError`); None is always fine."""
+    if label is not None and cloud.labels is None:
         raise InputError(
             "exclude_label needs a cloud prepared with labels (prepare_cloud(points, colors, labels))"
         )
+
+
+def without_label(cloud: PreparedCloud, label: int | None) -> PreparedCloud:
+    """The cloud minus the points labelled ``label`` (a new PreparedCloud; the cloud itself for None).
+
+    A cloud with labels when ``label`` is given (:func:`check_exclude_label`).
+    """
+    if label is None:
+        return cloud
     keep = cloud.labels != int(label)
     return PreparedCloud(cloud.points[keep], cloud.colors[keep], cloud.labels[keep])
 
@@ -169,6 +176,7 @@ class Renderer:
         """
         cloud = prepare_cloud(points, colors)
         K, T, w, h = check_camera(K, T_world_cam, width, height)
+        check_exclude_label(cloud, exclude_label)
         return self._render(without_label(cloud, exclude_label), K, T, w, h)
 
     def render_many(self, points: Any, colors: Any, Ks: Any, Ts: Any, width: int, height: int) -> Render:
@@ -219,6 +227,7 @@ class Renderer:
         cloud = prepare_cloud(points, colors)
         K, T, w, h = check_camera(K, T_world_cam, width, height)
         c, hs = check_windows(centres, half_sizes)
+        check_exclude_label(cloud, exclude_label)
         if len(c) == 0:
             return []
         return self._render_patches(cloud, K, T, w, h, c, hs, exclude_label)
@@ -238,7 +247,10 @@ class Renderer:
         half_sizes: np.ndarray,
         exclude_label: int | None,
     ) -> list[Render]:
-        """Windows of validated inputs (at least one): by default crops of one full :meth:`_render`."""
+        """Windows of validated inputs (at least one): by default crops of one full :meth:`_render`.
+
+        ``exclude_label`` is None or a label of the cloud's (checked by :meth:`render_patches`).
+        """
         full = self._render(without_label(cloud, exclude_label), K, T, w, h)
         return [crop_window(full, int(x), int(y), int(s)) for (x, y), s in zip(centres, half_sizes)]
 

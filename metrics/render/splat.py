@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, without_label
+from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer
 from reconstruct.camera import invert
 from reconstruct.check import InputError
 
@@ -408,8 +408,6 @@ class SplatRenderer(Renderer):
         (grown by k pixels) are skipped; the rest are splatted into one key buffer over the
         windows' bounding box, and the minimum filter and decoding run on each window alone.
         """
-        if exclude_label is not None and cloud.labels is None:
-            without_label(cloud, exclude_label)  # raises the usual message
         data = self._data(cloud)
         windows = list(zip(centres.tolist(), half_sizes.tolist()))
         # window boxes clipped to the image: x0, x1, y0, y1 (inclusive); empty when x0 > x1

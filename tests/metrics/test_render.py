@@ -328,6 +328,10 @@ def test_exclude_label_equals_render_without_those_points(scene, name):
         assert np.array_equal(g.rgb, w_.rgb) and np.allclose(g.depth, w_.depth, rtol=1e-6)
     with pytest.raises(ValueError, match="prepared with labels"):
         r.render_patches(pts, cols, K, T, W, H, centres, halves, exclude_label=1)
+    with pytest.raises(ValueError, match="prepared with labels"):  # refused before any window is drawn
+        r.render_patches(pts, cols, K, T, W, H, np.zeros((0, 2)), 3, exclude_label=1)
+    with pytest.raises(ValueError, match="prepared with labels"):
+        r.render(pts, cols, K, T, W, H, exclude_label=1)
 
 
 def test_render_many_equals_single(scene):
