@@ -106,7 +106,9 @@ class ScoreConfig:
 
 @dataclass(frozen=True)
 class PanicleScore:
-    """Scores of one panicle's reconstruction (which way each improves: :data:`LOWER_IS_BETTER`).
+    """Scores of one panicle's reconstruction.
+
+    Which way each score improves: :data:`metrics.score_fields.LOWER_IS_BETTER`.
 
     panicle_id : the panicle's id.
     ab_mse, ab_ssim, psnr : means over all sampled seeds (NaN never: a panicle without

@@ -32,8 +32,6 @@ from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer
 from reconstruct.camera import invert
 from reconstruct.check import InputError
 
-_INT64_MAX = (1 << 63) - 1
-
 
 @contextlib.contextmanager
 def torch_threads(n: int | None):
@@ -47,7 +45,6 @@ def torch_threads(n: int | None):
         return
     if isinstance(n, bool) or int(n) != n or n < 1:
         raise InputError(f"thread count must be an integer >= 1 or None; got {n!r}")
-
     before = torch.get_num_threads()
     if before == n:
         yield
@@ -62,7 +59,11 @@ def torch_threads(n: int | None):
 SPLAT_BLOCK = 256
 """Points per culling block of the splat renderer (consecutive points in Morton order)."""
 
-_EMPTY_KEY = _INT64_MAX  # high half NaN bits (depth 0 after decoding), low half -1 (colour slot 0)
+_EMPTY_KEY = (1 << 63) - 1
+"""Key of an empty pixel, the largest int64.
+
+Its high half holds NaN bits (depth 0 after decoding), its low half -1 (colour slot 0).
+"""
 
 
 def _spread_bits(v: np.ndarray) -> np.ndarray:
@@ -213,7 +214,6 @@ class SplatRenderer(Renderer):
 
     def __init__(self, point_size: int = 1, device: str = "cpu"):
         super().__init__(point_size)
-
         try:
             dev = torch.device(device)
         except (RuntimeError, TypeError) as exc:
