@@ -103,7 +103,7 @@ def time_renderer(
         t0 = time.perf_counter()
         cloud = prepare_cloud(pts, cols)
         if name == "splat":
-            r._data(cloud)  # device copy + Morton order, once per cloud
+            r.device_cloud(cloud)  # device copy + Morton order, once per cloud
         prep = time.perf_counter() - t0
         med, times = timed(lambda: r.render(cloud, None, K_BENCH, T, WIDTH, HEIGHT), reps)
         row = {

@@ -179,7 +179,7 @@ def _projection_box(
 
 
 @dataclass(frozen=True, eq=False)
-class _SplatData:
+class DeviceCloud:
     """Device copy of a cloud for the splat renderer (points in Morton order).
 
     origin : (3,) float64, subtracted from the points before the float32 cast.
@@ -236,8 +236,13 @@ class SplatRenderer(Renderer):
 
     # -- data
 
-    def _data(self, cloud: PreparedCloud) -> _SplatData:
-        """The cloud's device copy, built on first use and cached on the cloud per device."""
+    def device_cloud(self, cloud: PreparedCloud) -> DeviceCloud:
+        """The per-cloud device data of this renderer's device, built once and cached on the PreparedCloud.
+
+        Every render of the cloud on this device reuses it; a caller that times renders builds it first
+        (Morton order, packed keys and colours, block bounds: :class:`DeviceCloud`), so that the first
+        render costs what the others do.
+        """
         key = ("splat", str(self.device))
         data = cloud.cache.get(key)
         if data is None:
@@ -245,8 +250,8 @@ class SplatRenderer(Renderer):
             cloud.cache[key] = data
         return data
 
-    def _build_data(self, cloud: PreparedCloud) -> _SplatData:
-        """Morton-order the cloud, pack its keys and colours, and bound its blocks (:class:`_SplatData`)."""
+    def _build_data(self, cloud: PreparedCloud) -> DeviceCloud:
+        """Morton-order the cloud, pack its keys and colours, and bound its blocks (:class:`DeviceCloud`)."""
         pts = cloud.points
         n = pts.shape[0]
         if n >= (1 << 31) - 1:
@@ -262,7 +267,7 @@ class SplatRenderer(Renderer):
         pad = np.concatenate([rel, np.repeat(rel[-1:], m * SPLAT_BLOCK - n, axis=0)]) if n else rel
         blocks = pad.reshape(m, SPLAT_BLOCK, 3) if n else np.zeros((0, SPLAT_BLOCK, 3), np.float32)
         labels = None if cloud.labels is None else torch.from_numpy(cloud.labels[order]).to(self.device)
-        return _SplatData(
+        return DeviceCloud(
             origin=origin,
             xyz=torch.from_numpy(np.ascontiguousarray(rel.T)).to(self.device),
             keys=torch.from_numpy(keys.reshape(-1)).view(torch.int64).to(self.device),
@@ -275,7 +280,7 @@ class SplatRenderer(Renderer):
 
     # -- kernels
 
-    def _project(self, data: _SplatData, K: np.ndarray, T: np.ndarray, w: int, h: int, sel=None, rect=None):
+    def _project(self, data: DeviceCloud, K: np.ndarray, T: np.ndarray, w: int, h: int, sel=None, rect=None):
         """Buffer slot and key of each point (all, or the Morton positions ``sel``).
 
         Anchors index the (h + k - 1) x (w + k - 1) grid of last-covered pixels; ``rect`` =
@@ -331,7 +336,7 @@ class SplatRenderer(Renderer):
             c = torch.minimum(c, r[d : d + rows])
         return c
 
-    def _decode(self, data: _SplatData, keys) -> Render:
+    def _decode(self, data: DeviceCloud, keys) -> Render:
         """Keys (rows, cols) int64 -> Render (numpy); only covered pixels are gathered."""
         rows, cols = keys.shape
         halves = keys.contiguous().view(torch.int32).view(rows * cols, 2)
@@ -349,7 +354,7 @@ class SplatRenderer(Renderer):
 
     def _render(self, cloud: PreparedCloud, K: np.ndarray, T: np.ndarray, w: int, h: int) -> Render:
         """Full image: splat only over the bounding box of the cloud's projection."""
-        data = self._data(cloud)
+        data = self.device_cloud(cloud)
         rgb = np.zeros((h, w, 3), np.uint8)
         depth = np.zeros((h, w), np.float32)
         reach = _projection_box(self._block_bounds(data, K, T), self.point_size, w, h)
@@ -364,7 +369,7 @@ class SplatRenderer(Renderer):
         return Render(rgb, depth)
 
     def _render_boxes(
-        self, data: _SplatData, K, T, w: int, h: int, boxes, sel, exclude_label
+        self, data: DeviceCloud, K, T, w: int, h: int, boxes, sel, exclude_label
     ) -> list[Render]:
         """Render pixel boxes (x0, x1, y0, y1 inclusive, inside the image) from the points ``sel``.
 
@@ -408,7 +413,7 @@ class SplatRenderer(Renderer):
         (grown by k pixels) are skipped; the rest are splatted into one key buffer over the
         windows' bounding box, and the minimum filter and decoding run on each window alone.
         """
-        data = self._data(cloud)
+        data = self.device_cloud(cloud)
         windows = list(zip(centres.tolist(), half_sizes.tolist()))
         # window boxes clipped to the image: x0, x1, y0, y1 (inclusive); empty when x0 > x1
         boxes = [
@@ -427,7 +432,7 @@ class SplatRenderer(Renderer):
 
     # -- culling
 
-    def _block_bounds(self, data: _SplatData, K: np.ndarray, T: np.ndarray) -> _BlockBounds | None:
+    def _block_bounds(self, data: DeviceCloud, K: np.ndarray, T: np.ndarray) -> _BlockBounds | None:
         """Projected pixel bounds of every block of points, or None for an empty cloud.
 
         A block's camera-frame bounding box (from its 8 world corners) in front of the near
@@ -451,13 +456,13 @@ class SplatRenderer(Renderer):
         vmax = K[1, 1] * ry.max(axis=1) + K[1, 2]
         return _BlockBounds(umin, umax, vmin, vmax, front, (~front) & (zmax > NEAR_M))
 
-    def _block_points(self, data: _SplatData, blocks: np.ndarray):
+    def _block_points(self, data: DeviceCloud, blocks: np.ndarray):
         """Morton positions (torch int64) of the points in the given blocks."""
         n = data.xyz.shape[1]
         idx = (blocks[:, None] * SPLAT_BLOCK + np.arange(SPLAT_BLOCK)[None, :]).reshape(-1)
         return torch.from_numpy(idx[idx < n]).to(self.device)
 
-    def _cull(self, data: _SplatData, K: np.ndarray, T: np.ndarray, boxes) -> Any:
+    def _cull(self, data: DeviceCloud, K: np.ndarray, T: np.ndarray, boxes) -> Any:
         """Morton positions of the points in blocks whose projection may reach a box (grown by k/2 + 1 px)."""
         bounds = self._block_bounds(data, K, T)
         if bounds is None or not boxes:
