@@ -26,6 +26,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
             "PreparedCloud",
             "Render",
             "Renderer",
+            "crop_image",
             "crop_window",
             "prepare_cloud",
         ],

@@ -255,19 +255,35 @@ class Renderer:
         return [crop_window(full, int(x), int(y), int(s)) for (x, y), s in zip(centres, half_sizes)]
 
 
-def crop_window(full: Render, x: int, y: int, s: int) -> Render:
-    """Square window of half size s centred at pixel (x, y); outside the image = empty."""
-    h, w = full.depth.shape
+def crop_image(image: np.ndarray, x: int, y: int, s: int) -> np.ndarray:
+    """The (2s + 1, 2s + 1) square of an image centred at pixel (x, y), zero outside the image.
+
+    Parameters
+    ----------
+    image : (h, w) or (h, w, c) array
+        Any dtype; the crop has the same dtype and trailing axes.
+    x, y : int
+        Column and row of the centre pixel (may lie outside the image).
+    s : int >= 0
+        Half size: the square spans columns ``x - s .. x + s`` and rows ``y - s .. y + s``.
+    """
+    h, w = image.shape[:2]
     side = 2 * s + 1
-    rgb = np.zeros((side, side, 3), np.uint8)
-    depth = np.zeros((side, side), np.float32)
+    out = np.zeros((side, side) + image.shape[2:], image.dtype)
     x0, y0 = x - s, y - s
     a0, a1 = max(x0, 0), min(x0 + side, w)
     b0, b1 = max(y0, 0), min(y0 + side, h)
     if a0 < a1 and b0 < b1:
-        rgb[b0 - y0 : b1 - y0, a0 - x0 : a1 - x0] = full.rgb[b0:b1, a0:a1]
-        depth[b0 - y0 : b1 - y0, a0 - x0 : a1 - x0] = full.depth[b0:b1, a0:a1]
-    return Render(rgb, depth)
+        out[b0 - y0 : b1 - y0, a0 - x0 : a1 - x0] = image[b0:b1, a0:a1]
+    return out
+
+
+def crop_window(full: Render, x: int, y: int, s: int) -> Render:
+    """Square window of half size s centred at pixel (x, y) of a render; outside the image = empty.
+
+    Colour and depth are cropped alike (:func:`crop_image`).
+    """
+    return Render(crop_image(full.rgb, x, y, s), crop_image(full.depth, x, y, s))
 
 
 def camera_frame(points: np.ndarray, T: np.ndarray) -> np.ndarray:

@@ -20,7 +20,7 @@ import numpy as np
 from PIL import Image
 
 from metrics.patches import CONTEXT_PX, centre_pixel, cut_patch, half_size
-from metrics.render import Render, crop_window, get_renderer
+from metrics.render import crop_image, get_renderer
 from reconstruct.check import InputError
 from reports import figures
 from reports.analysis import (
@@ -83,10 +83,10 @@ def read_rgb(path: Path) -> np.ndarray:
 def crop_rgb(img: np.ndarray, x: int, y: int, s: int) -> np.ndarray:
     """(2s+1, 2s+1, 3) uint8 square of an (h, w, 3) image around pixel (x, y), black outside the image.
 
-    :func:`metrics.render.crop_window`, which crops a render's colour and depth
-    alike, on the colour alone (a zero depth image stands in).
+    The crop that :func:`metrics.render.crop_window` makes of a render's colour and depth
+    (:func:`metrics.render.crop_image`), here of a photo or a render's colour alone.
     """
-    return crop_window(Render(img, np.zeros(img.shape[:2], np.float32)), x, y, s).rgb
+    return crop_image(img, x, y, s)
 
 
 def _seed_patch_block(run: Run, w: Writer, cfg: ReportConfig, pid: str, variant: str, sec: Section) -> None:

@@ -334,6 +334,19 @@ def test_exclude_label_equals_render_without_those_points(scene, name):
         r.render(pts, cols, K, T, W, H, exclude_label=1)
 
 
+@pytest.mark.parametrize("x,y,s", [(5, 4, 2), (0, 0, 3), (9, 7, 4), (-6, 2, 2), (30, 30, 1), (3, 3, 0)])
+def test_crop_image_is_a_zero_padded_square(x, y, s):
+    img = np.arange(8 * 10 * 3, dtype=np.uint16).reshape(8, 10, 3) + 1
+    for a in (img, img[..., 0].astype(np.float32)):
+        got = R.crop_image(a, x, y, s)
+        assert got.shape == (2 * s + 1, 2 * s + 1) + a.shape[2:] and got.dtype == a.dtype
+        for r in range(2 * s + 1):
+            for c in range(2 * s + 1):
+                v, u = y - s + r, x - s + c
+                inside = 0 <= v < a.shape[0] and 0 <= u < a.shape[1]
+                assert np.array_equal(got[r, c], a[v, u] if inside else np.zeros_like(a[0, 0]))
+
+
 def test_render_many_equals_single(scene):
     pts, cols, T = scene
     r = get_renderer("splat", point_size=2)
