@@ -338,6 +338,16 @@ SEED_COLUMNS = ("seed_id", "x", "y", "z", "radius", "mass_mg", "visible")
 """Columns of ``gt/seeds.csv`` (metres; ``visible`` 0/1)."""
 
 
+def xyz_columns(rows: list[dict[str, str]]) -> np.ndarray:
+    """(k, 3) float64 points from the ``x``, ``y``, ``z`` columns of CSV rows (``csv.DictReader``'s).
+
+    A missing column raises KeyError, a value that is not a number ValueError (TypeError for a short
+    row): the readers turn them into a :class:`DatasetError` naming the file.
+    """
+    xyz = [[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows]
+    return np.array(xyz, dtype=np.float64).reshape(-1, 3)
+
+
 def read_gt_seeds(path: Path) -> dict[str, np.ndarray]:
     """Read ``gt/seeds.csv`` into column arrays.
 
@@ -355,9 +365,7 @@ def read_gt_seeds(path: Path) -> dict[str, np.ndarray]:
     try:
         return {
             "seed_id": np.array([int(r["seed_id"]) for r in rows], dtype=np.int64),
-            "xyz": np.array(
-                [[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows], dtype=np.float64
-            ).reshape(-1, 3),
+            "xyz": xyz_columns(rows),
             "radius": np.array([float(r["radius"]) for r in rows], dtype=np.float64),
             "mass_mg": np.array([float(r["mass_mg"]) for r in rows], dtype=np.float64),
             "visible": np.array([int(r["visible"]) for r in rows], dtype=bool),

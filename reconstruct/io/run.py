@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from reconstruct.check import DatasetError
+from reconstruct.io.formats import xyz_columns
 
 
 def seed_centres_csv(seeds: dict, frame_ids: list[str]) -> str:
@@ -36,8 +37,6 @@ def read_seed_centres(path: Path) -> np.ndarray:
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
     try:
-        return np.array(
-            [[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows], dtype=np.float64
-        ).reshape(-1, 3)
+        return xyz_columns(rows)
     except (KeyError, ValueError) as exc:
         raise DatasetError(f"{path}: expected columns frame,instance,x,y,z,score ({exc})") from None
