@@ -11,7 +11,7 @@ import pytest
 
 from bench.cli import main
 from reconstruct.check import DatasetError
-from reconstruct.io import load_dataset, load_panicle, read_poses, validate_panicle
+from reconstruct.io import Calibration, load_dataset, load_panicle, read_calib, read_poses, validate_panicle
 
 
 @pytest.fixture()
@@ -140,3 +140,16 @@ def test_cli_bad_input_exit_code(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--panicles" in err[0]
     assert not (tmp_path / "x").exists()
+
+
+def test_monocular_calib_round_trip_and_checks(tmp_path):
+    K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
+    c = Calibration(width=320, height=240, K_left=K, K_right=None, T_left_right=None)
+    (tmp_path / "calib.json").write_text(json.dumps(c.to_json()))
+    back = read_calib(tmp_path / "calib.json")
+    assert back.monocular and back.K_right is None and back.baseline == 0.0
+    np.testing.assert_array_equal(back.K_left, K)
+    bad = dict(c.to_json(), T_left_right=np.eye(4).tolist())  # K_right null but a rig transform
+    (tmp_path / "calib.json").write_text(json.dumps(bad))
+    with pytest.raises(DatasetError, match="K_right is null"):
+        read_calib(tmp_path / "calib.json")
