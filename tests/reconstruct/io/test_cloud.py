@@ -166,7 +166,6 @@ def _read_ascii_ply(path):
 
 
 def test_write_seed_sites_ply_round_trip(tmp_path):
-
     rng = np.random.default_rng(0)
     sites = rng.uniform(-0.1, 0.3, (17, 3))
     path = tmp_path / "sites.ply"
@@ -186,8 +185,10 @@ def test_write_seed_sites_ply_round_trip(tmp_path):
 def test_write_seed_sites_ply_rejects_bad_input(tmp_path):
     with pytest.raises(ValueError, match="folder .* does not exist"):
         write_seed_sites_ply(tmp_path / "missing" / "s.ply", np.zeros((1, 3)))
-    with pytest.raises(ValueError, match=r"sites must be finite; 1 of \d+ rows contain NaN"):
+    with pytest.raises(
+        ValueError, match=r"sites must be finite; 1 of 1 rows contain NaN or inf \(first: row 0\)"
+    ):
         write_seed_sites_ply(tmp_path / "s.ply", np.array([[0.0, np.nan, 0]]))
-    with pytest.raises(ValueError, match=r"sites must be \(n, 3\) float; got shape"):
+    with pytest.raises(ValueError, match=r"sites must be \(n, 3\) float; got shape \(2, 2\)"):
         write_seed_sites_ply(tmp_path / "s.ply", np.zeros((2, 2)))
     assert os.listdir(tmp_path) == []
