@@ -67,25 +67,85 @@ def import_colmap(
 ) -> ColmapImport:
     """Write the panicle folder ``out`` (``DATASET/ID``) from a COLMAP sparse model.
 
+    Frame ids are the image names' stems, sorted by name; ``left/<id>.png`` is the image copied
+    (PNG) or converted (anything else, via OpenCV).  Everything is read and checked before the
+    folder is staged, and the folder appears whole or not at all.
+
     Parameters
     ----------
-    model_dir : folder with cameras + images (.bin or .txt) of an undistorted
-        (PINHOLE / SIMPLE_PINHOLE) model; every image shares one set of intrinsics.
-    images_dir : the images the model was made from (COLMAP's ``--image_path``);
-        image ``NAME`` of the model is ``images_dir/NAME``.
-    out : the panicle folder to create (must not exist).
-    scale : metres per model unit; multiplies the camera centres (default 1: the model is metric).
-    rig : a stereo ``calib.json`` (metres) of the rig whose left camera the model
-        registered: its K_left, K_right and T_left_right are used. Without it the
-        calibration is monocular (``T_left_right`` null).
-    right_dir : with ``rig``: right images, named like the left ones (same file name).
-    progress_factory : ``f(total)`` returning a progress bar (``update(1)`` per image, ``close()``).
+    model_dir : Path or str
+        Folder with cameras + images (.bin or .txt) of an undistorted (PINHOLE / SIMPLE_PINHOLE)
+        model; every image shares one set of intrinsics.
+    images_dir : Path or str
+        The images the model was made from (COLMAP's ``--image_path``): image ``NAME`` of the
+        model is ``images_dir/NAME``.
+    out : Path or str
+        The panicle folder to create (it must not exist).
+    scale : float
+        Metres per model unit; multiplies the camera centres (default 1: the model is metric).
+    rig : Path or str, optional
+        A stereo ``calib.json`` (metres) of the rig whose left camera the model registered: its
+        K_left, K_right and T_left_right are used.  None: a monocular calibration (``T_left_right`` null).
+    right_dir : Path or str, optional
+        With ``rig``: the right images, named like the left ones (same file name).
+    progress_factory : callable, optional
+        ``f(total)`` returning a progress bar (``update(1)`` per image, ``close()``).
 
-    Frame ids are the image names' stems, sorted by name; ``left/<id>.png`` is
-    the image copied (PNG) or converted (anything else, via OpenCV).
+    Returns
+    -------
+    ColmapImport
+        The folder, its frame ids and calibration, the unregistered images skipped, and whether
+        the panicle was added to the dataset's ``panicles.csv``.
     """
     model_dir, images_dir, out = Path(model_dir), Path(images_dir), Path(out)
     _check_arguments(scale, rig, right_dir)
+    plan = _plan_import(model_dir, images_dir, scale, rig, right_dir)
+    with staged_folder(out, action="import") as tmp, progress_bar(progress_factory, plan.steps) as bar:
+        for sub, srcs, what in (("left", plan.left, plan.left_what), ("right", plan.right, plan.right_what)):
+            _copy_images(tmp / sub, plan.ids, srcs, plan.size, what, bar)
+        _write_metadata(tmp, out, plan.calib, plan.ids, plan.poses, plan.source)
+    added = _register_or_remove(out)
+    return ColmapImport(out, tuple(plan.ids), plan.calib, plan.skipped, added)
+
+
+# ------------------------------------------------------------------ steps of the import
+
+
+@dataclass(frozen=True)
+class _ImportPlan:
+    """What :func:`import_colmap` writes, read and checked before anything is written."""
+
+    ids: list[str]
+    """Frame ids (the image names' stems), sorted by image name."""
+    left: list[Path]
+    """The image file of each frame."""
+    right: list[Path]
+    """The right image file of each frame (empty for a monocular import)."""
+    size: tuple[int, int]
+    """(height, width) of every image."""
+    calib: Calibration
+    """The panicle's ``calib.json``."""
+    poses: np.ndarray
+    """(n, 4, 4) float64 camera-to-world poses, metres."""
+    source: dict
+    """``poses.json``'s ``source``: the model and images folders and the scale."""
+    skipped: int
+    """Image files of the images folder that the model does not register."""
+    left_what: str
+    """The file whose image size the left images must have (for the messages)."""
+    right_what: str
+    """Likewise for the right images (the rig's ``calib.json``)."""
+
+    @property
+    def steps(self) -> int:
+        """Progress steps of the import: one per image copied."""
+        return len(self.ids) * (2 if self.right else 1)
+
+
+def _plan_import(
+    model_dir: Path, images_dir: Path, scale: float, rig: Path | str | None, right_dir: Path | str | None
+) -> _ImportPlan:
+    """Read the model, its images and the calibration, and check them (:class:`_ImportPlan`)."""
     model = read_colmap_model(model_dir)
     cams_file = model.source.with_name("cameras" + model.source.suffix)
     K, size = _shared_camera(model, cams_file)
@@ -97,25 +157,12 @@ def import_colmap(
     calib, rights = _calibration(rig, right_dir, images, K, size, cams_file)
     skipped = _unregistered_images(images_dir, sources)
     poses = np.stack([colmap_T_world_cam(im, scale) for im in images])
-    steps = len(ids) * (2 if rights else 1)
-    with staged_folder(out, action="import") as tmp, progress_bar(progress_factory, steps) as bar:
-        for sub, srcs, what in (("left", sources, str(cams_file)), ("right", rights, str(rig))):
-            _copy_images(tmp / sub, ids, srcs, size, what, bar)
-        source = {
-            "colmap_model": str(model_dir.resolve()),
-            "images": str(images_dir.resolve()),
-            "scale_m_per_unit": scale,
-        }
-        _write_metadata(tmp, out, calib, ids, poses, source)
-    try:
-        added = _register_in_table(out.parent, out.name)
-    except BaseException:
-        shutil.rmtree(out, ignore_errors=True)
-        raise
-    return ColmapImport(out, tuple(ids), calib, skipped, added)
-
-
-# ------------------------------------------------------------------ steps of the import
+    source = {
+        "colmap_model": str(model_dir.resolve()),
+        "images": str(images_dir.resolve()),
+        "scale_m_per_unit": scale,
+    }
+    return _ImportPlan(ids, sources, rights, size, calib, poses, source, skipped, str(cams_file), str(rig))
 
 
 def _check_arguments(scale: float, rig: Path | str | None, right_dir: Path | str | None) -> None:
@@ -277,6 +324,18 @@ def _write_metadata(
     problems = validate_panicle(tmp, require_right=not calib.monocular)
     if problems:
         raise DatasetError(problems[0].replace(str(tmp), str(out)))
+
+
+def _register_or_remove(out: Path) -> bool:
+    """:func:`_register_in_table` of the imported folder ``out``; on any error ``out`` is removed again.
+
+    So a failed import leaves nothing behind, even once the folder is in place.
+    """
+    try:
+        return _register_in_table(out.parent, out.name)
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)
+        raise
 
 
 def _register_in_table(dataset: Path, pid: str) -> bool:
