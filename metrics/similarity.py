@@ -117,8 +117,9 @@ def ssim_map(a, b, *, data_range: float | None = None) -> np.ndarray:
 
 
 def ssim(a, b, *, data_range: float | None = None) -> float:
-    """Mean SSIM of two 2-D images (Wang et al. 2004: Gaussian window σ 1.5, K1 0.01, K2 0.03, population
-    covariance).
+    """Mean SSIM of two 2-D images (Wang et al. 2004).
+
+    Gaussian window σ 1.5, K1 0.01, K2 0.03, population covariance.
 
     Equals ``skimage.metrics.structural_similarity(a, b, gaussian_weights=True, sigma=1.5,
     use_sample_covariance=False, data_range=L)``: the map averaged without the 5-pixel border.

@@ -125,8 +125,11 @@ def _is_live(box: tuple[int, int, int, int]) -> bool:
 
 
 def _pad_window(win: Render | None, x: int, y: int, s: int, box: tuple[int, int, int, int]) -> Render:
-    """The (2s + 1)-square window centred at pixel (x, y), holding ``win`` (the render of its clipped
-    ``box``) and empty elsewhere; all empty for ``win`` None."""
+    """The (2s + 1)-square window centred at pixel (x, y), empty outside its clipped ``box``.
+
+    ``win`` is the render of ``box`` (``(x0, x1, y0, y1)``, inclusive); None leaves the whole window
+    empty.
+    """
     side = 2 * s + 1
     rgb = np.zeros((side, side, 3), np.uint8)
     depth = np.zeros((side, side), np.float32)
@@ -157,8 +160,11 @@ class _BlockBounds(NamedTuple):
 def _projection_box(
     bounds: _BlockBounds | None, k: int, w: int, h: int
 ) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
-    """The pixel box ``(x0, x1, y0, y1)`` (inclusive) that the cloud can reach, with the (m,) bool
-    blocks to splat; None when no block can land in the image."""
+    """The pixel box ``(x0, x1, y0, y1)`` (inclusive) that the cloud can reach, and the blocks to splat.
+
+    Returns ``(box, blocks)`` with ``blocks`` an (m,) bool mask over the blocks of ``bounds``, or None
+    when no block can land in the image.
+    """
     if bounds is None:
         return None
     umin, umax, vmin, vmax, front, straddle = bounds

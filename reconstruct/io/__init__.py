@@ -4,9 +4,12 @@ The importers turn a COLMAP reconstruction into a panicle folder and COCO
 annotations into its seed masks.
 
 Every file the suite writes goes through :mod:`reconstruct.io.files`
-(atomic, reproducible bytes); every file it reads is validated by the reader
-of its kind, which raises :class:`~reconstruct.check.DatasetError` (or
-:class:`CloudError`) with one line naming the file.
+(atomic, reproducible bytes), with one exception: ``panicle import colmap``
+copies PNG images byte for byte with :func:`shutil.copyfile`, into the staged
+folder that :func:`~reconstruct.io.files.staged_folder` moves into place
+whole.  Every file the suite reads is validated by the reader of its kind,
+which raises :class:`~reconstruct.check.DatasetError` (or :class:`CloudError`)
+with one line naming the file.
 """
 
 import lazy_loader as _lazy

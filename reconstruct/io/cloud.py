@@ -107,10 +107,28 @@ def read_cloud(path: str | os.PathLike, *, require_colors: bool = True, allow_em
     """Read a ``.ply`` (ascii, binary little/big endian), ``.pcd`` (via open3d) or ``.npz`` cloud.
 
     PLY: a ``vertex`` element with x, y, z (float or double), optional red, green, blue
-    (uchar) and optional integer ``frame``; other properties and elements are ignored.
-    NPZ: arrays ``points`` (n, 3), ``colors`` (n, 3) and optional ``frame`` (n,).
-    Raises :class:`CloudError` (one line naming the file) for a missing or corrupt file,
-    no points (unless ``allow_empty``), NaN coordinates, or no colours when ``require_colors``.
+    (uchar, or float in [0, 1]) and optional integer ``frame``; other properties and elements
+    are ignored.  NPZ: arrays ``points`` (n, 3), ``colors`` (n, 3) and optional ``frame`` (n,).
+
+    Parameters
+    ----------
+    path : str or PathLike
+        The cloud file; its suffix picks the format.
+    require_colors : bool
+        Refuse a cloud without colours (the scorer renders them); False gives black points.
+    allow_empty : bool
+        Accept a cloud of no points.
+
+    Returns
+    -------
+    Cloud
+        points (n, 3) float64 metres, colors (n, 3) uint8, frame (n,) int64 or None.
+
+    Raises
+    ------
+    CloudError
+        One line naming the file: missing or corrupt, no points (unless ``allow_empty``), NaN or
+        inf coordinates, bad colours or frame indices, or no colours when ``require_colors``.
     """
     path = Path(path)
     if not path.is_file():

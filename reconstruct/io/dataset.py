@@ -200,8 +200,11 @@ def validate_panicle(path: Path, *, require_right: bool = True) -> list[str]:
 def _image_problems(
     path: Path, sub: str, required: bool, ids: list[str], calib: Calibration | None
 ) -> list[str]:
-    """Problems with the images ``path/sub/<id>.png``: missing (when ``required``), not PNG, wrong size,
-    or not one per pose."""
+    """Problems with the images ``path/sub/<id>.png``, one line each.
+
+    A missing image (when ``required``), a file that is not a PNG or has another size than the
+    calibration's, and a number of images other than one per pose.
+    """
     folder = path / sub
     if not folder.is_dir():
         return [f"{folder}: folder not found ({sub} images are required)"] if required else []
