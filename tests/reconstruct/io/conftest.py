@@ -1,5 +1,7 @@
-"""Shared by the importer tests (`test_colmap.py`, `test_coco.py`): writers that follow the formats' specs,
-a source panicle, its round trip through both importers, and a check of refused commands.
+"""What the importer tests (`test_colmap.py`, `test_coco.py`) share: spec writers, a panicle, its round trip.
+
+Writers that follow the formats' specs, a source panicle, its round trip through both importers,
+and a check of refused commands.
 
 The COLMAP writers below follow COLMAP's documented model format (cameras /
 images, text and binary: ``src/colmap/scene/reconstruction_io.cc``): world-to-
@@ -121,8 +123,10 @@ def compressed_rle(m: np.ndarray) -> dict:
 
 
 def polygons(m: np.ndarray, up: int = 4) -> list[list[float]]:
-    """Outer boundary polygons along the pixel edges (COCO: pixel (0, 0) spans [0, 1) x [0, 1)),
-    traced on a ``up``-times upsampled mask, so they lie within 0.5 / up px of the edges."""
+    """Outer boundary polygons along the pixel edges (COCO: pixel (0, 0) spans [0, 1) x [0, 1)).
+
+    Traced on a ``up``-times upsampled mask, so they lie within 0.5 / up px of the edges.
+    """
     rows, cols = np.nonzero(m)
     r0, c0 = rows.min(), cols.min()
     crop = m[r0 : rows.max() + 1, c0 : cols.max() + 1].astype(np.uint8)
@@ -133,9 +137,12 @@ def polygons(m: np.ndarray, up: int = 4) -> list[list[float]]:
 
 
 def write_coco(path: Path, panicle, *, style: str, skip_frames=(), omit_scores=False) -> dict:
-    """COCO instances file of a panicle's masks + scores; style "rle" (alternating compressed and
-    uncompressed) or "poly" (polygons).  Instances in increasing id order per image; ``obj["_written"]``
-    maps frame id -> the original instance ids written, in order (not part of COCO)."""
+    """COCO instances file of a panicle's masks + scores.
+
+    Style "rle" (alternating compressed and uncompressed) or "poly" (polygons).  Instances in
+    increasing id order per image; ``obj["_written"]`` maps frame id -> the original instance ids
+    written, in order (not part of COCO).
+    """
     images, anns, written = [], [], {}
     for k, fid in enumerate(panicle.frame_ids):
         if fid in skip_frames:
@@ -207,8 +214,10 @@ def write_coco_fixture():
 
 @pytest.fixture(scope="session")
 def source(tiny_dataset, tmp_path_factory) -> Path:
-    """A copy of tiny p000 whose scores are varied (the synthetic ones are all 1.0), so that their round
-    trip means something."""
+    """A copy of tiny p000 whose scores are varied (the synthetic ones are all 1.0).
+
+    So that their round trip means something.
+    """
     src = tmp_path_factory.mktemp("src") / "data" / "p000"
     shutil.copytree(tiny_dataset / "p000", src)
     rng = np.random.default_rng(9)
@@ -240,8 +249,10 @@ def roundtrip(source, tmp_path_factory) -> dict:
 
 @pytest.fixture()
 def refused(capsys):
-    """``refused(argv, match, gone)``: ``panicle ARGV`` exits with 2 and one line on stderr holding
-    ``match``, and leaves no ``gone`` behind."""
+    """``refused(argv, match, gone)``: check that ``panicle ARGV`` is refused cleanly.
+
+    It exits with 2 and one line on stderr holding ``match``, and leaves no ``gone`` behind.
+    """
 
     def check(argv, match: str, gone: Path) -> None:
         capsys.readouterr()

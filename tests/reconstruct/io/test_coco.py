@@ -1,6 +1,9 @@
-"""`panicle import coco` (`reconstruct.io.coco`): COCO instances (compressed and uncompressed RLE,
-polygons) written by ``conftest.py``'s writer round trip into a panicle's masks and scores, the imported
-panicle scores as the original does, and bad input is refused in one line."""
+"""`panicle import coco` (`reconstruct.io.coco`): COCO instances into a panicle's masks and scores.
+
+COCO instances (compressed and uncompressed RLE, polygons) written by ``conftest.py``'s writer
+round trip into a panicle's masks and scores, the imported panicle scores as the original does,
+and bad input is refused in one line.
+"""
 
 from __future__ import annotations
 
@@ -57,8 +60,10 @@ def test_coco_polygons_default_score_and_empty_frames(source, roundtrip, tmp_pat
 
 
 def test_same_score_as_original(roundtrip, tmp_path):
-    """A cloud back-projected from GT depth (true poses) scores identically on the original and the
-    imported panicle."""
+    """A cloud back-projected from GT depth (true poses) scores the same on original and import.
+
+    The original panicle and the one imported through COLMAP and COCO.
+    """
     src = load_panicle(roundtrip["source"])
     T_true = src.load_gt_poses()
     pts, cols, frame = [], [], []

@@ -1,6 +1,9 @@
-"""`panicle import colmap` (`reconstruct.io.colmap`): round trips of COLMAP text and binary models
-written by the spec-following writers of ``conftest.py``, the pose and pixel convention in closed form,
-stereo rigs and scale, and one-line refusals that leave nothing behind."""
+"""`panicle import colmap` (`reconstruct.io.colmap`): COLMAP models into panicle folders.
+
+Round trips of COLMAP text and binary models written by the spec-following writers of
+``conftest.py``, the pose and pixel convention in closed form, stereo rigs and scale, and
+one-line refusals that leave nothing behind.
+"""
 
 from __future__ import annotations
 
