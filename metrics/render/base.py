@@ -106,7 +106,8 @@ def check_exclude_label(cloud: PreparedCloud, label: int | None) -> None:
 def without_label(cloud: PreparedCloud, label: int | None) -> PreparedCloud:
     """The cloud minus the points labelled ``label`` (a new PreparedCloud; the cloud itself for None).
 
-    A cloud with labels when ``label`` is given (:func:`check_exclude_label`).
+    ``cloud`` carries labels whenever ``label`` is given: the render methods check it first
+    (:func:`check_exclude_label`).
     """
     if label is None:
         return cloud

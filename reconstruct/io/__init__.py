@@ -33,6 +33,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
         "files": [
             "atomic_path",
             "dumps_json",
+            "progress_bar",
             "staged_folder",
             "staged_subfolders",
             "write_json",

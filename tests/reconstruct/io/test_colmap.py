@@ -18,7 +18,8 @@ import pytest
 
 from bench.cli import main
 from reconstruct import camera as cam
-from reconstruct.io import load_panicle, read_calib, read_poses
+from reconstruct.check import DatasetError
+from reconstruct.io import import_colmap, load_panicle, read_calib, read_poses
 
 # ------------------------------------------------------------------ round trips
 
@@ -253,3 +254,7 @@ def test_existing_output_refused(source, tmp_path, capsys, tiny_model):
         main(["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "ds" / "p")]) == 2
     )
     assert "already exists" in capsys.readouterr().err
+    bars = []
+    with pytest.raises(DatasetError, match=r"p: already exists; import into a new folder"):
+        import_colmap(model, source / "left", tmp_path / "ds" / "p", progress_factory=bars.append)
+    assert bars == []  # refused before a progress bar is opened (none is left unclosed)

@@ -10,6 +10,7 @@ import pytest
 from reconstruct.check import DatasetError
 from reconstruct.io import (
     atomic_path,
+    progress_bar,
     read_png_header,
     staged_folder,
     staged_subfolders,
@@ -48,6 +49,35 @@ def test_staged_folder_appears_whole_or_not_at_all(tmp_path):
     assert os.listdir(target) == ["f.txt"]
     with pytest.raises(DatasetError, match="already exists"), staged_folder(target):
         pass
+    with (
+        pytest.raises(
+            DatasetError, match=r"p: already exists; import into a new folder \(or delete it first\)"
+        ),
+        staged_folder(target, action="import"),
+    ):
+        pass
+
+
+def test_progress_bar_is_closed_however_the_block_ends():
+    log = []
+
+    class Bar:
+        def __init__(self, total):
+            log.append(("open", total))
+
+        def update(self, n):
+            log.append(("update", n))
+
+        def close(self):
+            log.append(("close",))
+
+    with progress_bar(Bar, 2) as bar:
+        bar.update(1)
+    with pytest.raises(RuntimeError), progress_bar(Bar, 3) as bar:
+        raise RuntimeError("failed half way")
+    assert log == [("open", 2), ("update", 1), ("close",), ("open", 3), ("close",)]
+    with progress_bar(None, 5) as bar:  # no factory: a bar that shows nothing
+        bar.update(1)
 
 
 def test_staged_subfolders_replace_all_or_nothing(tmp_path):
