@@ -34,7 +34,15 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from reconstruct.camera import invert
-from reconstruct.check import InputError, check_camera, check_colors, check_points, check_windows, shape_text
+from reconstruct.check import (
+    InputError,
+    check_camera,
+    check_colors,
+    check_labels,
+    check_points,
+    check_windows,
+    shape_text,
+)
 
 NEAR_M = 1e-3
 """Points at camera depth ``z <= NEAR_M`` metres are not drawn (the GL near plane never goes closer)."""
@@ -83,26 +91,26 @@ def prepare_cloud(points: Any, colors: Any, labels: Any = None) -> PreparedCloud
             raise InputError("pass colors=None (and no labels) with a PreparedCloud: it carries its own")
         return points
     pts = check_points(points)
-    lab = None
-    if labels is not None:
-        lab = np.asarray(labels)
-        if lab.shape != (pts.shape[0],) or not np.issubdtype(lab.dtype, np.integer):
-            raise InputError(
-                f"labels must be ({pts.shape[0]},) integers (one per point); "
-                f"got {lab.dtype} {shape_text(lab.shape)}"
-            )
-        lab = lab.astype(np.int64)
+    lab = None if labels is None else check_labels(labels, pts.shape[0])
     return PreparedCloud(pts, check_colors(colors, pts.shape[0]), lab)
 
 
-def without_label(cloud: PreparedCloud, label: int | None) -> PreparedCloud:
-    """The cloud minus the points labelled ``label`` (a new PreparedCloud; the cloud itself for None)."""
-    if label is None:
-        return cloud
-    if cloud.labels is None:
+def check_exclude_label(cloud: PreparedCloud, label: int | None) -> None:
+    """Refuse ``exclude_label`` for a cloud without labels (:class:`InputError`); None is always fine."""
+    if label is not None and cloud.labels is None:
         raise InputError(
             "exclude_label needs a cloud prepared with labels (prepare_cloud(points, colors, labels))"
         )
+
+
+def without_label(cloud: PreparedCloud, label: int | None) -> PreparedCloud:
+    """The cloud minus the points labelled ``label`` (a new PreparedCloud; the cloud itself for None).
+
+    ``cloud`` carries labels whenever ``label`` is given: the render methods check it first
+    (:func:`check_exclude_label`).
+    """
+    if label is None:
+        return cloud
     keep = cloud.labels != int(label)
     return PreparedCloud(cloud.points[keep], cloud.colors[keep], cloud.labels[keep])
 
@@ -169,6 +177,7 @@ class Renderer:
         """
         cloud = prepare_cloud(points, colors)
         K, T, w, h = check_camera(K, T_world_cam, width, height)
+        check_exclude_label(cloud, exclude_label)
         return self._render(without_label(cloud, exclude_label), K, T, w, h)
 
     def render_many(self, points: Any, colors: Any, Ks: Any, Ts: Any, width: int, height: int) -> Render:
@@ -219,6 +228,7 @@ class Renderer:
         cloud = prepare_cloud(points, colors)
         K, T, w, h = check_camera(K, T_world_cam, width, height)
         c, hs = check_windows(centres, half_sizes)
+        check_exclude_label(cloud, exclude_label)
         if len(c) == 0:
             return []
         return self._render_patches(cloud, K, T, w, h, c, hs, exclude_label)
@@ -238,24 +248,43 @@ class Renderer:
         half_sizes: np.ndarray,
         exclude_label: int | None,
     ) -> list[Render]:
-        """Windows of validated inputs (at least one): by default crops of one full :meth:`_render`."""
+        """Windows of validated inputs (at least one): by default crops of one full :meth:`_render`.
+
+        ``exclude_label`` is None or a label of the cloud's (checked by :meth:`render_patches`).
+        """
         full = self._render(without_label(cloud, exclude_label), K, T, w, h)
         return [crop_window(full, int(x), int(y), int(s)) for (x, y), s in zip(centres, half_sizes)]
 
 
-def crop_window(full: Render, x: int, y: int, s: int) -> Render:
-    """Square window of half size s centred at pixel (x, y); outside the image = empty."""
-    h, w = full.depth.shape
+def crop_image(image: np.ndarray, x: int, y: int, s: int) -> np.ndarray:
+    """The (2s + 1, 2s + 1) square of an image centred at pixel (x, y), zero outside the image.
+
+    Parameters
+    ----------
+    image : (h, w) or (h, w, c) array
+        Any dtype; the crop has the same dtype and trailing axes.
+    x, y : int
+        Column and row of the centre pixel (may lie outside the image).
+    s : int >= 0
+        Half size: the square spans columns ``x - s .. x + s`` and rows ``y - s .. y + s``.
+    """
+    h, w = image.shape[:2]
     side = 2 * s + 1
-    rgb = np.zeros((side, side, 3), np.uint8)
-    depth = np.zeros((side, side), np.float32)
+    out = np.zeros((side, side) + image.shape[2:], image.dtype)
     x0, y0 = x - s, y - s
     a0, a1 = max(x0, 0), min(x0 + side, w)
     b0, b1 = max(y0, 0), min(y0 + side, h)
     if a0 < a1 and b0 < b1:
-        rgb[b0 - y0 : b1 - y0, a0 - x0 : a1 - x0] = full.rgb[b0:b1, a0:a1]
-        depth[b0 - y0 : b1 - y0, a0 - x0 : a1 - x0] = full.depth[b0:b1, a0:a1]
-    return Render(rgb, depth)
+        out[b0 - y0 : b1 - y0, a0 - x0 : a1 - x0] = image[b0:b1, a0:a1]
+    return out
+
+
+def crop_window(full: Render, x: int, y: int, s: int) -> Render:
+    """Square window of half size s centred at pixel (x, y) of a render; outside the image = empty.
+
+    Colour and depth are cropped alike (:func:`crop_image`).
+    """
+    return Render(crop_image(full.rgb, x, y, s), crop_image(full.depth, x, y, s))
 
 
 def camera_frame(points: np.ndarray, T: np.ndarray) -> np.ndarray:

@@ -28,11 +28,9 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, without_label
+from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer
 from reconstruct.camera import invert
 from reconstruct.check import InputError
-
-_INT64_MAX = (1 << 63) - 1
 
 
 @contextlib.contextmanager
@@ -47,7 +45,6 @@ def torch_threads(n: int | None):
         return
     if isinstance(n, bool) or int(n) != n or n < 1:
         raise InputError(f"thread count must be an integer >= 1 or None; got {n!r}")
-
     before = torch.get_num_threads()
     if before == n:
         yield
@@ -62,7 +59,11 @@ def torch_threads(n: int | None):
 SPLAT_BLOCK = 256
 """Points per culling block of the splat renderer (consecutive points in Morton order)."""
 
-_EMPTY_KEY = _INT64_MAX  # high half NaN bits (depth 0 after decoding), low half -1 (colour slot 0)
+_EMPTY_KEY = (1 << 63) - 1
+"""Key of an empty pixel, the largest int64.
+
+Its high half holds NaN bits (depth 0 after decoding), its low half -1 (colour slot 0).
+"""
 
 
 def _spread_bits(v: np.ndarray) -> np.ndarray:
@@ -124,8 +125,11 @@ def _is_live(box: tuple[int, int, int, int]) -> bool:
 
 
 def _pad_window(win: Render | None, x: int, y: int, s: int, box: tuple[int, int, int, int]) -> Render:
-    """The (2s + 1)-square window centred at pixel (x, y), holding ``win`` (the render of its clipped
-    ``box``) and empty elsewhere; all empty for ``win`` None."""
+    """The (2s + 1)-square window centred at pixel (x, y), empty outside its clipped ``box``.
+
+    ``win`` is the render of ``box`` (``(x0, x1, y0, y1)``, inclusive); None leaves the whole window
+    empty.
+    """
     side = 2 * s + 1
     rgb = np.zeros((side, side, 3), np.uint8)
     depth = np.zeros((side, side), np.float32)
@@ -156,8 +160,11 @@ class _BlockBounds(NamedTuple):
 def _projection_box(
     bounds: _BlockBounds | None, k: int, w: int, h: int
 ) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
-    """The pixel box ``(x0, x1, y0, y1)`` (inclusive) that the cloud can reach, with the (m,) bool
-    blocks to splat; None when no block can land in the image."""
+    """The pixel box ``(x0, x1, y0, y1)`` (inclusive) that the cloud can reach, and the blocks to splat.
+
+    Returns ``(box, blocks)`` with ``blocks`` an (m,) bool mask over the blocks of ``bounds``, or None
+    when no block can land in the image.
+    """
     if bounds is None:
         return None
     umin, umax, vmin, vmax, front, straddle = bounds
@@ -178,7 +185,7 @@ def _projection_box(
 
 
 @dataclass(frozen=True, eq=False)
-class _SplatData:
+class DeviceCloud:
     """Device copy of a cloud for the splat renderer (points in Morton order).
 
     origin : (3,) float64, subtracted from the points before the float32 cast.
@@ -213,7 +220,6 @@ class SplatRenderer(Renderer):
 
     def __init__(self, point_size: int = 1, device: str = "cpu"):
         super().__init__(point_size)
-
         try:
             dev = torch.device(device)
         except (RuntimeError, TypeError) as exc:
@@ -236,8 +242,13 @@ class SplatRenderer(Renderer):
 
     # -- data
 
-    def _data(self, cloud: PreparedCloud) -> _SplatData:
-        """The cloud's device copy, built on first use and cached on the cloud per device."""
+    def device_cloud(self, cloud: PreparedCloud) -> DeviceCloud:
+        """The per-cloud device data of this renderer's device, built once and cached on the PreparedCloud.
+
+        Every render of the cloud on this device reuses it; a caller that times renders builds it first
+        (Morton order, packed keys and colours, block bounds: :class:`DeviceCloud`), so that the first
+        render costs what the others do.
+        """
         key = ("splat", str(self.device))
         data = cloud.cache.get(key)
         if data is None:
@@ -245,8 +256,8 @@ class SplatRenderer(Renderer):
             cloud.cache[key] = data
         return data
 
-    def _build_data(self, cloud: PreparedCloud) -> _SplatData:
-        """Morton-order the cloud, pack its keys and colours, and bound its blocks (:class:`_SplatData`)."""
+    def _build_data(self, cloud: PreparedCloud) -> DeviceCloud:
+        """Morton-order the cloud, pack its keys and colours, and bound its blocks (:class:`DeviceCloud`)."""
         pts = cloud.points
         n = pts.shape[0]
         if n >= (1 << 31) - 1:
@@ -262,7 +273,7 @@ class SplatRenderer(Renderer):
         pad = np.concatenate([rel, np.repeat(rel[-1:], m * SPLAT_BLOCK - n, axis=0)]) if n else rel
         blocks = pad.reshape(m, SPLAT_BLOCK, 3) if n else np.zeros((0, SPLAT_BLOCK, 3), np.float32)
         labels = None if cloud.labels is None else torch.from_numpy(cloud.labels[order]).to(self.device)
-        return _SplatData(
+        return DeviceCloud(
             origin=origin,
             xyz=torch.from_numpy(np.ascontiguousarray(rel.T)).to(self.device),
             keys=torch.from_numpy(keys.reshape(-1)).view(torch.int64).to(self.device),
@@ -275,7 +286,7 @@ class SplatRenderer(Renderer):
 
     # -- kernels
 
-    def _project(self, data: _SplatData, K: np.ndarray, T: np.ndarray, w: int, h: int, sel=None, rect=None):
+    def _project(self, data: DeviceCloud, K: np.ndarray, T: np.ndarray, w: int, h: int, sel=None, rect=None):
         """Buffer slot and key of each point (all, or the Morton positions ``sel``).
 
         Anchors index the (h + k - 1) x (w + k - 1) grid of last-covered pixels; ``rect`` =
@@ -331,7 +342,7 @@ class SplatRenderer(Renderer):
             c = torch.minimum(c, r[d : d + rows])
         return c
 
-    def _decode(self, data: _SplatData, keys) -> Render:
+    def _decode(self, data: DeviceCloud, keys) -> Render:
         """Keys (rows, cols) int64 -> Render (numpy); only covered pixels are gathered."""
         rows, cols = keys.shape
         halves = keys.contiguous().view(torch.int32).view(rows * cols, 2)
@@ -349,7 +360,7 @@ class SplatRenderer(Renderer):
 
     def _render(self, cloud: PreparedCloud, K: np.ndarray, T: np.ndarray, w: int, h: int) -> Render:
         """Full image: splat only over the bounding box of the cloud's projection."""
-        data = self._data(cloud)
+        data = self.device_cloud(cloud)
         rgb = np.zeros((h, w, 3), np.uint8)
         depth = np.zeros((h, w), np.float32)
         reach = _projection_box(self._block_bounds(data, K, T), self.point_size, w, h)
@@ -364,7 +375,7 @@ class SplatRenderer(Renderer):
         return Render(rgb, depth)
 
     def _render_boxes(
-        self, data: _SplatData, K, T, w: int, h: int, boxes, sel, exclude_label
+        self, data: DeviceCloud, K, T, w: int, h: int, boxes, sel, exclude_label
     ) -> list[Render]:
         """Render pixel boxes (x0, x1, y0, y1 inclusive, inside the image) from the points ``sel``.
 
@@ -408,9 +419,7 @@ class SplatRenderer(Renderer):
         (grown by k pixels) are skipped; the rest are splatted into one key buffer over the
         windows' bounding box, and the minimum filter and decoding run on each window alone.
         """
-        if exclude_label is not None and cloud.labels is None:
-            without_label(cloud, exclude_label)  # raises the usual message
-        data = self._data(cloud)
+        data = self.device_cloud(cloud)
         windows = list(zip(centres.tolist(), half_sizes.tolist()))
         # window boxes clipped to the image: x0, x1, y0, y1 (inclusive); empty when x0 > x1
         boxes = [
@@ -429,7 +438,7 @@ class SplatRenderer(Renderer):
 
     # -- culling
 
-    def _block_bounds(self, data: _SplatData, K: np.ndarray, T: np.ndarray) -> _BlockBounds | None:
+    def _block_bounds(self, data: DeviceCloud, K: np.ndarray, T: np.ndarray) -> _BlockBounds | None:
         """Projected pixel bounds of every block of points, or None for an empty cloud.
 
         A block's camera-frame bounding box (from its 8 world corners) in front of the near
@@ -453,13 +462,13 @@ class SplatRenderer(Renderer):
         vmax = K[1, 1] * ry.max(axis=1) + K[1, 2]
         return _BlockBounds(umin, umax, vmin, vmax, front, (~front) & (zmax > NEAR_M))
 
-    def _block_points(self, data: _SplatData, blocks: np.ndarray):
+    def _block_points(self, data: DeviceCloud, blocks: np.ndarray):
         """Morton positions (torch int64) of the points in the given blocks."""
         n = data.xyz.shape[1]
         idx = (blocks[:, None] * SPLAT_BLOCK + np.arange(SPLAT_BLOCK)[None, :]).reshape(-1)
         return torch.from_numpy(idx[idx < n]).to(self.device)
 
-    def _cull(self, data: _SplatData, K: np.ndarray, T: np.ndarray, boxes) -> Any:
+    def _cull(self, data: DeviceCloud, K: np.ndarray, T: np.ndarray, boxes) -> Any:
         """Morton positions of the points in blocks whose projection may reach a box (grown by k/2 + 1 px)."""
         bounds = self._block_bounds(data, K, T)
         if bounds is None or not boxes:

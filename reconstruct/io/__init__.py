@@ -4,9 +4,12 @@ The importers turn a COLMAP reconstruction into a panicle folder and COCO
 annotations into its seed masks.
 
 Every file the suite writes goes through :mod:`reconstruct.io.files`
-(atomic, reproducible bytes); every file it reads is validated by the reader
-of its kind, which raises :class:`~reconstruct.check.DatasetError` (or
-:class:`CloudError`) with one line naming the file.
+(atomic, reproducible bytes), with one exception: ``panicle import colmap``
+copies PNG images byte for byte with :func:`shutil.copyfile`, into the staged
+folder that :func:`~reconstruct.io.files.staged_folder` moves into place
+whole.  Every file the suite reads is validated by the reader of its kind,
+which raises :class:`~reconstruct.check.DatasetError` (or :class:`CloudError`)
+with one line naming the file.
 """
 
 import lazy_loader as _lazy
@@ -18,11 +21,19 @@ __getattr__, __dir__, __all__ = _lazy.attach(
         "cloud": ["Cloud", "CloudError", "read_cloud", "write_ply", "write_seed_sites_ply"],
         "coco": ["CocoImport", "import_coco"],
         "colmap": ["ColmapImport", "import_colmap"],
-        "dataset": ["Dataset", "Panicle", "load_dataset", "load_panicle", "validate_panicle"],
+        "dataset": [
+            "Dataset",
+            "Panicle",
+            "load_dataset",
+            "load_panicle",
+            "read_panicle_table",
+            "validate_panicle",
+        ],
         "depth": ["load_depth", "load_disparity", "read_pfm", "write_pfm"],
         "files": [
             "atomic_path",
             "dumps_json",
+            "progress_bar",
             "staged_folder",
             "staged_subfolders",
             "write_json",
@@ -43,6 +54,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
             "read_image",
             "read_json",
             "read_mask",
+            "read_npy",
             "read_png_header",
             "read_poses",
             "read_scores",

@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from reconstruct.check import InputError, check_points
+from reconstruct.check import InputError, check_labels, check_points
 from reconstruct.io.files import atomic_path
 
 PLY_TYPES = {
@@ -66,15 +66,23 @@ def _finish(path: Path, points, colors, frame, *, require_colors: bool, allow_em
         cols = np.zeros((pts.shape[0], 3), np.uint8)
     else:
         cols = _colors_uint8(path, colors, pts.shape)
-    fr = None
-    if frame is not None:
-        f = np.asarray(frame)
-        if f.shape != (pts.shape[0],) or not np.issubdtype(f.dtype, np.integer):
-            raise CloudError(f"{path}: frame must be one integer per point; got {f.dtype} {f.shape}")
-        if f.size and f.min() < 0:
-            raise CloudError(f"{path}: frame indices must be >= 0")
-        fr = f.astype(np.int64)
+    fr = None if frame is None else _frame_int64(path, frame, pts.shape[0])
     return Cloud(np.ascontiguousarray(pts), np.ascontiguousarray(cols), fr)
+
+
+def _frame_int64(path: Path, frame, n: int) -> np.ndarray:
+    """(n,) int64 source-frame indices >= 0 from ``frame`` (:func:`~reconstruct.check.check_labels`).
+
+    The check's :class:`~reconstruct.check.InputError` becomes a :class:`CloudError`, as every problem
+    with a cloud file is.
+    """
+    try:
+        fr = check_labels(frame, n, what="frame", where=str(path))
+    except InputError as exc:
+        raise CloudError(str(exc)) from None
+    if fr.size and fr.min() < 0:
+        raise CloudError(f"{path}: frame indices must be >= 0")
+    return fr
 
 
 def _colors_uint8(path: Path, colors, shape: tuple[int, ...]) -> np.ndarray:
@@ -99,10 +107,28 @@ def read_cloud(path: str | os.PathLike, *, require_colors: bool = True, allow_em
     """Read a ``.ply`` (ascii, binary little/big endian), ``.pcd`` (via open3d) or ``.npz`` cloud.
 
     PLY: a ``vertex`` element with x, y, z (float or double), optional red, green, blue
-    (uchar) and optional integer ``frame``; other properties and elements are ignored.
-    NPZ: arrays ``points`` (n, 3), ``colors`` (n, 3) and optional ``frame`` (n,).
-    Raises :class:`CloudError` (one line naming the file) for a missing or corrupt file,
-    no points (unless ``allow_empty``), NaN coordinates, or no colours when ``require_colors``.
+    (uchar, or float in [0, 1]) and optional integer ``frame``; other properties and elements
+    are ignored.  NPZ: arrays ``points`` (n, 3), ``colors`` (n, 3) and optional ``frame`` (n,).
+
+    Parameters
+    ----------
+    path : str or PathLike
+        The cloud file; its suffix picks the format.
+    require_colors : bool
+        Refuse a cloud without colours (the scorer renders them); False gives black points.
+    allow_empty : bool
+        Accept a cloud of no points.
+
+    Returns
+    -------
+    Cloud
+        points (n, 3) float64 metres, colors (n, 3) uint8, frame (n,) int64 or None.
+
+    Raises
+    ------
+    CloudError
+        One line naming the file: missing or corrupt, no points (unless ``allow_empty``), NaN or
+        inf coordinates, bad colours or frame indices, or no colours when ``require_colors``.
     """
     path = Path(path)
     if not path.is_file():

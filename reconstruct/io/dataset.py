@@ -18,7 +18,8 @@ each, naming the file; :func:`load_panicle` raises on the first and opens a
 valid folder as a :class:`Panicle`, whose methods read its images, masks,
 scores and ground truth on demand (with the readers of
 :mod:`reconstruct.io.formats`).  :func:`load_dataset` opens a dataset folder
-(``panicles.csv`` or every sub-folder with a ``poses.json``).
+(``panicles.csv``, read by :func:`read_panicle_table`, or every sub-folder
+with a ``poses.json``).
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from reconstruct.io.formats import (
     read_gt_seeds,
     read_image,
     read_mask,
+    read_npy,
     read_poses,
     read_scores,
 )
@@ -123,10 +125,7 @@ class Panicle:
     def load_gt_depth(self, fid: str) -> np.ndarray:
         """(h, w) float32 GT depth of the left image, metres, 0 = nothing."""
         path = self.depth_gt_path(fid)
-        try:
-            d = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise DatasetError(f"{path}: cannot read depth ({exc})") from None
+        d = read_npy(path, "depth")
         if d.shape != (self.calib.height, self.calib.width):
             raise DatasetError(
                 f"{path}: depth is {d.shape}, image is {(self.calib.height, self.calib.width)}"
@@ -201,8 +200,11 @@ def validate_panicle(path: Path, *, require_right: bool = True) -> list[str]:
 def _image_problems(
     path: Path, sub: str, required: bool, ids: list[str], calib: Calibration | None
 ) -> list[str]:
-    """Problems with the images ``path/sub/<id>.png``: missing (when ``required``), not PNG, wrong size,
-    or not one per pose."""
+    """Problems with the images ``path/sub/<id>.png``, one line each.
+
+    A missing image (when ``required``), a file that is not a PNG or has another size than the
+    calibration's, and a number of images other than one per pose.
+    """
     folder = path / sub
     if not folder.is_dir():
         return [f"{folder}: folder not found ({sub} images are required)"] if required else []
@@ -250,6 +252,29 @@ def load_panicle(path: Path, *, require_right: bool = True) -> Panicle:
     return Panicle(path, path.name, calib, frames, has_right, has_masks, has_scores, has_gt)
 
 
+def read_panicle_table(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+    """The header and the rows of a dataset's ``panicles.csv``.
+
+    Parameters
+    ----------
+    path : Path
+        The table; its header must have a ``panicle_id`` column (else :class:`DatasetError`).
+
+    Returns
+    -------
+    fields : list of str
+        The column names, in file order.
+    rows : list of dict
+        One ``{column: text}`` per row (``csv.DictReader``'s rows).
+    """
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        fields = list(reader.fieldnames or [])
+        if "panicle_id" not in fields:
+            raise DatasetError(f"{path}: expected a header with a 'panicle_id' column")
+        return fields, list(reader)
+
+
 def load_dataset(root: Path) -> Dataset:
     """Open a dataset folder: ``panicles.csv`` when present, else every sub-folder with a poses.json."""
     root = Path(root)
@@ -258,12 +283,9 @@ def load_dataset(root: Path) -> Dataset:
     table_path = root / "panicles.csv"
     table: dict[str, dict[str, str]] = {}
     if table_path.is_file():
-        with open(table_path, newline="") as fh:
-            reader = csv.DictReader(fh)
-            if reader.fieldnames is None or "panicle_id" not in reader.fieldnames:
-                raise DatasetError(f"{table_path}: expected a header with a 'panicle_id' column")
-            for row in reader:
-                table[row["panicle_id"]] = row
+        _, rows = read_panicle_table(table_path)
+        for row in rows:
+            table[row["panicle_id"]] = row
         ids = tuple(table)
         for pid in ids:
             if not (root / pid).is_dir():

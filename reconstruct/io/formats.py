@@ -103,6 +103,26 @@ def read_json(path: Path) -> object:
         raise DatasetError(f"{path}: corrupt JSON ({exc})") from None
 
 
+def read_npy(path: Path, what: str, dtype: np.dtype | type | None = None) -> np.ndarray:
+    """The array of a ``.npy`` file (pickled objects refused), optionally converted to ``dtype``.
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+    what : str
+        What it holds, for the message: a file that cannot be read (or whose values do not
+        convert to ``dtype``) is a :class:`DatasetError` ``"<path>: cannot read <what> (<reason>)"``.
+    dtype : numpy dtype, optional
+        The dtype to convert to (None: as stored).
+    """
+    try:
+        arr = np.load(path, allow_pickle=False)
+        return arr if dtype is None else arr.astype(dtype)
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"{path}: cannot read {what} ({exc})") from None
+
+
 def _matrix(value: object, shape: tuple[int, int], path: Path, what: str) -> np.ndarray:
     """``value`` as a finite float64 array of ``shape``; ``what`` names it in the error."""
     try:
@@ -318,6 +338,16 @@ SEED_COLUMNS = ("seed_id", "x", "y", "z", "radius", "mass_mg", "visible")
 """Columns of ``gt/seeds.csv`` (metres; ``visible`` 0/1)."""
 
 
+def xyz_columns(rows: list[dict[str, str]]) -> np.ndarray:
+    """(k, 3) float64 points from the ``x``, ``y``, ``z`` columns of CSV rows (``csv.DictReader``'s).
+
+    A missing column raises KeyError, a value that is not a number ValueError (TypeError for a short
+    row): the readers turn them into a :class:`DatasetError` naming the file.
+    """
+    xyz = [[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows]
+    return np.array(xyz, dtype=np.float64).reshape(-1, 3)
+
+
 def read_gt_seeds(path: Path) -> dict[str, np.ndarray]:
     """Read ``gt/seeds.csv`` into column arrays.
 
@@ -335,9 +365,7 @@ def read_gt_seeds(path: Path) -> dict[str, np.ndarray]:
     try:
         return {
             "seed_id": np.array([int(r["seed_id"]) for r in rows], dtype=np.int64),
-            "xyz": np.array(
-                [[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows], dtype=np.float64
-            ).reshape(-1, 3),
+            "xyz": xyz_columns(rows),
             "radius": np.array([float(r["radius"]) for r in rows], dtype=np.float64),
             "mass_mg": np.array([float(r["mass_mg"]) for r in rows], dtype=np.float64),
             "visible": np.array([int(r["visible"]) for r in rows], dtype=bool),

@@ -100,6 +100,19 @@ def test_input_validation(name):
         r.render(np.zeros((1, 3)), np.zeros((1, 3), np.uint8), K, T, 0, H)
 
 
+def test_labels_validated_once_per_cloud():
+    pts, cols = np.zeros((4, 3)), np.zeros((4, 3), np.uint8)
+    assert prepare_cloud(pts, cols, np.arange(4, dtype=np.int32)).labels.dtype == np.int64
+    with pytest.raises(
+        ValueError, match=r"labels must be \(n,\) = \(4,\) integers; got shape \(3,\), dtype int64"
+    ):
+        prepare_cloud(pts, cols, np.arange(3))
+    with pytest.raises(
+        ValueError, match=r"labels must be \(n,\) = \(4,\) integers; got shape \(4,\), dtype float64"
+    ):
+        prepare_cloud(pts, cols, np.zeros(4))
+
+
 # ---------------------------------------------------------------- closed form
 
 
@@ -315,6 +328,23 @@ def test_exclude_label_equals_render_without_those_points(scene, name):
         assert np.array_equal(g.rgb, w_.rgb) and np.allclose(g.depth, w_.depth, rtol=1e-6)
     with pytest.raises(ValueError, match="prepared with labels"):
         r.render_patches(pts, cols, K, T, W, H, centres, halves, exclude_label=1)
+    with pytest.raises(ValueError, match="prepared with labels"):  # refused before any window is drawn
+        r.render_patches(pts, cols, K, T, W, H, np.zeros((0, 2)), 3, exclude_label=1)
+    with pytest.raises(ValueError, match="prepared with labels"):
+        r.render(pts, cols, K, T, W, H, exclude_label=1)
+
+
+@pytest.mark.parametrize("x,y,s", [(5, 4, 2), (0, 0, 3), (9, 7, 4), (-6, 2, 2), (30, 30, 1), (3, 3, 0)])
+def test_crop_image_is_a_zero_padded_square(x, y, s):
+    img = np.arange(8 * 10 * 3, dtype=np.uint16).reshape(8, 10, 3) + 1
+    for a in (img, img[..., 0].astype(np.float32)):
+        got = R.crop_image(a, x, y, s)
+        assert got.shape == (2 * s + 1, 2 * s + 1) + a.shape[2:] and got.dtype == a.dtype
+        for r in range(2 * s + 1):
+            for c in range(2 * s + 1):
+                v, u = y - s + r, x - s + c
+                inside = 0 <= v < a.shape[0] and 0 <= u < a.shape[1]
+                assert np.array_equal(got[r, c], a[v, u] if inside else np.zeros_like(a[0, 0]))
 
 
 def test_render_many_equals_single(scene):
