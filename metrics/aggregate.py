@@ -83,6 +83,30 @@ def mean_ci(values: Iterable[float], *, confidence: float = CONFIDENCE) -> MeanC
     return MeanCI(m, float(lo), float(hi), n, s, confidence)
 
 
+def mean_ci_finite(values: Iterable[float], *, confidence: float = CONFIDENCE) -> MeanCI:
+    """:func:`mean_ci` of the finite ``values``: a table column's gaps (NaN, ±inf) are left out first.
+
+    Parameters
+    ----------
+    values : (n,) float, any shape (flattened); may hold NaN and ±inf.
+    confidence : level of the interval, in (0, 1).
+
+    Returns
+    -------
+    The :class:`MeanCI` of the finite values, ``n`` their number. With none left
+    (an empty ``values`` included) ``MeanCI(nan, nan, nan, 0, nan, confidence)``
+    rather than :func:`mean_ci`'s InputError, so that a table's group without
+    values is a row of NaN.
+    """
+    if not 0.0 < confidence < 1.0:
+        raise InputError(f"confidence must be in (0, 1); got {confidence!r}")
+    v = np.asarray(values if isinstance(values, np.ndarray) else list(values), dtype=np.float64).reshape(-1)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return MeanCI(math.nan, math.nan, math.nan, 0, math.nan, confidence)
+    return mean_ci(v, confidence=confidence)
+
+
 def image_means(image_ids: Sequence, values: Sequence[float]) -> ImageMeans:
     """Mean of ``values`` per distinct image id (ids of any sortable type, e.g. frame indices)."""
     ids = np.asarray(image_ids)

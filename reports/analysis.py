@@ -3,7 +3,7 @@
 Pure functions over the tables and arrays that :mod:`reports.run` read; the
 sections (:mod:`reports.sections`) turn their results into CSV files, figures
 and HTML. Every statistic is one of :mod:`reports.stats` or
-:func:`metrics.aggregate.mean_ci`:
+:func:`metrics.aggregate.mean_ci_finite`:
 
 * means over panicles with 95 % Student-t CIs (:func:`ci_rows`);
 * count fits (:func:`fit_row`): :func:`~reports.stats.linear_fit` (R²) and
@@ -29,7 +29,7 @@ from typing import NamedTuple
 import numpy as np
 import pandas as pd
 
-from metrics.aggregate import mean_ci
+from metrics.aggregate import mean_ci_finite
 from reports.config import ReportConfig
 from reports.stats import linear_fit, split_rmse
 
@@ -56,18 +56,15 @@ def ci_rows(df: pd.DataFrame, by: str, metrics: Sequence[str], order: Sequence) 
     Returns
     -------
     Rows ``by, metric, n, mean, ci_low, ci_high``, one per group x metric: the
-    :func:`metrics.aggregate.mean_ci` of the group's finite values (all NaN with
-    n = 0 where it has none; NaN bounds for one value).
+    :func:`metrics.aggregate.mean_ci_finite` of the group's values (the finite
+    ones; all NaN with n = 0 where it has none; NaN bounds for one value).
     """
     out = []
     for g in order:
         sel = df[df[by] == g]
         for m in metrics:
-            v = pd.to_numeric(sel[m], errors="coerce").to_numpy(float)
-            v = v[np.isfinite(v)]
-            ci = mean_ci(v) if len(v) else None
-            mean, low, high = (ci.mean, ci.low, ci.high) if ci is not None else (math.nan,) * 3
-            out.append({by: g, "metric": m, "n": len(v), "mean": mean, "ci_low": low, "ci_high": high})
+            ci = mean_ci_finite(pd.to_numeric(sel[m], errors="coerce").to_numpy(float))
+            out.append({by: g, "metric": m, "n": ci.n, "mean": ci.mean, "ci_low": ci.low, "ci_high": ci.high})
     return pd.DataFrame(out, columns=[by, "metric", "n", "mean", "ci_low", "ci_high"])
 
 

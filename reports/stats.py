@@ -8,8 +8,8 @@
 
 The mean with its Student-t confidence interval (the paper's error bars,
 "95 % confidence intervals for the mean of the per-panicle scores") is
-:func:`metrics.aggregate.mean_ci`; :func:`reports.analysis.ci_rows` applies it
-to table columns with gaps.
+:func:`metrics.aggregate.mean_ci`, and :func:`metrics.aggregate.mean_ci_finite`
+for table columns with gaps (what :func:`reports.analysis.ci_rows` applies).
 """
 
 from __future__ import annotations
@@ -19,8 +19,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from metrics.aggregate import MeanCI
-from metrics.aggregate import mean_ci as _aggregate_mean_ci
 from reconstruct.check import InputError
 
 
@@ -99,18 +97,3 @@ def spearman(x, y) -> float:
     if len(x) < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
         return float("nan")
     return float(stats.spearmanr(x, y).statistic)
-
-
-def mean_ci(values, level: float = 0.95) -> MeanCI:
-    """Compatibility name for ``bench/experiments/ablation.py`` only; the report does not use it.
-
-    :func:`metrics.aggregate.mean_ci` of the finite ``values`` (an all-NaN
-    :class:`~metrics.aggregate.MeanCI` with n = 0 for none). It goes once
-    ``ablation_tables`` calls :func:`metrics.aggregate.mean_ci` itself.
-    """
-    v = np.asarray(values, dtype=np.float64).ravel()
-    v = v[np.isfinite(v)]
-    if len(v) == 0:
-        nan = float("nan")
-        return MeanCI(nan, nan, nan, 0, nan, level)
-    return _aggregate_mean_ci(v, confidence=level)

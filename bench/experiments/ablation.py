@@ -10,8 +10,8 @@ import numpy as np
 
 from bench.experiments.scoring import SCORES
 from bench.experiments.tables import GT_ERROR_COLUMNS, TRUE_ERRORS, table_csv
+from metrics.aggregate import mean_ci_finite
 from metrics.score_fields import TABLE_FIELDS
-from reports.stats import mean_ci
 
 ABLATION_COLUMNS = (
     ("panicle", "variant") + TABLE_FIELDS + ("count", "clusters", "gt_seed_count") + GT_ERROR_COLUMNS
@@ -39,7 +39,7 @@ def summary_row(variant: str, rows: list[dict]) -> dict[str, Any]:
     out: dict[str, Any] = {"variant": variant, "n_panicles": len(rows)}
     for m in SUMMARY_METRICS:
         vals = [r.get(m) for r in rows if r.get(m) is not None]
-        ci = mean_ci(np.array(vals, dtype=np.float64)) if vals else None
+        ci = mean_ci_finite(np.array(vals, dtype=np.float64)) if vals else None
         out[f"{m}_mean"] = ci.mean if ci else None
         out[f"{m}_ci_low"] = ci.low if ci else None
         out[f"{m}_ci_high"] = ci.high if ci else None

@@ -1,4 +1,5 @@
-"""reports.stats (and the mean_ci the report uses, metrics.aggregate's) against scikit-learn and scipy."""
+"""reports.stats (and metrics.aggregate.mean_ci, which the report applies through mean_ci_finite) against
+scikit-learn and scipy."""
 
 from __future__ import annotations
 
