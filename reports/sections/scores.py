@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from metrics.score_fields import LOWER_IS_BETTER
 from reports import figures
 from reports.analysis import ci_rows
 from reports.html import Section, Writer, ci_table_html, esc, figure_html, file_link, note, table_html
@@ -169,16 +170,9 @@ def section_noise(run: Run, w: Writer) -> Section:
     return sec
 
 
-_EXPECTED_SIGN = {
-    "ab_mse": 1,
-    "lovo_ab_mse": 1,
-    "ab_ssim": -1,
-    "lovo_ab_ssim": -1,
-    "psnr": -1,
-    "rel_ab_mse": 1,
-    "lovo_rel_ab_mse": 1,
-}
-"""Sign of the Spearman correlation of a working score with the true error (+1: grows with it, like MSE)."""
+_EXPECTED_SIGN = {m: 1 if lower else -1 for m, lower in LOWER_IS_BETTER.items()}
+"""Sign of the Spearman correlation of a working score with the true error: +1 for the scores where
+lower is better (errors grow with it, like MSE), -1 for the similarities (:data:`LOWER_IS_BETTER`)."""
 
 
 def section_validation(run: Run, w: Writer) -> Section:
