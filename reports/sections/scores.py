@@ -69,6 +69,9 @@ def section_ablation(run: Run, w: Writer) -> Section:
         )
         return sec
     ci = ci_rows(df, "variant", metrics, variants)
+    # "reports.stats.mean_ci" is the name the page was written with: that function is gone and the CI is
+    # metrics.aggregate.mean_ci_finite's (through ci_rows). The text stays, as every byte of the page
+    # does, until the next intended output change.
     w.csv(
         ci, "ablation_ci.csv", "mean and 95 % CI over panicles per variant and metric (reports.stats.mean_ci)"
     )
