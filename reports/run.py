@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from PIL import Image
 
 from metrics.score_fields import TABLE_FIELDS
 from reconstruct.check import InputError
@@ -340,6 +341,22 @@ def read_score_seeds(folder: Path) -> pd.DataFrame:
     seeds = read_table(folder / "score_seeds.csv")
     need_columns(seeds, SEED_PATCH_COLUMNS, folder / "score_seeds.csv")
     return seeds
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """A dataset photo as (h, w, 3) uint8 RGB, decoded by PIL (any mode through ``convert("RGB")``).
+
+    Parameters
+    ----------
+    path : an image of the dataset's ``<panicle>/left/`` folder (a PNG in format v1).
+
+    Not :func:`reconstruct.io.read_image` (OpenCV), because the two decoders
+    differ on 16-bit greyscale PNGs: PIL's ``convert("RGB")`` clips every value
+    above 255 to white, OpenCV keeps the high byte, so the seed-patch figure of
+    such a dataset would change (docs/notes/report.md).
+    """
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGB"))
 
 
 def read_cloud_and_poses(run: Run, pid: str, variant: str) -> tuple[Cloud, dict[str, np.ndarray]]:

@@ -14,10 +14,8 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 from metrics.patches import CONTEXT_PX, centre_pixel, cut_patch, half_size
 from metrics.render import Render, crop_window, get_renderer
@@ -38,6 +36,7 @@ from reports.run import (
     panicle_ssims,
     read_cloud_and_poses,
     read_json,
+    read_rgb,
     read_score_seeds,
     read_seed_sites,
 )
@@ -72,12 +71,6 @@ def section_qualitative(run: Run, w: Writer, cfg: ReportConfig) -> Section:
 
 
 # ------------------------------------------------------------------ seed patches
-
-
-def read_rgb(path: Path) -> np.ndarray:
-    """An image file as (h, w, 3) uint8 RGB (PIL; any mode converted)."""
-    with Image.open(path) as im:
-        return np.asarray(im.convert("RGB"))
 
 
 def crop_rgb(img: np.ndarray, x: int, y: int, s: int) -> np.ndarray:
