@@ -12,7 +12,7 @@ from __future__ import annotations
 import html
 import math
 import shutil
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -166,34 +166,3 @@ class Writer:
 def file_link(name: str) -> str:
     """A link to the file ``name`` beside the page, its name in code type."""
     return f'<a href="{esc(name)}"><code>{esc(name)}</code></a>'
-
-
-def ci_table_html(
-    ci: pd.DataFrame, by: str, metrics: Sequence[str], order: Sequence, label: Callable[[Any], str]
-) -> str:
-    """A table of :func:`reports.analysis.ci_rows`: one row per group of ``order``, one column per metric.
-
-    Each cell shows ``mean [ci_low, ci_high]`` keyed ``<by>.<group>.<metric>.<mean|ci_low|ci_high>``
-    (a numeric group formatted with ``:g``); ``label`` gives a group's display name.
-    """
-    head = "".join(
-        f"<th>{esc(figures.METRIC_LABELS.get(m, m))}<br><small>mean [95 % CI]</small></th>" for m in metrics
-    )
-    rows = []
-    for g in order:
-        cells = [f"<td>{esc(label(g))}</td>"]
-        n = ci[(ci[by] == g)]["n"].max()
-        cells.append(f'<td class="n">{fmt(n, "d") if is_number(n) else "0"}</td>')
-        for m in metrics:
-            r = ci[(ci[by] == g) & (ci["metric"] == m)].iloc[0]
-            k = f"{by}.{g:g}" if is_number(g) else f"{by}.{g}"
-            cells.append(
-                f'<td class="n">{num(r["mean"], f"{k}.{m}.mean")} '
-                f"<small>[{num(r['ci_low'], f'{k}.{m}.ci_low')}, "
-                f"{num(r['ci_high'], f'{k}.{m}.ci_high')}]</small></td>"
-            )
-        rows.append("<tr>" + "".join(cells) + "</tr>")
-    return (
-        f"<table><thead><tr><th>{esc(by)}</th><th>panicles</th>{head}</tr></thead>"
-        f"<tbody>{''.join(rows)}</tbody></table>"
-    )

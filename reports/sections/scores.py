@@ -8,18 +8,23 @@ the paper's bar and response figures.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+from typing import Any
+
 import numpy as np
+import pandas as pd
 
 from metrics.score_fields import LOWER_IS_BETTER
 from reports import figures
 from reports.analysis import ci_rows
-from reports.html import Section, Writer, ci_table_html, esc, figure_html, file_link, note, table_html
+from reports.html import Section, Writer, esc, figure_html, file_link, fmt, note, num, table_html
 from reports.run import (
     ERROR_KEYS,
     PAPER_VARIANTS,
     SCORE_KEYS,
     Run,
     has_finite_values,
+    is_number,
     need_columns,
     paper_order,
     per_panicle_results,
@@ -32,6 +37,37 @@ SHOWN_METRICS = ("ab_mse", "ab_ssim", "lovo_rel_ab_mse", "trans_mm_median")
 def _shown_metrics(df) -> list[str]:
     """The :data:`SHOWN_METRICS` with at least one finite value in ``df``."""
     return [m for m in SHOWN_METRICS if has_finite_values(df, m)]
+
+
+def ci_table_html(
+    ci: pd.DataFrame, by: str, metrics: Sequence[str], order: Sequence, label: Callable[[Any], str]
+) -> str:
+    """A table of :func:`reports.analysis.ci_rows`: one row per group of ``order``, one column per metric.
+
+    Each cell shows ``mean [ci_low, ci_high]`` keyed ``<by>.<group>.<metric>.<mean|ci_low|ci_high>``
+    (a numeric group formatted with ``:g``); ``label`` gives a group's display name.
+    """
+    head = "".join(
+        f"<th>{esc(figures.METRIC_LABELS.get(m, m))}<br><small>mean [95 % CI]</small></th>" for m in metrics
+    )
+    rows = []
+    for g in order:
+        cells = [f"<td>{esc(label(g))}</td>"]
+        n = ci[(ci[by] == g)]["n"].max()
+        cells.append(f'<td class="n">{fmt(n, "d") if is_number(n) else "0"}</td>')
+        for m in metrics:
+            r = ci[(ci[by] == g) & (ci["metric"] == m)].iloc[0]
+            k = f"{by}.{g:g}" if is_number(g) else f"{by}.{g}"
+            cells.append(
+                f'<td class="n">{num(r["mean"], f"{k}.{m}.mean")} '
+                f"<small>[{num(r['ci_low'], f'{k}.{m}.ci_low')}, "
+                f"{num(r['ci_high'], f'{k}.{m}.ci_high')}]</small></td>"
+            )
+        rows.append("<tr>" + "".join(cells) + "</tr>")
+    return (
+        f"<table><thead><tr><th>{esc(by)}</th><th>panicles</th>{head}</tr></thead>"
+        f"<tbody>{''.join(rows)}</tbody></table>"
+    )
 
 
 def section_ablation(run: Run, w: Writer) -> Section:
