@@ -51,7 +51,23 @@ METRIC_LABELS = {
 }
 """Axis labels of the per-panicle metrics."""
 
-_BLUE, _ORANGE, _GREY, _RED = "#1f77b4", "#ff7f0e", "#7f7f7f", "#d62728"
+# The report's palette (matplotlib's tab10 and one light blue), for the figures here and the panels
+# that reports.sections builds.
+BLUE = "#1f77b4"
+"""Our method's bars, the scores' lines of the noise figure, the visible 3D count, the 2D views."""
+LIGHT_BLUE = "#9ecae1"
+"""The other variants' bars."""
+ORANGE = "#ff7f0e"
+"""The true pose error, the completed 3D count."""
+GREEN = "#2ca02c"
+"""Seed weight."""
+PURPLE = "#9467bd"
+"""The single 2D view's count."""
+GREY = "#7f7f7f"
+"""The "n/a" and "not available" text."""
+RED = "#d62728"
+"""Counted seed sites, the 3D count's fitted value."""
+
 _SVG_META = {"Date": None}
 """SVG metadata: no date, so that the same figure gives the same bytes."""
 
@@ -100,7 +116,7 @@ def noise_response(ci: pd.DataFrame, metrics: Sequence[str]) -> Figure:
             mean,
             yerr=_yerr(mean, t["ci_low"].to_numpy(float), t["ci_high"].to_numpy(float)),
             fmt="o-",
-            color=_ORANGE if m.startswith("trans") else _BLUE,
+            color=ORANGE if m.startswith("trans") else BLUE,
             capsize=3,
             lw=1.2,
             ms=4,
@@ -125,7 +141,7 @@ def ablation_bars(ci: pd.DataFrame, variants: Sequence[str], metrics: Sequence[s
         mean = t["mean"].to_numpy(float)
         x = np.arange(len(variants))
         colors = [
-            _ORANGE if m.startswith("trans") else (_BLUE if v == "ours" else "#9ecae1") for v in variants
+            ORANGE if m.startswith("trans") else (BLUE if v == "ours" else LIGHT_BLUE) for v in variants
         ]
         ax.bar(x, np.nan_to_num(mean), color=colors, edgecolor="black", lw=0.5)
         ax.errorbar(
@@ -139,7 +155,7 @@ def ablation_bars(ci: pd.DataFrame, variants: Sequence[str], metrics: Sequence[s
         )
         for xi, mi in zip(x, mean):
             if not np.isfinite(mi):
-                ax.text(xi, 0, "n/a", ha="center", va="bottom", fontsize=7, color=_GREY)
+                ax.text(xi, 0, "n/a", ha="center", va="bottom", fontsize=7, color=GREY)
         ax.set_xticks(x, [VARIANT_LABELS.get(v, v) for v in variants], rotation=35, ha="right")
         ax.set_ylabel(METRIC_LABELS.get(m, m))
         ax.grid(axis="y", alpha=0.3)
@@ -160,7 +176,7 @@ def _fit_panel(
     xlabel: str,
     ylabel: str,
     title: str,
-    color: str = _BLUE,
+    color: str = BLUE,
 ) -> None:
     """Scatter ``x, y`` and the fitted line over the x range; R² and RMSE (``unit``) in the title."""
     x, y = np.asarray(x, float), np.asarray(y, float)
@@ -196,7 +212,7 @@ def fit_panels(panels: Sequence[dict]) -> Figure:
             xlabel=p["xlabel"],
             ylabel=p["ylabel"],
             title=p["title"],
-            color=p.get("color", _BLUE),
+            color=p.get("color", BLUE),
         )
     fig.tight_layout()
     return fig
@@ -213,18 +229,18 @@ def view_spread(views: pd.DataFrame, three_d: pd.DataFrame | None = None) -> Fig
     fig, ax = plt.subplots(figsize=(max(4.5, 0.28 * len(order) + 2.0), 3.4))
     for k, pid in enumerate(order):
         v = views.loc[views["panicle"] == pid, "extrapolated_pct_of_gt"].to_numpy(float)
-        ax.plot([k, k], [v.min(), v.max()], color=_BLUE, lw=2, alpha=0.5, solid_capstyle="round")
+        ax.plot([k, k], [v.min(), v.max()], color=BLUE, lw=2, alpha=0.5, solid_capstyle="round")
         ax.scatter(
             np.full(len(v), k),
             v,
             s=14,
-            color=_BLUE,
+            color=BLUE,
             zorder=3,
             label="2D view, extrapolated" if k == 0 else None,
         )
     if three_d is not None and len(three_d):
         t = three_d.set_index("panicle").reindex(order)["predicted_pct_of_gt"].to_numpy(float)
-        ax.scatter(np.arange(len(order)), t, marker="x", s=26, color=_RED, zorder=4, label="3D count, fitted")
+        ax.scatter(np.arange(len(order)), t, marker="x", s=26, color=RED, zorder=4, label="3D count, fitted")
     ax.axhline(100, color="black", lw=0.8)
     ax.set_xticks(np.arange(len(order)), order, rotation=90, fontsize=7)
     ax.set_xlabel("panicle (ordered by ground-truth count)")
@@ -264,7 +280,7 @@ def seed_patches(rows: Sequence[dict]) -> Figure:
                     ha="center",
                     va="center",
                     fontsize=7,
-                    color=_GREY,
+                    color=GREY,
                     transform=ax.transAxes,
                 )
             elif img.ndim == 2:
@@ -299,7 +315,7 @@ def cloud_views(views: Sequence[dict]) -> Figure:
                 s[:, 1],
                 s=7,
                 facecolor="none",
-                edgecolor=_RED,
+                edgecolor=RED,
                 lw=0.6,
                 rasterized=True,
                 label=f"{len(s)} counted seed sites",

@@ -33,11 +33,8 @@ from reports.run import Run, counts_3d, gt_by_panicle, gt_text
 _FIT_NUMBERS = ("n", "slope", "intercept", "r2", "split_rmse")
 """The numeric columns of the fit tables on the page (keyed ``fit.<fit>.<column>``)."""
 
-_BLUE, _ORANGE, _GREEN, _PURPLE = "#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd"
-"""Scatter colours of the visible-count, completed-count, weight and 2D panels."""
 
-
-def _panel(row: dict, x, y, xlabel: str, ylabel: str, title: str, color: str = _BLUE) -> dict:
+def _panel(row: dict, x, y, xlabel: str, ylabel: str, title: str, color: str = figures.BLUE) -> dict:
     """A panel of :func:`reports.figures.fit_panels`: the points ``x, y`` and the line of the fit ``row``."""
     return {
         "x": x,
@@ -54,7 +51,9 @@ def _panel(row: dict, x, y, xlabel: str, ylabel: str, title: str, color: str = _
     }
 
 
-def _gt_panel(row: dict, df: pd.DataFrame, xcol: str, xlabel: str, title: str, color: str = _BLUE) -> dict:
+def _gt_panel(
+    row: dict, df: pd.DataFrame, xcol: str, xlabel: str, title: str, color: str = figures.BLUE
+) -> dict:
     """The panel of GT count on the column ``xcol`` of ``df``, over all its rows."""
     return _panel(row, df[xcol], df["gt_seed_count"], xlabel, "ground-truth count", title, color)
 
@@ -68,7 +67,7 @@ def _completed_panel(row: dict, df: pd.DataFrame, has_t: pd.Series, xlabel: str,
         xlabel,
         "ground-truth count",
         title,
-        _ORANGE,
+        figures.ORANGE,
     )
 
 
@@ -164,7 +163,7 @@ def _count_panels(df: pd.DataFrame, res: CountFits) -> list[dict]:
                 "3D count (ours)",
                 "seed weight, g",
                 "count → seed weight",
-                _GREEN,
+                figures.GREEN,
             )
         )
     return panels
@@ -284,7 +283,7 @@ def _write_2d3d_tables(w: Writer, ex: Extrapolation) -> None:
 def _2d3d_panels(df: pd.DataFrame, res: Fits2D) -> list[dict]:
     """The 2D/3D figure's panels: single view, visible 3D count, completed 3D count (where fitted)."""
     panels = [
-        _gt_panel(res.single, df, "count_2d", "2D count (one view)", "single 2D view → GT", _PURPLE),
+        _gt_panel(res.single, df, "count_2d", "2D count (one view)", "single 2D view → GT", figures.PURPLE),
         _gt_panel(res.three_d, df, "count_3d", "3D count, visible (ours)", "3D visible → GT"),
     ]
     if res.total:
