@@ -74,11 +74,18 @@ _SVG_META = {"Date": None}
 
 def _style() -> None:
     """The report's matplotlib style: small fonts, no top/right spines, fixed SVG ids, text as paths."""
-    plt.rcParams.update({
-        "figure.dpi": 100, "savefig.dpi": 130, "font.size": 9, "axes.titlesize": 10,
-        "axes.spines.top": False, "axes.spines.right": False, "svg.hashsalt": "panicle-bench",
-        "svg.fonttype": "path",
-    })  # fmt: skip
+    plt.rcParams.update(
+        {
+            "figure.dpi": 100,
+            "savefig.dpi": 130,
+            "font.size": 9,
+            "axes.titlesize": 10,
+            "axes.spines.top": False,
+            "axes.spines.right": False,
+            "svg.hashsalt": "panicle-bench",
+            "svg.fonttype": "path",
+        }
+    )
 
 
 _style()
