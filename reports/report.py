@@ -25,10 +25,16 @@ import pandas as pd
 from reports.config import ReportConfig
 from reports.html import PAGE_CSS, Section, Writer, esc, file_link, note
 from reports.run import ReportError, Run, scan_run
-from reports.sections.counts import section_2d3d, section_counts
-from reports.sections.run_info import header, section_timing
-from reports.sections.scores import section_ablation, section_noise, section_validation
-from reports.sections.views import section_qualitative
+from reports.sections import (
+    header,
+    section_2d3d,
+    section_ablation,
+    section_counts,
+    section_noise,
+    section_qualitative,
+    section_timing,
+    section_validation,
+)
 
 
 def build_report(
