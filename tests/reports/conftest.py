@@ -304,3 +304,24 @@ def partial_run(tmp_path) -> Path:
     )
     shutil.rmtree(tmp_path / "ds")
     return tmp_path / "run"
+
+
+@pytest.fixture()
+def missing_pose_run(tmp_path) -> Path:
+    """A scored run of variant ours on two panicles whose poses.json lost every frame but 000."""
+    rng = np.random.default_rng(2)
+    table = make_dataset(tmp_path / "ds", rng)
+    make_run(
+        tmp_path / "run",
+        tmp_path / "ds",
+        table.iloc[:2].reset_index(drop=True),
+        rng,
+        variants=("ours",),
+        noise=False,
+        count2d=False,
+    )
+    for path in sorted((tmp_path / "run").glob("*/ours/poses.json")):
+        poses = json.loads(path.read_text())
+        poses["frames"] = [fr for fr in poses["frames"] if fr["id"] == "000"]
+        path.write_text(json.dumps(poses))
+    return tmp_path / "run"

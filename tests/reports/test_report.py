@@ -302,6 +302,23 @@ def test_partial_run_renders_with_notes(partial_run, tmp_path):
         assert all(w > 0 for _, w in check_images_in_chromium(out, tmp_path))
 
 
+def test_missing_pose_leaves_out_the_rendered_patches_with_a_note(missing_pose_run, tmp_path):
+    """A shown seed's frame without a pose: photo patches only, and the page names the InputError.
+
+    Six of the median panicle's eight seeds are shown, so at least three of its four frames, of
+    which at least two lack a pose; the note names the first of them (sorted ids).
+    """
+    out = tmp_path / "out"
+    assert main(["report", str(missing_pose_run), "--out", str(out)]) == 0
+    shown = pd.read_csv(out / "seed_patches.csv", dtype={"frame_id": str})
+    frame = min(f for f in shown["frame_id"] if f != "000")
+    assert (
+        f'<p class="note">Rendered patches not shown (InputError: no pose for frame {frame}); '
+        "the scores are those of score_seeds.csv.</p>"
+    ) in (out / "index.html").read_text()
+    assert "seed_patches.png" in read_page(out / "index.html").srcs
+
+
 def test_bad_run_folder_exits_2(tmp_path, capsys):
     assert main(["report", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
     assert "not a folder" in capsys.readouterr().err
