@@ -89,7 +89,7 @@ def mean_ci_finite(values: Iterable[float], *, confidence: float = CONFIDENCE) -
     Parameters
     ----------
     values : (n,) float, any shape (flattened); may hold NaN and ±inf.
-    confidence : level of the interval, in (0, 1).
+    confidence : float, level of the interval, in (0, 1).
 
     Returns
     -------

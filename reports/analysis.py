@@ -48,14 +48,14 @@ def ci_rows(df: pd.DataFrame, by: str, metrics: Sequence[str], order: Sequence) 
 
     Parameters
     ----------
-    df : one row per panicle (x group); the metric columns may hold gaps (NaN, text).
-    by : the group column (``variant``, ``scale``).
-    metrics : the metric columns, in output order.
-    order : the groups, in output order.
+    df : pandas.DataFrame, one row per panicle (x group); the metric columns may hold gaps (NaN, text).
+    by : str, the group column (``variant``, ``scale``).
+    metrics : sequence of str, the metric columns, in output order.
+    order : sequence, the groups (values of ``by``), in output order.
 
     Returns
     -------
-    Rows ``by, metric, n, mean, ci_low, ci_high``, one per group x metric: the
+    pandas.DataFrame, rows ``by, metric, n, mean, ci_low, ci_high``, one per group x metric: the
     :func:`metrics.aggregate.mean_ci_finite` of the group's values (the finite
     ones; all NaN with n = 0 where it has none; NaN bounds for one value).
     """
@@ -88,15 +88,15 @@ def fit_row(name: str, xname: str, yname: str, x, y, unit: str, cfg: ReportConfi
 
     Parameters
     ----------
-    name : the fit's id (a key of :data:`FIT_LABELS`).
-    xname, yname : the predictor and response column names, recorded in the row.
-    x, y : (n,) the values; pairs with a non-finite member are left out.
-    unit : the unit of ``y`` and so of the RMSE (``seeds``, ``g``).
-    cfg : the splits of :func:`~reports.stats.split_rmse`.
+    name : str, the fit's id (a key of :data:`FIT_LABELS`).
+    xname, yname : str, the predictor and response column names, recorded in the row.
+    x, y : (n,) float, the values (seeds, grams); pairs with a non-finite member are left out.
+    unit : str, the unit of ``y`` and so of the RMSE (``seeds``, ``g``).
+    cfg : ReportConfig, the splits of :func:`~reports.stats.split_rmse`.
 
     Returns
     -------
-    ``fit, what, x, y, n, slope, intercept, r2, split_rmse, unit, n_splits,
+    dict, keys ``fit, what, x, y, n, slope, intercept, r2, split_rmse, unit, n_splits,
     test_fraction, split_seed, note``. Where the fit or the splits are impossible
     (too few or equal x) the numbers after it are NaN and ``note`` says why, so
     that the page shows the reason instead of failing.
@@ -244,9 +244,9 @@ def pick_views(
 
     Returns
     -------
-    picked : one row per panicle: ``panicle, gt_seed_count, count_3d,
+    picked : pandas.DataFrame, one row per panicle: ``panicle, gt_seed_count, count_3d,
         count_3d_total, view_pick, frame_id, azimuth_deg, count_2d`` (the picked view).
-    views : four rows per panicle: ``panicle, gt_seed_count, view, frame_id,
+    views : pandas.DataFrame, four rows per panicle: ``panicle, gt_seed_count, view, frame_id,
         azimuth_deg, count_2d``.
     """
     rng = np.random.default_rng(seed)

@@ -111,8 +111,11 @@ def _yerr(mean: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
 def noise_response(ci: pd.DataFrame, metrics: Sequence[str]) -> Figure:
     """Metric vs injected pose-noise scale, mean over panicles with 95 % CI bars.
 
-    ci : rows ``scale, metric, n, mean, ci_low, ci_high`` (one per scale x metric).
-    metrics : the metrics to draw, one panel each, in order.
+    Parameters
+    ----------
+    ci : pandas.DataFrame, rows ``scale, metric, n, mean, ci_low, ci_high`` (one per scale x metric;
+        :func:`reports.analysis.ci_rows`).
+    metrics : sequence of str, the metrics to draw, one panel each, in order.
     """
     fig, axes = plt.subplots(1, len(metrics), figsize=(3.6 * len(metrics), 3.0), squeeze=False)
     for ax, m in zip(axes[0], metrics):
@@ -139,8 +142,13 @@ def noise_response(ci: pd.DataFrame, metrics: Sequence[str]) -> Figure:
 def ablation_bars(ci: pd.DataFrame, variants: Sequence[str], metrics: Sequence[str]) -> Figure:
     """Bars of the per-variant mean with 95 % CI, one panel per metric.
 
-    ci : rows ``variant, metric, n, mean, ci_low, ci_high``.
-    variants : bar order (the paper's: ours, no-shift, no-final-opt, full-cloud-icp, arm-kinematics).
+    Parameters
+    ----------
+    ci : pandas.DataFrame, rows ``variant, metric, n, mean, ci_low, ci_high``
+        (:func:`reports.analysis.ci_rows`).
+    variants : sequence of str, bar order (the paper's: ours, no-shift, no-final-opt, full-cloud-icp,
+        arm-kinematics).
+    metrics : sequence of str, the metrics to draw, one panel each, in order.
     """
     fig, axes = plt.subplots(1, len(metrics), figsize=(3.4 * len(metrics), 3.4), squeeze=False)
     for ax, m in zip(axes[0], metrics):
@@ -228,9 +236,14 @@ def fit_panels(panels: Sequence[dict]) -> Figure:
 def view_spread(views: pd.DataFrame, three_d: pd.DataFrame | None = None) -> Figure:
     """Per-panicle spread of the 2D-extrapolated counts over the four 90° views, relative to GT.
 
-    views : rows ``panicle, gt_seed_count, extrapolated_pct_of_gt`` (four per panicle).
-    three_d : optional rows ``panicle, predicted_pct_of_gt`` (the 3D count's prediction) to mark.
     Panicles are ordered by ground-truth count.
+
+    Parameters
+    ----------
+    views : pandas.DataFrame, rows ``panicle, gt_seed_count, extrapolated_pct_of_gt`` (four per panicle;
+        counts in seeds, the extrapolation in % of ground truth).
+    three_d : pandas.DataFrame or None, rows ``panicle, predicted_pct_of_gt`` (the 3D count's
+        prediction, % of ground truth) to mark.
     """
     order = views.groupby("panicle")["gt_seed_count"].first().sort_values(kind="stable").index.tolist()
     fig, ax = plt.subplots(figsize=(max(4.5, 0.28 * len(order) + 2.0), 3.4))

@@ -77,8 +77,19 @@ def table_html(
 ) -> str:
     """An HTML table of ``df``; numeric cells carry ``data-value`` (and ``data-key`` where ``key`` gives one).
 
-    ``specs``: format spec per column (default ``.4g``); ``key(row, column)``: the cell's
-    key or None; ``labels``: header text per column (default the column name).
+    Parameters
+    ----------
+    df : pandas.DataFrame, the table's rows and columns, in order.
+    specs : dict of str to str, or None, the format spec per column (default ``.4g``; one ending in ``d``
+        rounds to an integer first).
+    key : callable or None, ``key(row, column)`` gives the cell's key (str) or None; ``row`` is a
+        dict of the row's values.
+    labels : dict of str to str, or None, the header text per column (default the column name).
+
+    Returns
+    -------
+    str, the ``<table>`` element: a numeric cell shows :func:`fmt`'s text (``n/a`` for NaN), any
+    other value its escaped text (empty for None).
     """
     specs, labels = specs or {}, labels or {}
     head = "".join(f"<th>{esc(labels.get(c, c))}</th>" for c in df.columns)

@@ -44,10 +44,10 @@ def build_report(
 
     Parameters
     ----------
-    run_dir : the run folder (``panicle reconstruct``, ``noise``, ``ablate`` output).
-    out_dir : the report folder, created if needed; files of an earlier report are overwritten.
-    dataset : the dataset folder, where it is not (or no longer) where ``run.json`` says.
-    config : the report's own settings (:class:`ReportConfig` defaults).
+    run_dir : Path, the run folder (``panicle reconstruct``, ``noise``, ``ablate`` output).
+    out_dir : Path, the report folder, created if needed; files of an earlier report are overwritten.
+    dataset : Path or None, the dataset folder, where it is not (or no longer) where ``run.json`` says.
+    config : ReportConfig or None, the report's own settings (:class:`ReportConfig` defaults).
 
     Raises :class:`ReportError` when the run folder holds no result or a file cannot be read.
     """

@@ -348,7 +348,7 @@ def read_rgb(path: Path) -> np.ndarray:
 
     Parameters
     ----------
-    path : an image of the dataset's ``<panicle>/left/`` folder (a PNG in format v1).
+    path : Path, an image of the dataset's ``<panicle>/left/`` folder (a PNG in format v1).
 
     Not :func:`reconstruct.io.read_image` (OpenCV), because the two decoders
     differ on 16-bit greyscale PNGs: PIL's ``convert("RGB")`` clips every value

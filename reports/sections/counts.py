@@ -96,7 +96,21 @@ def _no_gt_note(run: Run) -> str:
 
 
 def section_counts(run: Run, w: Writer, cfg: ReportConfig, fits: list[dict]) -> Section:
-    """Our method's 3D count against the ground-truth count and seed weight (``count_fit.*``)."""
+    """Our method's 3D count against the ground-truth count and seed weight (``count_fit.*``).
+
+    Parameters
+    ----------
+    run : Run, the scanned run folder; variant ``ours``'s count.json files (ablation.csv where a
+        folder lacks one) and the dataset's panicles.csv.
+    w : Writer, writes ``count_fit.csv`` and the ``count_fit`` figure.
+    cfg : ReportConfig, the splits of the held-out RMSE.
+    fits : list of dict, the page's ``fits.csv`` rows; the section appends its
+        :func:`reports.analysis.fit_row` rows (in place).
+
+    Returns
+    -------
+    Section, the fits' figure, text and table (a note where the run has no count or no ground truth).
+    """
     sec = Section("count", "Seed count vs ground truth and seed weight")
     c3 = counts_3d(run)
     gt, wt = gt_by_panicle(run, "gt_seed_count"), gt_by_panicle(run, "gt_seed_weight_g")
@@ -206,7 +220,23 @@ def _count_text(res: CountFits, n_panicles: int, cfg: ReportConfig) -> str:
 
 
 def section_2d3d(run: Run, w: Writer, cfg: ReportConfig, fits: list[dict]) -> Section:
-    """One random 2D view's count against the 3D count, and how much the view matters (``count2d_*``)."""
+    """One random 2D view's count against the 3D count, and how much the view matters (``count2d_*``).
+
+    Parameters
+    ----------
+    run : Run, the scanned run folder; its ``<panicle>/count2d.json`` files, variant ``ours``'s 3D
+        counts and the dataset's panicles.csv.
+    w : Writer, writes ``count2d_vs_3d.csv``, ``count2d_views.csv``, ``count2d_spread.csv`` and the
+        ``count2d_vs_3d`` and ``count2d_spread`` figures.
+    cfg : ReportConfig, the seed of the view pick and the splits of the held-out RMSE.
+    fits : list of dict, the page's ``fits.csv`` rows; the section appends its
+        :func:`reports.analysis.fit_row` rows (in place).
+
+    Returns
+    -------
+    Section, the fits' figure, text and table and the view spread (notes where the run lacks
+    count2d.json, ground truth or two eligible panicles).
+    """
     sec = Section("count2d", "2D single-view counts vs 3D counts")
     if not run.count2d:
         sec.body.append(

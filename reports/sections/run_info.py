@@ -22,7 +22,17 @@ from reports.run import Run, first_score, paper_order, run_metas, stage_seconds
 
 
 def section_timing(run: Run, w: Writer) -> Section:
-    """Mean seconds per pipeline stage per variant (``timing.csv``, from the folders' timing.json)."""
+    """Mean seconds per pipeline stage per variant (``timing.csv``, from the folders' timing.json).
+
+    Parameters
+    ----------
+    run : Run, the scanned run folder; its variant folders' ``timing.json`` (seconds per stage).
+    w : Writer, writes ``timing.csv``.
+
+    Returns
+    -------
+    Section, the table of mean seconds, variants as rows, stages as columns (a note without timing.json).
+    """
     sec = Section("timing", "Run time per stage")
     rows = stage_seconds(run)
     if not rows:
@@ -48,7 +58,18 @@ def section_timing(run: Run, w: Writer) -> Section:
 
 
 def header(run: Run, cfg: ReportConfig) -> str:
-    """The header of the page: a definition list of the run's facts, then its pipeline configuration."""
+    """The header of the page: a definition list of the run's facts, then its pipeline configuration.
+
+    Parameters
+    ----------
+    run : Run, the scanned run folder; its run.json and score.json files, the dataset's synth.json and
+        panicles.csv.
+    cfg : ReportConfig, the report's own seeds, listed with the run's.
+
+    Returns
+    -------
+    str, the ``<dl class=meta>`` list and the ``<details>`` of the configuration (HTML).
+    """
     metas = run_metas(run)
     ref = next((m for (p, v), m in metas.items() if v == "ours"), next(iter(metas.values()), None))
     items = _run_items(run) + _provenance_items(metas, ref)

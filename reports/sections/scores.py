@@ -45,7 +45,20 @@ def ci_table_html(
     """A table of :func:`reports.analysis.ci_rows`: one row per group of ``order``, one column per metric.
 
     Each cell shows ``mean [ci_low, ci_high]`` keyed ``<by>.<group>.<metric>.<mean|ci_low|ci_high>``
-    (a numeric group formatted with ``:g``); ``label`` gives a group's display name.
+    (a numeric group formatted with ``:g``).
+
+    Parameters
+    ----------
+    ci : pandas.DataFrame, rows ``<by>, metric, n, mean, ci_low, ci_high``
+        (:func:`~reports.analysis.ci_rows`).
+    by : str, the group column (``variant``, ``scale``).
+    metrics : sequence of str, the metric columns of the table, in order.
+    order : sequence, the groups (values of ``by``), one row each, in order.
+    label : callable, a group's display name in the first column.
+
+    Returns
+    -------
+    str, the ``<table>`` element; its second column is the number of panicles (the largest ``n``).
     """
     head = "".join(
         f"<th>{esc(figures.METRIC_LABELS.get(m, m))}<br><small>mean [95 % CI]</small></th>" for m in metrics
@@ -71,7 +84,18 @@ def ci_table_html(
 
 
 def section_ablation(run: Run, w: Writer) -> Section:
-    """Each variant's mean score over panicles with its 95 % CI (``ablation_*``): the paper's ablation."""
+    """Each variant's mean score over panicles with its 95 % CI (``ablation_*``): the paper's ablation.
+
+    Parameters
+    ----------
+    run : Run, the scanned run folder; its ``ablation.csv``, else its variant folders' JSON files.
+    w : Writer, writes ``ablation_per_panicle.csv``, ``ablation_ci.csv`` and the ``ablation`` figure.
+
+    Returns
+    -------
+    Section, the bars, the table of means and CIs and notes on what the run lacks (only a note
+    where it has no ablation or nothing scored).
+    """
     sec = Section("ablation", "Reconstruction quality: ablation of the pipeline")
     if not run.variants and "ablation" not in run.tables:
         sec.body.append(
@@ -82,19 +106,7 @@ def section_ablation(run: Run, w: Writer) -> Section:
             )
         )
         return sec
-    df, source = per_panicle_results(run)
-    metrics = _shown_metrics(df)
-    variants = paper_order(df["variant"] if "variant" in df.columns else ())
-    cols = [
-        c
-        for c in ("panicle", "variant", "count", "gt_seed_count") + SCORE_KEYS + ERROR_KEYS
-        if c in df.columns
-    ]
-    w.csv(
-        df[cols],
-        "ablation_per_panicle.csv",
-        f"per panicle x variant scores and true errors (input; from {source})",
-    )
+    df, metrics, variants = _ablation_inputs(run, w)
     if not metrics:
         sec.body.append(
             note(
@@ -126,6 +138,28 @@ def section_ablation(run: Run, w: Writer) -> Section:
     )
     sec.body += _ablation_notes(variants, metrics)
     return sec
+
+
+def _ablation_inputs(run: Run, w: Writer) -> tuple[pd.DataFrame, list[str], list[str]]:
+    """The run's per panicle x variant results, written as ``ablation_per_panicle.csv``.
+
+    Returns the table (:func:`reports.run.per_panicle_results`), the metrics it has values of
+    (:data:`SHOWN_METRICS`) and its variants in :func:`reports.run.paper_order`.
+    """
+    df, source = per_panicle_results(run)
+    metrics = _shown_metrics(df)
+    variants = paper_order(df["variant"] if "variant" in df.columns else ())
+    cols = [
+        c
+        for c in ("panicle", "variant", "count", "gt_seed_count") + SCORE_KEYS + ERROR_KEYS
+        if c in df.columns
+    ]
+    w.csv(
+        df[cols],
+        "ablation_per_panicle.csv",
+        f"per panicle x variant scores and true errors (input; from {source})",
+    )
+    return df, metrics, variants
 
 
 def _ablation_text(metrics: list[str]) -> str:
@@ -171,7 +205,17 @@ def _ablation_notes(variants: list[str], metrics: list[str]) -> list[str]:
 
 
 def section_noise(run: Run, w: Writer) -> Section:
-    """Each score's mean over panicles per injected pose-noise scale, with 95 % CIs (``noise_*``)."""
+    """Each score's mean over panicles per injected pose-noise scale, with 95 % CIs (``noise_*``).
+
+    Parameters
+    ----------
+    run : Run, the scanned run folder; its ``noise.csv`` (trials per panicle x scale).
+    w : Writer, writes ``noise_per_panicle.csv``, ``noise_ci.csv`` and the ``noise_response`` figure.
+
+    Returns
+    -------
+    Section, the response figure and the table of means and CIs (a note where there is no noise.csv).
+    """
     sec = Section("noise", "Metric response to injected pose noise")
     if "noise" not in run.tables:
         sec.body.append(
@@ -214,8 +258,35 @@ _EXPECTED_SIGN = {m: 1 if lower else -1 for m, lower in LOWER_IS_BETTER.items()}
 lower is better (errors grow with it, like MSE), -1 for the similarities (:data:`LOWER_IS_BETTER`)."""
 
 
+_VALIDATION_TEXT = (
+    "<p>Spearman rank correlation between each ground-truth-free score and the known error (noise scale, "
+    "true pose error, Chamfer distance to the true surface). Errors grow with MSE and shrink with "
+    "SSIM/PSNR, so a trustworthy metric has the expected sign and |ρ| near 1. Rows <code>noise</code> and "
+    "<code>ablation</code> pool every panicle (panicles differ in texture, so their scores differ even at "
+    "equal error; <code>rel_ab_mse</code> and <code>lovo_rel_ab_mse</code> divide each seed's αβ-MSE by "
+    "its photo patch's own gradient energy, which takes out most of that difference); rows "
+    "<code>*-within</code> average each panicle's own correlation (n = panicles): how well the metric "
+    "ranks reconstructions of the same capture, which is how it is used to compare pipelines. Rows "
+    "<code>ablation-ceiling</code> are the pooled correlation a metric would reach if it ranked every "
+    "panicle's variants perfectly with that panicle's own scores: how much of the pooled gap is the "
+    "panicles' differing baselines rather than the metric.</p>"
+)
+"""The paragraph above the validation table: what the correlations are and how to read each kind of row."""
+
+
 def section_validation(run: Run, w: Writer) -> Section:
-    """The run's Spearman correlations of each score with the true error, and whether their sign is right."""
+    """The run's Spearman correlations of each score with the true error, and whether their sign is right.
+
+    Parameters
+    ----------
+    run : Run, the scanned run folder; its ``validation.csv`` (``panicle validate``).
+    w : Writer, copies ``validation.csv`` beside the page.
+
+    Returns
+    -------
+    Section, the table of correlations with the expected sign and whether each agrees (a note where
+    there is no validation.csv).
+    """
     sec = Section("validation", "How far to trust the metric: rank correlation with the true error")
     if "validation" not in run.tables:
         sec.body.append(
@@ -233,24 +304,7 @@ def section_validation(run: Run, w: Writer) -> Section:
     df["agrees"] = np.where(
         np.isfinite(df["spearman"]) & sign.notna(), np.where(np.sign(df["spearman"]) == sign, "yes", "no"), ""
     )
-    sec.body.append(
-        "<p>Spearman rank correlation between each ground-truth-free score and the known error "
-        "(noise scale, true pose error, Chamfer distance to the true surface). Errors grow with MSE and "
-        "shrink with "
-        "SSIM/PSNR, so a trustworthy metric has the expected sign and |ρ| near 1. Rows <code>noise</code> "
-        "and "
-        "<code>ablation</code> pool every panicle (panicles differ in texture, so their scores differ even "
-        "at equal "
-        "error; <code>rel_ab_mse</code> and <code>lovo_rel_ab_mse</code> divide each seed's αβ-MSE by its "
-        "photo "
-        "patch's own gradient energy, which takes out most of that difference); rows <code>*-within</code> "
-        "average "
-        "each panicle's own correlation (n = panicles): how well the metric "
-        "ranks reconstructions of the same capture, which is how it is used to compare pipelines. Rows "
-        "<code>ablation-ceiling</code> are the pooled correlation a metric would reach if it ranked every "
-        "panicle's variants perfectly with that panicle's own scores: how much of the pooled gap is the "
-        "panicles' differing baselines rather than the metric.</p>"
-    )
+    sec.body.append(_VALIDATION_TEXT)
     sec.body.append(
         table_html(
             df[["source", "metric", "against", "n", "spearman", "expected sign", "agrees"]],

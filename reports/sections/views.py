@@ -45,7 +45,20 @@ log = logging.getLogger(__name__)
 
 
 def section_qualitative(run: Run, w: Writer, cfg: ReportConfig) -> Section:
-    """Seed patches of the median panicle and side views of a fused cloud (variant ``ours`` if there)."""
+    """Seed patches of the median panicle and side views of a fused cloud (variant ``ours`` if there).
+
+    Parameters
+    ----------
+    run : Run, the scanned run folder; a variant's ``score_seeds.csv``, ``score.json``,
+        ``cloud.ply``, ``poses.json`` and ``seed_sites.ply``, and the dataset's photos and calibration.
+    w : Writer, writes ``seed_patches.csv`` and the ``seed_patches`` and ``cloud`` figures.
+    cfg : ReportConfig, how many seeds to show, whether to re-render the cloud, how many points to draw.
+
+    Returns
+    -------
+    Section, the two figures and their text (notes where the run has no scored seeds, no photos, no
+    re-render or no cloud).
+    """
     sec = Section("qualitative", "What the scores look at")
     variant = (
         "ours" if any("ours" in vs for vs in run.variants.values()) else (run.variant_names() or [None])[0]
