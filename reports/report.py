@@ -25,10 +25,16 @@ import pandas as pd
 from reports.config import ReportConfig
 from reports.html import PAGE_CSS, Section, Writer, esc, file_link, note
 from reports.run import ReportError, Run, scan_run
-from reports.sections.counts import section_2d3d, section_counts
-from reports.sections.run_info import header, section_timing
-from reports.sections.scores import section_ablation, section_noise, section_validation
-from reports.sections.views import section_qualitative
+from reports.sections import (
+    header,
+    section_2d3d,
+    section_ablation,
+    section_counts,
+    section_noise,
+    section_qualitative,
+    section_timing,
+    section_validation,
+)
 
 
 def build_report(
@@ -38,10 +44,10 @@ def build_report(
 
     Parameters
     ----------
-    run_dir : the run folder (``panicle reconstruct``, ``noise``, ``ablate`` output).
-    out_dir : the report folder, created if needed; files of an earlier report are overwritten.
-    dataset : the dataset folder, where it is not (or no longer) where ``run.json`` says.
-    config : the report's own settings (:class:`ReportConfig` defaults).
+    run_dir : Path, the run folder (``panicle reconstruct``, ``noise``, ``ablate`` output).
+    out_dir : Path, the report folder, created if needed; files of an earlier report are overwritten.
+    dataset : Path or None, the dataset folder, where it is not (or no longer) where ``run.json`` says.
+    config : ReportConfig or None, the report's own settings (:class:`ReportConfig` defaults).
 
     Raises :class:`ReportError` when the run folder holds no result or a file cannot be read.
     """

@@ -33,11 +33,8 @@ from reports.run import Run, counts_3d, gt_by_panicle, gt_text
 _FIT_NUMBERS = ("n", "slope", "intercept", "r2", "split_rmse")
 """The numeric columns of the fit tables on the page (keyed ``fit.<fit>.<column>``)."""
 
-_BLUE, _ORANGE, _GREEN, _PURPLE = "#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd"
-"""Scatter colours of the visible-count, completed-count, weight and 2D panels."""
 
-
-def _panel(row: dict, x, y, xlabel: str, ylabel: str, title: str, color: str = _BLUE) -> dict:
+def _panel(row: dict, x, y, xlabel: str, ylabel: str, title: str, color: str = figures.BLUE) -> dict:
     """A panel of :func:`reports.figures.fit_panels`: the points ``x, y`` and the line of the fit ``row``."""
     return {
         "x": x,
@@ -54,7 +51,9 @@ def _panel(row: dict, x, y, xlabel: str, ylabel: str, title: str, color: str = _
     }
 
 
-def _gt_panel(row: dict, df: pd.DataFrame, xcol: str, xlabel: str, title: str, color: str = _BLUE) -> dict:
+def _gt_panel(
+    row: dict, df: pd.DataFrame, xcol: str, xlabel: str, title: str, color: str = figures.BLUE
+) -> dict:
     """The panel of GT count on the column ``xcol`` of ``df``, over all its rows."""
     return _panel(row, df[xcol], df["gt_seed_count"], xlabel, "ground-truth count", title, color)
 
@@ -68,7 +67,7 @@ def _completed_panel(row: dict, df: pd.DataFrame, has_t: pd.Series, xlabel: str,
         xlabel,
         "ground-truth count",
         title,
-        _ORANGE,
+        figures.ORANGE,
     )
 
 
@@ -97,7 +96,21 @@ def _no_gt_note(run: Run) -> str:
 
 
 def section_counts(run: Run, w: Writer, cfg: ReportConfig, fits: list[dict]) -> Section:
-    """Our method's 3D count against the ground-truth count and seed weight (``count_fit.*``)."""
+    """Our method's 3D count against the ground-truth count and seed weight (``count_fit.*``).
+
+    Parameters
+    ----------
+    run : Run, the scanned run folder; variant ``ours``'s count.json files (ablation.csv where a
+        folder lacks one) and the dataset's panicles.csv.
+    w : Writer, writes ``count_fit.csv`` and the ``count_fit`` figure.
+    cfg : ReportConfig, the splits of the held-out RMSE.
+    fits : list of dict, the page's ``fits.csv`` rows; the section appends its
+        :func:`reports.analysis.fit_row` rows (in place).
+
+    Returns
+    -------
+    Section, the fits' figure, text and table (a note where the run has no count or no ground truth).
+    """
     sec = Section("count", "Seed count vs ground truth and seed weight")
     c3 = counts_3d(run)
     gt, wt = gt_by_panicle(run, "gt_seed_count"), gt_by_panicle(run, "gt_seed_weight_g")
@@ -164,7 +177,7 @@ def _count_panels(df: pd.DataFrame, res: CountFits) -> list[dict]:
                 "3D count (ours)",
                 "seed weight, g",
                 "count → seed weight",
-                _GREEN,
+                figures.GREEN,
             )
         )
     return panels
@@ -207,7 +220,23 @@ def _count_text(res: CountFits, n_panicles: int, cfg: ReportConfig) -> str:
 
 
 def section_2d3d(run: Run, w: Writer, cfg: ReportConfig, fits: list[dict]) -> Section:
-    """One random 2D view's count against the 3D count, and how much the view matters (``count2d_*``)."""
+    """One random 2D view's count against the 3D count, and how much the view matters (``count2d_*``).
+
+    Parameters
+    ----------
+    run : Run, the scanned run folder; its ``<panicle>/count2d.json`` files, variant ``ours``'s 3D
+        counts and the dataset's panicles.csv.
+    w : Writer, writes ``count2d_vs_3d.csv``, ``count2d_views.csv``, ``count2d_spread.csv`` and the
+        ``count2d_vs_3d`` and ``count2d_spread`` figures.
+    cfg : ReportConfig, the seed of the view pick and the splits of the held-out RMSE.
+    fits : list of dict, the page's ``fits.csv`` rows; the section appends its
+        :func:`reports.analysis.fit_row` rows (in place).
+
+    Returns
+    -------
+    Section, the fits' figure, text and table and the view spread (notes where the run lacks
+    count2d.json, ground truth or two eligible panicles).
+    """
     sec = Section("count2d", "2D single-view counts vs 3D counts")
     if not run.count2d:
         sec.body.append(
@@ -284,7 +313,7 @@ def _write_2d3d_tables(w: Writer, ex: Extrapolation) -> None:
 def _2d3d_panels(df: pd.DataFrame, res: Fits2D) -> list[dict]:
     """The 2D/3D figure's panels: single view, visible 3D count, completed 3D count (where fitted)."""
     panels = [
-        _gt_panel(res.single, df, "count_2d", "2D count (one view)", "single 2D view → GT", _PURPLE),
+        _gt_panel(res.single, df, "count_2d", "2D count (one view)", "single 2D view → GT", figures.PURPLE),
         _gt_panel(res.three_d, df, "count_3d", "3D count, visible (ours)", "3D visible → GT"),
     ]
     if res.total:

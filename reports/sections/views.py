@@ -14,10 +14,8 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 from metrics.patches import CONTEXT_PX, centre_pixel, cut_patch, half_size
 from metrics.render import crop_image, get_renderer
@@ -38,6 +36,7 @@ from reports.run import (
     panicle_ssims,
     read_cloud_and_poses,
     read_json,
+    read_rgb,
     read_score_seeds,
     read_seed_sites,
 )
@@ -46,7 +45,20 @@ log = logging.getLogger(__name__)
 
 
 def section_qualitative(run: Run, w: Writer, cfg: ReportConfig) -> Section:
-    """Seed patches of the median panicle and side views of a fused cloud (variant ``ours`` if there)."""
+    """Seed patches of the median panicle and side views of a fused cloud (variant ``ours`` if there).
+
+    Parameters
+    ----------
+    run : Run, the scanned run folder; a variant's ``score_seeds.csv``, ``score.json``,
+        ``cloud.ply``, ``poses.json`` and ``seed_sites.ply``, and the dataset's photos and calibration.
+    w : Writer, writes ``seed_patches.csv`` and the ``seed_patches`` and ``cloud`` figures.
+    cfg : ReportConfig, how many seeds to show, whether to re-render the cloud, how many points to draw.
+
+    Returns
+    -------
+    Section, the two figures and their text (notes where the run has no scored seeds, no photos, no
+    re-render or no cloud).
+    """
     sec = Section("qualitative", "What the scores look at")
     variant = (
         "ours" if any("ours" in vs for vs in run.variants.values()) else (run.variant_names() or [None])[0]
@@ -72,12 +84,6 @@ def section_qualitative(run: Run, w: Writer, cfg: ReportConfig) -> Section:
 
 
 # ------------------------------------------------------------------ seed patches
-
-
-def read_rgb(path: Path) -> np.ndarray:
-    """An image file as (h, w, 3) uint8 RGB (PIL; any mode converted)."""
-    with Image.open(path) as im:
-        return np.asarray(im.convert("RGB"))
 
 
 def crop_rgb(img: np.ndarray, x: int, y: int, s: int) -> np.ndarray:
