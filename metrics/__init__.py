@@ -17,7 +17,15 @@ __getattr__, __dir__, __all__ = _lazy.attach(
     __name__,
     submodules=["render", "scores"],
     submod_attrs={
-        "aggregate": ["MeanCI", "ImageMeans", "across_panicles", "image_means", "mean_ci", "panicle_mean"],
+        "aggregate": [
+            "MeanCI",
+            "ImageMeans",
+            "across_panicles",
+            "image_means",
+            "mean_ci",
+            "mean_ci_finite",
+            "panicle_mean",
+        ],
         "panicle_score": [
             "SEED_COLUMNS",
             "PanicleScore",
