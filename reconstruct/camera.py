@@ -14,49 +14,10 @@ Conventions (dataset format v1, see ``docs/dataset.md``):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from reconstruct.check import InputError
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics of one camera.
-
-    Attributes
-    ----------
-    K : (3, 3) float64
-        Camera matrix ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``, pixels.
-    width, height : int
-        Image size in pixels.
-    """
-
-    K: np.ndarray
-    width: int
-    height: int
-
-    @property
-    def fx(self) -> float:
-        """Focal length along x, pixels."""
-        return float(self.K[0, 0])
-
-    @property
-    def fy(self) -> float:
-        """Focal length along y, pixels."""
-        return float(self.K[1, 1])
-
-    @property
-    def cx(self) -> float:
-        """Principal point column, pixels."""
-        return float(self.K[0, 2])
-
-    @property
-    def cy(self) -> float:
-        """Principal point row, pixels."""
-        return float(self.K[1, 2])
 
 
 def make_K(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
