@@ -11,7 +11,7 @@ import datetime as _dt
 import functools
 import platform
 import subprocess
-from importlib.metadata import version
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -46,19 +46,57 @@ def git_commit() -> str:
         return "unknown"
 
 
+_DISTRIBUTIONS = {
+    "numpy": "numpy",
+    "scipy": "scipy",
+    "open3d": "open3d",
+    "cv2": None,
+    "skimage": "scikit-image",
+    "torch": "torch",
+    "pyrender": "pyrender",
+    "sklearn": "scikit-learn",
+}
+"""The libraries that decide the numbers, by module name, each with the distribution whose installed
+version equals the module's ``__version__`` (None: the module is imported to read it)."""
+
+
 def versions() -> dict[str, str]:
     """Versions of the libraries that decide the numbers (``missing`` for one not installed).
 
-    Each library is imported (by name, hence ``__import__``) to read its ``__version__``.
+    Keys: ``python``, ``panicle-bench`` and the module names of :data:`_DISTRIBUTIONS`, in this order.
+    """
+    return dict(_versions())
+
+
+@functools.lru_cache(maxsize=1)
+def _versions() -> dict[str, str]:
+    """:func:`versions`, computed once per process.
+
+    The installed distribution's metadata gives each version without importing the library (torch,
+    open3d and pyrender take seconds to import, and pyrender is an optional back end).  OpenCV's
+    distribution (``opencv-python-headless 5.1.0.95``) carries a build number that ``cv2.__version__``
+    (``5.1.0``) does not, so cv2 alone is imported and asked.
     """
     out = {"python": platform.python_version(), "panicle-bench": package_version()}
-    for mod in ("numpy", "scipy", "open3d", "cv2", "skimage", "torch", "pyrender", "sklearn"):
-        try:
-            m = __import__(mod)
-            out[mod] = str(getattr(m, "__version__", "?"))
-        except ImportError:
-            out[mod] = "missing"
+    for mod, dist in _DISTRIBUTIONS.items():
+        out[mod] = _module_version(mod) if dist is None else _dist_version(dist)
     return out
+
+
+def _dist_version(dist: str) -> str:
+    """Installed version of distribution ``dist``, or ``missing``."""
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return "missing"
+
+
+def _module_version(mod: str) -> str:
+    """``__version__`` of module ``mod`` (imported by name, hence ``__import__``), or ``missing``."""
+    try:
+        return str(getattr(__import__(mod), "__version__", "?"))
+    except ImportError:
+        return "missing"
 
 
 def config_dict(config: Any) -> Any:
