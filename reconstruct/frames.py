@@ -23,10 +23,15 @@ from typing import Protocol
 import numpy as np
 
 from reconstruct import camera as cam
-from reconstruct.camera import depth_range
 from reconstruct.check import DatasetError, InputError
-from reconstruct.io import Calibration, Panicle, atomic_path, load_depth, monocular_problem
-from reconstruct.io.depth import load_disparity
+from reconstruct.io import (
+    Calibration,
+    Panicle,
+    atomic_path,
+    load_depth,
+    load_disparity,
+    monocular_problem,
+)
 from reconstruct.provenance import config_dict
 from reconstruct.rectify import Rectified, check_calib_size, check_pair, rectify_pair
 from reconstruct.segment import SegmentConfig, frame_instances
@@ -411,7 +416,7 @@ def frame_clouds(
         cache_dir = Path(cache_dir) / frames_key(config)
     stereo = config.stereo
     if config.fit_depth_range and stereo.backend == "sgbm":
-        stereo = stereo.for_calibration(panicle.calib, depth_range(panicle.poses))
+        stereo = stereo.for_calibration(panicle.calib, cam.depth_range(panicle.poses))
     out = []
     for i, fid in enumerate(panicle.frame_ids):
         if only is not None and i not in only:
