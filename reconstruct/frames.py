@@ -34,7 +34,7 @@ from reconstruct.io import (
 )
 from reconstruct.provenance import config_dict
 from reconstruct.rectify import Rectified, check_calib_size, check_pair, rectify_pair
-from reconstruct.segment import SegmentConfig, frame_instances
+from reconstruct.segment import SegmentConfig, frame_instances, scores_at
 from reconstruct.stereo import (
     StereoConfig,
     bright_pixels,
@@ -252,24 +252,26 @@ def _to_original_frame(
 def _instance_labels(
     mask: np.ndarray | None, scores: dict[int, float] | None, pix: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(instance (n,) int32, score (n,) float32)`` of the points at pixels ``pix`` (0, 0.0 off seeds)."""
+    """``(instance (n,) int32, score (n,) float32)`` of the points at pixels ``pix`` (0, 0.0 off seeds).
+
+    Every instance of ``mask`` needs a score in [0, 1] (:func:`_check_scores`).
+    """
     n = len(pix)
     if mask is None:
         return np.zeros(n, dtype=np.int32), np.zeros(n, dtype=np.float32)
     inst = mask[pix[:, 0], pix[:, 1]].astype(np.int32)
     ids = np.unique(mask)
-    ids = ids[ids != 0]
-    table = _score_table(ids, scores)
-    score = np.zeros(n, dtype=np.float32)
-    on = inst > 0
-    score[on] = table[np.searchsorted(ids, inst[on])]
-    return inst, score
+    _check_scores(ids[ids != 0], scores)
+    return inst, scores_at(inst, scores).astype(np.float32)
 
 
-def _score_table(ids: np.ndarray, scores: dict[int, float] | None) -> np.ndarray:
-    """(len(ids),) float32 score per sorted instance id."""
+def _check_scores(ids: np.ndarray, scores: dict[int, float] | None) -> None:
+    """Refuse ``scores`` that lack one of the instance ``ids`` or hold a confidence outside [0, 1].
+
+    A confidence is checked as the float32 it is stored as.
+    """
     if scores is None:
-        return np.ones(len(ids), dtype=np.float32)
+        return
     missing = [int(i) for i in ids if int(i) not in scores]
     if missing:
         more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
@@ -278,7 +280,6 @@ def _score_table(ids: np.ndarray, scores: dict[int, float] | None) -> np.ndarray
     bad = ~((vals >= 0) & (vals <= 1))
     if bad.any():
         raise InputError(f"score of instance {int(ids[bad][0])} is {vals[bad][0]}, outside [0, 1]")
-    return vals
 
 
 # ------------------------------------------------------------------ per-frame clouds
@@ -336,15 +337,12 @@ def depth_frame_cloud(
     frame_index : stored in :attr:`FrameCloud.frame`.
     mask : (h, w) int seed instance ids (0 = background), or None (no seeds).
     scores : instance id -> confidence; None gives every instance 1.0, and an
-        instance missing from ``scores`` gets 0.0.
+        instance missing from ``scores`` gets 0.0 (:func:`reconstruct.segment.scores_at`).
     """
     pts, pix = cam.backproject_depth(depth, K)
     r, c = pix[:, 0], pix[:, 1]
     inst = mask[r, c].astype(np.int32) if mask is not None else np.zeros(len(pts), np.int32)
-    table = scores or {}
-    score = np.array(
-        [table.get(int(i), 1.0 if scores is None else 0.0) if i else 0.0 for i in inst], dtype=np.float32
-    )
+    score = scores_at(inst, scores).astype(np.float32)
     colors = left[r, c] if left.ndim == 3 else np.repeat(left[r, c][:, None], 3, axis=1)
     return FrameCloud(
         points=pts.astype(np.float32),

@@ -120,6 +120,30 @@ class Segmentation(NamedTuple):
     """Instance id -> confidence in [0, 1], one entry per id in ``mask``."""
 
 
+def scores_at(instance: np.ndarray, scores: dict[int, float] | None) -> np.ndarray:
+    """(n,) float64 confidence of each point's seed instance.
+
+    instance : (n,) int instance ids, 0 (or below) = not a seed.
+    scores : instance id -> confidence; None gives every instance 1.0.
+
+    A point off the seeds scores 0, and so does one whose instance is missing from ``scores``.  The
+    lookup is one ``searchsorted`` of the points' ids in the sorted ids of ``scores``.
+    """
+    inst = np.asarray(instance).astype(np.int64, copy=False)
+    if scores is None:
+        return np.where(inst > 0, 1.0, 0.0)
+    keys = np.fromiter((int(k) for k in scores), np.int64, len(scores))
+    vals = np.fromiter((float(v) for v in scores.values()), np.float64, len(scores))
+    order = np.argsort(keys)
+    keys, vals = keys[order], vals[order]
+    out = np.zeros(len(inst))
+    if len(keys):
+        pos = np.clip(np.searchsorted(keys, inst), 0, len(keys) - 1)
+        hit = (keys[pos] == inst) & (inst > 0)
+        out[hit] = vals[pos[hit]]
+    return out
+
+
 # ------------------------------------------------------------------ helpers
 
 

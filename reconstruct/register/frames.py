@@ -13,6 +13,7 @@ import numpy as np
 
 from reconstruct import camera as cam
 from reconstruct.check import InputError, check_points, check_values, rigidity_error, shape_text
+from reconstruct.segment import scores_at
 
 RIGID_PRIOR_TOL = 1e-5
 """Largest :func:`rigidity_error` of a prior pose that :func:`make_frame` accepts."""
@@ -105,7 +106,8 @@ def frame_from_depth(
     """A :class:`RegFrame` from a depth image and a seed instance mask of the same camera.
 
     depth : (h, w) float, z metres, 0 or NaN = no data.  mask : (h, w) int instance ids, 0 = background.
-    scores : instance id -> confidence (None: 1.0 for every instance; an instance missing from it scores 0).
+    scores : instance id -> confidence (None: 1.0 for every instance; an instance missing from it scores 0;
+    :func:`reconstruct.segment.scores_at`).
     """
     depth = np.asarray(depth)
     mask = np.asarray(mask)
@@ -115,16 +117,5 @@ def frame_from_depth(
         )
     pts, px = cam.backproject_depth(depth, np.asarray(K, dtype=np.float64))  # px: (n, 2) (row, col)
     inst = mask[px[:, 0], px[:, 1]].astype(np.int64)
-    if scores is None:
-        sc = np.where(inst > 0, 1.0, 0.0)
-    else:
-        keys = np.fromiter((int(k) for k in scores), np.int64, len(scores))
-        vals = np.fromiter((float(v) for v in scores.values()), np.float64, len(scores))
-        order = np.argsort(keys)
-        keys, vals = keys[order], vals[order]
-        sc = np.zeros(len(inst))
-        if len(keys):
-            pos = np.clip(np.searchsorted(keys, inst), 0, len(keys) - 1)
-            hit = keys[pos] == inst
-            sc[hit] = vals[pos[hit]]
+    sc = scores_at(inst, scores)
     return make_frame(pts, inst, sc, K, depth.shape[1], depth.shape[0], T_prior, pixels=px, name=name)
