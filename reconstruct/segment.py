@@ -42,7 +42,8 @@ from scipy import ndimage as ndi
 from skimage.feature import peak_local_max
 from skimage.segmentation import watershed
 
-from reconstruct.check import InputError
+from reconstruct.check import DatasetError, InputError
+from reconstruct.io import Panicle
 
 # ------------------------------------------------------------------ config
 
@@ -331,7 +332,7 @@ def segment_seeds(image_rgb: np.ndarray, config: SegmentConfig | None = None) ->
     else:
         try:
             r = estimate_seed_radius(img, config)
-        except ValueError:
+        except InputError:  # no foreground to measure a seed radius on: no seeds
             return empty
 
     Vs = cv2.GaussianBlur(V, (0, 0), max(config.smooth_frac * r, 0.5))
@@ -366,29 +367,30 @@ def segment_seeds(image_rgb: np.ndarray, config: SegmentConfig | None = None) ->
     return Segmentation(labels.astype(np.int32, copy=False), scores)
 
 
-def frame_instances(panicle, frame_id: str, config: SegmentConfig | None = None) -> Segmentation:
+def frame_instances(panicle: Panicle, frame_id: str, config: SegmentConfig | None = None) -> Segmentation:
     """Seed instances of one frame's left image.
 
     Uses the dataset's ``masks/<frame_id>.png`` and ``scores/<frame_id>.json``
     (every instance 1.0 without a scores file) when the mask exists and
     ``config.use_dataset_masks``; otherwise runs :func:`segment_seeds` on the left image.
 
-    panicle : :class:`reconstruct.io.Panicle`.
+    panicle : the panicle whose frame it is.
     Returns a :class:`Segmentation` (mask (h, w) int32, scores id -> [0, 1]).
-    Dataset ids are kept as they are (not renumbered).
+    Dataset ids are kept as they are (not renumbered); a dataset mask whose ids do not fit int32, or
+    whose scores file lacks one of them, raises :class:`~reconstruct.check.DatasetError` naming the file.
     """
     config = config or SegmentConfig()
     if config.use_dataset_masks and panicle.mask_path(frame_id).is_file():
         mask = panicle.load_mask(frame_id)
         if mask.size and mask.max() > np.iinfo(np.int32).max:
-            raise InputError(
+            raise DatasetError(
                 f"{panicle.mask_path(frame_id)}: instance id {int(mask.max())} does not fit int32"
             )
         scores = panicle.load_scores(frame_id)
         ids = np.unique(mask)
         missing = [int(i) for i in ids if i != 0 and int(i) not in scores]
         if missing:
-            raise InputError(
+            raise DatasetError(
                 f"{panicle.scores_path(frame_id)}: no confidence for instance {missing[0]} "
                 f"of {panicle.mask_path(frame_id)}"
                 + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else "")

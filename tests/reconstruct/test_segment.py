@@ -12,6 +12,7 @@ from scipy import ndimage as ndi
 
 from bench import synthetic as synth
 from reconstruct import segment as sg
+from reconstruct.check import DatasetError
 from reconstruct.evaluate import PrecisionRecall, instance_iou, instance_precision_recall
 from reconstruct.io import load_panicle
 
@@ -309,7 +310,7 @@ def test_frame_instances_scores_must_cover_the_mask(tmp_path, tiny_panicle):
     fid = tiny_panicle.frame_ids[0]
     ids = [int(i) for i in np.unique(tiny_panicle.load_mask(fid)) if i]
     (root / "scores" / f"{fid}.json").write_text("{" + ", ".join(f'"{i}": 0.5' for i in ids[1:]) + "}")
-    with pytest.raises(ValueError, match=rf"scores/{fid}\.json: no confidence for instance {ids[0]}"):
+    with pytest.raises(DatasetError, match=rf"scores/{fid}\.json: no confidence for instance {ids[0]}"):
         sg.frame_instances(load_panicle(root), fid)
     (root / "scores" / f"{fid}.json").unlink()  # without a scores file every instance is 1.0
     seg = sg.frame_instances(load_panicle(root), fid)
