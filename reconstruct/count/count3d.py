@@ -27,7 +27,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from sklearn.cluster import DBSCAN
 
-from reconstruct.check import InputError, check_points, check_positive
+from reconstruct.check import InputError, check_int, check_labels, check_points, check_positive
 from reconstruct.constants import SEED_RADIUS_M
 from reconstruct.count.density import gaussian_density
 from reconstruct.count.maxima import local_maxima_indices
@@ -114,9 +114,7 @@ class CountConfig:
             if value is not None:
                 check_positive(value, what=name)
         check_positive(self.truncate, what="truncate")
-        ms = self.dbscan_min_samples
-        if isinstance(ms, bool) or not isinstance(ms, (int, np.integer)) or ms < 1:
-            raise InputError(f"dbscan_min_samples must be an integer >= 1; got {ms!r}")
+        check_int(self.dbscan_min_samples, what="dbscan_min_samples", minimum=1)
         if isinstance(self.workers, bool) or not isinstance(self.workers, (int, np.integer)):
             raise InputError(f"workers must be an integer (-1 for all cores); got {self.workers!r}")
 
@@ -273,21 +271,11 @@ def _checked_inputs(
     mask = None if mask_points is None else check_points(mask_points, what="mask_points")
     if mask_owner is None:
         return cfg, ctr, mask, None
-    owner = np.asarray(mask_owner)
     if mask is None:
         raise InputError("mask_owner was given without mask_points")
-    n, n_mask = ctr.shape[0], mask.shape[0]
-    if owner.shape != (n_mask,) or owner.dtype.kind not in "iu":
-        raise InputError(
-            f"mask_owner must be an (m,) integer array with m = {n_mask} mask points; "
-            f"got shape {owner.shape}, dtype {owner.dtype}"
-        )
-    if n_mask and (owner.min() < 0 or owner.max() >= n):
-        raise InputError(
-            f"mask_owner must index rows of centres (0 .. {n - 1}); "
-            f"got values in [{owner.min()}, {owner.max()}]"
-        )
-    return cfg, ctr, mask, owner.astype(np.int64)
+    # One row of ``centres`` per mask point.
+    owner = check_labels(mask_owner, mask.shape[0], what="mask_owner", upper=ctr.shape[0])
+    return cfg, ctr, mask, owner
 
 
 def _dbscan_labels(ctr: np.ndarray, cfg: CountConfig) -> np.ndarray:

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from reconstruct.check import InputError, check_points, check_positive
+from reconstruct.check import check_labels, check_points, check_positive
 
 # Largest number of (mask point, centre) pairs evaluated densely at once in
 # `gaussian_density`; bounds the temporary memory to about 100 MB.
@@ -81,13 +81,8 @@ def gaussian_density(
     ctr = check_points(centres, what="centres")
     s = check_positive(sigma, what="sigma")
     cut = check_positive(truncate, what="truncate") * s
-    pg = np.asarray(point_groups)
-    cg = np.asarray(centre_groups)
-    if pg.shape != (pts.shape[0],) or cg.shape != (ctr.shape[0],):
-        raise InputError(
-            "point_groups / centre_groups must hold one label per point / centre; "
-            f"got {pg.shape} for {pts.shape[0]} points, {cg.shape} for {ctr.shape[0]} centres"
-        )
+    pg = check_labels(point_groups, pts.shape[0], what="point_groups")
+    cg = check_labels(centre_groups, ctr.shape[0], what="centre_groups")
     dens = np.zeros(pts.shape[0], dtype=np.float64)
     if pts.shape[0] == 0 or ctr.shape[0] == 0:
         return dens

@@ -35,7 +35,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from reconstruct.check import InputError, check_points, check_positive, check_values
+from reconstruct.check import check_labels, check_points, check_positive, check_values
 
 # Neighbours fetched per surviving point by the k-nearest pre-filter of
 # `local_maxima_indices` (the point itself included).  Any value gives the same
@@ -132,11 +132,7 @@ def _group_index(groups: np.ndarray | None, n: int) -> np.ndarray:
     if groups is None:
         return np.zeros(n, dtype=np.int64)
     g = np.asarray(groups)
-    if g.shape != (n,) or g.dtype.kind not in "iu":
-        raise InputError(
-            f"groups must be an (n,) integer array with n = {n}; got shape {g.shape}, dtype {g.dtype}"
-        )
-    gi = g.astype(np.int64, copy=False)
+    gi = check_labels(g, n, what="groups")
     if not (gi.min() >= 0 and gi.max() < n and np.bincount(gi).all()):  # not already 0 .. k-1
         _, gi = np.unique(g, return_inverse=True)
         gi = gi.astype(np.int64, copy=False)

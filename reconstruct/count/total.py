@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from reconstruct.check import InputError, check_points, check_positive
+from reconstruct.check import InputError, check_int, check_points, check_positive
 
 logger = logging.getLogger(__name__)
 
@@ -71,9 +71,7 @@ class TotalConfig:
         if not 0.0 < float(self.envelope_percentile) <= 100.0:
             raise InputError(f"envelope_percentile must be in (0, 100]; got {self.envelope_percentile!r}")
         for name in ("sectors", "min_sites"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise InputError(f"{name} must be an integer >= 1; got {v!r}")
+            check_int(getattr(self, name), what=name, minimum=1)
 
 
 @dataclass(frozen=True)

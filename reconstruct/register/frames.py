@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from reconstruct import camera as cam
-from reconstruct.check import InputError, check_points, check_values, rigidity_error, shape_text
+from reconstruct.check import InputError, check_labels, check_points, check_values, rigidity_error, shape_text
 from reconstruct.segment import scores_at
 
 RIGID_PRIOR_TOL = 1e-5
@@ -64,12 +64,7 @@ def make_frame(
     """
     pts = check_points(points, where=name)
     n = len(pts)
-    inst = np.asarray(instance)
-    if inst.shape != (n,) or not np.issubdtype(inst.dtype, np.integer):
-        raise InputError(
-            f"{name}: instance must be (n,) = ({n},) integers; "
-            f"got shape {shape_text(inst.shape)}, dtype {inst.dtype}"
-        )
+    inst = check_labels(instance, n, what="instance", where=name)
     sc = check_values(score, n, what="score", where=name)
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0:
@@ -86,7 +81,7 @@ def make_frame(
     if int(width) <= 0 or int(height) <= 0:
         raise InputError(f"{name}: width and height must be positive; got {width}, {height}")
     pix = None if pixels is None else _check_pixels(pixels, n, name)
-    return RegFrame(pts, inst.astype(np.int64), sc, K, int(width), int(height), T, pix)
+    return RegFrame(pts, inst, sc, K, int(width), int(height), T, pix)
 
 
 def _check_pixels(pixels, n: int, name: str) -> np.ndarray:

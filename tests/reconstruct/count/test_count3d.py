@@ -277,10 +277,10 @@ def test_mask_owner_overrides_assignment():
     res = count_seeds(noisy, p, mask_owner=np.array([13]))
     assert res.n_noise == 1 and res.n_mask_assigned == 0
     for owner, match in [
-        (np.array([0, 1]), r"mask_owner must be an \(m,\) integer array with m = 1"),
-        (np.array([0.0]), r"mask_owner must be an \(m,\) integer array"),
-        (np.array([13]), r"mask_owner must index rows of centres \(0 \.\. 12\)"),
-        (np.array([-1]), r"mask_owner must index rows of centres"),
+        (np.array([0, 1]), r"mask_owner must be \(n,\) = \(1,\) integers; got shape \(2,\), dtype int64"),
+        (np.array([0.0]), r"mask_owner must be \(n,\) = \(1,\) integers; got shape \(1,\), dtype float64"),
+        (np.array([13]), r"mask_owner must lie in \[0, 13\); got range \[13, 13\]"),
+        (np.array([-1]), r"mask_owner must lie in \[0, 13\); got range \[-1, -1\]"),
     ]:
         with pytest.raises(ValueError, match=match):
             count_seeds(centres, p, mask_owner=owner)

@@ -30,3 +30,13 @@ def test_gaussian_density_matches_brute_force(n_centres):
     # Unnormalised: a lone centre contributes exactly 1 at its own position.
     one = gaussian_density(C[:1], [0], C[:1], [0], sigma)
     assert one[0] == pytest.approx(1.0)
+
+
+def test_gaussian_density_rejects_bad_groups():
+    P, C = np.zeros((4, 3)), np.zeros((2, 3))
+    with pytest.raises(ValueError, match=r"point_groups must be \(n,\) = \(4,\) integers; got shape \(3,\)"):
+        gaussian_density(P, [0, 0, 0], C, [0, 0], 1e-3)
+    with pytest.raises(
+        ValueError, match=r"centre_groups must be \(n,\) = \(2,\) integers; got shape \(2,\), dtype float64"
+    ):
+        gaussian_density(P, [0, 0, 0, 0], C, [0.0, 1.0], 1e-3)

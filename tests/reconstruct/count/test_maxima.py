@@ -173,5 +173,7 @@ def test_local_maxima_rejects_bad_input(points, density, radius, match):
 
 
 def test_local_maxima_rejects_bad_groups():
-    with pytest.raises(ValueError, match=r"groups must be an \(n,\) integer array"):
+    with pytest.raises(
+        ValueError, match=r"groups must be \(n,\) = \(3,\) integers; got shape \(3,\), dtype float64"
+    ):
         local_maxima_indices(np.zeros((3, 3)), np.zeros(3), 1.0, groups=np.zeros(3))
