@@ -23,8 +23,6 @@ from reconstruct.check import InputError
 from reconstruct.fuse import FusedCloud
 from reconstruct.io import Panicle, load_panicle
 
-# ------------------------------------------------------------------ errors
-
 
 def pose_errors(est: np.ndarray, true: np.ndarray) -> dict[str, float]:
     """Pose errors after the best global rigid alignment of ``est`` onto ``true``.
@@ -111,9 +109,6 @@ def gt_errors(
     else:
         err["chamfer_mm"] = float("nan")
     return err
-
-
-# ------------------------------------------------------------------ evaluation
 
 
 class PrecisionRecall(NamedTuple):

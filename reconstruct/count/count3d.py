@@ -370,9 +370,9 @@ def assign_to_nearest(
 def _cloud_density(cloud: _ClusterCloud, cfg: CountConfig) -> np.ndarray:
     """(k,) float64: the density at every point of ``M`` from its own cluster's centres.
 
-    Mask points and centres are evaluated in two calls, as `count_seeds` always has: one call
-    would batch the matrix products of `gaussian_density` differently, and another batching may
-    change the last bit of a density.
+    Mask points and centres are evaluated in two calls: one call over both would batch the matrix
+    products of `gaussian_density` differently, which may change the last bit of a density and so
+    which point is a maximum.
     """
     parts = (slice(None, cloud.n_from_mask), slice(cloud.n_from_mask, None))
     return np.concatenate(

@@ -37,9 +37,6 @@ from reconstruct.check import InputError, check_int, check_points, check_positiv
 logger = logging.getLogger(__name__)
 
 
-# --------------------------------------------------------------------------- #
-# Hidden seeds: completing the visible count with the envelope volume
-# --------------------------------------------------------------------------- #
 @dataclass(frozen=True)
 class TotalConfig:
     """Parameters of `estimate_total` (the hidden-seed completion of a count).
