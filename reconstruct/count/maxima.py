@@ -272,7 +272,7 @@ def algorithm1_literal(M: np.ndarray, D: np.ndarray, r: float) -> list[int]:
     """The paper's Algorithm 1, transcribed line by line: the oracle of `local_maxima_indices`.
 
     A ``while U`` loop over the unvisited set, O(n^2) time; for tests only.  The readings fixed by
-    the project contract (docs/design.md, "Public Python API"): line 5 takes the *other* points
+    the contract of `local_maxima` (``docs/design.md``, "Public Python API"): line 5 takes the *other* points
     (index != s) at distance <= r (the paper prints ``0 < |s - p| < r``); ``max_{p in U} D(p)``
     breaks ties by the lower index; an empty R makes s a maximum.
 
