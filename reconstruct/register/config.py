@@ -87,10 +87,10 @@ class RegisterConfig:
     Sets the shift search radius when ``shift_radius_px`` is None, and the prior edges' covariance."""
     use_prior_edges: bool = True
     """The pose graph also holds, for every edge, the prior relative pose ``inv(T_j) @ T_i`` with the
-    covariance of the kinematic error model (:func:`prior_information`).  A constant hand-eye error E
-    barely changes relative rotations (by ``2 sin(beta / 2) |E|`` for frames beta apart), so the priors pin
-    the rotation about the panicle's axis that seed geometry constrains worst; the measured edges fix
-    the translations, which the priors get wrong by millimetres."""
+    covariance of the kinematic error model (:func:`~reconstruct.register.posegraph.prior_information`).
+    A constant hand-eye error E barely changes relative rotations (by ``2 sin(beta / 2) |E|`` for frames
+    beta apart), so the priors pin the rotation about the panicle's axis that seed geometry constrains
+    worst; the measured edges fix the translations, which the priors get wrong by millimetres."""
     prior_rotation_error_rad: float = 0.005
     """Expected rotation error of the hand-eye calibration (0.3 deg), radians."""
     prior_jitter_m: float = 0.0003
