@@ -291,7 +291,7 @@ def frame_landmarks(
     height: int,
     *,
     seed_radius: float,
-    config: LandmarkConfig = LandmarkConfig(),
+    config: LandmarkConfig | None = None,
     keep: np.ndarray | None = None,
 ) -> Landmarks:
     """Seed landmarks of one frame (see the module docstring).
@@ -299,9 +299,10 @@ def frame_landmarks(
     points : (n, 3) camera frame, metres; instance : (n,) int, 0 = not a seed; pixels : (n, 2) int
     (row, col) of each point in the left image (None: the rounded projections of the points);
     K : (3, 3); width, height : image size.  seed_radius : mean seed radius, metres.
-    keep : (n,) bool, points whose instances may become landmarks (e.g. score >= min_confidence);
-    all seed points still shape the silhouettes.
+    config : :class:`LandmarkConfig` (None: the defaults).  keep : (n,) bool, points whose instances
+    may become landmarks (e.g. score >= min_confidence); all seed points still shape the silhouettes.
     """
+    config = LandmarkConfig() if config is None else config
     P = np.asarray(points, dtype=np.float64)
     raw = np.asarray(instance, dtype=np.int64)
     K = np.asarray(K, dtype=np.float64)
