@@ -99,7 +99,7 @@ def gt_errors(
     A = cam.umeyama(poses[:, :3, 3], true[:, :3, 3])
     rng = np.random.default_rng(seed)
     G = gt_seed_surface(panicle)
-    rec = cloud.points[cloud.instance > 0].astype(np.float64)
+    rec = cloud.seed_cloud.points.astype(np.float64)
     if len(G) and len(rec):
         G = G[rng.permutation(len(G))[:max_points]]
         R = cam.transform(A, rec[rng.permutation(len(rec))[:max_points]])

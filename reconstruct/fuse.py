@@ -22,6 +22,7 @@ Two ways to reduce a voxel (``FuseConfig.mode``):
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -63,6 +64,16 @@ class FusedCloud:
     def __len__(self) -> int:
         """Number of points."""
         return len(self.points)
+
+    @functools.cached_property
+    def seed_cloud(self) -> FusedCloud:
+        """The seed points of the cloud (``instance > 0``), in cloud order.
+
+        Computed once per cloud: counting, the ground-truth errors and the run folder's
+        ``seed_cloud.ply`` all read it.
+        """
+        keep = self.instance > 0
+        return FusedCloud(self.points[keep], self.colors[keep], self.frame[keep], self.instance[keep])
 
 
 def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:

@@ -149,7 +149,7 @@ def reconstruct_panicle(
     reg_frames = [
         make_frame(
             frames[i].points,
-            frames[i].instance.astype(np.int64),
+            frames[i].instance,
             frames[i].score,
             K,
             w,
@@ -172,7 +172,7 @@ def reconstruct_panicle(
     seeds = seed_centres(frames, poses)
     timing["fuse"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    seed_pts = cloud.points[cloud.instance > 0].astype(np.float64)
+    seed_pts = cloud.seed_cloud.points.astype(np.float64)
     count = count_seeds(seeds["xyz"], seed_pts, config.count)
     total = estimate_total(count.sites, seed_pts, *cam.ring_axis(poses), config.total)
     timing["count"] = time.perf_counter() - t0
@@ -196,13 +196,8 @@ def write_reconstruction(
     write_ply(out_dir / "cloud.ply", rec.cloud.points, rec.cloud.colors, rec.cloud.frame)
     write_poses(out_dir / "poses.json", panicle.frame_ids, rec.poses)
     write_text(out_dir / "seeds.csv", seed_centres_csv(rec.seeds, panicle.frame_ids))
-    seed_pts = rec.cloud.instance > 0
-    write_ply(
-        out_dir / "seed_cloud.ply",
-        rec.cloud.points[seed_pts],
-        rec.cloud.colors[seed_pts],
-        rec.cloud.frame[seed_pts],
-    )
+    seeds = rec.cloud.seed_cloud
+    write_ply(out_dir / "seed_cloud.ply", seeds.points, seeds.colors, seeds.frame)
     write_json(out_dir / "count.json", count_json(rec.count, rec.total))
     write_seed_sites_ply(out_dir / "seed_sites.ply", rec.count.sites)
     if rec.pose_error is not None:
