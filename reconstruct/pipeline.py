@@ -1,9 +1,10 @@
 """The reconstruction pipeline end to end, and its five ablation variants.
 
-Stages (one module each): stereo (``reconstruct.stereo``) -> per-frame clouds
+Stages (one module or package each): stereo (``reconstruct.stereo``) -> per-frame clouds
 (``reconstruct.frames``) labelled with seed instances (``reconstruct.segment``)
--> registration (``reconstruct.register``: IoU shift search, seed ICP, pose
-graph LM) -> fusion (``reconstruct.fuse``) -> counting (``reconstruct.count``).
+-> registration (``reconstruct.register``: IoU shift search, each edge's
+relative pose from seed landmarks (the default) or ICP, pose graph LM) -> fusion
+(``reconstruct.fuse``) -> counting (``reconstruct.count``).
 
 A variant is a :class:`PipelineConfig` (:func:`variant_config`); nothing
 branches on the variant's name. Per-frame clouds do not depend on the
@@ -24,7 +25,14 @@ import numpy as np
 
 from reconstruct import camera as cam
 from reconstruct.check import DatasetError, InputError
-from reconstruct.count import CountConfig, TotalConfig, count_seeds, estimate_total
+from reconstruct.count import (
+    CountConfig,
+    SeedCount,
+    TotalConfig,
+    TotalEstimate,
+    count_seeds,
+    estimate_total,
+)
 from reconstruct.evaluate import gt_errors
 from reconstruct.frames import FrameCloud
 from reconstruct.fuse import FuseConfig, FusedCloud, fuse, seed_centres
@@ -106,16 +114,21 @@ class Reconstruction:
     """Everything one variant produced for one panicle (also written to its folder)."""
 
     poses: np.ndarray
-    """(n, 4, 4) refined camera-to-world poses."""
+    """(n, 4, 4) refined camera-to-world poses, one per frame (a frame without points keeps its prior)."""
     cloud: FusedCloud
+    """The fused world cloud (``cloud.ply``); its ``frame`` indexes all the panicle's frames."""
     seeds: dict
     """Per-frame seed centres (columns of ``seeds.csv``)."""
-    count: object
-    """:class:`reconstruct.count.SeedCount`."""
+    count: SeedCount
+    """The 3D seed count (``count.json``, ``seed_sites.ply``)."""
     pose_error: dict | None
+    """Errors against the ground truth (``pose_error.json``, :func:`reconstruct.evaluate.gt_errors`):
+    millimetres and degrees by name; None without ground truth."""
     timing: dict
-    total: object = None
-    """:class:`reconstruct.count.TotalEstimate` (visible count completed with the hidden seeds)."""
+    """Seconds per stage (``timing.json``): ``register`` (and ``register_<step>`` from
+    :class:`reconstruct.register.Registration`), ``fuse``, ``count``."""
+    total: TotalEstimate | None = None
+    """The visible count completed with the hidden seeds."""
 
 
 def _usable(frames: list[FrameCloud]) -> np.ndarray:
@@ -214,7 +227,7 @@ def write_reconstruction(
     )
 
 
-def count_json(count, total=None) -> dict:
+def count_json(count: SeedCount, total: TotalEstimate | None = None) -> dict:
     """Content of ``count.json``: the count of `count_seeds`, and its completion with hidden seeds
     under ``total``."""
     out = count.to_json_dict()
@@ -224,7 +237,9 @@ def count_json(count, total=None) -> dict:
     return out
 
 
-def recount_folder(folder: Path, config: CountConfig | None = None, total_config: TotalConfig | None = None):
+def recount_folder(
+    folder: Path, config: CountConfig | None = None, total_config: TotalConfig | None = None
+) -> tuple[SeedCount, TotalEstimate | None]:
     """Count a finished reconstruction folder again from ``seeds.csv``, ``seed_cloud.ply`` and ``poses.json``;
     rewrites count.json and seed_sites.ply. Returns the :class:`~reconstruct.count.SeedCount` and the
     :class:`~reconstruct.count.TotalEstimate` (None without a seed cloud or poses)."""
