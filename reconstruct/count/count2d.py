@@ -49,7 +49,11 @@ def view_azimuths(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def views_90(poses: np.ndarray) -> list[int]:
     """Indices of the four views closest to 0/90/180/270 degrees, on the ring of frame 0."""
-    az, h = view_azimuths(poses)
+    return _quarter_views(*view_azimuths(poses))
+
+
+def _quarter_views(az: np.ndarray, h: np.ndarray) -> list[int]:
+    """:func:`views_90` from each view's azimuth (rad) and height (:func:`view_azimuths`)."""
     spread = np.ptp(h) if len(h) > 1 else 0.0
     same_ring = np.abs(h - h[0]) <= 0.25 * spread + 1e-9
     cand = np.nonzero(same_ring)[0]
@@ -91,9 +95,9 @@ def count2d(
         seg = frame_instances(panicle, fid, segment_config)
         per_image[fid] = image_count(seg.mask, seg.scores, config)
         inside[fid] = fully_inside(seg.mask, config.border_px)
-    idx = views_90(panicle.poses)
+    az, h = view_azimuths(panicle.poses)
+    idx = _quarter_views(az, h)
     ids = [panicle.frame_ids[i] for i in idx]
-    az, _ = view_azimuths(panicle.poses)
     return {
         "per_image": per_image,
         "views_90": ids,

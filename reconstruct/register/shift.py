@@ -137,10 +137,12 @@ def shift_search(frame_i: RegFrame, frame_j: RegFrame, config: RegisterConfig | 
     if view is None:
         return ShiftResult(0, 0, 0.0, 0.0, np.eye(4), 0, float("nan"), float("nan"))
     z_med, Kv, radius = view.depth_m, view.K, view.radius_px
+    pixel_m = z_med / Kv[0, 0]
     masks = _seed_masks(view, frame_i, config)
     if masks is None:
-        return ShiftResult(0, 0, 0.0, 0.0, np.eye(4), int(radius), z_med, z_med / Kv[0, 0])
+        return ShiftResult(0, 0, 0.0, 0.0, np.eye(4), int(radius), z_med, pixel_m)
     ms = mask_shift(masks[0], masks[1], radius)
+    # (du z) / fx', not du (z / fx'): another order of the operations may round differently.
     delta_cam = np.array([ms.du * z_med / Kv[0, 0], ms.dv * z_med / Kv[1, 1], 0.0])
     delta_world = view.T_world_cam[:3, :3] @ delta_cam
     return ShiftResult(
@@ -151,7 +153,7 @@ def shift_search(frame_i: RegFrame, frame_j: RegFrame, config: RegisterConfig | 
         cam.rigid(None, -delta_world),
         int(radius),
         z_med,
-        z_med / Kv[0, 0],
+        pixel_m,
     )
 
 
