@@ -90,22 +90,16 @@ class _Prepared(NamedTuple):
     anchors : per frame, (m, 3) camera-frame points at which an edge's correction is measured
         (landmark centres or ICP source points).
     depth : per frame, median z of its anchors, metres (NaN without anchors).
-    workers : threads for the edge measurements.
     """
 
     measure: Callable[[GraphEdge, np.ndarray], PairResult]
     anchors: list[np.ndarray]
     depth: list[float]
-    workers: int
 
 
-class _Edge(NamedTuple):
-    """One edge through the driver: its measurement (stage 2), then the decision on it (stage 3).
-
-    shift_s, pair_s : seconds of its shift search and pairwise step.
-    status : ``accepted``, ``fallback`` or ``rejected`` (see :class:`EdgeResult`); empty until decided.
-    constraint : its pose-graph constraint, None when the edge adds none.
-    """
+class _Measured(NamedTuple):
+    """One edge's measurement (stage 2): ``edge``, ``shift``, ``T_init`` and ``pair`` as in
+    :class:`EdgeResult`, and the seconds of its shift search and pairwise step."""
 
     edge: GraphEdge
     shift: ShiftResult | None
@@ -113,8 +107,17 @@ class _Edge(NamedTuple):
     pair: PairResult
     shift_s: float
     pair_s: float
-    status: str = ""
-    constraint: Constraint | None = None
+
+
+class _Decision(NamedTuple):
+    """The decision on one measured edge (stage 3).
+
+    status : ``accepted``, ``fallback`` or ``rejected`` (see :class:`EdgeResult`).
+    constraint : its pose-graph constraint, None when the edge adds none.
+    """
+
+    status: str
+    constraint: Constraint | None
 
 
 def _map(fn, items, workers: int) -> list:
@@ -147,19 +150,23 @@ def register(
     if not config.enabled or len(frames) < 2:
         timings["total"] = time.perf_counter() - t_start
         return Registration(priors.copy(), edges, (), timings)
+    if config.pair_method == "icp":
+        workers = 1  # Open3D's ICP on one thread only (see reconstruct.register.icp)
     t0 = time.perf_counter()
     prep = _prepare(frames, config, workers)
     timings["prepare"] = time.perf_counter() - t0
-    measured = _map(lambda e: _measure_edge(e, frames, prep, config), edges, prep.workers)
+    measured = _map(lambda e: _measure_edge(e, frames, prep, config), edges, workers)
     decided = [_decide_edge(m, frames, prep, config) for m in measured]
-    for d in decided:
-        timings["shift"] += d.shift_s
-        timings["pair"] += d.pair_s
+    for m in measured:
+        timings["shift"] += m.shift_s
+        timings["pair"] += m.pair_s
     t0 = time.perf_counter()
-    poses, kept = _solve(decided, priors, config)
+    poses, kept = _solve(edges, decided, priors, config)
     poses = anchor_to_priors(poses, priors)
     timings["graph"] = time.perf_counter() - t0
-    results = tuple(EdgeResult(d.edge, d.shift, d.T_init, d.pair, d.status, k) for d, k in zip(decided, kept))
+    results = tuple(
+        EdgeResult(m.edge, m.shift, m.T_init, m.pair, d.status, k) for m, d, k in zip(measured, decided, kept)
+    )
     timings["total"] = time.perf_counter() - t_start
     _log_summary(len(frames), config, decided, timings["total"])
     return Registration(poses, edges, results, timings)
@@ -176,7 +183,8 @@ def _frame_graph(priors: np.ndarray, config: RegisterConfig) -> list[GraphEdge]:
 
 
 def _prepare(frames: list[RegFrame], config: RegisterConfig, workers: int) -> _Prepared:
-    """Stage 1: the per-frame landmarks (``pair_method="landmarks"``) or ICP clouds (``"icp"``)."""
+    """Stage 1: the per-frame landmarks (``pair_method="landmarks"``, on ``workers`` threads) or ICP
+    clouds (``"icp"``)."""
     if config.pair_method == "landmarks":
         marks = _map(lambda f: _landmarks(f, config), frames, workers)
         anchors = [m.centres for m in marks]
@@ -185,7 +193,6 @@ def _prepare(frames: list[RegFrame], config: RegisterConfig, workers: int) -> _P
             return landmark_pair(marks[e.i], marks[e.j], T_init, config)
 
     else:
-        workers = 1  # Open3D's ICP on one thread only (see reconstruct.register.icp)
         pts = [
             f.seed_points(config.min_confidence) if config.icp_points == "seeds" else f.points for f in frames
         ]
@@ -196,7 +203,7 @@ def _prepare(frames: list[RegFrame], config: RegisterConfig, workers: int) -> _P
             return icp_clouds(clouds[e.i], clouds[e.j], T_init, config)
 
     depth = [float(np.median(a[:, 2])) if len(a) else float("nan") for a in anchors]
-    return _Prepared(measure, anchors, depth, workers)
+    return _Prepared(measure, anchors, depth)
 
 
 def _landmarks(f: RegFrame, config: RegisterConfig) -> Landmarks:
@@ -214,7 +221,7 @@ def _landmarks(f: RegFrame, config: RegisterConfig) -> Landmarks:
     )
 
 
-def _measure_edge(e: GraphEdge, frames: list[RegFrame], prep: _Prepared, config: RegisterConfig) -> _Edge:
+def _measure_edge(e: GraphEdge, frames: list[RegFrame], prep: _Prepared, config: RegisterConfig) -> _Measured:
     """Stage 2: the edge's shift search, initial guess and measurement (independent of every other edge)."""
     fi, fj = frames[e.i], frames[e.j]
     t0 = time.perf_counter()
@@ -226,10 +233,10 @@ def _measure_edge(e: GraphEdge, frames: list[RegFrame], prep: _Prepared, config:
     T_init = cam.invert(T_j) @ fi.T_prior
     t1 = time.perf_counter()
     pr = prep.measure(e, T_init)
-    return _Edge(e, sr, T_init, pr, t1 - t0, time.perf_counter() - t1)
+    return _Measured(e, sr, T_init, pr, t1 - t0, time.perf_counter() - t1)
 
 
-def _plausible(m: _Edge, prep: _Prepared, config: RegisterConfig) -> bool:
+def _plausible(m: _Measured, prep: _Prepared, config: RegisterConfig) -> bool:
     """Whether an edge's measurement is used: enough fitness, a usable information matrix, and a
     correction of the initial guess within ``correction_factor`` x the prior error."""
     e, pr = m.edge, m.pair
@@ -248,7 +255,7 @@ def _plausible(m: _Edge, prep: _Prepared, config: RegisterConfig) -> bool:
     )
 
 
-def _decide_edge(m: _Edge, frames: list[RegFrame], prep: _Prepared, config: RegisterConfig) -> _Edge:
+def _decide_edge(m: _Measured, frames: list[RegFrame], prep: _Prepared, config: RegisterConfig) -> _Decision:
     """Stage 3: the edge's status and constraint.
 
     Accepted: the measurement (fused with the prior relative pose when ``use_prior_edges``), uncertain on
@@ -265,30 +272,35 @@ def _decide_edge(m: _Edge, frames: list[RegFrame], prep: _Prepared, config: Regi
         T, info = m.pair.T, m.pair.information
         if config.use_prior_edges:
             T, info = fuse_relative(T, info, T_prior, info_prior)
-        return m._replace(status="accepted", constraint=Constraint(e.i, e.j, T, info, e.kind != "odometry"))
+        return _Decision("accepted", Constraint(e.i, e.j, T, info, e.kind != "odometry"))
     if e.kind == "odometry":
         T = T_prior if config.use_prior_edges else m.T_init
-        return m._replace(status="fallback", constraint=Constraint(e.i, e.j, T, info_prior, False))
+        return _Decision("fallback", Constraint(e.i, e.j, T, info_prior, False))
     c = Constraint(e.i, e.j, T_prior, info_prior, False) if config.use_prior_edges else None
-    return m._replace(status="rejected", constraint=c)
+    return _Decision("rejected", c)
 
 
-def _solve(decided: list[_Edge], priors: np.ndarray, config: RegisterConfig) -> tuple[np.ndarray, list[bool]]:
+def _solve(
+    edges: tuple[GraphEdge, ...], decided: list[_Decision], priors: np.ndarray, config: RegisterConfig
+) -> tuple[np.ndarray, list[bool]]:
     """Stage 4: ``(poses (n, 4, 4), kept per edge)`` from the pose graph, or chained odometry.
+
+    decided : the decision on each edge of ``edges``, in its order.
 
     The graph's nodes start at the priors (``node_init="priors"``) or at the chained odometry; an edge is
     kept when its constraint survived pruning and was a measurement.  Without the graph the odometry
-    constraints are chained from the first prior and an edge is kept when it was chained.
+    constraints are chained from the first prior and an edge is kept when it was chained.  The odometry
+    edges span every frame (:func:`frame_graph`) and each has a constraint, so the chain reaches them all.
     """
     owner = [k for k, d in enumerate(decided) if d.constraint is not None]
     constraints = [decided[k].constraint for k in owner]
-    chain = [c for k, c in zip(owner, constraints) if decided[k].edge.kind == "odometry"]
-    chained = chain_poses(len(priors), chain, priors[0])
+    chain = [c for k, c in zip(owner, constraints) if edges[k].kind == "odometry"]
     if not config.use_pose_graph:
         chained_edges = {(c.i, c.j) for c in chain}
-        return chained, [(d.edge.i, d.edge.j) in chained_edges for d in decided]
+        return chain_poses(len(priors), chain, priors[0]), [(e.i, e.j) in chained_edges for e in edges]
+    start = chain_poses(len(priors), chain, priors[0]) if config.node_init == "odometry" else priors
     gr = optimize_pose_graph(
-        chained if config.node_init == "odometry" else priors,
+        start,
         constraints,
         max_correspondence_distance=line_process_distance(
             constraints, config.loop_prune_chi2, config.preference_loop_closure
@@ -303,7 +315,7 @@ def _solve(decided: list[_Edge], priors: np.ndarray, config: RegisterConfig) -> 
     return gr.poses, kept
 
 
-def _log_summary(n_frames: int, config: RegisterConfig, decided: list[_Edge], seconds: float) -> None:
+def _log_summary(n_frames: int, config: RegisterConfig, decided: list[_Decision], seconds: float) -> None:
     """One INFO line: frames, pair method, edges and how many were accepted, fell back or were rejected."""
     status = [d.status for d in decided]
     log.info(
