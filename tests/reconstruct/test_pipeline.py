@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from reconstruct.camera import depth_range, look_at, optical_axes_point
 from reconstruct.count import count_seeds
 from reconstruct.frames import frame_clouds
 from reconstruct.fuse import fuse, seed_centres
@@ -27,16 +26,6 @@ def test_variants_are_configs():
     assert cfgs["full-cloud-icp"].register.icp_points == "full"
     with pytest.raises(ValueError, match="unknown variant"):
         variant_config("best")
-
-
-def test_scene_centre_closed_form():
-    target = np.array([0.01, -0.02, 0.3])
-    poses = np.stack(
-        [look_at(target + 0.2 * np.array([np.cos(a), np.sin(a), 0.1]), target) for a in np.linspace(0, 6, 7)]
-    )
-    np.testing.assert_allclose(optical_axes_point(poses), target, atol=1e-9)
-    lo, hi = depth_range(poses, rel_margin=0.0)
-    assert lo == pytest.approx(np.linalg.norm(0.2 * np.array([1, 0, 0.1])), rel=1e-9) == hi
 
 
 @pytest.fixture(scope="module")

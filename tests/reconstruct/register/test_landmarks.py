@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import reconstruct.register as lmk
 from reconstruct import camera as cam
@@ -343,8 +344,6 @@ def test_mutual_matches_and_translation_vote():
 
 def _vote_reference(a, b, *, radius, gate, axis=None, axial_radius=0.0):
     """The vote scored naively: every candidate in order of length, the first best kept."""
-    from scipy.spatial import cKDTree
-
     cand = np.array([bl - ak for ak in a for bl in b], dtype=np.float64).reshape(-1, 3)
     if axis is None:
         cand = cand[np.linalg.norm(cand, axis=1) <= radius]
