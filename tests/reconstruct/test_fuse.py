@@ -9,7 +9,15 @@ import pytest
 from scipy.spatial import cKDTree
 
 from reconstruct import camera as cam
-from reconstruct.fuse import FuseConfig, fuse, grouped_median, seed_centres, voxel_first, voxel_mean
+from reconstruct.fuse import (
+    FuseConfig,
+    FusedCloud,
+    fuse,
+    grouped_median,
+    seed_centres,
+    voxel_first,
+    voxel_mean,
+)
 
 
 def test_voxel_first_matches_naive():
@@ -144,3 +152,18 @@ def test_voxel_mean_matches_naive(frames_in_order):
         major = frames[np.argmax(counts)]  # argmax takes the lowest frame among ties
         assert got.frame[j] == major
         assert got.instance[j] == N[[i for i in idx if F[i] == major][0]]
+
+
+def test_seed_cloud_keeps_the_seed_points_in_order():
+    cloud = FusedCloud(
+        np.arange(12, dtype=np.float32).reshape(4, 3),
+        np.arange(12, dtype=np.uint8).reshape(4, 3),
+        np.array([0, 1, 1, 2], np.int32),
+        np.array([5, 0, 2, 0], np.int32),
+    )
+    seeds = cloud.seed_cloud
+    assert seeds is cloud.seed_cloud  # selected once
+    np.testing.assert_array_equal(seeds.points, cloud.points[[0, 2]])
+    np.testing.assert_array_equal(seeds.colors, cloud.colors[[0, 2]])
+    np.testing.assert_array_equal(seeds.frame, [0, 1])
+    np.testing.assert_array_equal(seeds.instance, [5, 2])
