@@ -23,8 +23,6 @@ from reconstruct.check import InputError
 from reconstruct.fuse import FusedCloud
 from reconstruct.io import Panicle, load_panicle
 
-# ------------------------------------------------------------------ errors
-
 
 def pose_errors(est: np.ndarray, true: np.ndarray) -> dict[str, float]:
     """Pose errors after the best global rigid alignment of ``est`` onto ``true``.
@@ -101,7 +99,7 @@ def gt_errors(
     A = cam.umeyama(poses[:, :3, 3], true[:, :3, 3])
     rng = np.random.default_rng(seed)
     G = gt_seed_surface(panicle)
-    rec = cloud.points[cloud.instance > 0].astype(np.float64)
+    rec = cloud.seed_cloud.points.astype(np.float64)
     if len(G) and len(rec):
         G = G[rng.permutation(len(G))[:max_points]]
         R = cam.transform(A, rec[rng.permutation(len(rec))[:max_points]])
@@ -111,9 +109,6 @@ def gt_errors(
     else:
         err["chamfer_mm"] = float("nan")
     return err
-
-
-# ------------------------------------------------------------------ evaluation
 
 
 class PrecisionRecall(NamedTuple):

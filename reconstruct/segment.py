@@ -42,7 +42,8 @@ from scipy import ndimage as ndi
 from skimage.feature import peak_local_max
 from skimage.segmentation import watershed
 
-from reconstruct.check import InputError
+from reconstruct.check import DatasetError, InputError
+from reconstruct.io import Panicle
 
 # ------------------------------------------------------------------ config
 
@@ -118,6 +119,30 @@ class Segmentation(NamedTuple):
     """(h, w) int32 instance ids, 0 = background; ids are 1..n, contiguous."""
     scores: dict[int, float]
     """Instance id -> confidence in [0, 1], one entry per id in ``mask``."""
+
+
+def scores_at(instance: np.ndarray, scores: dict[int, float] | None) -> np.ndarray:
+    """(n,) float64 confidence of each point's seed instance.
+
+    instance : (n,) int instance ids, 0 (or below) = not a seed.
+    scores : instance id -> confidence; None gives every instance 1.0.
+
+    A point off the seeds scores 0, and so does one whose instance is missing from ``scores``.  The
+    lookup is one ``searchsorted`` of the points' ids in the sorted ids of ``scores``.
+    """
+    inst = np.asarray(instance).astype(np.int64, copy=False)
+    if scores is None:
+        return np.where(inst > 0, 1.0, 0.0)
+    keys = np.fromiter((int(k) for k in scores), np.int64, len(scores))
+    vals = np.fromiter((float(v) for v in scores.values()), np.float64, len(scores))
+    order = np.argsort(keys)
+    keys, vals = keys[order], vals[order]
+    out = np.zeros(len(inst))
+    if len(keys):
+        pos = np.clip(np.searchsorted(keys, inst), 0, len(keys) - 1)
+        hit = (keys[pos] == inst) & (inst > 0)
+        out[hit] = vals[pos[hit]]
+    return out
 
 
 # ------------------------------------------------------------------ helpers
@@ -307,7 +332,7 @@ def segment_seeds(image_rgb: np.ndarray, config: SegmentConfig | None = None) ->
     else:
         try:
             r = estimate_seed_radius(img, config)
-        except ValueError:
+        except InputError:  # no foreground to measure a seed radius on: no seeds
             return empty
 
     Vs = cv2.GaussianBlur(V, (0, 0), max(config.smooth_frac * r, 0.5))
@@ -342,29 +367,30 @@ def segment_seeds(image_rgb: np.ndarray, config: SegmentConfig | None = None) ->
     return Segmentation(labels.astype(np.int32, copy=False), scores)
 
 
-def frame_instances(panicle, frame_id: str, config: SegmentConfig | None = None) -> Segmentation:
+def frame_instances(panicle: Panicle, frame_id: str, config: SegmentConfig | None = None) -> Segmentation:
     """Seed instances of one frame's left image.
 
     Uses the dataset's ``masks/<frame_id>.png`` and ``scores/<frame_id>.json``
     (every instance 1.0 without a scores file) when the mask exists and
     ``config.use_dataset_masks``; otherwise runs :func:`segment_seeds` on the left image.
 
-    panicle : :class:`reconstruct.io.Panicle`.
+    panicle : the panicle whose frame it is.
     Returns a :class:`Segmentation` (mask (h, w) int32, scores id -> [0, 1]).
-    Dataset ids are kept as they are (not renumbered).
+    Dataset ids are kept as they are (not renumbered); a dataset mask whose ids do not fit int32, or
+    whose scores file lacks one of them, raises :class:`~reconstruct.check.DatasetError` naming the file.
     """
     config = config or SegmentConfig()
     if config.use_dataset_masks and panicle.mask_path(frame_id).is_file():
         mask = panicle.load_mask(frame_id)
         if mask.size and mask.max() > np.iinfo(np.int32).max:
-            raise InputError(
+            raise DatasetError(
                 f"{panicle.mask_path(frame_id)}: instance id {int(mask.max())} does not fit int32"
             )
         scores = panicle.load_scores(frame_id)
         ids = np.unique(mask)
         missing = [int(i) for i in ids if i != 0 and int(i) not in scores]
         if missing:
-            raise InputError(
+            raise DatasetError(
                 f"{panicle.scores_path(frame_id)}: no confidence for instance {missing[0]} "
                 f"of {panicle.mask_path(frame_id)}"
                 + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else "")

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from reconstruct import camera as cam
-from reconstruct.check import InputError, check_points, check_values, rigidity_error, shape_text
+from reconstruct.check import InputError, check_labels, check_points, check_values, rigidity_error, shape_text
+from reconstruct.segment import scores_at
 
 RIGID_PRIOR_TOL = 1e-5
 """Largest :func:`rigidity_error` of a prior pose that :func:`make_frame` accepts."""
@@ -63,12 +64,7 @@ def make_frame(
     """
     pts = check_points(points, where=name)
     n = len(pts)
-    inst = np.asarray(instance)
-    if inst.shape != (n,) or not np.issubdtype(inst.dtype, np.integer):
-        raise InputError(
-            f"{name}: instance must be (n,) = ({n},) integers; "
-            f"got shape {shape_text(inst.shape)}, dtype {inst.dtype}"
-        )
+    inst = check_labels(instance, n, what="instance", where=name)
     sc = check_values(score, n, what="score", where=name)
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0:
@@ -85,7 +81,7 @@ def make_frame(
     if int(width) <= 0 or int(height) <= 0:
         raise InputError(f"{name}: width and height must be positive; got {width}, {height}")
     pix = None if pixels is None else _check_pixels(pixels, n, name)
-    return RegFrame(pts, inst.astype(np.int64), sc, K, int(width), int(height), T, pix)
+    return RegFrame(pts, inst, sc, K, int(width), int(height), T, pix)
 
 
 def _check_pixels(pixels, n: int, name: str) -> np.ndarray:
@@ -105,7 +101,8 @@ def frame_from_depth(
     """A :class:`RegFrame` from a depth image and a seed instance mask of the same camera.
 
     depth : (h, w) float, z metres, 0 or NaN = no data.  mask : (h, w) int instance ids, 0 = background.
-    scores : instance id -> confidence (None: 1.0 for every instance; an instance missing from it scores 0).
+    scores : instance id -> confidence (None: 1.0 for every instance; an instance missing from it scores 0;
+    :func:`reconstruct.segment.scores_at`).
     """
     depth = np.asarray(depth)
     mask = np.asarray(mask)
@@ -115,16 +112,5 @@ def frame_from_depth(
         )
     pts, px = cam.backproject_depth(depth, np.asarray(K, dtype=np.float64))  # px: (n, 2) (row, col)
     inst = mask[px[:, 0], px[:, 1]].astype(np.int64)
-    if scores is None:
-        sc = np.where(inst > 0, 1.0, 0.0)
-    else:
-        keys = np.fromiter((int(k) for k in scores), np.int64, len(scores))
-        vals = np.fromiter((float(v) for v in scores.values()), np.float64, len(scores))
-        order = np.argsort(keys)
-        keys, vals = keys[order], vals[order]
-        sc = np.zeros(len(inst))
-        if len(keys):
-            pos = np.clip(np.searchsorted(keys, inst), 0, len(keys) - 1)
-            hit = keys[pos] == inst
-            sc[hit] = vals[pos[hit]]
+    sc = scores_at(inst, scores)
     return make_frame(pts, inst, sc, K, depth.shape[1], depth.shape[0], T_prior, pixels=px, name=name)
