@@ -270,6 +270,7 @@ def compare(figs: dict, baseline: dict) -> list[dict]:
             {m: b["value"] for m, b in ms.items()},
             {m: b["worse_if"] == "higher" for m, b in ms.items()},
             {m: b["tolerance"] for m, b in ms.items()},
+            nonfinite_is_worse=True,
         )
         out += [
             {

@@ -23,7 +23,8 @@ class Comparison(NamedTuple):
     tolerance: float
     """How far the figure may move in its bad direction before it counts as worse."""
     worse: bool
-    """It moved in its bad direction by more than ``tolerance``, or it is not finite."""
+    """It moved in its bad direction by more than ``tolerance`` (or, where the caller asks for it, it is
+    not finite)."""
 
 
 def compare_figures(
@@ -31,18 +32,24 @@ def compare_figures(
     baseline: Mapping[str, float],
     lower_is_better: Mapping[str, bool],
     tolerances: Mapping[str, float],
+    *,
+    nonfinite_is_worse: bool,
 ) -> list[Comparison]:
     """Every figure of ``baseline`` (in its order) against ``values``.
 
     A figure is worse when it moved in its bad direction (up where ``lower_is_better``, down
-    elsewhere) by more than its tolerance, or when its value is NaN or infinite (a broken run).
-    Raises ``KeyError`` where ``values`` lacks a figure of ``baseline``: callers decide what a
-    missing figure means.
+    elsewhere) by more than its tolerance.  Raises ``KeyError`` where ``values`` lacks a figure of
+    ``baseline``: callers decide what a missing figure means.
+
+    nonfinite_is_worse : also count a NaN or infinite value as worse (a broken run).  ``panicle check``
+        does; the score gate does not, and keeps its plain comparison: a NaN is never worse there, an
+        infinite value only where it lies in the bad direction (``ab_mse = inf`` is, ``ab_ssim = inf``
+        is not), so its exit codes stay what they always were.
     """
     out = []
     for name, b in baseline.items():
         v = values[name]
         bad = (v - b) if lower_is_better[name] else (b - v)
-        worse = (not math.isfinite(v)) or bad > tolerances[name]
+        worse = (nonfinite_is_worse and not math.isfinite(v)) or bad > tolerances[name]
         out.append(Comparison(name, b, v, v - b, tolerances[name], bool(worse)))
     return out

@@ -28,11 +28,16 @@ before it existed, is skipped."""
 
 
 def compare(new: dict, base: dict, tolerance: float) -> list[Comparison]:
-    """The :data:`FIGURES` that both score.json contents have, each with ``tolerance * |baseline|``."""
+    """The :data:`FIGURES` that both score.json contents have, each with ``tolerance * |baseline|``.
+
+    A figure is worse only when it moved the wrong way by more than its tolerance: a NaN or infinite
+    value is compared like any other (``nonfinite_is_worse=False``), as this gate always did.
+    """
     shared = [k for k in FIGURES if base.get(k) is not None and new.get(k) is not None]
     b = {k: float(base[k]) for k in shared}
     v = {k: float(new[k]) for k in shared}
-    return compare_figures(v, b, LOWER_IS_BETTER, {k: tolerance * abs(b[k]) for k in shared})
+    tolerances = {k: tolerance * abs(b[k]) for k in shared}
+    return compare_figures(v, b, LOWER_IS_BETTER, tolerances, nonfinite_is_worse=False)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,6 +9,7 @@ import pytest
 
 from bench import gate
 from bench.cli import main
+from bench.gate import score_gate
 from reconstruct.pipeline import PipelineConfig
 
 
@@ -194,17 +195,48 @@ def test_gated_figures_take_their_directions_from_metrics():
 
 
 def test_both_gates_share_one_comparison():
-    """compare_figures: worse beyond the tolerance in the bad direction, or not finite; in baseline order."""
-    rows = gate.compare_figures(
-        {"err": 1.2, "sim": 0.5, "nan": float("nan")},
-        {"sim": 0.6, "err": 1.0, "nan": 1.0},
-        {"err": True, "sim": False, "nan": True},
-        {"err": 0.25, "sim": 0.05, "nan": 10.0},
+    """compare_figures: worse beyond the tolerance in the bad direction, or not finite where asked; in
+    baseline order."""
+    args = (
+        {"err": 1.2, "sim": 0.5, "nan": float("nan"), "inf": float("inf")},
+        {"sim": 0.6, "err": 1.0, "nan": 1.0, "inf": 1.0},
+        {"err": True, "sim": False, "nan": True, "inf": False},
+        {"err": 0.25, "sim": 0.05, "nan": 10.0, "inf": 10.0},
     )
-    assert [(r.name, r.worse) for r in rows] == [("sim", True), ("err", False), ("nan", True)]
+    rows = gate.compare_figures(*args, nonfinite_is_worse=True)
+    assert [(r.name, r.worse) for r in rows] == [("sim", True), ("err", False), ("nan", True), ("inf", True)]
     assert rows[1].delta == pytest.approx(0.2)
+    plain = gate.compare_figures(*args, nonfinite_is_worse=False)
+    assert [r.worse for r in plain] == [True, False, False, False]
     with pytest.raises(KeyError):
-        gate.compare_figures({}, {"err": 1.0}, {"err": True}, {"err": 0.1})
+        gate.compare_figures({}, {"err": 1.0}, {"err": True}, {"err": 0.1}, nonfinite_is_worse=True)
+
+
+def test_check_counts_a_figure_that_is_no_longer_finite_as_worse():
+    """panicle check: NaN or infinity is a broken run, worse whichever way the figure improves."""
+    for worse_if in ("higher", "lower"):
+        for now in (float("nan"), float("inf"), float("-inf")):
+            rows = gate.compare({"overall/ours": {"trans_mm_median": now}}, _baseline(worse_if=worse_if))
+            assert [r["worse"] for r in rows] == [True], (worse_if, now)
+
+
+@pytest.mark.parametrize(
+    "new, code",
+    [
+        ({"ab_mse": float("nan"), "ab_ssim": 0.20}, 0),  # NaN is never beyond a tolerance
+        ({"ab_mse": 0.010, "ab_ssim": float("nan")}, 0),
+        ({"ab_mse": 0.010, "ab_ssim": float("inf")}, 0),  # infinitely better, as the gate always read it
+        ({"ab_mse": float("-inf"), "ab_ssim": 0.20}, 0),
+        ({"ab_mse": float("inf"), "ab_ssim": 0.20}, 1),  # infinitely worse
+        ({"ab_mse": 0.010, "ab_ssim": float("-inf")}, 1),
+    ],
+)
+def test_score_gate_compares_nonfinite_values_plainly(tmp_path, new, code):
+    """The score gate's exit code on NaN and infinity is that of its plain comparison ``bad > tol * |b|``."""
+    base, now = tmp_path / "b.json", tmp_path / "n.json"
+    base.write_text(json.dumps({"ab_mse": 0.010, "ab_ssim": 0.20}))
+    now.write_text(json.dumps(new))  # json writes NaN / Infinity, which json.loads reads back
+    assert score_gate.main([str(now), str(base), "--tolerance", "0.05"]) == code
 
 
 def test_score_gate_prints_one_line_per_shared_figure(tmp_path, capsys):
