@@ -2,9 +2,7 @@
 
 The clouds do not depend on the pipeline variant, the noise or the score, so every harness makes them
 first, cut into units of frames (:func:`stereo_units`) so that all workers have work, and each later
-unit reads them from ``<run>/<panicle>/_frames/`` (:func:`reconstruct.frames.frame_clouds`).  The
-module imports no more than the stereo stage needs, so that a worker that only makes frame clouds or
-scores a fused cloud does not load the registration's and the counting's libraries.
+unit reads them from ``<run>/<panicle>/_frames/`` (:func:`reconstruct.frames.frame_clouds`).
 """
 
 from __future__ import annotations

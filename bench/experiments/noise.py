@@ -20,7 +20,7 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -35,9 +35,7 @@ from reconstruct.evaluate import gt_errors
 from reconstruct.frames import FrameCloud
 from reconstruct.fuse import FuseConfig, FusedCloud, fuse
 from reconstruct.io import Panicle, write_json, write_text
-
-if TYPE_CHECKING:  # only an annotation here: the pipeline's registration and counting are not needed
-    from reconstruct.pipeline import PipelineConfig
+from reconstruct.pipeline import PipelineConfig
 
 TRANS_SIGMA_M = 0.0004
 """Translation noise per axis at scale 1 (the paper: 0.4 mm)."""
