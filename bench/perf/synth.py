@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 
 from bench import synthetic as synth
-from reconstruct import camera as cam
 from reconstruct.io import write_json
 
 
@@ -36,18 +35,7 @@ def visible_fraction(tier: synth.Tier, variety: synth.Variety, seed: int) -> tup
     for (mask, _), T in zip(
         synth.raycast_views(mesh, rig.K, rig.poses_true, rig.width, rig.height), rig.poses_true
     ):
-        uv, _ = cam.project_world(model.seeds_xyz, rig.K, T)
-        px = np.rint(uv)
-        ok = (
-            np.isfinite(px).all(1)
-            & (px[:, 0] >= 0)
-            & (px[:, 0] < rig.width)
-            & (px[:, 1] >= 0)
-            & (px[:, 1] < rig.height)
-        )
-        idx = np.nonzero(ok)[0]
-        hit = mask[px[idx, 1].astype(int), px[idx, 0].astype(int)] == idx + 1
-        seen[idx[hit]] = True
+        seen |= synth.centres_seen(model.seeds_xyz, rig.K, T, mask)
     return len(model.seeds_xyz), float(seen.mean())
 
 
