@@ -4,15 +4,12 @@
 
 Reads the folder's ``seeds.csv`` (per-frame seed centres), ``seed_cloud.ply``
 (the fused seed-mask points) and ``poses.json``, as ``panicle count`` does, and
-times the counting alone: the first call in the process (which also pays the
-one-off import of scikit-learn inside ``count_seeds``) and then
-``--repeats`` calls, with the time of each step of ``count_seeds``. Every call
-must give the same count.
+times the counting alone: the first call in the process (:data:`FIRST_CALL`) and
+then ``--repeats`` calls, with the time of each step of ``count_seeds``. Every
+call must give the same count.
 
-The steps are timed where ``count_seeds`` looks them up: for the benchmark's duration every
-binding of a step's function in the modules of :mod:`reconstruct.count` (found in ``sys.modules``)
-is replaced by a timing wrapper, so the timing follows the steps to whichever module defines or
-imports them.
+The steps are timed where ``count_seeds`` looks them up: for the benchmark's duration their names in
+:mod:`reconstruct.count.count3d` are bound to timing wrappers.
 
 For a paper-tier panicle, make the folder with
 ``panicle synth DS --tier paper --panicles 1`` and
@@ -23,57 +20,45 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib
 import inspect
 import os
-import pkgutil
 import statistics
-import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from types import ModuleType
 
 import numpy as np
 
 import reconstruct.count as count_pkg
 from reconstruct import camera as cam
+from reconstruct.count import count3d
 from reconstruct.io import read_cloud, read_poses, read_seed_centres, write_json
 
 STEPS = ("assign_to_nearest", "gaussian_density", "local_maxima_indices")
-"""The steps of ``count_seeds`` timed, by function name (a leading underscore, a private helper's, is
-allowed: the benchmark times the implementation, not the API)."""
+"""The steps of ``count_seeds`` timed: the functions :mod:`reconstruct.count.count3d` calls by these
+names (it defines the first and imports the other two)."""
+FIRST_CALL = "first (with sklearn import)"
+"""The label of the first call's row, kept as the results have it; historical: scikit-learn is imported
+with :mod:`reconstruct.count.count3d`, before any call is timed (docs/notes/perf.md)."""
 
 
-def step_bindings(name: str) -> list[tuple[ModuleType, str]]:
-    """Every ``(module, attribute)`` of :mod:`reconstruct.count` bound to the function of step ``name``."""
-    for info in pkgutil.walk_packages(count_pkg.__path__, count_pkg.__name__ + "."):
-        importlib.import_module(info.name)
-    prefix = count_pkg.__name__ + "."
-    modules = [m for k, m in list(sys.modules.items()) if k == count_pkg.__name__ or k.startswith(prefix)]
-    out = []
-    for module in modules:
-        for attr in (name, "_" + name):
-            if inspect.isfunction(module.__dict__.get(attr)):
-                out.append((module, attr))
-    if not out:
-        raise SystemExit(f"no function {name!r} in {count_pkg.__name__}: update {__name__}.STEPS")
-    return out
+def step_function(name: str) -> Callable:
+    """The function that :mod:`reconstruct.count.count3d` calls as step ``name``."""
+    fn = count3d.__dict__.get(name)
+    if not inspect.isfunction(fn):
+        raise SystemExit(f"no function {name!r} in {count3d.__name__}: update {__name__}.STEPS")
+    return fn
 
 
-def _timer(fn: Callable, name: str, steps: dict[str, float], depth: dict[str, int]) -> Callable:
-    """``fn`` adding its wall time to ``steps[name]`` (outermost calls only, if a step calls itself)."""
+def _timer(fn: Callable, name: str, steps: dict[str, float]) -> Callable:
+    """``fn`` adding its wall time to ``steps[name]``."""
 
     def timed(*a, **k):
         """``fn(*a, **k)``, timed."""
-        if depth[name]:
-            return fn(*a, **k)
-        depth[name] += 1
         t0 = time.perf_counter()
         try:
             return fn(*a, **k)
         finally:
-            depth[name] -= 1
             steps[name] = steps.get(name, 0.0) + time.perf_counter() - t0
 
     return timed
@@ -82,16 +67,14 @@ def _timer(fn: Callable, name: str, steps: dict[str, float], depth: dict[str, in
 @contextlib.contextmanager
 def timed_steps(steps: dict[str, float]) -> Iterator[None]:
     """Within the block, every call of a :data:`STEPS` function adds its time to ``steps[step]``."""
-    depth = dict.fromkeys(STEPS, 0)
-    patched = [(module, attr, name) for name in STEPS for module, attr in step_bindings(name)]
-    originals = [getattr(module, attr) for module, attr, _ in patched]
+    originals = {name: step_function(name) for name in STEPS}
     try:
-        for (module, attr, name), fn in zip(patched, originals):
-            setattr(module, attr, _timer(fn, name, steps, depth))
+        for name, fn in originals.items():
+            setattr(count3d, name, _timer(fn, name, steps))
         yield
     finally:
-        for (module, attr, _), fn in zip(patched, originals):
-            setattr(module, attr, fn)
+        for name, fn in originals.items():
+            setattr(count3d, name, fn)
 
 
 def load_inputs(folder: Path) -> tuple[np.ndarray, np.ndarray, tuple]:
@@ -116,7 +99,7 @@ def time_calls(centres: np.ndarray, mask: np.ndarray, axis: tuple, repeats: int)
             t2 = time.perf_counter()
             rows.append(
                 {
-                    "call": "first (with sklearn import)" if k == 0 else f"repeat {k}",
+                    "call": FIRST_CALL if k == 0 else f"repeat {k}",
                     "count_s": t1 - t0,
                     "total_s": t2 - t1,
                     "count": res.count,
