@@ -27,7 +27,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
             "noise_unit",
             "perturb_poses",
         ],
-        "frames": ["prepare_frames", "stereo_units"],
+        "frames": ["panicle_frames", "prepare_frames", "stereo_units"],
         "reconstruction": ["reconstruct_run"],
         "scoring": ["SCORES", "score_cloud", "score_json", "seed_rows_csv"],
         "tables": ["GT_ERROR_COLUMNS", "TRUE_ERRORS", "read_csv_rows", "table_csv"],

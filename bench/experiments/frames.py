@@ -21,7 +21,7 @@ def open_panicle(dataset: str, pid: str, require_right: bool = True) -> Panicle:
 
 
 def panicle_frames(
-    dataset: str, run: str, pid: str, base: FrameSettings, only: Sequence[int] | None = None
+    dataset: str | Path, run: str | Path, pid: str, base: FrameSettings, only: Sequence[int] | None = None
 ) -> tuple[Panicle, list[FrameCloud]]:
     """A panicle and its per-frame clouds (all, or the frames ``only``), cached in ``run/pid/_frames``.
 

@@ -41,14 +41,13 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from bench import synthetic as synth
-from bench.experiments import fuse_and_score, perturb_poses
+from bench.experiments import fuse_and_score, panicle_frames, perturb_poses, score_cloud
 from bench.gate.comparison import compare_figures
-from metrics.panicle_score import PanicleScore, ScoreConfig, score_panicle
+from metrics.panicle_score import PanicleScore, ScoreConfig
 from metrics.sampler import SamplerConfig
 from metrics.score_fields import LOWER_IS_BETTER as SCORE_LOWER_IS_BETTER
 from reconstruct.check import DatasetError, InputError
-from reconstruct.frames import frame_clouds
-from reconstruct.io import load_dataset, load_panicle, write_json, write_text
+from reconstruct.io import load_dataset, write_json, write_text
 from reconstruct.pipeline import PipelineConfig, reconstruct_panicle, variant_config
 from reconstruct.provenance import provenance
 
@@ -149,8 +148,7 @@ def reconstruct_all(data: Path, run: Path, config: CheckConfig) -> dict:
     ds = load_dataset(data)
     out = {}
     for k, pid in enumerate(ds.panicle_ids):
-        p = load_panicle(data / pid)
-        frames = frame_clouds(p, base, cache_dir=run / pid / "_frames")
+        p, frames = panicle_frames(data, run, pid, base)
         for v in config.variants:
             rec = reconstruct_panicle(p, frames, apply_overrides(variant_config(v, base), config.overrides))
             if config.pose_noise_scale > 0:
@@ -176,7 +174,7 @@ def score_all(recs: dict, run_seed: int) -> dict[str, dict[str, float]]:
     cfg = ScoreConfig(sampler=replace(SamplerConfig(), seed=run_seed), leave_one_view_out=True)
     figs: dict[str, dict[str, float]] = {}
     for (pid, v), (p, rec, gt) in recs.items():
-        s = score_panicle(rec.cloud.points, rec.cloud.colors, rec.cloud.frame, p, rec.poses, cfg)
+        s = score_cloud(p, rec.cloud.points, rec.cloud.colors, rec.cloud.frame, rec.poses, cfg)
         figs[f"{pid}/{v}"] = unit_figures(s, rec.pose_error, rec.count.count, gt)
     for v in sorted({k.split("/")[1] for k in figs}):
         rows = [f for k, f in figs.items() if k.endswith("/" + v)]
