@@ -7,9 +7,10 @@ unit reads them from ``<run>/<panicle>/_frames/`` (:func:`reconstruct.frames.fra
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from bench.experiments.executor import executor, run_units
 from reconstruct.count.count2d import count2d
 from reconstruct.frames import FrameCloud, FrameSettings, frame_clouds
 from reconstruct.io import Panicle, load_panicle, read_poses, write_json
@@ -66,3 +67,28 @@ def stereo_units(dataset: Path, run: Path, pids: Sequence[str], base, jobs: int)
             idx = list(range(c * n // k, (c + 1) * n // k))
             out.append((str(dataset), str(run), pid, base, None if k == 1 else idx))
     return out
+
+
+def run_after_stereo(
+    dataset: Path,
+    run: Path,
+    panicle_ids: Sequence[str],
+    base: FrameSettings,
+    units: Sequence,
+    fn: Callable,
+    *,
+    desc: str,
+    jobs: int = 1,
+    scheduler: str | None = None,
+) -> list:
+    """The frame clouds of the panicles that ``units`` need, then ``fn(unit)`` for every unit.
+
+    Both stages run on one executor (:func:`bench.experiments.executor.executor`), so that a pool's
+    workers start once; the stereo units (:func:`stereo_units`) cover the panicles of ``units`` (each
+    unit names its ``panicle``) in the order of ``panicle_ids``.  Returns ``fn``'s results in unit
+    order.
+    """
+    pids = sorted({u.panicle for u in units}, key=list(panicle_ids).index)
+    with executor(jobs, scheduler) as ex:
+        run_units(stereo_units(dataset, run, pids, base, jobs), prepare_unit, desc="stereo", ex=ex)
+        return run_units(units, fn, desc=desc, ex=ex)

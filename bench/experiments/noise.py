@@ -24,8 +24,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from bench.experiments.executor import executor, run_units
-from bench.experiments.frames import panicle_frames, prepare_unit, stereo_units
+from bench.experiments.frames import panicle_frames, run_after_stereo
 from bench.experiments.scoring import score_cloud
 from bench.experiments.tables import GT_ERROR_COLUMNS, table_csv
 from metrics.panicle_score import PanicleScore, ScoreConfig
@@ -176,10 +175,9 @@ def noise_run(
         for t in range(trials)
     ]
     todo = [u for u in units if not u.path.is_file()]
-    pids = sorted({u.panicle for u in todo}, key=list(panicle_ids).index)
-    with executor(jobs, scheduler) as ex:
-        run_units(stereo_units(dataset, run, pids, base, jobs), prepare_unit, desc="stereo", ex=ex)
-        run_units(todo, noise_unit, desc="noise", ex=ex)
+    run_after_stereo(
+        dataset, run, panicle_ids, base, todo, noise_unit, desc="noise", jobs=jobs, scheduler=scheduler
+    )
     rows = [json.loads(u.path.read_text()) for u in units]
     write_text(run / "noise.csv", table_csv(rows, NOISE_COLUMNS))
     return run / "noise.csv"

@@ -15,8 +15,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from bench.experiments.executor import executor, run_units
-from bench.experiments.frames import panicle_frames, prepare_unit, stereo_units
+from bench.experiments.frames import panicle_frames, run_after_stereo
 from bench.experiments.scoring import score_cloud, score_json, seed_rows_csv
 from metrics.panicle_score import ScoreConfig
 from metrics.score_fields import TABLE_FIELDS
@@ -98,12 +97,11 @@ def reconstruct_run(
     todo = [u for u in units if not unit_done(u.folder, score is not None)]
     if todo and not scheduler and len(todo) < jobs:  # idle cores: each unit registers on several threads
         todo = [replace(u, threads=jobs // len(todo)) for u in todo]
-    pids = sorted({u.panicle for u in todo}, key=list(panicle_ids).index)
     # The slowest variants first, so that no worker is left with a long unit at the end.
     todo.sort(key=lambda u: VARIANT_COST.get(u.variant, 0), reverse=True)
-    with executor(jobs, scheduler) as ex:
-        run_units(stereo_units(dataset, run, pids, base, jobs), prepare_unit, desc="stereo", ex=ex)
-        run_units(todo, recon_unit, desc="reconstruct", ex=ex)
+    run_after_stereo(
+        dataset, run, panicle_ids, base, todo, recon_unit, desc="reconstruct", jobs=jobs, scheduler=scheduler
+    )
     return [read_recon_row(u.folder, u.panicle, u.variant) for u in units]
 
 
