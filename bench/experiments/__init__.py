@@ -15,7 +15,6 @@ __getattr__, __dir__, __all__ = _lazy.attach(
         "ablation": ["ABLATION_COLUMNS", "COUNT_ERROR_COLUMNS", "SUMMARY_METRICS", "ablation_tables"],
         "executor": ["executor", "run_units"],
         "noise": [
-            "DEFAULT_SCALES",
             "NOISE_COLUMNS",
             "ROT_SIGMA_RAD",
             "TRANS_SIGMA_M",

@@ -16,11 +16,6 @@ from reconstruct.frames import FrameCloud, FrameSettings, frame_clouds
 from reconstruct.io import Panicle, load_panicle, read_poses, write_json
 
 
-def open_panicle(dataset: str, pid: str, require_right: bool = True) -> Panicle:
-    """The panicle folder ``dataset/pid``, loaded (``require_right``: its right images must exist)."""
-    return load_panicle(Path(dataset) / pid, require_right=require_right)
-
-
 def panicle_frames(
     dataset: str | Path, run: str | Path, pid: str, base: FrameSettings, only: Sequence[int] | None = None
 ) -> tuple[Panicle, list[FrameCloud]]:
@@ -29,7 +24,8 @@ def panicle_frames(
     Right images are needed only where SGBM stereo makes the depth (not with precomputed
     disparities or depth maps).
     """
-    p = open_panicle(dataset, pid, require_right=base.stereo.backend == "sgbm" and base.depth_dir is None)
+    sgbm = base.stereo.backend == "sgbm" and base.depth_dir is None
+    p = load_panicle(Path(dataset) / pid, require_right=sgbm)
     frames = frame_clouds(
         p, base, cache_dir=Path(run) / pid / "_frames", only=None if only is None else set(only)
     )

@@ -40,8 +40,6 @@ TRANS_SIGMA_M = 0.0004
 """Translation noise per axis at scale 1 (the paper: 0.4 mm)."""
 ROT_SIGMA_RAD = 0.0005
 """Rotation noise per axis at scale 1 (the paper: 0.0005 rad)."""
-DEFAULT_SCALES = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0)
-"""``panicle noise``'s default scales."""
 
 
 # ------------------------------------------------------------------ noise injection
@@ -67,13 +65,12 @@ def perturb_poses(poses: np.ndarray, scale: float, seed: int, panicle_index: int
 class FusedScore(NamedTuple):
     """Frame clouds fused again with given poses, and what was measured on the result."""
 
-    poses: np.ndarray
-    """(n, 4, 4) the camera-to-world poses used to fuse (and to render, for the score)."""
     cloud: FusedCloud
+    """The frame clouds fused with the caller's poses."""
     score: PanicleScore | None
-    """The score rendered with ``poses``; None where no score config was given."""
+    """The score rendered with the caller's poses; None where no score config was given."""
     gt_errors: dict | None
-    """:func:`reconstruct.evaluate.gt_errors` of ``poses`` and ``cloud``; None where not asked for or
+    """:func:`reconstruct.evaluate.gt_errors` of the poses and ``cloud``; None where not asked for or
     the panicle has no ``gt/``."""
 
 
@@ -105,7 +102,7 @@ def fuse_and_score(
     errors = None
     if gt_seed is not None and panicle.has_gt:
         errors = gt_errors(panicle, poses, cloud, seed=gt_seed)
-    return FusedScore(poses, cloud, s, errors)
+    return FusedScore(cloud, s, errors)
 
 
 @dataclass(frozen=True)

@@ -154,7 +154,7 @@ def reconstruct_all(data: Path, run: Path, config: CheckConfig) -> dict:
             if config.pose_noise_scale > 0:
                 poses = perturb_poses(rec.poses, config.pose_noise_scale, NOISE_SEED, k, 0)
                 noisy = fuse_and_score(p, frames, poses, base.fuse, gt_seed=0)
-                rec = replace(rec, poses=noisy.poses, cloud=noisy.cloud, pose_error=noisy.gt_errors)
+                rec = replace(rec, poses=poses, cloud=noisy.cloud, pose_error=noisy.gt_errors)
             out[(pid, v)] = (p, rec, int(ds.table[pid]["gt_seed_count"]))
     return out
 

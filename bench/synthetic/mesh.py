@@ -7,7 +7,7 @@ and the exact ground truth (:func:`bench.synthetic.views.raycast_views`) come fr
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -69,7 +69,6 @@ class SceneMesh:
     faces: np.ndarray
     colors: np.ndarray
     owner: np.ndarray
-    parts: list = field(default_factory=list)
 
 
 def build_scene_mesh(rng: np.random.Generator, model: PanicleModel, subdivisions: int = 2) -> SceneMesh:

@@ -325,7 +325,7 @@ def test_fuse_and_score_skips_what_is_not_asked_for(tiny_dataset, frames_run):
     frames = frame_clouds(p, base, cache_dir=frames_run / "p000" / "_frames")
     poses = p.load_gt_poses()
     r = harness.fuse_and_score(p, frames, poses, base.fuse)
-    assert r.score is None and r.gt_errors is None and r.poses is poses
+    assert r.score is None and r.gt_errors is None
     np.testing.assert_array_equal(r.cloud.points, fuse(frames, poses, base.fuse).points)
     r = harness.fuse_and_score(p, frames, poses, base.fuse, gt_seed=0)
     assert r.score is None and r.gt_errors["trans_mm_median"] < 1e-6
