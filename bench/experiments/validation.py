@@ -67,9 +67,11 @@ def pooled(source: str, rows: list[dict], against: str) -> list[dict]:
     return out
 
 
-def within(source: str, rows: list[dict], against: str) -> list[dict]:
-    """One row per metric: each panicle's own correlation, averaged over the panicles that have one."""
-    by = by_panicle(rows)
+def within(source: str, by: dict[str, list[dict]], against: str) -> list[dict]:
+    """One row per metric: each panicle's own correlation, averaged over the panicles that have one.
+
+    by : the rows of each panicle (:func:`by_panicle`).
+    """
     out = []
     for m in VALIDATION_METRICS:
         rhos = [v for rs in by.values() if (v := rho(rs, m, against)) is not None and np.isfinite(v)]
@@ -93,9 +95,11 @@ def ideal_rows(by: dict[str, list[dict]], m: str, against: str) -> list[dict] | 
     return ideal
 
 
-def ceiling(rows: list[dict], against: str) -> list[dict]:
-    """One row per metric: the pooled correlation of :func:`ideal_rows` (``ablation-ceiling``)."""
-    by = by_panicle(rows)
+def ceiling(by: dict[str, list[dict]], against: str) -> list[dict]:
+    """One row per metric: the pooled correlation of :func:`ideal_rows` (``ablation-ceiling``).
+
+    by : the rows of each panicle (:func:`by_panicle`).
+    """
     out = []
     for m in VALIDATION_METRICS:
         ideal = ideal_rows(by, m, against)
@@ -121,9 +125,10 @@ def noise_means(noise_rows: list[dict]) -> list[dict]:
 
 def correlations(source: str, rows: list[dict], against: str) -> list[dict]:
     """Pooled and within-panicle rows of one source against one quantity (and the ablation's ceiling)."""
-    out = pooled(source, rows, against) + within(source, rows, against)
+    by = by_panicle(rows)
+    out = pooled(source, rows, against) + within(source, by, against)
     if source == "ablation":
-        out += ceiling(rows, against)
+        out += ceiling(by, against)
     return out
 
 
