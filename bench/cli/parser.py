@@ -23,7 +23,8 @@ COMMANDS = {
     "import": "bench.cli.import_data",
     "demo": "bench.cli.demo",
 }
-"""Command name -> the module whose ``run(args) -> int`` carries it out (imported by name when it runs)."""
+"""Command name -> the module whose ``run(args) -> int`` carries it out (imported by name when it runs).
+:func:`build_parser` adds the sub-parsers in this order (a test keeps the two in step)."""
 
 DEFAULT_BASELINE = Path(__file__).resolve().parents[1] / "baselines" / "tiny.json"
 """``panicle check``'s baseline: the tiny tier's, shipped with the package."""

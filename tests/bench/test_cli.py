@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import argparse
 import subprocess
 import sys
 import types
 
 import pytest
 
-from bench.cli import COMMANDS, main
+from bench.cli import COMMANDS, build_parser, main
 from reconstruct.check import DatasetError, InputError
 
 
@@ -26,6 +27,14 @@ def test_help_imports_no_heavy_library():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.splitlines()[-1] == "[]"
+
+
+def test_the_parser_and_the_module_table_name_the_same_commands():
+    """COMMANDS (name -> module) and build_parser's sub-parsers are two lists kept in step by hand: the
+    same names, in the same order (argparse has no public accessor for a parser's sub-parsers)."""
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert list(sub.choices) == list(COMMANDS)
 
 
 def test_every_command_has_a_module():
