@@ -16,7 +16,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from bench.synthetic.config import Tier, Variety
-from reconstruct.check import InputError
 
 _GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
 """Divergence angle of a phyllotactic spiral, radians (about 137.5 degrees)."""
@@ -60,7 +59,8 @@ def _envelope(shape: str, h: np.ndarray) -> np.ndarray:
         return np.sin(np.pi * np.clip(h, 0.0, 1.0)) ** 0.6
     if shape == "cylindrical":
         return np.clip(np.minimum(h / 0.12, (1.0 - h) / 0.12), 0.25, 1.0) ** 0.5
-    raise InputError(f"unknown panicle shape {shape!r}")
+    # The shapes come from the fixed VARIETIES table, not from the user: another one is a bug.
+    raise ValueError(f"unknown panicle shape {shape!r}")
 
 
 def orthonormal_frame(direction: np.ndarray) -> np.ndarray:
