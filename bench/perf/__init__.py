@@ -6,3 +6,11 @@ writes JSON (by default into ``bench/results/``).
 (where the score's optimum lies) and ``fingerprint`` (hashes of every output of a fixed set of runs,
 to prove a refactor moved no byte).
 """
+
+from pathlib import Path
+
+REPOSITORY = Path(__file__).resolve().parents[2]
+"""The repository's root.  The benchmarks that start ``python -m bench.cli`` in a subprocess start it
+here, so that it imports this checkout's code (``-m`` puts the current folder first on the path)."""
+RESULTS = REPOSITORY / "bench" / "results"
+"""``bench/results/``: where each benchmark writes its JSON by default, wherever it is started from."""

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 import reconstruct.count as count_pkg
+from bench.perf import RESULTS
 from reconstruct import camera as cam
 from reconstruct.count import count3d
 from reconstruct.io import read_cloud, read_poses, read_seed_centres, write_json
@@ -141,7 +142,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0])
     ap.add_argument("folder", type=Path, help="a reconstruction folder (RUN/PANICLE/VARIANT)")
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--out", default="bench/results/perf_count.json")
+    ap.add_argument("--out", default=str(RESULTS / "perf_count.json"))
     args = ap.parse_args()
     centres, mask, axis = load_inputs(args.folder)
     rows = time_calls(centres, mask, axis, args.repeats)

@@ -31,6 +31,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from bench.perf import REPOSITORY, RESULTS
 from reconstruct.io import write_json
 
 
@@ -57,7 +58,7 @@ def run_once(
         cmd += ["--panicle", p]
     env = dict(os.environ, PYOPENGL_PLATFORM="osmesa", TQDM_DISABLE="1")
     t0 = time.perf_counter()
-    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(cmd, cwd=REPOSITORY, env=env, check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - t0, (out / "ablation.csv").read_bytes()
 
 
@@ -91,7 +92,7 @@ def main() -> None:
     ap.add_argument("--panicles", type=int, default=4, help="the first N panicles of the dataset")
     ap.add_argument("--variants", default="ours,arm-kinematics")
     ap.add_argument("--jobs", default="1,2")
-    ap.add_argument("--out", default="bench/results/perf_jobs.json")
+    ap.add_argument("--out", default=str(RESULTS / "perf_jobs.json"))
     args = ap.parse_args()
     pids = sorted(p.name for p in args.dataset.iterdir() if p.is_dir())[: args.panicles]
     jobs = [int(j) for j in args.jobs.split(",")]

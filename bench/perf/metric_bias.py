@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.experiments import fuse_and_score, perturb_poses
+from bench.perf import RESULTS
 from metrics.panicle_score import ScoreConfig
 from metrics.render import get_renderer, prepare_cloud
 from metrics.score_fields import LOWER_IS_BETTER
@@ -188,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         metavar="K",
         help="outline statistics from every K-th camera (default 4)",
     )
-    ap.add_argument("--out", type=Path, default=Path("bench/results/metric_bias.json"))
+    ap.add_argument("--out", type=Path, default=RESULTS / "metric_bias.json")
     args = ap.parse_args(argv)
     results = []
     for ds in args.datasets:

@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 from bench.experiments.executor import log as executor_log
+from bench.perf import REPOSITORY, RESULTS
 from reconstruct.io import write_json
 
 STAGE_LINE = re.compile(re.escape(executor_log.name) + r": (\w+): (\d+) unit\(s\) in ([0-9.]+) s")
@@ -41,7 +42,7 @@ def reconstruct_once(dataset: Path, pid: str, variant: str, jobs: int) -> dict:
         cmd += ["--panicle", pid, "--variant", variant, "--jobs", str(jobs), "--no-score"]
         env = dict(os.environ, PYOPENGL_PLATFORM="osmesa", TQDM_DISABLE="1")
         t0 = time.perf_counter()
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+        proc = subprocess.run(cmd, cwd=REPOSITORY, env=env, capture_output=True, text=True)
         wall = time.perf_counter() - t0
         if proc.returncode != 0:
             sys.stderr.write(proc.stderr[-2000:])
@@ -77,7 +78,7 @@ def main() -> None:
     ap.add_argument("--panicle", default=None, help="panicle id (default: the dataset's first)")
     ap.add_argument("--variant", default="ours")
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--out", default="bench/results/perf_reconstruct.json")
+    ap.add_argument("--out", default=str(RESULTS / "perf_reconstruct.json"))
     args = ap.parse_args()
     pid = args.panicle or sorted(p.name for p in args.dataset.iterdir() if p.is_dir())[0]
     res = reconstruct_once(args.dataset, pid, args.variant, args.jobs)

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bench.perf import RESULTS
 from metrics.panicle_score import ScoreConfig, score_panicle
 from metrics.render import RENDERERS, get_renderer, prepare_cloud, torch_threads
 from metrics.sampler import SamplerConfig
@@ -316,7 +317,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--score-points", type=int, default=1_000_000, help="cloud size for the panicle score (0 = skip)"
     )
-    ap.add_argument("--out", default="bench/results/perf_render.json")
+    ap.add_argument("--out", default=str(RESULTS / "perf_render.json"))
     args = ap.parse_args(argv)
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")  # before the osmesa renderer imports OpenGL
     logging.basicConfig(level=logging.INFO, format="%(message)s")

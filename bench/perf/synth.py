@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from bench import synthetic as synth
+from bench.perf import RESULTS
 from reconstruct.io import write_json
 
 
@@ -46,7 +47,7 @@ def main() -> None:
     ap.add_argument("--tier", default="small", choices=list(synth.TIERS))
     ap.add_argument("--time-tier", default="tiny", choices=list(synth.TIERS))
     ap.add_argument("--time-panicles", type=int, default=None)
-    ap.add_argument("--out", default="bench/results/perf_synth.json")
+    ap.add_argument("--out", default=str(RESULTS / "perf_synth.json"))
     args = ap.parse_args()
     tier = synth.TIERS[args.tier]
     rows = []
