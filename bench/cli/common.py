@@ -1,4 +1,6 @@
-"""The exit codes of every command (this module imports nothing: ``panicle --help`` loads it)."""
+"""The exit codes of every command, in a module of their own so that :func:`bench.cli.main` and each
+command's module share them.  It imports nothing; ``panicle --help`` still loads numpy, through the
+error vocabulary (:mod:`reconstruct.check`) that :mod:`bench.cli` imports at its top."""
 
 EXIT_OK = 0
 """The command did what it was asked."""
