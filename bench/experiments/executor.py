@@ -32,9 +32,6 @@ _THREAD_VARS = (
 )
 
 
-# ------------------------------------------------------------------ executors
-
-
 @contextlib.contextmanager
 def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[cf.Executor]:
     """A concurrent.futures Executor: in-process (jobs=1), a process pool, or a Dask cluster.

@@ -42,9 +42,6 @@ ROT_SIGMA_RAD = 0.0005
 """Rotation noise per axis at scale 1 (the paper: 0.0005 rad)."""
 
 
-# ------------------------------------------------------------------ noise injection
-
-
 def noise_transforms(n_frames: int, scale: float, seed: int, panicle_index: int, trial: int) -> np.ndarray:
     """(n_frames, 4, 4) right-multiplied pose perturbations at ``scale`` (see the module docstring).
 

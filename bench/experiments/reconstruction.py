@@ -27,8 +27,6 @@ from reconstruct.pipeline import (
     write_reconstruction,
 )
 
-# ------------------------------------------------------------------ reconstruct + score (ablation units)
-
 
 @dataclass(frozen=True)
 class ReconUnit:
@@ -89,7 +87,8 @@ def reconstruct_run(
     jobs: int = 1,
     scheduler: str | None = None,
 ) -> list[dict]:
-    """All panicle x variant units not yet done; per-frame clouds first (one unit per panicle).
+    """All panicle x variant units not yet done, after the per-frame clouds of their panicles (cut into
+    frame chunks: :func:`bench.experiments.frames.stereo_units`).
 
     Returns the table rows of every unit (done before or now), panicle-major in the given orders.
     """

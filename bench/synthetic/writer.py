@@ -223,9 +223,8 @@ def _check_resume(out: Path, config: SynthConfig) -> None:
     if meta.is_file():
         _check_synth_json(meta, config)
     for done in sorted(out.glob("p*/gt/panicle.json")):
-        lighting = json.loads(done.read_text()).get(
-            "lighting", "flash"
-        )  # written before lighting was a setting
+        # A panicle.json without "lighting" was written before lighting was a setting: it is "flash".
+        lighting = json.loads(done.read_text()).get("lighting", "flash")
         if lighting != config.lighting:
             raise InputError(
                 f"{done}: this panicle was rendered with lighting {lighting!r}, not {config.lighting!r}; "
