@@ -32,7 +32,9 @@ def panicle_frames(
     return p, frames
 
 
-def prepare_frames(dataset: str, run: str, pid: str, base, only: Sequence[int] | None = None) -> int:
+def prepare_frames(
+    dataset: str, run: str, pid: str, base: FrameSettings, only: Sequence[int] | None = None
+) -> int:
     """Per-frame clouds (cached) of one panicle, or of the frames ``only``, and the 2D count baseline
     (``count2d.json``, with the first chunk); returns the number of frames made."""
     p, frames = panicle_frames(dataset, run, pid, base, only)
@@ -47,7 +49,9 @@ def prepare_unit(args: tuple) -> int:
     return prepare_frames(*args)
 
 
-def stereo_units(dataset: Path, run: Path, pids: Sequence[str], base, jobs: int) -> list[tuple]:
+def stereo_units(
+    dataset: Path, run: Path, pids: Sequence[str], base: FrameSettings, jobs: int
+) -> list[tuple]:
     """Stereo work of ``pids`` cut into frame chunks: with fewer panicles than twice the workers, each
     panicle's frames are split (contiguously) so that every worker has work; else one unit per panicle.
 

@@ -115,10 +115,10 @@ class NoiseUnit:
     trial: int
     seed: int
     """The run's noise seed (``--seed``)."""
-    base: Any
-    """The :class:`reconstruct.pipeline.PipelineConfig` of the frame clouds and the fusion."""
-    score: Any
-    """The :class:`metrics.panicle_score.ScoreConfig`."""
+    base: PipelineConfig
+    """The pipeline config of the frame clouds and the fusion."""
+    score: ScoreConfig
+    """The score to compute."""
 
     @property
     def path(self) -> Path:

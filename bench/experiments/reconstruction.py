@@ -36,10 +36,10 @@ class ReconUnit:
     run: str
     panicle: str
     variant: str
-    base: Any
-    """The :class:`reconstruct.pipeline.PipelineConfig` the variant's config is made from."""
-    score: Any = None
-    """A :class:`metrics.panicle_score.ScoreConfig`, or None to skip scoring."""
+    base: PipelineConfig
+    """The pipeline config the variant's config is made from."""
+    score: ScoreConfig | None = None
+    """The score to compute, or None to skip scoring."""
     threads: int = 1
     """Registration threads (more than 1 when there are fewer units than workers; no effect on the result)."""
 
