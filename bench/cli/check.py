@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 
 from bench import gate
@@ -22,13 +23,18 @@ def overrides(items: list[str] | None) -> tuple[tuple[str, str], ...]:
     return tuple(out)
 
 
+def gated_variants(args: argparse.Namespace, default: Sequence[str]) -> tuple[str, ...]:
+    """The variants ``--variants`` names (each checked), or ``default`` without the option."""
+    return tuple(variants(args.variants.split(","))) if args.variants else tuple(default)
+
+
 def update(args: argparse.Namespace, work: Path, baseline_path: Path, sets: tuple) -> int:
     """``--update``: measure the figures with ``--run-seeds`` sampler seeds and write the baseline."""
     cfg = gate.CheckConfig(
         tier=args.tier,
         data_seed=args.data_seed,
         n_panicles=args.panicles,
-        variants=tuple(variants(args.variants.split(","))) if args.variants else ("ours",),
+        variants=gated_variants(args, default=("ours",)),
         overrides=sets,
         pose_noise_scale=args.pose_noise,
     )
@@ -51,7 +57,7 @@ def measure_against(
         tier=chk["tier"],
         data_seed=chk["data_seed"],
         n_panicles=chk["n_panicles"],
-        variants=tuple(variants(args.variants.split(","))) if args.variants else tuple(chk["variants"]),
+        variants=gated_variants(args, default=chk["variants"]),
         run_seed=args.run_seed,
         overrides=sets,
         pose_noise_scale=args.pose_noise,

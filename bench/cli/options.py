@@ -31,18 +31,22 @@ def pipeline_base(args: argparse.Namespace) -> PipelineConfig:
     if getattr(args, "own_segmentation", False):
         base = replace(base, segment=SegmentConfig(use_dataset_masks=False))
     if getattr(args, "depth_dir", None):
-        d = Path(args.depth_dir)
-        if not d.is_dir():
-            raise InputError(f"{d}: --depth-dir is not a folder")
+        d = folder_option(args.depth_dir, "--depth-dir")
         base = replace(base, depth_dir=d, fit_depth_range=False)
     if getattr(args, "disparity_dir", None):
-        d = Path(args.disparity_dir)
-        if not d.is_dir():
-            raise InputError(f"{d}: --disparity-dir is not a folder")
+        d = folder_option(args.disparity_dir, "--disparity-dir")
         base = replace(
             base, stereo=StereoConfig(backend="precomputed", disparity_dir=d), fit_depth_range=False
         )
     return base
+
+
+def folder_option(value: str, option: str) -> Path:
+    """The folder an option names; :class:`InputError` naming the option where it is not a folder."""
+    d = Path(value)
+    if not d.is_dir():
+        raise InputError(f"{d}: {option} is not a folder")
+    return d
 
 
 def select_panicles(dataset: Path, wanted: list[str] | None) -> tuple[Dataset, list[str]]:
