@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import subprocess
 import sys
 import types
@@ -38,8 +39,6 @@ def test_the_parser_and_the_module_table_name_the_same_commands():
 
 
 def test_every_command_has_a_module():
-    import importlib.util
-
     assert all(importlib.util.find_spec(m) is not None for m in COMMANDS.values())
 
 

@@ -2,24 +2,44 @@
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import signal
 import subprocess
 import sys
 import time
+from dataclasses import fields
 
 import numpy as np
 import pytest
+from scipy.stats import spearmanr
 
-from bench import experiments as harness
+from bench import experiments
+from bench.experiments import (
+    ABLATION_COLUMNS,
+    COUNT_ERROR_COLUMNS,
+    NOISE_COLUMNS,
+    SCORES,
+    SUMMARY_METRICS,
+    TRUE_ERRORS,
+    VALIDATION_COLUMNS,
+    VALIDATION_METRICS,
+)
+from metrics.panicle_score import PanicleScore, ScoreConfig
+from metrics.score_fields import LOWER_IS_BETTER, TABLE_FIELDS
 from reconstruct import camera as cam
+from reconstruct.frames import frame_clouds
+from reconstruct.fuse import fuse
+from reconstruct.io import load_panicle
+from reconstruct.pipeline import PipelineConfig
+from reports.sections.scores import SCORE_KEYS
 
 
 def test_noise_model_statistics():
     """Sample sigma of injected translations / rotations within 10 % of scale * (0.4 mm, 0.0005 rad)."""
     for scale in (1.0, 4.0):
-        T = harness.noise_transforms(3000, scale, seed=1, panicle_index=0, trial=0)
+        T = experiments.noise_transforms(3000, scale, seed=1, panicle_index=0, trial=0)
         t = T[:, :3, 3]
         r = np.stack([cam.rotvec_from_rotation(R) for R in T[:, :3, :3]])
         assert t.std(axis=0) == pytest.approx(np.full(3, scale * 0.0004), rel=0.1)
@@ -28,40 +48,32 @@ def test_noise_model_statistics():
 
 
 def test_noise_scales_share_directions_and_scale_zero_is_identity():
-    a = harness.noise_transforms(5, 1.0, 3, 0, 0)
-    b = harness.noise_transforms(5, 2.0, 3, 0, 0)
+    a = experiments.noise_transforms(5, 1.0, 3, 0, 0)
+    b = experiments.noise_transforms(5, 2.0, 3, 0, 0)
     np.testing.assert_allclose(b[:, :3, 3], 2 * a[:, :3, 3])
     np.testing.assert_array_equal(
-        harness.noise_transforms(5, 0.0, 3, 0, 0), np.broadcast_to(np.eye(4), (5, 4, 4))
+        experiments.noise_transforms(5, 0.0, 3, 0, 0), np.broadcast_to(np.eye(4), (5, 4, 4))
     )
 
 
 @pytest.fixture(scope="module")
 def frames_run(tiny_dataset, tmp_path_factory):
     """A run folder with the per-frame stereo clouds of p000 cached."""
-    from reconstruct.pipeline import PipelineConfig
-
     run = tmp_path_factory.mktemp("run")
-    harness.prepare_frames(str(tiny_dataset), str(run), "p000", PipelineConfig())
+    experiments.prepare_frames(str(tiny_dataset), str(run), "p000", PipelineConfig())
     return run
 
 
 def test_scale_zero_reproduces_the_unperturbed_score(tiny_dataset, frames_run):
-    from metrics.panicle_score import ScoreConfig
-    from reconstruct.frames import frame_clouds
-    from reconstruct.fuse import fuse
-    from reconstruct.io import load_panicle
-    from reconstruct.pipeline import PipelineConfig
-
     base, score = PipelineConfig(), ScoreConfig()
-    row = harness.noise_unit(
-        harness.NoiseUnit(str(tiny_dataset), str(frames_run), "p000", 0, 0.0, 0, 0, base, score)
+    row = experiments.noise_unit(
+        experiments.NoiseUnit(str(tiny_dataset), str(frames_run), "p000", 0, 0.0, 0, 0, base, score)
     )
     p = load_panicle(tiny_dataset / "p000")
     frames = frame_clouds(p, base, cache_dir=frames_run / "p000" / "_frames")
     true = p.load_gt_poses()
     cloud = fuse(frames, true, base.fuse)
-    s = harness.score_cloud(p, cloud.points, cloud.colors, cloud.frame, true, score)
+    s = experiments.score_cloud(p, cloud.points, cloud.colors, cloud.frame, true, score)
     assert row["ab_mse"] == s.ab_mse and row["ab_ssim"] == s.ab_ssim
     assert row["trans_mm_median"] < 1e-6
 
@@ -109,26 +121,20 @@ def test_killed_noise_run_resumes_to_the_same_table(tiny_dataset, frames_run, tm
 
 def test_units_run_on_a_dask_cluster():
     """--scheduler ADDRESS: dask.distributed's Client executor runs the units, results in unit order."""
-    import math
-
     distributed = pytest.importorskip("dask.distributed")
     with distributed.LocalCluster(
         n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
     ) as cluster:
-        out = harness.run_units([4.0, 9.0, 16.0, 25.0], math.sqrt, scheduler=cluster.scheduler_address)
+        out = experiments.run_units([4.0, 9.0, 16.0, 25.0], math.sqrt, scheduler=cluster.scheduler_address)
     assert out == [2.0, 3.0, 4.0, 5.0]
 
 
 def test_process_pool_matches_inline():
-    import math
-
     units = [float(i) for i in range(6)]
-    assert harness.run_units(units, math.sqrt, jobs=2) == harness.run_units(units, math.sqrt, jobs=1)
+    assert experiments.run_units(units, math.sqrt, jobs=2) == experiments.run_units(units, math.sqrt, jobs=1)
 
 
 def test_validation_pooled_and_within_panicle_match_scipy():
-    from scipy.stats import spearmanr
-
     rng = np.random.default_rng(3)
     rows = []
     for k in range(6):
@@ -149,7 +155,7 @@ def test_validation_pooled_and_within_panicle_match_scipy():
                     "psnr": -err,
                 }
             )
-    out = {(r["source"], r["metric"], r["against"]): r for r in harness.validation(None, rows)}
+    out = {(r["source"], r["metric"], r["against"]): r for r in experiments.validation(None, rows)}
     x = [r["trans_mm_median"] for r in rows]
     y = [r["ab_mse"] for r in rows]
     got = out[("ablation", "ab_mse", "trans_mm_median")]
@@ -185,23 +191,19 @@ def test_validation_pooled_and_within_panicle_match_scipy():
 
 
 def test_stereo_units_cover_every_frame_once(tiny_dataset, tmp_path):
-    from reconstruct.pipeline import PipelineConfig
-
     base = PipelineConfig()
-    one = harness.stereo_units(tiny_dataset, tmp_path, ["p000"], base, jobs=2)
+    one = experiments.stereo_units(tiny_dataset, tmp_path, ["p000"], base, jobs=2)
     assert len(one) == 4 and all(u[2] == "p000" for u in one)
     idx = [i for u in one for i in u[4]]
     assert idx == list(range(16))  # contiguous chunks, in order, no frame twice
-    many = harness.stereo_units(tiny_dataset, tmp_path, ["p000", "p001", "p002"], base, jobs=1)
+    many = experiments.stereo_units(tiny_dataset, tmp_path, ["p000", "p001", "p002"], base, jobs=1)
     assert [u[4] for u in many] == [None, None, None]  # enough panicles: one unit each
 
 
 def test_chunked_stereo_writes_the_same_frames(tiny_dataset, frames_run, tmp_path):
-    from reconstruct.pipeline import PipelineConfig
-
     base = PipelineConfig()
-    for u in harness.stereo_units(tiny_dataset, tmp_path, ["p000"], base, jobs=2):
-        harness.prepare_frames(*u)
+    for u in experiments.stereo_units(tiny_dataset, tmp_path, ["p000"], base, jobs=2):
+        experiments.prepare_frames(*u)
     whole = sorted((frames_run / "p000" / "_frames").rglob("*.npz"))
     parts = sorted((tmp_path / "p000" / "_frames").rglob("*.npz"))
     assert [p.relative_to(frames_run / "p000") for p in whole] == [
@@ -218,14 +220,7 @@ def test_chunked_stereo_writes_the_same_frames(tiny_dataset, frames_run, tmp_pat
 
 def test_score_tables_share_one_field_list():
     """The harness's rows and the report's tables carry the same PanicleScore fields (one list, in
-    metrics.panicle_score)."""
-    from dataclasses import fields
-
-    from bench.experiments import ABLATION_COLUMNS, NOISE_COLUMNS
-    from metrics.panicle_score import PanicleScore
-    from metrics.score_fields import TABLE_FIELDS
-    from reports.sections.scores import SCORE_KEYS
-
+    metrics.score_fields)."""
     assert set(TABLE_FIELDS) <= {f.name for f in fields(PanicleScore)} and len(set(TABLE_FIELDS)) == len(
         TABLE_FIELDS
     )
@@ -237,10 +232,7 @@ def test_score_tables_share_one_field_list():
 
 
 def test_score_lists_derive_from_the_metrics_lists():
-    """Lists with an order of their own (validation's rows) hold exactly metrics.panicle_score's scores."""
-    from bench.experiments import SCORES, SUMMARY_METRICS, TRUE_ERRORS, VALIDATION_METRICS
-    from metrics.score_fields import LOWER_IS_BETTER, TABLE_FIELDS
-
+    """Lists with an order of their own (validation's rows) hold exactly metrics.score_fields' scores."""
     assert SCORES == tuple(f for f in TABLE_FIELDS if f in LOWER_IS_BETTER)
     assert sorted(VALIDATION_METRICS) == sorted(SCORES)
     assert SUMMARY_METRICS[: len(SCORES)] == SCORES
@@ -250,15 +242,6 @@ def test_score_lists_derive_from_the_metrics_lists():
 def test_table_columns_are_frozen():
     """The column and row orders of noise.csv, ablation.csv, ablation_summary.csv and validation.csv,
     written out (frozen: a change here changes the bytes of every run's tables)."""
-    from bench.experiments import (
-        ABLATION_COLUMNS,
-        COUNT_ERROR_COLUMNS,
-        NOISE_COLUMNS,
-        SUMMARY_METRICS,
-        VALIDATION_COLUMNS,
-        VALIDATION_METRICS,
-    )
-
     scores = (
         "ab_mse",
         "ab_ssim",
@@ -309,23 +292,18 @@ def test_perturb_poses_right_multiplies_the_noise_transforms():
     poses = np.stack(
         [cam.look_at([0.4 * np.cos(a), 0.4 * np.sin(a), 0.0], [0.0, 0.0, 0.0]) for a in range(5)]
     )
-    want = np.einsum("nij,njk->nik", poses, harness.noise_transforms(5, 2.0, 7, 1, 0))
-    np.testing.assert_array_equal(harness.perturb_poses(poses, 2.0, 7, 1, 0), want)
-    np.testing.assert_array_equal(harness.perturb_poses(poses, 0.0, 7, 1, 0), poses)
+    want = np.einsum("nij,njk->nik", poses, experiments.noise_transforms(5, 2.0, 7, 1, 0))
+    np.testing.assert_array_equal(experiments.perturb_poses(poses, 2.0, 7, 1, 0), want)
+    np.testing.assert_array_equal(experiments.perturb_poses(poses, 0.0, 7, 1, 0), poses)
 
 
 def test_fuse_and_score_skips_what_is_not_asked_for(tiny_dataset, frames_run):
-    from reconstruct.frames import frame_clouds
-    from reconstruct.fuse import fuse
-    from reconstruct.io import load_panicle
-    from reconstruct.pipeline import PipelineConfig
-
     base = PipelineConfig()
     p = load_panicle(tiny_dataset / "p000")
     frames = frame_clouds(p, base, cache_dir=frames_run / "p000" / "_frames")
     poses = p.load_gt_poses()
-    r = harness.fuse_and_score(p, frames, poses, base.fuse)
+    r = experiments.fuse_and_score(p, frames, poses, base.fuse)
     assert r.score is None and r.gt_errors is None
     np.testing.assert_array_equal(r.cloud.points, fuse(frames, poses, base.fuse).points)
-    r = harness.fuse_and_score(p, frames, poses, base.fuse, gt_seed=0)
+    r = experiments.fuse_and_score(p, frames, poses, base.fuse, gt_seed=0)
     assert r.score is None and r.gt_errors["trans_mm_median"] < 1e-6

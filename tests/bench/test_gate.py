@@ -10,6 +10,7 @@ import pytest
 from bench import gate
 from bench.cli import main
 from bench.gate import score_gate
+from metrics.score_fields import LOWER_IS_BETTER, TABLE_FIELDS
 from reconstruct.pipeline import PipelineConfig
 
 
@@ -144,8 +145,6 @@ def test_missing_baseline_exit_2(tmp_path, capsys):
 
 
 def test_score_gate(tmp_path, capsys):
-    from bench.gate import score_gate
-
     base, new = tmp_path / "b.json", tmp_path / "n.json"
     base.write_text(json.dumps({"ab_mse": 0.010, "ab_ssim": 0.20}))
     new.write_text(json.dumps({"ab_mse": 0.0104, "ab_ssim": 0.195}))
@@ -166,9 +165,6 @@ def test_score_gate(tmp_path, capsys):
 def test_gated_figures_take_their_directions_from_metrics():
     """Both gates list their figures in an order of their own (baseline files, printed lines) and take
     each score's direction from metrics.score_fields.LOWER_IS_BETTER."""
-    from bench.gate import score_gate
-    from metrics.score_fields import LOWER_IS_BETTER, TABLE_FIELDS
-
     assert gate.FIGURES == (
         "ab_mse",
         "lovo_ab_mse",
@@ -240,8 +236,6 @@ def test_score_gate_compares_nonfinite_values_plainly(tmp_path, new, code):
 
 
 def test_score_gate_prints_one_line_per_shared_figure(tmp_path, capsys):
-    from bench.gate import score_gate
-
     base, new = tmp_path / "b.json", tmp_path / "n.json"
     base.write_text(json.dumps({"ab_ssim": 0.20, "ab_mse": 0.010, "psnr": 12.0}))
     new.write_text(json.dumps({"ab_mse": 0.0104, "ab_ssim": 0.18, "lovo_ab_mse": 0.02}))
