@@ -9,6 +9,8 @@ to prove a refactor moved no byte).
 
 from pathlib import Path
 
+__all__ = ["REPOSITORY", "RESULTS"]
+
 REPOSITORY = Path(__file__).resolve().parents[2]
 """The repository's root.  The benchmarks that start ``python -m bench.cli`` in a subprocess start it
 here, so that it imports this checkout's code (``-m`` puts the current folder first on the path)."""
