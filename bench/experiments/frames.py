@@ -2,42 +2,39 @@
 
 The clouds do not depend on the pipeline variant, the noise or the score, so every harness makes them
 first, cut into units of frames (:func:`stereo_units`) so that all workers have work, and each later
-unit reads them from ``<run>/<panicle>/_frames/`` (:func:`reconstruct.frames.frame_clouds`).  The
-module imports no more than the stereo stage needs, so that a worker that only makes frame clouds or
-scores a fused cloud does not load the registration's and the counting's libraries.
+unit reads them from ``<run>/<panicle>/_frames/`` (:func:`reconstruct.frames.frame_clouds`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from bench.experiments.executor import executor, run_units
 from reconstruct.count.count2d import count2d
 from reconstruct.frames import FrameCloud, FrameSettings, frame_clouds
 from reconstruct.io import Panicle, load_panicle, read_poses, write_json
 
 
-def open_panicle(dataset: str, pid: str, require_right: bool = True) -> Panicle:
-    """The panicle folder ``dataset/pid``, loaded (``require_right``: its right images must exist)."""
-    return load_panicle(Path(dataset) / pid, require_right=require_right)
-
-
 def panicle_frames(
-    dataset: str, run: str, pid: str, base: FrameSettings, only: Sequence[int] | None = None
+    dataset: str | Path, run: str | Path, pid: str, base: FrameSettings, only: Sequence[int] | None = None
 ) -> tuple[Panicle, list[FrameCloud]]:
     """A panicle and its per-frame clouds (all, or the frames ``only``), cached in ``run/pid/_frames``.
 
     Right images are needed only where SGBM stereo makes the depth (not with precomputed
     disparities or depth maps).
     """
-    p = open_panicle(dataset, pid, require_right=base.stereo.backend == "sgbm" and base.depth_dir is None)
+    sgbm = base.stereo.backend == "sgbm" and base.depth_dir is None
+    p = load_panicle(Path(dataset) / pid, require_right=sgbm)
     frames = frame_clouds(
         p, base, cache_dir=Path(run) / pid / "_frames", only=None if only is None else set(only)
     )
     return p, frames
 
 
-def prepare_frames(dataset: str, run: str, pid: str, base, only: Sequence[int] | None = None) -> int:
+def prepare_frames(
+    dataset: str, run: str, pid: str, base: FrameSettings, only: Sequence[int] | None = None
+) -> int:
     """Per-frame clouds (cached) of one panicle, or of the frames ``only``, and the 2D count baseline
     (``count2d.json``, with the first chunk); returns the number of frames made."""
     p, frames = panicle_frames(dataset, run, pid, base, only)
@@ -52,7 +49,9 @@ def prepare_unit(args: tuple) -> int:
     return prepare_frames(*args)
 
 
-def stereo_units(dataset: Path, run: Path, pids: Sequence[str], base, jobs: int) -> list[tuple]:
+def stereo_units(
+    dataset: Path, run: Path, pids: Sequence[str], base: FrameSettings, jobs: int
+) -> list[tuple]:
     """Stereo work of ``pids`` cut into frame chunks: with fewer panicles than twice the workers, each
     panicle's frames are split (contiguously) so that every worker has work; else one unit per panicle.
 
@@ -68,3 +67,28 @@ def stereo_units(dataset: Path, run: Path, pids: Sequence[str], base, jobs: int)
             idx = list(range(c * n // k, (c + 1) * n // k))
             out.append((str(dataset), str(run), pid, base, None if k == 1 else idx))
     return out
+
+
+def run_after_stereo(
+    dataset: Path,
+    run: Path,
+    panicle_ids: Sequence[str],
+    base: FrameSettings,
+    units: Sequence,
+    fn: Callable,
+    *,
+    desc: str,
+    jobs: int = 1,
+    scheduler: str | None = None,
+) -> list:
+    """The frame clouds of the panicles that ``units`` need, then ``fn(unit)`` for every unit.
+
+    Both stages run on one executor (:func:`bench.experiments.executor.executor`), so that a pool's
+    workers start once; the stereo units (:func:`stereo_units`) cover the panicles of ``units`` (each
+    unit names its ``panicle``) in the order of ``panicle_ids``.  Returns ``fn``'s results in unit
+    order.
+    """
+    pids = sorted({u.panicle for u in units}, key=list(panicle_ids).index)
+    with executor(jobs, scheduler) as ex:
+        run_units(stereo_units(dataset, run, pids, base, jobs), prepare_unit, desc="stereo", ex=ex)
+        return run_units(units, fn, desc=desc, ex=ex)

@@ -20,12 +20,11 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from bench.experiments.executor import executor, run_units
-from bench.experiments.frames import panicle_frames, prepare_unit, stereo_units
+from bench.experiments.frames import panicle_frames, run_after_stereo
 from bench.experiments.scoring import score_cloud
 from bench.experiments.tables import GT_ERROR_COLUMNS, table_csv
 from metrics.panicle_score import PanicleScore, ScoreConfig
@@ -35,19 +34,12 @@ from reconstruct.evaluate import gt_errors
 from reconstruct.frames import FrameCloud
 from reconstruct.fuse import FuseConfig, FusedCloud, fuse
 from reconstruct.io import Panicle, write_json, write_text
-
-if TYPE_CHECKING:  # only an annotation here: the pipeline's registration and counting are not needed
-    from reconstruct.pipeline import PipelineConfig
+from reconstruct.pipeline import PipelineConfig
 
 TRANS_SIGMA_M = 0.0004
 """Translation noise per axis at scale 1 (the paper: 0.4 mm)."""
 ROT_SIGMA_RAD = 0.0005
 """Rotation noise per axis at scale 1 (the paper: 0.0005 rad)."""
-DEFAULT_SCALES = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0)
-"""``panicle noise``'s default scales."""
-
-
-# ------------------------------------------------------------------ noise injection
 
 
 def noise_transforms(n_frames: int, scale: float, seed: int, panicle_index: int, trial: int) -> np.ndarray:
@@ -70,13 +62,12 @@ def perturb_poses(poses: np.ndarray, scale: float, seed: int, panicle_index: int
 class FusedScore(NamedTuple):
     """Frame clouds fused again with given poses, and what was measured on the result."""
 
-    poses: np.ndarray
-    """(n, 4, 4) the camera-to-world poses used to fuse (and to render, for the score)."""
     cloud: FusedCloud
+    """The frame clouds fused with the caller's poses."""
     score: PanicleScore | None
-    """The score rendered with ``poses``; None where no score config was given."""
+    """The score rendered with the caller's poses; None where no score config was given."""
     gt_errors: dict | None
-    """:func:`reconstruct.evaluate.gt_errors` of ``poses`` and ``cloud``; None where not asked for or
+    """:func:`reconstruct.evaluate.gt_errors` of the poses and ``cloud``; None where not asked for or
     the panicle has no ``gt/``."""
 
 
@@ -108,7 +99,7 @@ def fuse_and_score(
     errors = None
     if gt_seed is not None and panicle.has_gt:
         errors = gt_errors(panicle, poses, cloud, seed=gt_seed)
-    return FusedScore(poses, cloud, s, errors)
+    return FusedScore(cloud, s, errors)
 
 
 @dataclass(frozen=True)
@@ -124,10 +115,10 @@ class NoiseUnit:
     trial: int
     seed: int
     """The run's noise seed (``--seed``)."""
-    base: Any
-    """The :class:`reconstruct.pipeline.PipelineConfig` of the frame clouds and the fusion."""
-    score: Any
-    """The :class:`metrics.panicle_score.ScoreConfig`."""
+    base: PipelineConfig
+    """The pipeline config of the frame clouds and the fusion."""
+    score: ScoreConfig
+    """The score to compute."""
 
     @property
     def path(self) -> Path:
@@ -178,10 +169,9 @@ def noise_run(
         for t in range(trials)
     ]
     todo = [u for u in units if not u.path.is_file()]
-    pids = sorted({u.panicle for u in todo}, key=list(panicle_ids).index)
-    with executor(jobs, scheduler) as ex:
-        run_units(stereo_units(dataset, run, pids, base, jobs), prepare_unit, desc="stereo", ex=ex)
-        run_units(todo, noise_unit, desc="noise", ex=ex)
+    run_after_stereo(
+        dataset, run, panicle_ids, base, todo, noise_unit, desc="noise", jobs=jobs, scheduler=scheduler
+    )
     rows = [json.loads(u.path.read_text()) for u in units]
     write_text(run / "noise.csv", table_csv(rows, NOISE_COLUMNS))
     return run / "noise.csv"

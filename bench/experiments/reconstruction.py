@@ -15,8 +15,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from bench.experiments.executor import executor, run_units
-from bench.experiments.frames import panicle_frames, prepare_unit, stereo_units
+from bench.experiments.frames import panicle_frames, run_after_stereo
 from bench.experiments.scoring import score_cloud, score_json, seed_rows_csv
 from metrics.panicle_score import ScoreConfig
 from metrics.score_fields import TABLE_FIELDS
@@ -28,8 +27,6 @@ from reconstruct.pipeline import (
     write_reconstruction,
 )
 
-# ------------------------------------------------------------------ reconstruct + score (ablation units)
-
 
 @dataclass(frozen=True)
 class ReconUnit:
@@ -39,10 +36,10 @@ class ReconUnit:
     run: str
     panicle: str
     variant: str
-    base: Any
-    """The :class:`reconstruct.pipeline.PipelineConfig` the variant's config is made from."""
-    score: Any = None
-    """A :class:`metrics.panicle_score.ScoreConfig`, or None to skip scoring."""
+    base: PipelineConfig
+    """The pipeline config the variant's config is made from."""
+    score: ScoreConfig | None = None
+    """The score to compute, or None to skip scoring."""
     threads: int = 1
     """Registration threads (more than 1 when there are fewer units than workers; no effect on the result)."""
 
@@ -90,7 +87,8 @@ def reconstruct_run(
     jobs: int = 1,
     scheduler: str | None = None,
 ) -> list[dict]:
-    """All panicle x variant units not yet done; per-frame clouds first (one unit per panicle).
+    """All panicle x variant units not yet done, after the per-frame clouds of their panicles (cut into
+    frame chunks: :func:`bench.experiments.frames.stereo_units`).
 
     Returns the table rows of every unit (done before or now), panicle-major in the given orders.
     """
@@ -98,12 +96,11 @@ def reconstruct_run(
     todo = [u for u in units if not unit_done(u.folder, score is not None)]
     if todo and not scheduler and len(todo) < jobs:  # idle cores: each unit registers on several threads
         todo = [replace(u, threads=jobs // len(todo)) for u in todo]
-    pids = sorted({u.panicle for u in todo}, key=list(panicle_ids).index)
     # The slowest variants first, so that no worker is left with a long unit at the end.
     todo.sort(key=lambda u: VARIANT_COST.get(u.variant, 0), reverse=True)
-    with executor(jobs, scheduler) as ex:
-        run_units(stereo_units(dataset, run, pids, base, jobs), prepare_unit, desc="stereo", ex=ex)
-        run_units(todo, recon_unit, desc="reconstruct", ex=ex)
+    run_after_stereo(
+        dataset, run, panicle_ids, base, todo, recon_unit, desc="reconstruct", jobs=jobs, scheduler=scheduler
+    )
     return [read_recon_row(u.folder, u.panicle, u.variant) for u in units]
 
 

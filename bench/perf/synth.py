@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from bench import synthetic as synth
-from reconstruct import camera as cam
+from bench.perf import RESULTS
 from reconstruct.io import write_json
 
 
@@ -36,18 +36,7 @@ def visible_fraction(tier: synth.Tier, variety: synth.Variety, seed: int) -> tup
     for (mask, _), T in zip(
         synth.raycast_views(mesh, rig.K, rig.poses_true, rig.width, rig.height), rig.poses_true
     ):
-        uv, _ = cam.project_world(model.seeds_xyz, rig.K, T)
-        px = np.rint(uv)
-        ok = (
-            np.isfinite(px).all(1)
-            & (px[:, 0] >= 0)
-            & (px[:, 0] < rig.width)
-            & (px[:, 1] >= 0)
-            & (px[:, 1] < rig.height)
-        )
-        idx = np.nonzero(ok)[0]
-        hit = mask[px[idx, 1].astype(int), px[idx, 0].astype(int)] == idx + 1
-        seen[idx[hit]] = True
+        seen |= synth.centres_seen(model.seeds_xyz, rig.K, T, mask)
     return len(model.seeds_xyz), float(seen.mean())
 
 
@@ -58,7 +47,7 @@ def main() -> None:
     ap.add_argument("--tier", default="small", choices=list(synth.TIERS))
     ap.add_argument("--time-tier", default="tiny", choices=list(synth.TIERS))
     ap.add_argument("--time-panicles", type=int, default=None)
-    ap.add_argument("--out", default="bench/results/perf_synth.json")
+    ap.add_argument("--out", default=str(RESULTS / "perf_synth.json"))
     args = ap.parse_args()
     tier = synth.TIERS[args.tier]
     rows = []
