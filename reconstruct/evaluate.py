@@ -23,6 +23,11 @@ from reconstruct.check import InputError
 from reconstruct.fuse import FusedCloud
 from reconstruct.io import Panicle, load_panicle
 
+GT_ERROR_FIELDS = ("trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
+"""The keys of :func:`gt_errors` (``pose_error.json``), in the order tables carry them: the pose error's
+median and 90th percentile in millimetres and degrees (:func:`pose_errors`), and the Chamfer distance
+in millimetres."""
+
 
 def pose_errors(est: np.ndarray, true: np.ndarray) -> dict[str, float]:
     """Pose errors after the best global rigid alignment of ``est`` onto ``true``.

@@ -1,6 +1,6 @@
 """The HTML report of a run folder (``panicle report RUN --out DIR``).
 
-Reads only what the run wrote (docs/design.md, "Run output"): ``noise.csv``,
+Reads only what the run wrote (docs/design.md, "The run folder"): ``noise.csv``,
 ``ablation.csv``, ``validation.csv``, ``<panicle>/count2d.json`` and the
 ``<panicle>/<variant>/`` files, plus the dataset's ``panicles.csv`` (ground
 truth count and weight), ``synth.json`` (tier) and, for the qualitative

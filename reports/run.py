@@ -1,6 +1,6 @@
 """Reading a run folder for the report: what it holds, parsed into tables and dicts.
 
-A run folder (docs/design.md, "Run output") holds ``<panicle>/<variant>/``
+A run folder (docs/design.md, "The run folder") holds ``<panicle>/<variant>/``
 result folders (``run.json``, ``count.json``, ``score.json``,
 ``pose_error.json``, ``timing.json``, ``cloud.ply``, ...), per-panicle
 ``<panicle>/count2d.json`` files and the experiment tables ``noise.csv``,
@@ -27,6 +27,7 @@ from PIL import Image
 
 from metrics.score_fields import TABLE_FIELDS
 from reconstruct.check import InputError
+from reconstruct.evaluate import GT_ERROR_FIELDS
 from reconstruct.io import Cloud, read_cloud
 
 PAPER_VARIANTS = ("ours", "no-shift", "no-final-opt", "full-cloud-icp", "arm-kinematics")
@@ -38,8 +39,9 @@ VARIANT_FILES = ("run.json", "count.json", "score.json")
 SCORE_KEYS = TABLE_FIELDS
 """The score columns that bench.experiments writes into noise.csv and ablation.csv (and score.json holds)."""
 
-ERROR_KEYS = ("trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
-"""The true-error keys of ``pose_error.json`` (millimetres, degrees), written where the dataset has gt/."""
+ERROR_KEYS = GT_ERROR_FIELDS
+"""The true-error keys of ``pose_error.json`` (:data:`reconstruct.evaluate.GT_ERROR_FIELDS`), written
+where the dataset has gt/."""
 
 SEED_PATCH_COLUMNS = ("frame_id", "u", "v", "radius", "mse", "ssim")
 """The columns of ``score_seeds.csv`` that the seed-patch figure needs."""

@@ -14,8 +14,10 @@ from typing import Any
 
 import numpy as np
 
-GT_ERROR_COLUMNS = ("trans_mm_median", "trans_mm_p90", "rot_deg_median", "rot_deg_p90", "chamfer_mm")
-"""The columns of :func:`reconstruct.evaluate.gt_errors` (pose error in mm and degrees, Chamfer distance)."""
+from reconstruct.evaluate import GT_ERROR_FIELDS
+
+GT_ERROR_COLUMNS = GT_ERROR_FIELDS
+"""The columns of :func:`reconstruct.evaluate.gt_errors` (:data:`reconstruct.evaluate.GT_ERROR_FIELDS`)."""
 TRUE_ERRORS = ("trans_mm_median", "rot_deg_median", "chamfer_mm")
 """The true errors that validation ranks the scores against and the ablation summary averages."""
 

@@ -20,7 +20,7 @@ import pandas as pd
 import pytest
 from PIL import Image
 
-from bench import experiments as harness
+from bench import experiments
 from bench.cli import main
 from reconstruct.io import write_ply, write_seed_sites_ply
 
@@ -228,11 +228,11 @@ def _noise_rows(rng, pids) -> list[dict]:
 
 def _write_noise_tables(run: Path, nrows: list[dict], scores: bool) -> None:
     """noise.csv and validation.csv (from noise.csv and, where written, ablation.csv)."""
-    (run / "noise.csv").write_text(harness.table_csv(nrows, harness.NOISE_COLUMNS))
-    abl_rows = harness.read_csv_rows(run / "ablation.csv") if scores else None
-    val = harness.validation(harness.read_csv_rows(run / "noise.csv"), abl_rows)
+    (run / "noise.csv").write_text(experiments.table_csv(nrows, experiments.NOISE_COLUMNS))
+    abl_rows = experiments.read_csv_rows(run / "ablation.csv") if scores else None
+    val = experiments.validation(experiments.read_csv_rows(run / "noise.csv"), abl_rows)
     (run / "validation.csv").write_text(
-        harness.table_csv(val, ("source", "metric", "against", "n", "spearman"))
+        experiments.table_csv(val, ("source", "metric", "against", "n", "spearman"))
     )
 
 
@@ -263,7 +263,7 @@ def make_run(
     out = {"rows": rows, "count2d": c2d}
     if scores:
         gt_counts = dict(zip(table["panicle_id"], table["gt_seed_count"].astype(int)))
-        abl, summary = harness.ablation_tables([dict(r) for r in rows], list(variants), gt_counts)
+        abl, summary = experiments.ablation_tables([dict(r) for r in rows], list(variants), gt_counts)
         (run / "ablation.csv").write_text(abl)
         (run / "ablation_summary.csv").write_text(summary)
     if noise:
