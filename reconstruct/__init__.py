@@ -17,6 +17,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
     submodules=[
         "camera",
         "check",
+        "config",
         "constants",
         "count",
         "evaluate",
@@ -37,7 +38,8 @@ __getattr__, __dir__, __all__ = _lazy.attach(
         "frames": ["FrameCloud", "frame_cloud"],
         "fuse": ["FuseConfig", "FusedCloud", "fuse"],
         "io": ["load_dataset", "load_panicle", "read_cloud"],
-        "pipeline": ["VARIANT_NAMES", "PipelineConfig", "reconstruct_panicle", "variant_config"],
+        "config": ["VARIANT_NAMES", "PipelineConfig", "variant_config"],
+        "pipeline": ["reconstruct_panicle"],
         "register": ["RegisterConfig", "register"],
         "segment": ["SegmentConfig", "segment_seeds"],
         "stereo": ["StereoConfig", "compute_disparity"],

@@ -355,7 +355,7 @@ def depth_frame_cloud(
 
 
 class FrameSettings(Protocol):
-    """The settings a frame cloud depends on; a :class:`reconstruct.pipeline.PipelineConfig` has them."""
+    """The settings a frame cloud depends on; a :class:`reconstruct.config.PipelineConfig` has them."""
 
     @property
     def stereo(self) -> StereoConfig:

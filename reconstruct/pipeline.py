@@ -6,10 +6,10 @@ Stages (one module or package each): stereo (``reconstruct.stereo``) -> per-fram
 relative pose from seed landmarks (the default) or ICP, pose graph LM) -> fusion
 (``reconstruct.fuse``) -> counting (``reconstruct.count``).
 
-A variant is a :class:`PipelineConfig` (:func:`variant_config`); nothing
-branches on the variant's name. Per-frame clouds do not depend on the
-variant and are cached once per panicle (:func:`reconstruct.frames.frame_clouds`), so the five
-variants, the noise harness and a resumed run all reuse them.
+A variant is a :class:`~reconstruct.config.PipelineConfig` (:func:`~reconstruct.config.variant_config`);
+nothing branches on the variant's name. Per-frame clouds do not depend on the variant and are cached
+once per panicle (:func:`reconstruct.frames.frame_clouds`), so the five variants, the noise harness
+and a resumed run all reuse them.
 :func:`write_reconstruction` writes a run folder (``docs/design.md``, "The run
 folder"); :func:`recount_folder` counts a finished one again.
 """
@@ -18,13 +18,14 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from reconstruct import camera as cam
-from reconstruct.check import DatasetError, InputError
+from reconstruct.check import DatasetError
+from reconstruct.config import PipelineConfig
 from reconstruct.count import (
     CountConfig,
     SeedCount,
@@ -35,7 +36,7 @@ from reconstruct.count import (
 )
 from reconstruct.evaluate import gt_errors
 from reconstruct.frames import FrameCloud
-from reconstruct.fuse import FuseConfig, FusedCloud, fuse, seed_centres
+from reconstruct.fuse import FusedCloud, fuse, seed_centres
 from reconstruct.io import (
     Panicle,
     read_cloud,
@@ -49,62 +50,9 @@ from reconstruct.io import (
     write_text,
 )
 from reconstruct.provenance import provenance
-from reconstruct.register import VARIANTS, RegisterConfig, make_frame, register
-from reconstruct.segment import SegmentConfig
-from reconstruct.stereo import StereoConfig
+from reconstruct.register import make_frame, register
 
 log = logging.getLogger(__name__)
-
-VARIANT_NAMES = tuple(VARIANTS)
-"""``ours``, ``no-shift``, ``no-final-opt``, ``full-cloud-icp``, ``arm-kinematics``."""
-
-
-@dataclass(frozen=True)
-class PipelineConfig:
-    """Configuration of every stage of one reconstruction."""
-
-    variant: str = "ours"
-    """Name recorded with the results (one of :data:`VARIANT_NAMES`)."""
-    stereo: StereoConfig = field(default_factory=StereoConfig)
-    """Stereo matching; its disparity range is fitted to each panicle's working distance."""
-    segment: SegmentConfig = field(default_factory=SegmentConfig)
-    """Seed instances: the dataset's masks when present (``use_dataset_masks``), else the built-in
-    segmenter."""
-    register: RegisterConfig = field(default_factory=RegisterConfig)
-    """Pose refinement; the variants differ only here."""
-    fuse: FuseConfig = field(default_factory=FuseConfig)
-    """Fusion voxel size."""
-    count: CountConfig = field(default_factory=CountConfig)
-    """3D seed counting."""
-    total: TotalConfig = field(default_factory=TotalConfig)
-    """Completion of the count with the hidden seeds (``count.json``'s ``total``)."""
-    min_frames: int = 4
-    """Fewest usable frames (valid depth) a panicle needs."""
-    fit_depth_range: bool = True
-    """Fit the stereo disparity range to the depth range implied by the poses."""
-    depth_dir: Path | None = None
-    """Per-frame depth maps ``<depth_dir>/<frame id>.npy`` (float metres along the left camera's optical axis,
-    0 or NaN = none) used instead of stereo: the way to reconstruct a monocular capture."""
-
-
-def variant_config(name: str, base: PipelineConfig | None = None) -> PipelineConfig:
-    """The pipeline config of a named variant (``base`` supplies the other stages)."""
-    if name not in VARIANTS:
-        raise InputError(f"unknown variant {name!r}; choose from {', '.join(VARIANT_NAMES)}")
-    base = base or PipelineConfig()
-    return replace(base, variant=name, register=replace(VARIANTS[name], **_register_overrides(base.register)))
-
-
-def _register_overrides(reg: RegisterConfig) -> dict:
-    """Fields of ``reg`` that differ from the default and are not variant switches."""
-    switches = {"enabled", "use_shift_search", "use_pose_graph", "icp_points", "pair_method"}
-    default = RegisterConfig()
-    return {
-        k: getattr(reg, k)
-        for k in reg.__dataclass_fields__
-        if k not in switches and getattr(reg, k) != getattr(default, k)
-    }
-
 
 # ------------------------------------------------------------------ one reconstruction
 

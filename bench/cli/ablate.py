@@ -8,8 +8,8 @@ from pathlib import Path
 from bench.cli.common import EXIT_OK
 from bench.cli.options import pipeline_base, score_config, select_panicles, variants
 from bench.experiments import ablation_tables, reconstruct_run
+from reconstruct.config import VARIANT_NAMES
 from reconstruct.io import Dataset, write_text
-from reconstruct.pipeline import VARIANT_NAMES
 
 
 def gt_counts(ds: Dataset) -> dict[str, int]:

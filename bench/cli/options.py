@@ -9,8 +9,8 @@ from pathlib import Path
 from metrics.panicle_score import ScoreConfig
 from metrics.sampler import SamplerConfig
 from reconstruct.check import InputError
+from reconstruct.config import VARIANT_NAMES, PipelineConfig
 from reconstruct.io import Dataset, load_dataset
-from reconstruct.pipeline import VARIANT_NAMES, PipelineConfig
 from reconstruct.segment import SegmentConfig
 from reconstruct.stereo import StereoConfig
 

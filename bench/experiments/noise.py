@@ -30,11 +30,11 @@ from bench.experiments.tables import GT_ERROR_COLUMNS, table_csv
 from metrics.panicle_score import PanicleScore, ScoreConfig
 from metrics.score_fields import TABLE_FIELDS
 from reconstruct.camera import small_transform
+from reconstruct.config import PipelineConfig
 from reconstruct.evaluate import gt_errors
 from reconstruct.frames import FrameCloud
 from reconstruct.fuse import FuseConfig, FusedCloud, fuse
 from reconstruct.io import Panicle, write_json, write_text
-from reconstruct.pipeline import PipelineConfig
 
 TRANS_SIGMA_M = 0.0004
 """Translation noise per axis at scale 1 (the paper: 0.4 mm)."""

@@ -19,13 +19,9 @@ from bench.experiments.frames import panicle_frames, run_after_stereo
 from bench.experiments.scoring import score_cloud, score_json, seed_rows_csv
 from metrics.panicle_score import ScoreConfig
 from metrics.score_fields import TABLE_FIELDS
+from reconstruct.config import PipelineConfig, variant_config
 from reconstruct.io import write_json, write_text
-from reconstruct.pipeline import (
-    PipelineConfig,
-    reconstruct_panicle,
-    variant_config,
-    write_reconstruction,
-)
+from reconstruct.pipeline import reconstruct_panicle, write_reconstruction
 
 
 @dataclass(frozen=True)

@@ -47,8 +47,9 @@ from metrics.panicle_score import PanicleScore, ScoreConfig
 from metrics.sampler import SamplerConfig
 from metrics.score_fields import LOWER_IS_BETTER as SCORE_LOWER_IS_BETTER
 from reconstruct.check import DatasetError, InputError
+from reconstruct.config import PipelineConfig, variant_config
 from reconstruct.io import load_dataset, write_json, write_text
-from reconstruct.pipeline import PipelineConfig, reconstruct_panicle, variant_config
+from reconstruct.pipeline import reconstruct_panicle
 from reconstruct.provenance import provenance
 
 SCORE_FIGURES = ("ab_mse", "lovo_ab_mse", "lovo_rel_ab_mse", "ab_ssim", "lovo_ab_ssim")

@@ -18,7 +18,8 @@ __getattr__, __dir__, __all__ = _lazy.attach(
     __name__,
     submod_attrs={
         "count2d": ["Count2DConfig", "count2d", "fully_inside", "image_count", "views_90"],
-        "count3d": ["CountConfig", "SeedCount", "count_seeds"],
+        "config": ["CountConfig"],
+        "count3d": ["SeedCount", "count_seeds"],
         "density": ["gaussian_density", "gaussian_density_brute"],
         "maxima": ["algorithm1_literal", "local_maxima", "local_maxima_indices"],
         "total": ["TotalConfig", "TotalEstimate", "estimate_total"],

@@ -29,10 +29,10 @@ from bench.experiments import (
 from metrics.panicle_score import PanicleScore, ScoreConfig
 from metrics.score_fields import LOWER_IS_BETTER, TABLE_FIELDS
 from reconstruct import camera as cam
+from reconstruct.config import PipelineConfig
 from reconstruct.frames import frame_clouds
 from reconstruct.fuse import fuse
 from reconstruct.io import load_panicle
-from reconstruct.pipeline import PipelineConfig
 from reports.sections.scores import SCORE_KEYS
 
 

@@ -11,7 +11,7 @@ from bench import gate
 from bench.cli import main
 from bench.gate import score_gate
 from metrics.score_fields import LOWER_IS_BETTER, TABLE_FIELDS
-from reconstruct.pipeline import PipelineConfig
+from reconstruct.config import PipelineConfig
 
 
 def _baseline(value=1.0, sigma=0.0, worse_if="higher"):

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from bench.cli import main
+from reconstruct.config import VARIANT_NAMES, PipelineConfig, variant_config
 from reconstruct.count import count_seeds
 from reconstruct.frames import frame_clouds
 from reconstruct.fuse import fuse, seed_centres
 from reconstruct.io import load_panicle, read_cloud
-from reconstruct.pipeline import VARIANT_NAMES, PipelineConfig, variant_config
 
 
 def test_variants_are_configs():

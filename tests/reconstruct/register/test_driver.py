@@ -9,9 +9,9 @@ import pytest
 
 from reconstruct import camera as cam
 from reconstruct import register as reg
+from reconstruct.config import PipelineConfig
 from reconstruct.evaluate import pose_errors
 from reconstruct.frames import frame_clouds
-from reconstruct.pipeline import PipelineConfig
 
 
 @pytest.fixture(scope="module")
