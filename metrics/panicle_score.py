@@ -71,7 +71,8 @@ class ScoreConfig:
     """The seed sampler λ (K per image, confidence, band, patch radius)."""
 
     renderer: str = "splat"
-    """Back end: "splat" (fast, default), "osmesa" (pyrender reference) or "numpy"."""
+    """Back end: "splat" (fast, default), "surfel" (surface splatting), "osmesa" (pyrender reference) or
+    "numpy" (see :mod:`metrics.render`)."""
 
     point_size: int = 1
     """Side of each rendered point's square, pixels."""
@@ -80,7 +81,7 @@ class ScoreConfig:
     """Also score each view rendered without the points from its own frame (needs per-point frames)."""
 
     device: str = "cpu"
-    """Torch device of the splat renderer ("cpu" or "cuda")."""
+    """Torch device of the splat and surfel renderers ("cpu" or "cuda")."""
 
     prefetch: bool = True
     """Read the next frame's image, mask and scores in a background thread while scoring the current one."""
@@ -232,12 +233,14 @@ def _prepare_inputs(
     """The validated cloud (labelled with its source frames when given) and the poses to render with.
 
     The labels are checked once, against the panicle's frames (:func:`_check_inputs`), and given to
-    the prepared cloud as they are.
+    the prepared cloud as they are, with each point's viewpoint: the centre of its frame's camera
+    under the poses scored (so that the ``surfel`` renderer turns discs towards the camera that saw
+    them).  Without labels no viewpoint is known.
     """
     cloud = prepare_cloud(points, colors, None)
     P, labels = _check_inputs(panicle, poses, frame_ids_of_points, len(cloud), config)
     if labels is not None:
-        cloud = PreparedCloud(cloud.points, cloud.colors, labels)
+        cloud = PreparedCloud(cloud.points, cloud.colors, labels, P[:, :3, 3][labels])
     return cloud, P
 
 

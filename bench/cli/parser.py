@@ -393,9 +393,9 @@ def add_score_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("scoring")
     g.add_argument(
         "--renderer",
-        choices=("splat", "osmesa", "numpy"),
+        choices=("splat", "surfel", "osmesa", "numpy"),
         default="splat",
-        help="renderer for the score (default splat)",
+        help="renderer for the score (default splat; surfel: oriented discs decided at pixel centres)",
     )
     g.add_argument("--k", type=int, default=10, metavar="K", help="seeds sampled per image (default 10)")
     g.add_argument(

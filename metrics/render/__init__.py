@@ -1,4 +1,4 @@
-"""Off-screen point-cloud renderers: OSMesa/pyrender reference, torch splat, numpy oracle.
+"""Off-screen point-cloud renderers: OSMesa/pyrender reference, torch splat and surfels, numpy oracle.
 
 Every back end draws the same picture of a coloured cloud seen by an OpenCV pinhole
 camera; that rasterisation contract (which pixels a point of size k covers, nearest wins,
@@ -8,6 +8,9 @@ Back ends (:func:`get_renderer`, :mod:`metrics.render.registry`):
 
 ``splat`` (:mod:`metrics.render.splat`)
     torch z-buffer splatting on the CPU or CUDA, the fast default of the scores.
+``surfel`` (:mod:`metrics.render.surfel`)
+    torch surface splatting: every point an oriented disc, every pixel decided at its
+    centre by a ray-disc test, nearby discs blended (CPU or CUDA).
 ``osmesa`` (:mod:`metrics.render.osmesa`)
     pyrender's off-screen renderer through OSMesa (GL point primitives), sharing the
     process's GL context with the synthetic generator (:mod:`metrics.render.gl`).
@@ -17,7 +20,8 @@ Back ends (:func:`get_renderer`, :mod:`metrics.render.registry`):
 
 import lazy_loader as _lazy
 
-# The back ends are imported on first use: ``splat`` needs torch, ``osmesa`` pyrender and OpenGL.
+# The back ends are imported on first use: ``splat`` and ``surfel`` need torch, ``osmesa`` pyrender
+# and OpenGL.
 __getattr__, __dir__, __all__ = _lazy.attach(
     __name__,
     submod_attrs={
@@ -32,7 +36,9 @@ __getattr__, __dir__, __all__ = _lazy.attach(
         ],
         "registry": ["BACKENDS", "RENDERERS", "get_renderer"],
         "reference": ["NumpyRenderer"],
-        "splat": ["SPLAT_BLOCK", "SplatRenderer", "morton_order", "torch_threads"],
+        "blocks": ["BlockBounds", "block_bounds", "blocks_hitting", "box_corners", "morton_order"],
+        "splat": ["SPLAT_BLOCK", "SplatRenderer", "torch_threads"],
+        "surfel": ["SurfelConfig", "SurfelRenderer", "Surfels", "surfels"],
         "osmesa": ["OSMESA_SUBPIXEL_SHIFT_PX", "OsmesaRenderer", "osmesa_sample_buffers"],
         "gl": ["import_pyrender", "offscreen_renderer", "release"],
     },

@@ -69,30 +69,42 @@ class PreparedCloud:
     colors : (n, 3) uint8 RGB.
     labels : (n,) int64 or None, a label per point (the source frame index) that
         ``exclude_label`` can leave out of a render (leave-one-view-out scores).
+    viewpoints : (n, 3) float64 or None, world position (metres) from which each point was seen
+        (its source camera's centre); back ends that give points an orientation (``surfel``)
+        turn each point's surface towards it.  None: no orientation is known.
     cache : per-back-end derived data (device tensors, GL meshes); managed by the renderers.
     """
 
     points: np.ndarray
     colors: np.ndarray
     labels: np.ndarray | None = None
+    viewpoints: np.ndarray | None = None
     cache: dict = field(default_factory=dict, repr=False)
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
 
 
-def prepare_cloud(points: Any, colors: Any, labels: Any = None) -> PreparedCloud:
-    """Validate ``points`` (n, 3) float metres, ``colors`` (n, 3) and optional integer ``labels`` (n,) once.
+def prepare_cloud(points: Any, colors: Any, labels: Any = None, viewpoints: Any = None) -> PreparedCloud:
+    """Validate a cloud once: ``points`` (n, 3) float metres, ``colors`` (n, 3), optional integer
+    ``labels`` (n,) and optional ``viewpoints`` (n, 3) metres (see :class:`PreparedCloud`).
 
     A :class:`PreparedCloud` passed as ``points`` (with ``colors=None``) is returned as is.
     """
     if isinstance(points, PreparedCloud):
-        if colors is not None or labels is not None:
+        if colors is not None or labels is not None or viewpoints is not None:
             raise InputError("pass colors=None (and no labels) with a PreparedCloud: it carries its own")
         return points
     pts = check_points(points)
     lab = None if labels is None else check_labels(labels, pts.shape[0])
-    return PreparedCloud(pts, check_colors(colors, pts.shape[0]), lab)
+    vp = None
+    if viewpoints is not None:
+        vp = check_points(viewpoints, what="viewpoints")
+        if vp.shape[0] != pts.shape[0]:
+            raise InputError(
+                f"viewpoints must be (n, 3) = ({pts.shape[0]}, 3), one per point; got {shape_text(vp.shape)}"
+            )
+    return PreparedCloud(pts, check_colors(colors, pts.shape[0]), lab, vp)
 
 
 def check_exclude_label(cloud: PreparedCloud, label: int | None) -> None:
@@ -112,7 +124,8 @@ def without_label(cloud: PreparedCloud, label: int | None) -> PreparedCloud:
     if label is None:
         return cloud
     keep = cloud.labels != int(label)
-    return PreparedCloud(cloud.points[keep], cloud.colors[keep], cloud.labels[keep])
+    vp = None if cloud.viewpoints is None else cloud.viewpoints[keep]
+    return PreparedCloud(cloud.points[keep], cloud.colors[keep], cloud.labels[keep], vp)
 
 
 class Renderer:
@@ -178,7 +191,7 @@ class Renderer:
         cloud = prepare_cloud(points, colors)
         K, T, w, h = check_camera(K, T_world_cam, width, height)
         check_exclude_label(cloud, exclude_label)
-        return self._render(without_label(cloud, exclude_label), K, T, w, h)
+        return self._render_view(cloud, K, T, w, h, exclude_label)
 
     def render_many(self, points: Any, colors: Any, Ks: Any, Ts: Any, width: int, height: int) -> Render:
         """Render one cloud into m cameras: Ks (m, 3, 3) or one (3, 3), Ts (m, 4, 4).
@@ -237,6 +250,16 @@ class Renderer:
         """One full view of a validated cloud and camera (what a back end implements)."""
         raise NotImplementedError
 
+    def _render_view(
+        self, cloud: PreparedCloud, K: np.ndarray, T: np.ndarray, w: int, h: int, exclude_label: int | None
+    ) -> Render:
+        """One full view, leaving out the points labelled ``exclude_label`` (None: none).
+
+        By default :meth:`_render` of the cloud without those points; a back end whose per-cloud
+        data must stay that of the whole cloud overrides it.
+        """
+        return self._render(without_label(cloud, exclude_label), K, T, w, h)
+
     def _render_patches(
         self,
         cloud: PreparedCloud,
@@ -252,7 +275,7 @@ class Renderer:
 
         ``exclude_label`` is None or a label of the cloud's (checked by :meth:`render_patches`).
         """
-        full = self._render(without_label(cloud, exclude_label), K, T, w, h)
+        full = self._render_view(cloud, K, T, w, h, exclude_label)
         return [crop_window(full, int(x), int(y), int(s)) for (x, y), s in zip(centres, half_sizes)]
 
 

@@ -23,12 +23,13 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import torch
 
 from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer
+from metrics.render.blocks import BlockBounds, block_bounds, blocks_hitting, box_corners, morton_order
 from reconstruct.camera import invert
 from reconstruct.check import InputError
 
@@ -64,38 +65,6 @@ _EMPTY_KEY = (1 << 63) - 1
 
 Its high half holds NaN bits (depth 0 after decoding), its low half -1 (colour slot 0).
 """
-
-
-def _spread_bits(v: np.ndarray) -> np.ndarray:
-    """Insert two zero bits between the bits of 10-bit integers (for 3D Morton codes)."""
-    v = v.astype(np.int64)
-    v = (v | (v << 16)) & 0x030000FF
-    v = (v | (v << 8)) & 0x0300F00F
-    v = (v | (v << 4)) & 0x030C30C3
-    return (v | (v << 2)) & 0x09249249
-
-
-def morton_order(points: np.ndarray) -> np.ndarray:
-    """Permutation (n,) int64 sorting (n, 3) points along a 3D Morton (Z-order) curve.
-
-    Points are quantised to a 1024^3 grid over their bounding box; consecutive points in
-    the result are spatially close, which makes the scattered pixels coherent in memory
-    and lets blocks of points be culled.
-    The order of points in one grid cell is unspecified (nothing depends on it).
-    """
-    n = points.shape[0]
-    if n == 0:
-        return np.zeros(0, np.int64)
-    lo = points.min(axis=0)
-    span = np.maximum(points.max(axis=0) - lo, 1e-12)
-    q = np.minimum(((points - lo) * (1024.0 / span)).astype(np.int64), 1023)
-    code = _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << 1) | (_spread_bits(q[:, 2]) << 2)
-    return np.argsort(code)
-
-
-def _box_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """(m, 8, 3) corners of m axis-aligned boxes given (m, 3) lower and upper corners."""
-    return np.stack([np.where(np.array(bits, bool), hi, lo) for bits in np.ndindex(2, 2, 2)], axis=1)
 
 
 def _margin_px(point_size: int) -> float:
@@ -141,24 +110,8 @@ def _pad_window(win: Render | None, x: int, y: int, s: int, box: tuple[int, int,
     return Render(rgb, depth)
 
 
-class _BlockBounds(NamedTuple):
-    """Projected pixel bounds of every block of points (arrays over blocks).
-
-    umin, umax, vmin, vmax : (m,) float64 pixel bounds (meaningful where ``front``).
-    front : (m,) bool, the block lies in front of the near plane.
-    straddle : (m,) bool, the block straddles the near plane (cannot be bounded).
-    """
-
-    umin: np.ndarray
-    umax: np.ndarray
-    vmin: np.ndarray
-    vmax: np.ndarray
-    front: np.ndarray
-    straddle: np.ndarray
-
-
 def _projection_box(
-    bounds: _BlockBounds | None, k: int, w: int, h: int
+    bounds: BlockBounds | None, k: int, w: int, h: int
 ) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
     """The pixel box ``(x0, x1, y0, y1)`` (inclusive) that the cloud can reach, and the blocks to splat.
 
@@ -278,9 +231,7 @@ class SplatRenderer(Renderer):
             xyz=torch.from_numpy(np.ascontiguousarray(rel.T)).to(self.device),
             keys=torch.from_numpy(keys.reshape(-1)).view(torch.int64).to(self.device),
             packed=torch.from_numpy(rgba.view(np.int32).reshape(-1)).to(self.device),
-            corners=_box_corners(
-                blocks.min(axis=1).astype(np.float64), blocks.max(axis=1).astype(np.float64)
-            ),
+            corners=box_corners(blocks.min(axis=1).astype(np.float64), blocks.max(axis=1).astype(np.float64)),
             labels=labels,
         )
 
@@ -438,29 +389,9 @@ class SplatRenderer(Renderer):
 
     # -- culling
 
-    def _block_bounds(self, data: DeviceCloud, K: np.ndarray, T: np.ndarray) -> _BlockBounds | None:
-        """Projected pixel bounds of every block of points, or None for an empty cloud.
-
-        A block's camera-frame bounding box (from its 8 world corners) in front of the near
-        plane (``front``) bounds ``x/z`` and ``y/z`` at its corners (both are monotone in x, y
-        and in z there); a block that straddles the near plane cannot be bounded
-        (``straddle``); the rest lie behind it.
-        """
-        if data.corners.shape[0] == 0:
-            return None
-        Tcw = invert(T)
-        R = Tcw[:3, :3]
-        cam = data.corners @ R.T + (Tcw[:3, 3] + R @ data.origin)
-        zmin, zmax = cam[..., 2].min(axis=1), cam[..., 2].max(axis=1)
-        front = zmin > NEAR_M
-        safe_z = np.where(cam[..., 2] > NEAR_M, cam[..., 2], 1.0)
-        rx = cam[..., 0] / safe_z
-        ry = cam[..., 1] / safe_z
-        umin = K[0, 0] * rx.min(axis=1) + K[0, 2]
-        umax = K[0, 0] * rx.max(axis=1) + K[0, 2]
-        vmin = K[1, 1] * ry.min(axis=1) + K[1, 2]
-        vmax = K[1, 1] * ry.max(axis=1) + K[1, 2]
-        return _BlockBounds(umin, umax, vmin, vmax, front, (~front) & (zmax > NEAR_M))
+    def _block_bounds(self, data: DeviceCloud, K: np.ndarray, T: np.ndarray) -> BlockBounds | None:
+        """Projected pixel bounds of every block of points (:func:`metrics.render.blocks.block_bounds`)."""
+        return block_bounds(data.corners, data.origin, K, T)
 
     def _block_points(self, data: DeviceCloud, blocks: np.ndarray):
         """Morton positions (torch int64) of the points in the given blocks."""
@@ -470,16 +401,5 @@ class SplatRenderer(Renderer):
 
     def _cull(self, data: DeviceCloud, K: np.ndarray, T: np.ndarray, boxes) -> Any:
         """Morton positions of the points in blocks whose projection may reach a box (grown by k/2 + 1 px)."""
-        bounds = self._block_bounds(data, K, T)
-        if bounds is None or not boxes:
-            return self._block_points(data, np.zeros(0, np.int64))
-        umin, umax, vmin, vmax, front, straddle = bounds
-        g = _margin_px(self.point_size)
-        bx = np.asarray(boxes, dtype=np.float64)  # (j, 4): x0, x1, y0, y1
-        hit = (
-            (umax[:, None] >= bx[:, 0] - g)
-            & (umin[:, None] <= bx[:, 1] + g)
-            & (vmax[:, None] >= bx[:, 2] - g)
-            & (vmin[:, None] <= bx[:, 3] + g)
-        ).any(axis=1)
-        return self._block_points(data, np.flatnonzero((front & hit) | straddle))
+        hit = blocks_hitting(self._block_bounds(data, K, T), boxes, _margin_px(self.point_size))
+        return self._block_points(data, hit)

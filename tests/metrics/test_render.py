@@ -15,6 +15,9 @@ from metrics import render as R
 from metrics.render import RENDERERS, get_renderer, prepare_cloud
 from reconstruct.camera import look_at, make_K, rigid
 
+SQUARE = tuple(n for n in RENDERERS if n != "surfel")
+"""The back ends that keep the point-square contract (surfels draw discs: tests/metrics/test_surfel.py)."""
+
 W, H = 160, 120
 K = make_K(150.0, 155.0, 79.3, 60.2)
 
@@ -65,7 +68,9 @@ def scene():
 
 
 def test_unknown_renderer_lists_valid_names():
-    with pytest.raises(ValueError, match="unknown renderer 'vulkan'; valid names: osmesa, splat, numpy"):
+    with pytest.raises(
+        ValueError, match="unknown renderer 'vulkan'; valid names: osmesa, splat, surfel, numpy"
+    ):
         get_renderer("vulkan")
 
 
@@ -75,8 +80,8 @@ def test_bad_point_size(bad):
         get_renderer("numpy", point_size=bad)
 
 
-def test_device_only_for_splat():
-    with pytest.raises(ValueError, match="applies to the splat renderer only"):
+def test_device_only_for_torch_backends():
+    with pytest.raises(ValueError, match=r"applies to the torch renderers \(splat, surfel\) only"):
         get_renderer("numpy", device="cuda")
 
 
@@ -116,7 +121,7 @@ def test_labels_validated_once_per_cloud():
 # ---------------------------------------------------------------- closed form
 
 
-@pytest.mark.parametrize("name", RENDERERS)
+@pytest.mark.parametrize("name", SQUARE)
 def test_single_point_lands_at_rounded_projection(name):
     r = get_renderer(name)
     X, Y, Z = 0.031, -0.017, 0.42
@@ -132,7 +137,7 @@ def test_single_point_lands_at_rounded_projection(name):
     assert rgb.sum() == 200 + 31 + 7  # nothing else painted, background black
 
 
-@pytest.mark.parametrize("name", RENDERERS)
+@pytest.mark.parametrize("name", SQUARE)
 @pytest.mark.parametrize("k", [1, 2, 3, 4])
 @pytest.mark.parametrize("frac", [(0.2, 0.3), (0.7, 0.8), (0.45, 0.55)])
 def test_point_square_matches_rule(name, k, frac):
@@ -152,7 +157,7 @@ def test_point_square_matches_rule(name, k, frac):
         assert cols == [49, 50, 51] if frac[0] < 0.5 else [50, 51, 52]  # centred on round(u)
 
 
-@pytest.mark.parametrize("name", RENDERERS)
+@pytest.mark.parametrize("name", SQUARE)
 def test_point_size_3_covers_3x3(name):
     r = get_renderer(name, point_size=3)
     pt = np.array([[0.0, 0.0, 1.0]])  # projects to (cx, cy) = (79.3, 60.2) -> pixel (79, 60)
@@ -163,7 +168,7 @@ def test_point_size_3_covers_3x3(name):
     assert (rgb[59:62, 78:81] == [9, 8, 7]).all()
 
 
-@pytest.mark.parametrize("name", RENDERERS)
+@pytest.mark.parametrize("name", SQUARE)
 @pytest.mark.parametrize("k", [1, 3])
 def test_nearest_point_wins(name, k):
     r = get_renderer(name, point_size=k)
@@ -178,7 +183,7 @@ def test_nearest_point_wins(name, k):
         assert np.allclose(depth[lit], 0.5, rtol=1e-5)
 
 
-@pytest.mark.parametrize("name", RENDERERS)
+@pytest.mark.parametrize("name", SQUARE)
 def test_equal_depth_lower_index_wins(name):
     r = get_renderer(name)
     pts = np.array([[0.01, 0.02, 0.7], [0.01, 0.02, 0.7]])
@@ -186,7 +191,7 @@ def test_equal_depth_lower_index_wins(name):
     assert rgb.reshape(-1, 3).max(axis=0).tolist() == [1, 2, 3]
 
 
-@pytest.mark.parametrize("name", RENDERERS)
+@pytest.mark.parametrize("name", SQUARE)
 def test_hidden_and_clipped_points_not_drawn(name):
     r = get_renderer(name, point_size=5)
     pts = np.array(
@@ -205,7 +210,7 @@ def test_hidden_and_clipped_points_not_drawn(name):
     assert not depth.any()
 
 
-@pytest.mark.parametrize("name", RENDERERS)
+@pytest.mark.parametrize("name", SQUARE)
 def test_empty_cloud_and_float_colours(name):
     r = get_renderer(name)
     rgb, depth = r.render(np.zeros((0, 3)), np.zeros((0, 3), np.uint8), K, np.eye(4), W, H)
