@@ -82,8 +82,8 @@ def fuse_and_score(
 ) -> FusedScore:
     """Fuse ``frames`` with ``poses``; score the cloud and measure its GT errors.
 
-    The one re-fusion of the noise runs, of ``panicle check --pose-noise`` and of
-    ``bench.perf.metric_bias``, so that all three measure the same thing.
+    The one re-fusion of the noise runs and of ``panicle check --pose-noise``, so that both measure
+    the same thing (``bench.perf.metric_bias`` fuses once and scores with several renderers).
 
     Parameters
     ----------

@@ -3,11 +3,12 @@
     python -m bench.perf.render [--sizes 100000,1000000,3000000] [--reps 5]
                                 [--splat-threads 1,2] [--out bench/results/perf_render.json]
 
-1. ms per camera for each renderer (osmesa, splat, numpy) at each cloud size,
-   1440 x 1080, point size 1 and 3: the median of ``--reps`` full renders of a
-   prepared cloud (``prepare`` — validation, device copy, the splat renderer's
-   Morton sort — is timed separately, once per cloud), plus the splat
-   renderer's ``render_patches`` for 10 seed windows (what scoring needs).
+1. ms per camera for each renderer (osmesa, splat, surfel, numpy) at each cloud size,
+   1440 x 1080, point size 1 and 3 (surfel: its own disc sizes): the median of ``--reps``
+   full renders of a prepared cloud (``prepare`` — validation, device copy, the torch
+   renderers' Morton sort, the surfel renderer's normals and radii — is timed separately,
+   once per cloud), plus the torch renderers' ``render_patches`` for 10 seed windows (what
+   scoring needs).
 2. seconds to score one panicle of 85 views (double ring) with K = 10 seeds per
    image and a 1M-point cloud, from an in-memory panicle (photos and masks are
    renders of the cloud, so no PNG decoding is timed) and from the same panicle
@@ -37,6 +38,7 @@ import torch
 from bench.perf import RESULTS
 from metrics.panicle_score import ScoreConfig, score_panicle
 from metrics.render import RENDERERS, get_renderer, prepare_cloud, torch_threads
+from metrics.render.registry import TORCH_BACKENDS
 from metrics.sampler import SamplerConfig
 from reconstruct.camera import look_at, make_K
 from reconstruct.io import Calibration, Frame, load_panicle, write_json, write_png
@@ -105,6 +107,8 @@ def time_renderer(
         cloud = prepare_cloud(pts, cols)
         if name == "splat":
             r.device_cloud(cloud)  # device copy + Morton order, once per cloud
+        elif name == "surfel":
+            r.device_surfels(cloud)  # neighbours, normals, radii, Morton order: once per cloud
         prep = time.perf_counter() - t0
         med, times = timed(lambda: r.render(cloud, None, K_BENCH, T, WIDTH, HEIGHT), reps)
         row = {
@@ -116,7 +120,7 @@ def time_renderer(
             "ms_all": [t * 1e3 for t in times],
             "prepare_s": prep,
         }
-        if name == "splat":
+        if name in TORCH_BACKENDS:
             pm, _ = timed(lambda: r.render_patches(cloud, None, K_BENCH, T, WIDTH, HEIGHT, centres, 20), reps)
             row["patches10_ms_median"] = pm * 1e3
     return row
@@ -128,8 +132,8 @@ def bench_renderers(sizes: list[int], reps: int, names: list[str], splat_threads
     for n in sizes:
         pts, cols, _ = panicle_cloud(n)
         for name in names:
-            for threads in splat_threads if name == "splat" else [None]:
-                for k in (1, 3):
+            for threads in splat_threads if name in TORCH_BACKENDS else [None]:
+                for k in (1,) if name == "surfel" else (1, 3):
                     row = time_renderer(name, threads, k, pts, cols, reps)
                     rows.append(row)
                     thr = f" ({threads} threads)" if threads else ""
@@ -231,7 +235,9 @@ def bench_score(n: int, names: list[str]) -> list[dict]:
     """Seconds to score one panicle of ``n`` points per renderer and point size, from memory and from PNGs."""
     panicle, pts, cols, frame_of_point = make_panicle(n)
     rows = []
-    cases = [(name, k, False) for name in names if name != "numpy" for k in (1, 3)] + [("splat", 1, True)]
+    sizes = {"surfel": (1,)}  # discs are sized from the cloud, not in pixels
+    cases = [(name, k, False) for name in names if name != "numpy" for k in sizes.get(name, (1, 3))]
+    cases += [(name, 1, True) for name in ("splat", "surfel") if name in names]
     for name, k, lovo in cases:
         cfg = ScoreConfig(sampler=SamplerConfig(k=10), renderer=name, point_size=k, leave_one_view_out=lovo)
         res = timed_score(pts, cols, frame_of_point, panicle, cfg)
@@ -278,7 +284,12 @@ def print_tables(render_rows: list[dict], score_rows: list[dict]) -> None:
         cells = []
         for _, name, th in cols:
             a, b = get.get((name, th, 1)), get.get((name, th, 3))
-            cells.append(f"{a['ms_median']:7.1f} / {b['ms_median']:7.1f}" if a and b else f"{'-':>17}")
+            if a and b:
+                cells.append(f"{a['ms_median']:7.1f} / {b['ms_median']:7.1f}")
+            elif a:  # surfel: one size (its discs are sized from the cloud)
+                cells.append(f"{a['ms_median']:7.1f} / {'-':>7}")
+            else:
+                cells.append(f"{'-':>17}")
         fastest = min(
             (th for _, nm, th in cols if nm == "splat"),
             default=None,
@@ -293,6 +304,14 @@ def print_tables(render_rows: list[dict], score_rows: list[dict]) -> None:
                     for k in (1, 3)
                 )
         print(f"{n:>10} " + " ".join(cells) + f" {patches:>17} {ratio:>14}")
+        for th in sorted({t for _, nm, t in cols if nm == "surfel"}, key=str):
+            sf, sp = get.get(("surfel", th, 1)), get.get(("splat", th, 1))
+            if sf and sp:
+                x = sf["ms_median"] / sp["ms_median"]
+                print(
+                    f"{'':>10} surfel {th}t: {sf['ms_median']:.1f} ms full ({x:.1f}x splat), "
+                    f"{sf['patches10_ms_median']:.1f} ms for 10 patches, prepare {sf['prepare_s']:.2f} s"
+                )
     if score_rows:
         print(
             f"\nscore one panicle: {score_rows[0]['views']} views, K = 10, {score_rows[0]['points']} points"

@@ -23,6 +23,9 @@ approximation of the footprint):
    ``exp(-d^2 / (2 (sigma r)^2))`` of its distance ``d`` from its disc's centre
    (``sigma`` = :attr:`SurfelConfig.falloff`).
 
+Normals are always estimated from the points: normals stored with a cloud (a PLY's ``nx ny nz``)
+are not read, so a file's NaN normals cannot reach a render.
+
 The depth image holds the visible depth (camera z, metres, float32; 0 = no hit), the RGB image
 the blended colour rounded to uint8 (black where empty).  With viewpoints, discs seen from
 behind are not drawn (:attr:`SurfelConfig.cull_back_faces`); without them every disc is
@@ -51,7 +54,7 @@ from metrics.render.splat import torch_threads
 from reconstruct.camera import invert
 from reconstruct.check import InputError
 
-SURFEL_BLOCK = 256
+SURFEL_BLOCK = 64
 """Surfels per culling block (consecutive surfels in Morton order)."""
 
 _CHUNK = 1 << 22
@@ -161,6 +164,51 @@ def surfels(cloud: PreparedCloud, config: SurfelConfig = SurfelConfig()) -> Surf
         away = np.einsum("ij,ij->i", normals, cloud.viewpoints - pts) < 0
         normals[away] *= -1.0
     return Surfels(normals, radii, facing, cloud.viewpoints is not None)
+
+
+def _pixel_ranges(K: np.ndarray, p, half, live, rect, boxes):
+    """Inclusive pixel ranges ``(c0, c1, r0, r1)`` (int64, clipped to ``rect``) of the projections of
+    boxes centred at camera-frame ``p`` (m, 3) with half-extents ``half`` (m, 3), and a mask of those
+    that reach one of ``boxes`` (and are ``live``, when given).
+
+    A box in front of the camera projects within the range of ``x / z`` over its corners, which is
+    attained at ``z -/+ half_z``.  Ranges of boxes that reach exactly one of several windows are clipped
+    to that window: nothing outside the windows is read.
+    """
+    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    hx, hy, hz = half[:, 0], half[:, 1], half[:, 2]
+    zlo, zhi = z - hz, z + hz
+    if live is not None:  # boxes at or behind the near plane get an empty range
+        zlo = torch.where(live, zlo, torch.ones_like(zlo))
+    umin = fx * torch.minimum((x - hx) / zlo, (x - hx) / zhi) + cx
+    umax = fx * torch.maximum((x + hx) / zlo, (x + hx) / zhi) + cx
+    vmin = fy * torch.minimum((y - hy) / zlo, (y - hy) / zhi) + cy
+    vmax = fy * torch.maximum((y + hy) / zlo, (y + hy) / zhi) + cy
+    gx0, gy0, gw, gh = rect
+    c0 = torch.ceil(umin).clamp_min(gx0).long()
+    c1 = torch.floor(umax).clamp_max(gx0 + gw - 1).long()
+    r0 = torch.ceil(vmin).clamp_min(gy0).long()
+    r1 = torch.floor(vmax).clamp_max(gy0 + gh - 1).long()
+    reach = (c0 <= c1) & (r0 <= r1)
+    if live is not None:
+        reach &= live
+    if len(boxes) > 1:  # only discs that reach a window, and not the gaps between windows
+        bx = torch.tensor(boxes, dtype=torch.int64, device=p.device)
+        inside = (
+            (c1[:, None] >= bx[:, 0])
+            & (c0[:, None] <= bx[:, 1])
+            & (r1[:, None] >= bx[:, 2])
+            & (r0[:, None] <= bx[:, 3])
+        )
+        reach &= inside.any(dim=1)
+        one = inside.sum(dim=1) == 1
+        b = bx[inside.to(torch.uint8).argmax(dim=1)]
+        c0 = torch.where(one, torch.maximum(c0, b[:, 0]), c0)
+        c1 = torch.where(one, torch.minimum(c1, b[:, 1]), c1)
+        r0 = torch.where(one, torch.maximum(r0, b[:, 2]), r0)
+        r1 = torch.where(one, torch.minimum(r1, b[:, 3]), r1)
+    return c0, c1, r0, r1, reach
 
 
 @dataclass(frozen=True, eq=False)
@@ -352,7 +400,7 @@ class SurfelRenderer(Renderer):
         sel = torch.from_numpy(sel[sel < n]).to(self.device)
         hits = None
         if sel.numel():
-            p, nrm, r, index = self._discs(data, K, T, sel)
+            p, nrm, r, index = self._discs(data, K, T, sel, rect, boxes)
             c0, c1, r0, r1, live = self._footprints(K, p, nrm, r, rect, boxes)
             keep = torch.nonzero(live).squeeze(1)
             if keep.numel():
@@ -394,63 +442,38 @@ class SurfelRenderer(Renderer):
 
     # -- kernels
 
-    def _discs(self, data: DeviceSurfels, K: np.ndarray, T: np.ndarray, sel):
+    def _discs(self, data: DeviceSurfels, K: np.ndarray, T: np.ndarray, sel, rect, boxes):
         """Camera-frame centres (m, 3), normals turned to the camera (m, 3) and radii (m,) of the
-        selected discs that can be drawn (in front of the near plane, not culled), and their indices."""
+        selected discs that can be drawn (in front of the near plane, not culled, their bounding cube's
+        projection reaching a box), and their indices."""
         Tcw = invert(T)
         R = Tcw[:3, :3]
         Rt = torch.from_numpy(R.T.astype(np.float32)).to(self.device)
         b = torch.from_numpy((Tcw[:3, 3] + R @ data.origin).astype(np.float32)).to(self.device)
         p = torch.index_select(data.xyz, 0, sel) @ Rt + b
-        nrm = torch.index_select(data.normals, 0, sel) @ Rt
         r = torch.index_select(data.radii, 0, sel)
+        front = p[:, 2] - r > NEAR_M
+        # the cube of side 2r around the centre bounds the disc whatever its normal
+        c0, c1, r0, r1, reach = _pixel_ranges(K, p, r[:, None].expand(-1, 3), front, rect, boxes)
+        idx = torch.nonzero(reach).squeeze(1)
+        p, r, sel = p[idx], r[idx], torch.index_select(sel, 0, idx)
+        nrm = torch.index_select(data.normals, 0, sel) @ Rt
         facing = torch.index_select(data.facing, 0, sel)
         to_cam = -p / torch.linalg.vector_norm(p, dim=1, keepdim=True).clamp_min(1e-12)
         nrm = torch.where(facing[:, None], to_cam, nrm)
         towards = (nrm * to_cam).sum(dim=1)
-        keep = p[:, 2] - r > NEAR_M
         if data.oriented and self.config.cull_back_faces:
-            keep &= (towards > 0) | facing
-        else:
-            nrm = torch.where((towards < 0)[:, None], -nrm, nrm)
-        idx = torch.nonzero(keep).squeeze(1)
-        return p[idx], nrm[idx], r[idx], torch.index_select(sel, 0, idx)
+            idx = torch.nonzero((towards > 0) | facing).squeeze(1)
+            return p[idx], nrm[idx], r[idx], torch.index_select(sel, 0, idx)
+        nrm = torch.where((towards < 0)[:, None], -nrm, nrm)
+        return p, nrm, r, sel
 
     def _footprints(self, K, p, nrm, r, rect, boxes):
         """Inclusive pixel ranges ``(c0, c1, r0, r1)`` (int64, clipped to ``rect``) whose centres can see
         each disc: the projection of the disc's axis-aligned bounding box (half-extent
         ``r sqrt(1 - n_i^2)`` along camera axis i), and a mask of the discs that reach a box."""
-        fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
-        x, y, z = p[:, 0], p[:, 1], p[:, 2]
         half = r[:, None] * torch.sqrt((1.0 - nrm * nrm).clamp_min(0.0))
-        hx, hy, hz = half[:, 0], half[:, 1], half[:, 2]
-        zlo, zhi = z - hz, z + hz  # > NEAR_M: discs within r of the near plane were left out
-        umin = fx * torch.minimum((x - hx) / zlo, (x - hx) / zhi) + cx
-        umax = fx * torch.maximum((x + hx) / zlo, (x + hx) / zhi) + cx
-        vmin = fy * torch.minimum((y - hy) / zlo, (y - hy) / zhi) + cy
-        vmax = fy * torch.maximum((y + hy) / zlo, (y + hy) / zhi) + cy
-        gx0, gy0, gw, gh = rect
-        c0 = torch.ceil(umin).clamp_min(gx0).long()
-        c1 = torch.floor(umax).clamp_max(gx0 + gw - 1).long()
-        r0 = torch.ceil(vmin).clamp_min(gy0).long()
-        r1 = torch.floor(vmax).clamp_max(gy0 + gh - 1).long()
-        live = (c0 <= c1) & (r0 <= r1)
-        if len(boxes) > 1:  # only discs that reach a window, and not the gaps between windows
-            bx = torch.tensor(boxes, dtype=torch.int64, device=p.device)
-            reach = (
-                (c1[:, None] >= bx[:, 0])
-                & (c0[:, None] <= bx[:, 1])
-                & (r1[:, None] >= bx[:, 2])
-                & (r0[:, None] <= bx[:, 3])
-            )
-            live &= reach.any(dim=1)
-            one = reach.sum(dim=1) == 1  # a disc that reaches one window is tested on its pixels only
-            b = bx[reach.to(torch.uint8).argmax(dim=1)]
-            c0 = torch.where(one, torch.maximum(c0, b[:, 0]), c0)
-            c1 = torch.where(one, torch.minimum(c1, b[:, 1]), c1)
-            r0 = torch.where(one, torch.maximum(r0, b[:, 2]), r0)
-            r1 = torch.where(one, torch.minimum(r1, b[:, 3]), r1)
-        return c0, c1, r0, r1, live
+        return _pixel_ranges(K, p, half, None, rect, boxes)
 
     def _hits(self, K, p, nrm, r, c0, c1, r0, r1, rect):
         """Every (pixel, disc) pair whose pixel-centre ray meets the disc: flat buffer index, depth,
@@ -464,6 +487,18 @@ class SurfelRenderer(Renderer):
         while cuts[-1] < ends.size:
             done = int(ends[cuts[-1] - 1]) if cuts[-1] else 0
             cuts.append(max(int(np.searchsorted(ends, done + _CHUNK, side="right")), cuts[-1] + 1))
+        # Ray d = dp + e through the pixel centre, dp = (x/z, y/z, 1) through the disc's centre and
+        # e = ((u - u_c)/fx, (v - v_c)/fy, 0): the offset from the centre, t e + (t - z) dp, stays
+        # well conditioned in float32 however far the disc is from the camera.  What depends on the
+        # disc alone is computed once per disc.
+        z = p[:, 2]
+        dpx, dpy = p[:, 0] / z, p[:, 1] / z
+        uc, vc = fx * dpx + cx, fy * dpy + cy
+        nx, ny = nrm[:, 0].contiguous(), nrm[:, 1].contiguous()
+        n_dp = nx * dpx + ny * dpy + nrm[:, 2]
+        r2 = r * r
+        c0p = c0 - gx0
+        r0p = (r0 - gy0) * gw
         out = []
         for a, e in zip(cuts[:-1], cuts[1:]):
             cnt = count[a:e]
@@ -471,29 +506,23 @@ class SurfelRenderer(Renderer):
             first = torch.cumsum(cnt, 0) - cnt
             local = torch.arange(disc.numel(), device=p.device) - torch.repeat_interleave(first, cnt)
             wd = cw[disc]
-            px = c0[disc] + local % wd
-            py = r0[disc] + torch.div(local, wd, rounding_mode="floor")
-            pd, nd_, rd = p[disc], nrm[disc], r[disc]
-            # Ray d = dp + e through the pixel centre, dp = (x/z, y/z, 1) through the disc's centre and
-            # e = ((u - u_c)/fx, (v - v_c)/fy, 0): the offset from the centre, t e + (t - z) dp, stays
-            # well conditioned in float32 however far the disc is from the camera.
-            z = pd[:, 2]
-            dpx, dpy = pd[:, 0] / z, pd[:, 1] / z
-            ex = (px.to(z.dtype) - (fx * dpx + cx)) / fx
-            ey = (py.to(z.dtype) - (fy * dpy + cy)) / fy
-            n_dp = nd_[:, 0] * dpx + nd_[:, 1] * dpy + nd_[:, 2]
-            n_e = nd_[:, 0] * ex + nd_[:, 1] * ey
-            n_d = n_dp + n_e
+            col = local % wd
+            row = torch.div(local, wd, rounding_mode="floor")
+            ex = ((c0[disc] + col).to(z.dtype) - uc[disc]) / fx
+            ey = ((r0[disc] + row).to(z.dtype) - vc[disc]) / fy
+            zd, ndp = z[disc], n_dp[disc]
+            n_e = nx[disc] * ex + ny[disc] * ey
+            n_d = ndp + n_e
             ok = n_d < 0  # the normal faces the camera: a hit in front needs n . d < 0
             n_d = torch.where(ok, n_d, torch.full_like(n_d, -1.0))
-            t = z * n_dp / n_d
-            dt = -z * n_e / n_d
-            ox = t * ex + dt * dpx
-            oy = t * ey + dt * dpy
-            q = (ox * ox + oy * oy + dt * dt) / (rd * rd)
+            t = zd * ndp / n_d
+            dt = -zd * n_e / n_d
+            ox = t * ex + dt * dpx[disc]
+            oy = t * ey + dt * dpy[disc]
+            q = (ox * ox + oy * oy + dt * dt) / r2[disc]
             ok &= (q <= 1.0) & (t > NEAR_M)
             keep = torch.nonzero(ok).squeeze(1)
-            pix = (py - gy0) * gw + (px - gx0)
+            pix = r0p[disc] + row * gw + c0p[disc] + col
             out.append((pix[keep], t[keep], q[keep], disc[keep]))
         if not out:
             empty = torch.zeros(0, device=p.device)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 
 import numpy as np
+import pytest
 
 import reconstruct.count as count_pkg
 from bench.perf import count as perf_count
@@ -56,3 +57,37 @@ def test_fingerprint_hashes_a_rewritten_file_again(tmp_path):
     (tmp_path / "a.json").write_text('{"x": 20, "date": "today"}')  # another size: whatever the clock
     assert fingerprint.hash_tree(tmp_path, known)["a.json"] != first["a.json"]
     assert fingerprint.hash_tree(tmp_path) == fingerprint.hash_tree(tmp_path, known)
+
+
+def test_metric_bias_perturbations_move_each_camera_in_its_own_frame():
+    from bench.perf import metric_bias
+    from reconstruct import camera as cam
+
+    true = np.stack([cam.look_at([0.3 * np.cos(a), 0.3 * np.sin(a), 0.1], [0, 0, 0]) for a in range(4)])
+    got = dict(metric_bias.perturbations(true))
+    assert len(got) == 1 + 3 * len(metric_bias.SHIFTS_MM) + len(metric_bias.ROLLS_DEG) + len(
+        metric_bias.NOISE_SCALES
+    )
+    for i, T in enumerate(got["lateral x +0.10 mm"]):  # centre 0.1 mm along the camera's own x axis
+        np.testing.assert_allclose(T[:3, 3] - true[i, :3, 3], 1e-4 * true[i, :3, 0], atol=1e-15)
+        np.testing.assert_allclose(T[:3, :3], true[i, :3, :3])
+    for i, T in enumerate(got["axial -0.30 mm"]):
+        np.testing.assert_allclose(T[:3, 3] - true[i, :3, 3], -3e-4 * true[i, :3, 2], atol=1e-15)
+    for i, T in enumerate(got["roll +0.05 deg"]):  # same centre and optical axis, x axis turned 0.05 deg
+        np.testing.assert_allclose(T[:3, 3], true[i, :3, 3])
+        np.testing.assert_allclose(T[:3, 2], true[i, :3, 2], atol=1e-15)
+        assert np.degrees(np.arccos(np.clip(T[:3, 0] @ true[i, :3, 0], -1, 1))) == pytest.approx(
+            0.05, rel=1e-6
+        )
+
+
+def test_metric_bias_margin_is_how_much_the_best_beats_the_truth():
+    from bench.perf import metric_bias
+
+    rows = [{"poses": "true poses", **dict.fromkeys(metric_bias.SCORES, 1.0)}, {"poses": "x"}]
+    rows[1].update({k: (0.8 if metric_bias.LOWER_IS_BETTER[k] else 1.2) for k in metric_bias.SCORES})
+    best = metric_bias.best_poses(rows)
+    for k in metric_bias.SCORES:
+        assert best[k]["poses"] == "x" and best[k]["margin"] == pytest.approx(0.2)
+    rows[1].update({k: (1.3 if metric_bias.LOWER_IS_BETTER[k] else 0.7) for k in metric_bias.SCORES})
+    assert all(b["true_is_best"] and b["margin"] == 0 for b in metric_bias.best_poses(rows).values())
