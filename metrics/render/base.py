@@ -28,6 +28,7 @@ only the windows of :meth:`Renderer.render_patches`.
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -277,6 +278,51 @@ class Renderer:
         """
         full = self._render_view(cloud, K, T, w, h, exclude_label)
         return [crop_window(full, int(x), int(y), int(s)) for (x, y), s in zip(centres, half_sizes)]
+
+
+def box_is_live(box: tuple[int, int, int, int]) -> bool:
+    """Whether a clipped box ``(x0, x1, y0, y1)`` (inclusive) holds at least one pixel."""
+    return box[0] <= box[1] and box[2] <= box[3]
+
+
+def pad_window(win: Render | None, x: int, y: int, s: int, box: tuple[int, int, int, int]) -> Render:
+    """The (2s + 1)-square window centred at pixel (x, y), empty outside its clipped ``box``.
+
+    ``win`` is the render of ``box`` (``(x0, x1, y0, y1)``, inclusive); None leaves the whole window
+    empty.
+    """
+    side = 2 * s + 1
+    rgb = np.zeros((side, side, 3), np.uint8)
+    depth = np.zeros((side, side), np.float32)
+    if win is not None:
+        x0, _, y0, _ = box
+        oy, ox = y0 - (y - s), x0 - (x - s)
+        rgb[oy : oy + win.rgb.shape[0], ox : ox + win.rgb.shape[1]] = win.rgb
+        depth[oy : oy + win.rgb.shape[0], ox : ox + win.rgb.shape[1]] = win.depth
+    return Render(rgb, depth)
+
+
+def render_windows(
+    centres: np.ndarray,
+    half_sizes: np.ndarray,
+    w: int,
+    h: int,
+    render_boxes: Callable[[list[tuple[int, int, int, int]]], list[Render]],
+) -> list[Render]:
+    """The windows of :meth:`Renderer.render_patches` from a back end that renders pixel boxes.
+
+    Each window is clipped to the w x h image (``(x0, x1, y0, y1)``, inclusive); ``render_boxes``
+    renders the boxes that hold a pixel, in one call, and each render is padded back to its square
+    (:func:`pad_window`), empty outside the image.
+    """
+    windows = list(zip(centres.tolist(), half_sizes.tolist()))
+    boxes = [(max(x - s, 0), min(x + s, w - 1), max(y - s, 0), min(y + s, h - 1)) for (x, y), s in windows]
+    live = [b for b in boxes if box_is_live(b)]
+    rendered = iter(render_boxes(live) if live else [])
+    return [
+        pad_window(next(rendered) if box_is_live(box) else None, x, y, s, box)
+        for ((x, y), s), box in zip(windows, boxes)
+    ]
 
 
 def crop_image(image: np.ndarray, x: int, y: int, s: int) -> np.ndarray:

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer
+from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, render_windows
 from metrics.render.blocks import BlockBounds, block_bounds, blocks_hitting, box_corners, morton_order
 from reconstruct.camera import invert
 from reconstruct.check import InputError
@@ -86,28 +86,6 @@ def _centre_test_implied(rect: tuple[int, int, int, int], k: int, w: int, h: int
         and 2 * (x0 + gw) <= 2 * w + k - 1
         and 2 * (y0 + gh) <= 2 * h + k - 1
     )
-
-
-def _is_live(box: tuple[int, int, int, int]) -> bool:
-    """Whether a clipped box ``(x0, x1, y0, y1)`` (inclusive) holds at least one pixel."""
-    return box[0] <= box[1] and box[2] <= box[3]
-
-
-def _pad_window(win: Render | None, x: int, y: int, s: int, box: tuple[int, int, int, int]) -> Render:
-    """The (2s + 1)-square window centred at pixel (x, y), empty outside its clipped ``box``.
-
-    ``win`` is the render of ``box`` (``(x0, x1, y0, y1)``, inclusive); None leaves the whole window
-    empty.
-    """
-    side = 2 * s + 1
-    rgb = np.zeros((side, side, 3), np.uint8)
-    depth = np.zeros((side, side), np.float32)
-    if win is not None:
-        x0, _, y0, _ = box
-        oy, ox = y0 - (y - s), x0 - (x - s)
-        rgb[oy : oy + win.rgb.shape[0], ox : ox + win.rgb.shape[1]] = win.rgb
-        depth[oy : oy + win.rgb.shape[0], ox : ox + win.rgb.shape[1]] = win.depth
-    return Render(rgb, depth)
 
 
 def _projection_box(
@@ -371,21 +349,11 @@ class SplatRenderer(Renderer):
         windows' bounding box, and the minimum filter and decoding run on each window alone.
         """
         data = self.device_cloud(cloud)
-        windows = list(zip(centres.tolist(), half_sizes.tolist()))
-        # window boxes clipped to the image: x0, x1, y0, y1 (inclusive); empty when x0 > x1
-        boxes = [
-            (max(x - s, 0), min(x + s, w - 1), max(y - s, 0), min(y + s, h - 1)) for (x, y), s in windows
-        ]
-        live = [b for b in boxes if _is_live(b)]
-        wins = iter(
-            self._render_boxes(data, K, T, w, h, live, self._cull(data, K, T, live), exclude_label)
-            if live
-            else []
-        )
-        return [
-            _pad_window(next(wins) if _is_live(box) else None, x, y, s, box)
-            for ((x, y), s), box in zip(windows, boxes)
-        ]
+
+        def render_boxes(live):
+            return self._render_boxes(data, K, T, w, h, live, self._cull(data, K, T, live), exclude_label)
+
+        return render_windows(centres, half_sizes, w, h, render_boxes)
 
     # -- culling
 

@@ -48,7 +48,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer
+from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, render_windows
 from metrics.render.blocks import block_bounds, blocks_hitting, box_corners, morton_order
 from metrics.render.splat import torch_threads
 from reconstruct.camera import invert
@@ -348,24 +348,10 @@ class SurfelRenderer(Renderer):
         exclude_label: int | None,
     ) -> list[Render]:
         """The windows of :meth:`Renderer.render_patches`, testing only discs that can reach them."""
-        side = [2 * int(s) + 1 for s in half_sizes]
-        boxes = [
-            (max(x - s, 0), min(x + s, w - 1), max(y - s, 0), min(y + s, h - 1))
-            for (x, y), s in zip(centres.tolist(), half_sizes.tolist())
-        ]
-        live = [b for b in boxes if b[0] <= b[1] and b[2] <= b[3]]
-        rendered = iter(self._render_boxes(self.device_surfels(cloud), K, T, live, exclude_label))
-        out = []
-        for (x, y), s, box, n in zip(centres.tolist(), half_sizes.tolist(), boxes, side):
-            rgb = np.zeros((n, n, 3), np.uint8)
-            depth = np.zeros((n, n), np.float32)
-            if box[0] <= box[1] and box[2] <= box[3]:
-                win = next(rendered)
-                oy, ox = box[2] - (y - s), box[0] - (x - s)
-                rgb[oy : oy + win.rgb.shape[0], ox : ox + win.rgb.shape[1]] = win.rgb
-                depth[oy : oy + win.rgb.shape[0], ox : ox + win.rgb.shape[1]] = win.depth
-            out.append(Render(rgb, depth))
-        return out
+        data = self.device_surfels(cloud)
+        return render_windows(
+            centres, half_sizes, w, h, lambda live: self._render_boxes(data, K, T, live, exclude_label)
+        )
 
     def _render_boxes(self, data: DeviceSurfels, K, T, boxes, exclude_label) -> list[Render]:
         """Render pixel boxes ``(x0, x1, y0, y1)`` (inclusive, inside the image) into one buffer over
