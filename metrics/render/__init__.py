@@ -37,7 +37,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
         "registry": ["BACKENDS", "RENDERERS", "get_renderer"],
         "reference": ["NumpyRenderer"],
         "blocks": ["BlockBounds", "block_bounds", "blocks_hitting", "box_corners", "morton_order"],
-        "splat": ["SPLAT_BLOCK", "SplatRenderer", "torch_threads"],
+        "splat": ["SPLAT_BLOCK", "SplatRenderer", "torch_device", "torch_threads"],
         "surfel": ["SurfelConfig", "SurfelRenderer", "Surfels", "surfels"],
         "osmesa": ["OSMESA_SUBPIXEL_SHIFT_PX", "OsmesaRenderer", "osmesa_sample_buffers"],
         "gl": ["import_pyrender", "offscreen_renderer", "release"],

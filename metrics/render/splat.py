@@ -57,6 +57,22 @@ def torch_threads(n: int | None):
         torch.set_num_threads(before)
 
 
+def torch_device(device: str) -> torch.device:
+    """The torch device named ``device`` ("cpu", "cuda", "cuda:1", ...), refused in one line
+    (:class:`InputError`) when torch cannot parse it or when CUDA is asked for without a GPU."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise InputError(
+            f"device must be a torch device such as 'cpu' or 'cuda'; got {device!r} ({exc})"
+        ) from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(
+            f"device {device!r} requested but torch.cuda.is_available() is False (CPU torch build or no GPU)"
+        )
+    return dev
+
+
 SPLAT_BLOCK = 256
 """Points per culling block of the splat renderer (consecutive points in Morton order)."""
 
@@ -151,18 +167,7 @@ class SplatRenderer(Renderer):
 
     def __init__(self, point_size: int = 1, device: str = "cpu"):
         super().__init__(point_size)
-        try:
-            dev = torch.device(device)
-        except (RuntimeError, TypeError) as exc:
-            raise InputError(
-                f"device must be a torch device such as 'cpu' or 'cuda'; got {device!r} ({exc})"
-            ) from None
-        if dev.type == "cuda" and not torch.cuda.is_available():
-            raise InputError(
-                f"device {device!r} requested but torch.cuda.is_available() is False "
-                "(CPU torch build or no GPU)"
-            )
-        self.device = dev
+        self.device = torch_device(device)
 
     def __repr__(self) -> str:
         return f"SplatRenderer(point_size={self.point_size}, device={str(self.device)!r})"

@@ -50,7 +50,7 @@ from scipy.spatial import cKDTree
 
 from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, render_windows
 from metrics.render.blocks import block_bounds, blocks_hitting, box_corners, morton_order
-from metrics.render.splat import torch_threads
+from metrics.render.splat import torch_device, torch_threads
 from reconstruct.camera import invert
 from reconstruct.check import InputError
 
@@ -257,18 +257,7 @@ class SurfelRenderer(Renderer):
             )
         if not isinstance(config, SurfelConfig):
             raise InputError(f"config must be a SurfelConfig; got {type(config).__name__}")
-        try:
-            dev = torch.device(device)
-        except (RuntimeError, TypeError) as exc:
-            raise InputError(
-                f"device must be a torch device such as 'cpu' or 'cuda'; got {device!r} ({exc})"
-            ) from None
-        if dev.type == "cuda" and not torch.cuda.is_available():
-            raise InputError(
-                f"device {device!r} requested but torch.cuda.is_available() is False "
-                "(CPU torch build or no GPU)"
-            )
-        self.device = dev
+        self.device = torch_device(device)
         self.config = config
         self._last = None  # the last camera's hits (see _hit_list)
 

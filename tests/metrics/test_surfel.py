@@ -266,7 +266,7 @@ def test_thinned_cloud_still_covers_the_seeds(tiny_panicle):
     thin = r.render(prepare_cloud(pts[keep], cols[keep], None, vp[keep]), None, Kl, p.poses[view], w, h)
     covered_full = (full & mask).sum()
     assert covered_full > 0.9 * mask.sum()
-    # the default (4th neighbour, made for dense clouds) keeps 94.97 % of it here (docs/notes/rendering.md)
+    # the default (4th neighbour, made for dense clouds) sits just under 95 % here (docs/notes/rendering.md)
     assert ((thin.depth > 0) & full & mask).sum() >= 0.94 * covered_full
     r5 = SurfelRenderer(config=SurfelConfig(radius_k=5))
     full5 = r5.render(prepare_cloud(pts, cols, None, vp), None, Kl, p.poses[view], w, h).depth > 0
