@@ -26,16 +26,24 @@ def colmap(args: argparse.Namespace) -> int:
         scale=args.scale,
         rig=args.rig,
         right_dir=args.right_images,
+        masks_dir=args.masks,
+        field_of_view=args.field_of_view,
         progress_factory=lambda n: progress(n, "import colmap"),
     )
     kind = "monocular" if res.calib.monocular else f"stereo, baseline {res.calib.baseline * 1000:.1f} mm"
     skipped = (
         f"; {res.skipped_images} unregistered images in {args.images} skipped" if res.skipped_images else ""
     )
+    undist = (
+        f"; {res.camera_model} camera undistorted to pinhole ({args.field_of_view} field of view)"
+        if res.camera_model not in ("PINHOLE", "SIMPLE_PINHOLE")
+        else ""
+    )
+    masks = "; object masks in object/" if res.masks else ""
     table = f"; added to {Path(args.out).parent / 'panicles.csv'}" if res.added_to_table else ""
     print(
         f"wrote {res.folder}: {len(res.frame_ids)} frames "
-        f"({kind}, {res.calib.width}x{res.calib.height}){skipped}{table}"
+        f"({kind}, {res.calib.width}x{res.calib.height}){undist}{masks}{skipped}{table}"
     )
     if res.calib.monocular:
         print(

@@ -293,13 +293,14 @@ def add_import_colmap(im_sub) -> None:
     ic = im_sub.add_parser(
         "colmap",
         help="a COLMAP sparse model (.bin or .txt) + its images -> DATASET/ID",
-        description="Poses (camera-to-world), calib.json and left/<id>.png from an undistorted "
-        "(PINHOLE / SIMPLE_PINHOLE) COLMAP model; frame ids are the image names' stems.",
+        description="Poses (camera-to-world), calib.json and left/<id>.png from a COLMAP model (read with "
+        "pycolmap); a distorted camera (SIMPLE_RADIAL, RADIAL, OPENCV, FULL_OPENCV) is undistorted to a "
+        "pinhole one with OpenCV. Frame ids are the image names' stems.",
     )
     ic.add_argument(
         "model",
         metavar="MODEL_DIR",
-        help="folder with cameras.bin + images.bin (or cameras.txt + images.txt)",
+        help="folder with cameras, images and points3D (.bin or .txt; rigs and frames of COLMAP >= 3.12 too)",
     )
     ic.add_argument(
         "images", metavar="IMAGES_DIR", help="the images the model was made from (COLMAP's --image_path)"
@@ -321,6 +322,19 @@ def add_import_colmap(im_sub) -> None:
     )
     ic.add_argument(
         "--right-images", metavar="DIR", help="right images, named like the left ones (with --rig)"
+    )
+    ic.add_argument(
+        "--masks",
+        metavar="DIR",
+        help="object masks (nonzero = object) named <stem>.png, NAME.png or NAME; undistorted like the "
+        "images into object/<id>.png",
+    )
+    ic.add_argument(
+        "--field-of-view",
+        choices=("full", "crop"),
+        default="full",
+        help="for a distorted camera: keep every photo pixel (full, default; black borders) or only "
+        "pixels with photo content (crop)",
     )
 
 

@@ -26,15 +26,16 @@ import numpy as np
 
 from reconstruct.check import DatasetError
 from reconstruct.io.colmap_model import (
+    ColmapCamera,
     ColmapImage,
     ColmapModel,
-    colmap_K,
     colmap_T_world_cam,
     read_colmap_model,
 )
 from reconstruct.io.dataset import read_panicle_table, validate_panicle
 from reconstruct.io.files import progress_bar, staged_folder, write_json, write_png, write_text
 from reconstruct.io.formats import Calibration, read_calib, read_png_header, write_poses
+from reconstruct.io.undistort import Undistortion, undistortion
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +54,10 @@ class ColmapImport:
     """Image files in the images folder that the model does not register (not imported)."""
     added_to_table: bool
     """True when the panicle was appended to an existing ``panicles.csv``."""
+    camera_model: str = "PINHOLE"
+    """The model's COLMAP camera model; anything but a pinhole one was undistorted."""
+    masks: bool = False
+    """True when object masks were written (``object/<id>.png``)."""
 
 
 def import_colmap(
@@ -63,19 +68,24 @@ def import_colmap(
     scale: float = 1.0,
     rig: Path | str | None = None,
     right_dir: Path | str | None = None,
+    masks_dir: Path | str | None = None,
+    field_of_view: str = "full",
     progress_factory: Callable[[int], object] | None = None,
 ) -> ColmapImport:
     """Write the panicle folder ``out`` (``DATASET/ID``) from a COLMAP sparse model.
 
-    Frame ids are the image names' stems, sorted by name; ``left/<id>.png`` is the image copied
-    (PNG) or converted (anything else, via OpenCV).  Everything is read and checked before the
-    folder is staged, and the folder appears whole or not at all.
+    Frame ids are the image names' stems, sorted by name.  With a pinhole camera
+    (``SIMPLE_PINHOLE``, ``PINHOLE``) ``left/<id>.png`` is the image copied (PNG) or converted
+    (anything else, via OpenCV); with a distorted one (``SIMPLE_RADIAL``, ``RADIAL``, ``OPENCV``,
+    ``FULL_OPENCV``) it is the image undistorted to the pinhole camera written to ``calib.json``
+    (:mod:`reconstruct.io.undistort`).  Everything is read and checked before the folder is
+    staged, and the folder appears whole or not at all.
 
     Parameters
     ----------
     model_dir : Path or str
-        Folder with cameras + images (.bin or .txt) of an undistorted (PINHOLE / SIMPLE_PINHOLE)
-        model; every image shares one set of intrinsics.
+        A COLMAP sparse model folder (binary or text, read with pycolmap); every registered image
+        shares one camera (or cameras with identical parameters).
     images_dir : Path or str
         The images the model was made from (COLMAP's ``--image_path``): image ``NAME`` of the
         model is ``images_dir/NAME``.
@@ -85,27 +95,39 @@ def import_colmap(
         Metres per model unit; multiplies the camera centres (default 1: the model is metric).
     rig : Path or str, optional
         A stereo ``calib.json`` (metres) of the rig whose left camera the model registered: its
-        K_left, K_right and T_left_right are used.  None: a monocular calibration (``T_left_right`` null).
+        K_left, K_right and T_left_right are used (pinhole models only).  None: a monocular
+        calibration (``T_left_right`` null).
     right_dir : Path or str, optional
         With ``rig``: the right images, named like the left ones (same file name).
+    masks_dir : Path or str, optional
+        Object masks of the images (nonzero = object), one per registered image, named
+        ``<stem>.png``, ``NAME.png`` (COLMAP's convention) or ``NAME``; written, undistorted like
+        the images (nearest neighbour), as ``object/<id>.png`` (uint8, 0 or 255).
+    field_of_view : str
+        ``full`` (default: every photo pixel kept, black borders) or ``crop`` (only pixels with
+        photo content) for a distorted camera (:data:`reconstruct.io.undistort.FIELDS_OF_VIEW`).
     progress_factory : callable, optional
         ``f(total)`` returning a progress bar (``update(1)`` per image, ``close()``).
 
     Returns
     -------
     ColmapImport
-        The folder, its frame ids and calibration, the unregistered images skipped, and whether
-        the panicle was added to the dataset's ``panicles.csv``.
+        The folder, its frame ids and calibration, the unregistered images skipped, whether the
+        panicle was added to the dataset's ``panicles.csv``, the camera model, and whether object
+        masks were written.
     """
     model_dir, images_dir, out = Path(model_dir), Path(images_dir), Path(out)
     _check_arguments(scale, rig, right_dir)
-    plan = _plan_import(model_dir, images_dir, scale, rig, right_dir)
+    plan = _plan_import(model_dir, images_dir, scale, rig, right_dir, masks_dir, field_of_view)
     with staged_folder(out, action="import") as tmp, progress_bar(progress_factory, plan.steps) as bar:
         for sub, srcs, what in (("left", plan.left, plan.left_what), ("right", plan.right, plan.right_what)):
-            _copy_images(tmp / sub, plan.ids, srcs, plan.size, what, bar)
+            _copy_images(tmp / sub, plan.ids, srcs, plan.undistort, what, bar)
+        _write_masks(tmp / "object", plan.ids, plan.masks, plan.undistort, plan.left_what, bar)
         _write_metadata(tmp, out, plan.calib, plan.ids, plan.poses, plan.source)
     added = _register_or_remove(out)
-    return ColmapImport(out, tuple(plan.ids), plan.calib, plan.skipped, added)
+    return ColmapImport(
+        out, tuple(plan.ids), plan.calib, plan.skipped, added, plan.camera.model, bool(plan.masks)
+    )
 
 
 # ------------------------------------------------------------------ steps of the import
@@ -121,14 +143,18 @@ class _ImportPlan:
     """The image file of each frame."""
     right: list[Path]
     """The right image file of each frame (empty for a monocular import)."""
-    size: tuple[int, int]
-    """(height, width) of every image."""
+    masks: list[Path]
+    """The object mask file of each frame (empty without ``--masks``)."""
+    camera: ColmapCamera
+    """The model's (shared) camera."""
+    undistort: Undistortion
+    """How the images are resampled to the pinhole camera of ``calib`` (not at all for pinhole models)."""
     calib: Calibration
     """The panicle's ``calib.json``."""
     poses: np.ndarray
     """(n, 4, 4) float64 camera-to-world poses, metres."""
     source: dict
-    """``poses.json``'s ``source``: the model and images folders and the scale."""
+    """``poses.json``'s ``source``: the model and images folders, the scale and the camera."""
     skipped: int
     """Image files of the images folder that the model does not register."""
     left_what: str
@@ -137,32 +163,62 @@ class _ImportPlan:
     """Likewise for the right images (the rig's ``calib.json``)."""
 
     @property
+    def size(self) -> tuple[int, int]:
+        """(height, width) of every image."""
+        return self.undistort.size
+
+    @property
     def steps(self) -> int:
-        """Progress steps of the import: one per image copied."""
-        return len(self.ids) * (2 if self.right else 1)
+        """Progress steps of the import: one per image or mask written."""
+        return len(self.ids) * (2 if self.right else 1) + len(self.masks)
 
 
 def _plan_import(
-    model_dir: Path, images_dir: Path, scale: float, rig: Path | str | None, right_dir: Path | str | None
+    model_dir: Path,
+    images_dir: Path,
+    scale: float,
+    rig: Path | str | None,
+    right_dir: Path | str | None,
+    masks_dir: Path | str | None,
+    field_of_view: str,
 ) -> _ImportPlan:
     """Read the model, its images and the calibration, and check them (:class:`_ImportPlan`)."""
     model = read_colmap_model(model_dir)
-    cams_file = model.source.with_name("cameras" + model.source.suffix)
-    K, size = _shared_camera(model, cams_file)
+    cams_file = _cameras_file(model_dir)
+    camera = _shared_camera(model, cams_file)
+    und = undistortion(camera, cams_file, field_of_view=field_of_view)
     if not images_dir.is_dir():
         raise DatasetError(f"{images_dir}: images folder not found")
-    images = sorted(model.images, key=lambda im: im.name)
+    images = list(model.images)
     ids = _frame_ids(model, images)
     sources = [_model_image(images_dir, im, model) for im in images]
-    calib, rights = _calibration(rig, right_dir, images, K, size, cams_file)
+    if rig is not None and und.resamples:
+        raise DatasetError(
+            f"{cams_file}: a stereo import (--rig) needs an undistorted model (PINHOLE or SIMPLE_PINHOLE); "
+            f"camera {camera.camera_id} is {camera.model}"
+        )
+    calib, rights = _calibration(rig, right_dir, images, und.K, und.size, cams_file)
+    masks = [] if masks_dir is None else _mask_files(Path(masks_dir), images)
     skipped = _unregistered_images(images_dir, sources)
     poses = np.stack([colmap_T_world_cam(im, scale) for im in images])
     source = {
         "colmap_model": str(model_dir.resolve()),
         "images": str(images_dir.resolve()),
         "scale_m_per_unit": scale,
+        "camera_model": camera.model,
+        "camera_params": list(camera.params),
+        "undistorted": und.resamples,
+        "field_of_view": field_of_view if und.resamples else None,
     }
-    return _ImportPlan(ids, sources, rights, size, calib, poses, source, skipped, str(cams_file), str(rig))
+    return _ImportPlan(
+        ids, sources, rights, masks, camera, und, calib, poses, source, skipped, str(cams_file), str(rig)
+    )
+
+
+def _cameras_file(model_dir: Path) -> Path:
+    """The model's cameras file (``cameras.bin`` or ``cameras.txt``), named in messages."""
+    binary = model_dir / "cameras.bin"
+    return binary if binary.is_file() else model_dir / "cameras.txt"
 
 
 def _check_arguments(scale: float, rig: Path | str | None, right_dir: Path | str | None) -> None:
@@ -175,25 +231,31 @@ def _check_arguments(scale: float, rig: Path | str | None, right_dir: Path | str
         )
 
 
-def _shared_camera(model: ColmapModel, cams_file: Path) -> tuple[np.ndarray, tuple[int, int]]:
-    """``(K (3, 3), (height, width))`` of the one camera every registered image uses.
+def _shared_camera(model: ColmapModel, cams_file: Path) -> ColmapCamera:
+    """The one camera every registered image uses.
 
-    Several COLMAP cameras are accepted when their intrinsics agree (to 1e-9);
+    Several COLMAP cameras are accepted when model, size and parameters agree (to 1e-9);
     a panicle has one camera matrix.
     """
     used = sorted({im.camera_id for im in model.images})
-    Ks = {cid: colmap_K(model.cameras[cid], cams_file) for cid in used}
-    sizes = {cid: (model.cameras[cid].height, model.cameras[cid].width) for cid in used}
-    c0 = used[0]
-    for cid in used[1:]:
-        if sizes[cid] != sizes[c0] or not np.allclose(Ks[cid], Ks[c0], rtol=1e-9, atol=1e-9):
+    missing = [cid for cid in used if cid not in model.cameras]
+    if missing:
+        raise DatasetError(f"{cams_file}: camera {missing[0]} used by the images is not defined")
+    cams = [model.cameras[cid] for cid in used]
+    c0 = cams[0]
+    for c in cams[1:]:
+        same = (c.model, c.width, c.height) == (c0.model, c0.width, c0.height) and np.allclose(
+            c.params, c0.params, rtol=1e-9, atol=1e-9
+        )
+        if not same:
             raise DatasetError(
-                f"{cams_file}: the images use {len(used)} cameras with different intrinsics "
-                f"(camera {c0} and camera {cid}); "
+                f"{cams_file}: the images use {len(used)} cameras that differ "
+                f"(camera {c0.camera_id}: {c0.model} {c0.width}x{c0.height}, "
+                f"camera {c.camera_id}: {c.model} {c.width}x{c.height}); "
                 "a panicle has one camera matrix: run COLMAP with one shared camera "
                 "(feature_extractor --ImageReader.single_camera 1) or import each camera's images separately"
             )
-    return Ks[c0], sizes[c0]
+    return c0
 
 
 def _frame_ids(model: ColmapModel, images: list[ColmapImage]) -> list[str]:
@@ -279,7 +341,7 @@ def _unregistered_images(images_dir: Path, sources: list[Path]) -> int:
 
 
 def _copy_images(
-    folder: Path, ids: list[str], sources: list[Path], size: tuple[int, int], what: str, bar
+    folder: Path, ids: list[str], sources: list[Path], und: Undistortion, what: str, bar
 ) -> None:
     """``folder/<id>.png`` from each source image (:func:`_copy_image`), one progress step each.
 
@@ -289,17 +351,19 @@ def _copy_images(
         return
     folder.mkdir()
     for fid, src in zip(ids, sources):
-        _copy_image(src, folder / f"{fid}.png", size, what)
+        _copy_image(src, folder / f"{fid}.png", und, what)
         bar.update(1)
 
 
-def _copy_image(src: Path, dst: Path, size: tuple[int, int], what: str) -> None:
-    """Copy an 8-bit gray/RGB PNG as it is; decode anything else (JPEG, ...) and write an 8-bit RGB PNG.
+def _copy_image(src: Path, dst: Path, und: Undistortion, what: str) -> None:
+    """Copy an 8-bit gray/RGB PNG as it is when nothing is resampled; otherwise decode it (JPEG, ...),
+    undistort it (:meth:`Undistortion.image`) and write an 8-bit RGB PNG.
 
-    ``size`` is the expected (height, width); a mismatch is an error naming ``what``.
+    The image must be ``und.size`` (height, width); a mismatch is an error naming ``what``.
     """
+    size = und.size
     info = read_png_header(src)
-    if info is not None and info.bit_depth == 8 and info.colour_type in (0, 2):
+    if not und.resamples and info is not None and info.bit_depth == 8 and info.colour_type in (0, 2):
         if (info.height, info.width) != size:
             raise DatasetError(f"{src}: image is {info.width}x{info.height}, {what} says {size[1]}x{size[0]}")
         shutil.copyfile(src, dst)
@@ -309,7 +373,47 @@ def _copy_image(src: Path, dst: Path, size: tuple[int, int], what: str) -> None:
         raise DatasetError(f"{src}: cannot decode the image (corrupt, or a format OpenCV cannot read)")
     if img.shape[:2] != size:
         raise DatasetError(f"{src}: image is {img.shape[1]}x{img.shape[0]}, {what} says {size[1]}x{size[0]}")
-    write_png(dst, cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+    write_png(dst, und.image(cv2.cvtColor(img, cv2.COLOR_BGR2RGB)))
+
+
+def _mask_files(masks_dir: Path, images: list[ColmapImage]) -> list[Path]:
+    """The object mask file of each registered image: ``<stem>.png``, ``NAME.png`` or ``NAME`` in a folder."""
+    if not masks_dir.is_dir():
+        raise DatasetError(f"{masks_dir}: masks folder not found")
+    files = []
+    for im in images:
+        name = Path(im.name)
+        candidates = [masks_dir / name.with_suffix(".png"), masks_dir / f"{name}.png", masks_dir / name]
+        found = next((c for c in candidates if c.is_file()), None)
+        if found is None:
+            raise DatasetError(
+                f"{candidates[0]}: no object mask for image {im.name} "
+                f"(looked for {', '.join(c.name for c in candidates)} in {masks_dir})"
+            )
+        files.append(found)
+    return files
+
+
+def _write_masks(
+    folder: Path, ids: list[str], sources: list[Path], und: Undistortion, what: str, bar
+) -> None:
+    """``folder/<id>.png`` (uint8, 255 = object) from each mask file, undistorted like the images.
+
+    A mask that does not decode as an 8- or 16-bit image, or is not the images' size, is refused.
+    """
+    if not sources:
+        return
+    folder.mkdir()
+    h, w = und.size
+    for fid, src in zip(ids, sources):
+        m = cv2.imdecode(np.frombuffer(src.read_bytes(), dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        if m is None:
+            raise DatasetError(f"{src}: cannot decode the mask (corrupt, or a format OpenCV cannot read)")
+        if m.shape[:2] != (h, w):
+            raise DatasetError(f"{src}: mask is {m.shape[1]}x{m.shape[0]}, {what} says {w}x{h}")
+        obj = (m.reshape(h, w, -1).max(axis=2) > 0).astype(np.uint8) * 255
+        write_png(folder / f"{fid}.png", und.mask(obj))
+        bar.update(1)
 
 
 def _write_metadata(

@@ -82,7 +82,7 @@ def write_colmap_text(folder: Path, width, height, model, params, images) -> Pat
         lines.append(
             " ".join([str(iid), *(repr(float(v)) for v in q), *(repr(float(v)) for v in t), "1", name])
         )
-        lines.append("12.5 7.25 -1 3.0 4.0 17" if k % 2 else "")  # some images with keypoints, some without
+        lines.append("12.5 7.25 -1 3.0 4.0 -1" if k % 2 else "")  # some images with keypoints, some without
     (folder / "images.txt").write_text("\n".join(lines) + "\n")
     (folder / "points3D.txt").write_text("# 3D point list\n")
     return folder
@@ -99,10 +99,44 @@ def write_colmap_binary(folder: Path, width, height, model, params, images) -> P
     buf = struct.pack("<Q", len(images))
     for k, (iid, q, t, name) in enumerate(images):
         buf += struct.pack("<idddddddi", iid, *q, *t, 1) + name.encode() + b"\x00"
-        pts = [(12.5, 7.25, -1), (3.0, 4.0, 17)] if k % 2 else []
+        pts = [(12.5, 7.25, -1), (3.0, 4.0, -1)] if k % 2 else []
         buf += struct.pack("<Q", len(pts)) + b"".join(struct.pack("<ddq", *p) for p in pts)
     (folder / "images.bin").write_bytes(buf)
     (folder / "points3D.bin").write_bytes(struct.pack("<Q", 0))
+    return folder
+
+
+def write_colmap_pycolmap(
+    folder: Path, width, height, model, params, images, *, fmt="bin", points=()
+) -> Path:
+    """The model written by pycolmap itself (COLMAP >= 3.12 layout: rigs and frames too).
+
+    ``points``: ``[(xyz, rgb, [(image_id, keypoint xy), ...])]``; each observation adds a
+    keypoint to its image.
+    """
+    import pycolmap
+
+    folder.mkdir(parents=True, exist_ok=True)
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(
+        pycolmap.Camera(model=model, width=width, height=height, params=list(params), camera_id=1)
+    )
+    keypoints: dict[int, list] = {iid: [] for iid, *_ in images}
+    for k, (_, _, track) in enumerate(points):
+        for iid, xy in track:
+            keypoints[iid].append((np.asarray(xy, np.float64), k))
+    for iid, q, t, name in images:
+        w, x, y, z = q
+        pose = pycolmap.Rigid3d(pycolmap.Rotation3d(np.array([x, y, z, w])), np.asarray(t, np.float64))
+        image = pycolmap.Image(name=name, camera_id=1, image_id=iid)
+        image.points2D = pycolmap.Point2DList([pycolmap.Point2D(xy) for xy, _ in keypoints[iid]])
+        rec.add_image_with_trivial_frame(image, pose)
+    for k, (xyz, rgb, track) in enumerate(points):
+        tr = pycolmap.Track()
+        for iid, _ in track:
+            tr.add_element(iid, [j for _, j in keypoints[iid]].index(k))
+        rec.add_point3D(np.asarray(xyz, np.float64), tr, np.asarray(rgb, np.uint8))
+    (rec.write_binary if fmt == "bin" else rec.write_text)(str(folder))
     return folder
 
 
@@ -201,6 +235,12 @@ def write_colmap_text_fixture():
 def write_colmap_binary_fixture():
     """:func:`write_colmap_binary`."""
     return write_colmap_binary
+
+
+@pytest.fixture(name="write_colmap_pycolmap", scope="session")
+def write_colmap_pycolmap_fixture():
+    """:func:`write_colmap_pycolmap`."""
+    return write_colmap_pycolmap
 
 
 @pytest.fixture(name="write_coco", scope="session")

@@ -180,16 +180,19 @@ def tiny_model(tmp_path, source, colmap_entries, write_colmap_text, write_colmap
 
 
 @pytest.mark.parametrize("fmt", ["txt", "bin"])
-def test_radial_camera_model_refused(source, tmp_path, tiny_model, refused, fmt):
-    model = tiny_model(model="SIMPLE_RADIAL", fmt=fmt)
-    refused(
-        ["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
-        "SIMPLE_RADIAL",
-        tmp_path / "new",
+@pytest.mark.parametrize("model", ["OPENCV_FISHEYE", "FOV"])
+def test_fisheye_camera_model_refused(source, tmp_path, refused, fmt, model, write_colmap_pycolmap):
+    p = load_panicle(source)
+    params = (
+        [200.0, 200.0, 160.0, 120.0, 0.01, 0.0, 0.0, 0.0]
+        if model == "OPENCV_FISHEYE"
+        else [200, 200, 160, 120, 0.5]
     )
+    images = [(1, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.0), "000.png")]
+    m = write_colmap_pycolmap(tmp_path / "m", p.calib.width, p.calib.height, model, params, images, fmt=fmt)
     refused(
-        ["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
-        "colmap image_undistorter",
+        ["import", "colmap", str(m), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
+        f"uses the {model} model, which is not supported",
         tmp_path / "new",
     )
 
@@ -200,7 +203,7 @@ def test_unknown_camera_model(source, tmp_path, tiny_model, refused):
     (model / "cameras.txt").write_text(text)
     refused(
         ["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
-        "unknown camera model 'FANCY_LENS'",
+        "Camera model does not exist",
         tmp_path / "new",
     )
 
@@ -229,7 +232,7 @@ def test_corrupt_cameras_bin(source, tmp_path, tiny_model, refused, cut):
     (model / "cameras.bin").write_bytes(raw)
     refused(
         ["import", "colmap", str(model), str(source / "left"), "--out", str(tmp_path / "new" / "p")],
-        "corrupt COLMAP binary file",
+        "unknown camera model id 99" if cut == "model_id" else "corrupt COLMAP binary file",
         tmp_path / "new",
     )
 
