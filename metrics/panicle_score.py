@@ -48,11 +48,13 @@ from metrics.render import (
     Render,
     Renderer,
     get_renderer,
+    label_words,
     prepare_cloud,
 )
 from metrics.sampler import SamplerConfig, SeedSample, sample_seeds
 from metrics.seed_scores import patch_windows, score_seed
 from reconstruct.check import InputError, check_labels, shape_text
+from reconstruct.io.cloud import Tracks
 
 log = logging.getLogger(__name__)
 
@@ -221,10 +223,38 @@ def _check_inputs(
                 "leave_one_view_out needs frame_ids_of_points (the source frame index of every point)"
             )
         return P, None
-    labels = check_labels(
-        frame_ids_of_points, n_points, what="frame_ids_of_points", where=str(where), upper=n_frames
+    return P, _point_labels(frame_ids_of_points, n_points, n_frames, str(where))
+
+
+def _point_labels(frame_ids_of_points: Any, n_points: int, n_frames: int, where: str) -> np.ndarray:
+    """(n,) int64 source frame per point, or (n, w) bit words of each point's track (a
+    :class:`~reconstruct.io.cloud.Tracks`, :func:`metrics.render.label_words`)."""
+    if isinstance(frame_ids_of_points, Tracks):
+        tracks = frame_ids_of_points
+        if tracks.offsets.shape != (n_points + 1,):
+            raise InputError(
+                f"{where}: tracks cover {tracks.offsets.size - 1} points; the cloud has {n_points}"
+            )
+        if tracks.frames.size and tracks.frames.max() >= n_frames:
+            raise InputError(
+                f"{where}: tracks name frame {int(tracks.frames.max())}; the panicle has {n_frames} frames"
+            )
+        return label_words(tracks.offsets, tracks.frames, n_frames)
+    return check_labels(
+        frame_ids_of_points, n_points, what="frame_ids_of_points", where=where, upper=n_frames
     )
-    return P, labels
+
+
+def _viewpoints(labels: np.ndarray, P: np.ndarray, tracks: Any) -> np.ndarray:
+    """(n, 3) camera centre each point was seen from: its frame's, or its track's first frame's
+    (the panicle's mean camera centre for a point without any)."""
+    centres = P[:, :3, 3]
+    if labels.ndim == 1:
+        return centres[labels]
+    first = tracks.first_frame()
+    out = np.repeat(centres.mean(axis=0)[None], first.size, axis=0)
+    out[first >= 0] = centres[first[first >= 0]]
+    return out
 
 
 def _prepare_inputs(
@@ -240,7 +270,7 @@ def _prepare_inputs(
     cloud = prepare_cloud(points, colors, None)
     P, labels = _check_inputs(panicle, poses, frame_ids_of_points, len(cloud), config)
     if labels is not None:
-        cloud = PreparedCloud(cloud.points, cloud.colors, labels, P[:, :3, 3][labels])
+        cloud = PreparedCloud(cloud.points, cloud.colors, labels, _viewpoints(labels, P, frame_ids_of_points))
     return cloud, P
 
 
@@ -409,7 +439,8 @@ def score_panicle(
     ----------
     points : (n, 3) float, world frame, metres (the cloud being scored).
     colors : (n, 3) uint8 RGB (or float in [0, 1]).
-    frame_ids_of_points : (n,) int frame index (position in ``panicle.frames``) of each
+    frame_ids_of_points : (n,) int frame index (position in ``panicle.frames``), or the
+        :class:`~reconstruct.io.cloud.Tracks` (the frames that observed each point), of each
         point's source frame, or None (then leave-one-view-out is unavailable).
     panicle : a :class:`reconstruct.io.Panicle` (anything with ``frames``, ``poses``,
         ``calib``, ``has_masks``, ``load_left``, ``load_mask``, ``load_scores``).

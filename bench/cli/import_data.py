@@ -28,6 +28,7 @@ def colmap(args: argparse.Namespace) -> int:
         right_dir=args.right_images,
         masks_dir=args.masks,
         field_of_view=args.field_of_view,
+        points=args.points,
         progress_factory=lambda n: progress(n, "import colmap"),
     )
     kind = "monocular" if res.calib.monocular else f"stereo, baseline {res.calib.baseline * 1000:.1f} mm"
@@ -40,6 +41,7 @@ def colmap(args: argparse.Namespace) -> int:
         else ""
     )
     masks = "; object masks in object/" if res.masks else ""
+    masks += f"; {res.points} points with their tracks in colmap_points.ply" if res.points is not None else ""
     table = f"; added to {Path(args.out).parent / 'panicles.csv'}" if res.added_to_table else ""
     print(
         f"wrote {res.folder}: {len(res.frame_ids)} frames "

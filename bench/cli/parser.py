@@ -330,6 +330,12 @@ def add_import_colmap(im_sub) -> None:
         "images into object/<id>.png",
     )
     ic.add_argument(
+        "--points",
+        action="store_true",
+        help="also write the model's 3D points with their tracks (the frames that saw each) as "
+        "DATASET/ID/colmap_points.ply, a cloud panicle score can score with leave-one-view-out",
+    )
+    ic.add_argument(
         "--field-of-view",
         choices=("full", "crop"),
         default="full",

@@ -35,7 +35,7 @@ def score_cloud(
     ----------
     points : (n, 3) float, metres, world frame.
     colors : (n, 3) uint8 RGB.
-    frame : (n,) int source frame of each point (for the leave-one-view-out score), or None.
+    frame : (n,) int source frame of each point, or its Tracks (for the leave-one-view-out score), or None.
     poses : (m, 4, 4) camera-to-world poses to render with; None for the panicle's own.
     """
     return score_panicle(points, colors, frame, panicle, poses, score_config)

@@ -32,6 +32,8 @@ __getattr__, __dir__, __all__ = _lazy.attach(
             "Renderer",
             "crop_image",
             "crop_window",
+            "has_label",
+            "label_words",
             "prepare_cloud",
         ],
         "registry": ["BACKENDS", "RENDERERS", "get_renderer"],

@@ -68,8 +68,11 @@ class PreparedCloud:
     ----------
     points : (n, 3) float64, world frame, metres.
     colors : (n, 3) uint8 RGB.
-    labels : (n,) int64 or None, a label per point (the source frame index) that
-        ``exclude_label`` can leave out of a render (leave-one-view-out scores).
+    labels : None, (n,) int64 (one label per point: its source frame index) or (n, w) int64
+        bit words (a set of labels per point, e.g. the frames of a structure-from-motion track:
+        label ``j`` is bit ``j % 64`` of word ``j // 64``, :func:`label_words`);
+        ``exclude_label`` leaves the points that carry a label out of a render
+        (leave-one-view-out scores; :func:`has_label`).
     viewpoints : (n, 3) float64 or None, world position (metres) from which each point was seen
         (its source camera's centre); back ends that give points an orientation (``surfel``)
         turn each point's surface towards it.  None: no orientation is known.
@@ -86,9 +89,44 @@ class PreparedCloud:
         return int(self.points.shape[0])
 
 
+def label_words(offsets: Any, labels: Any, n_labels: int) -> np.ndarray:
+    """(n, ceil(n_labels / 64)) int64 bit words of per-point label sets given in CSR form.
+
+    Point ``k`` carries ``labels[offsets[k]:offsets[k + 1]]`` (each in ``[0, n_labels)``);
+    label ``j`` is bit ``j % 64`` of word ``j // 64``.  Bit words keep a set of any size in a
+    fixed number of integers, so that the back ends test membership with one shift per point.
+    """
+    offsets = np.asarray(offsets, dtype=np.int64)
+    labels = np.asarray(labels, dtype=np.int64)
+    n = offsets.size - 1
+    if labels.size and (labels.min() < 0 or labels.max() >= n_labels):
+        raise InputError(f"labels must lie in [0, {n_labels}); got range [{labels.min()}, {labels.max()}]")
+    words = np.zeros((n, max(1, -(-n_labels // 64))), dtype=np.uint64)
+    point = np.repeat(np.arange(n, dtype=np.int64), np.diff(offsets))
+    np.bitwise_or.at(
+        words, (point, labels // 64), np.left_shift(np.uint64(1), (labels % 64).astype(np.uint64))
+    )
+    return words.view(np.int64)
+
+
+def has_label(labels: Any, label: int) -> Any:
+    """(n,) bool (numpy or torch, as ``labels``): which points carry ``label``.
+
+    ``labels`` (n,): equality; (n, w) bit words (:func:`label_words`): bit ``label % 64`` of word
+    ``label // 64`` (an arithmetic shift of a negative word still leaves that bit in bit 0).
+    """
+    label = int(label)
+    if labels.ndim == 1:
+        return labels == label
+    if label // 64 >= labels.shape[1]:
+        return labels[:, 0] != labels[:, 0]  # no point carries a label beyond the words
+    return ((labels[:, label // 64] >> (label % 64)) & 1) != 0
+
+
 def prepare_cloud(points: Any, colors: Any, labels: Any = None, viewpoints: Any = None) -> PreparedCloud:
     """Validate a cloud once: ``points`` (n, 3) float metres, ``colors`` (n, 3), optional integer
-    ``labels`` (n,) and optional ``viewpoints`` (n, 3) metres (see :class:`PreparedCloud`).
+    ``labels`` (n,) or bit words (n, w) and optional ``viewpoints`` (n, 3) metres (see
+    :class:`PreparedCloud`).
 
     A :class:`PreparedCloud` passed as ``points`` (with ``colors=None``) is returned as is.
     """
@@ -97,7 +135,7 @@ def prepare_cloud(points: Any, colors: Any, labels: Any = None, viewpoints: Any 
             raise InputError("pass colors=None (and no labels) with a PreparedCloud: it carries its own")
         return points
     pts = check_points(points)
-    lab = None if labels is None else check_labels(labels, pts.shape[0])
+    lab = None if labels is None else _checked_labels(labels, pts.shape[0])
     vp = None
     if viewpoints is not None:
         vp = check_points(viewpoints, what="viewpoints")
@@ -106,6 +144,19 @@ def prepare_cloud(points: Any, colors: Any, labels: Any = None, viewpoints: Any 
                 f"viewpoints must be (n, 3) = ({pts.shape[0]}, 3), one per point; got {shape_text(vp.shape)}"
             )
     return PreparedCloud(pts, check_colors(colors, pts.shape[0]), lab, vp)
+
+
+def _checked_labels(labels: Any, n: int) -> np.ndarray:
+    """(n,) int64 labels (:func:`~reconstruct.check.check_labels`) or (n, w) int64 bit words as they are."""
+    arr = np.asarray(labels)
+    if arr.ndim == 2:
+        if arr.shape[0] != n or arr.dtype != np.int64 or arr.shape[1] < 1:
+            raise InputError(
+                f"label bit words must be (n, w) = ({n}, w >= 1) int64; got shape {shape_text(arr.shape)}, "
+                f"dtype {arr.dtype}"
+            )
+        return arr
+    return check_labels(labels, n)
 
 
 def check_exclude_label(cloud: PreparedCloud, label: int | None) -> None:
@@ -124,7 +175,7 @@ def without_label(cloud: PreparedCloud, label: int | None) -> PreparedCloud:
     """
     if label is None:
         return cloud
-    keep = cloud.labels != int(label)
+    keep = ~has_label(cloud.labels, label)
     vp = None if cloud.viewpoints is None else cloud.viewpoints[keep]
     return PreparedCloud(cloud.points[keep], cloud.colors[keep], cloud.labels[keep], vp)
 

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, render_windows
+from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, has_label, render_windows
 from metrics.render.blocks import BlockBounds, block_bounds, blocks_hitting, box_corners, morton_order
 from reconstruct.camera import invert
 from reconstruct.check import InputError
@@ -327,7 +327,7 @@ class SplatRenderer(Renderer):
             slot, keys = self._project(data, K, T, w, h, sel, rect=(gx0, gy0, gw, gh))
             if exclude_label is not None:
                 labels = data.labels if sel is None else torch.index_select(data.labels, 0, sel)
-                slot.masked_fill_(labels == int(exclude_label), 0)
+                slot.masked_fill_(has_label(labels, exclude_label), 0)
             buf.scatter_reduce_(0, slot, keys, "amin")
         grid = buf[1:].view(gh, gw)
         out = []

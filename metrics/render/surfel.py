@@ -48,7 +48,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, render_windows
+from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, has_label, render_windows
 from metrics.render.blocks import block_bounds, blocks_hitting, box_corners, morton_order
 from metrics.render.splat import torch_device, torch_threads
 from reconstruct.camera import invert
@@ -396,7 +396,9 @@ class SurfelRenderer(Renderer):
             return rgb, depth
         pix, t, q, r, index = hits
         if exclude_label is not None:
-            keep = torch.nonzero(torch.index_select(data.labels, 0, index) != int(exclude_label)).squeeze(1)
+            keep = torch.nonzero(
+                ~has_label(torch.index_select(data.labels, 0, index), exclude_label)
+            ).squeeze(1)
             pix, t, q, r, index = (torch.index_select(a, 0, keep) for a in (pix, t, q, r, index))
         dev = pix.device
         zbuf = torch.full((gh * gw,), math.inf, device=dev)

@@ -34,23 +34,92 @@ class CloudError(InputError):
     """A problem with a cloud file; ``str(err)`` is one line naming the file."""
 
 
+class Tracks(NamedTuple):
+    """The frames that observed each point of a cloud (a structure-from-motion track), in CSR form.
+
+    offsets : (n + 1,) int64; point k's frames are ``frames[offsets[k]:offsets[k + 1]]``
+        (frame indices >= 0, sorted, unique; a point may have none).
+    frames : (m,) int64 frame indices.
+
+    A cloud fused from per-frame depth has one frame per point (its ``frame``); a sparse model's
+    point is seen by several, and leave-one-view-out must leave it out of every one of them.
+    """
+
+    offsets: np.ndarray
+    frames: np.ndarray
+
+    @property
+    def pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(point, frame)`` index pairs, (m,) int64 each, sorted by point then frame."""
+        counts = np.diff(self.offsets)
+        return np.repeat(np.arange(counts.size, dtype=np.int64), counts), self.frames
+
+    def first_frame(self) -> np.ndarray:
+        """(n,) int64: each point's lowest frame index, -1 for a point without any."""
+        counts = np.diff(self.offsets)
+        out = np.full(counts.size, -1, np.int64)
+        has = counts > 0
+        out[has] = self.frames[self.offsets[:-1][has]]
+        return out
+
+
+def tracks_from_pairs(point, frame, n: int, *, where: str = "tracks") -> Tracks:
+    """:class:`Tracks` of ``n`` points from ``(point, frame)`` index pairs (any order, duplicates merged).
+
+    Raises :class:`CloudError` naming ``where`` for pairs that are not integers, a point outside
+    ``[0, n)`` or a negative frame.
+    """
+    pt, fr = np.asarray(point), np.asarray(frame)
+    if (
+        pt.shape != fr.shape
+        or pt.ndim != 1
+        or (pt.size and (pt.dtype.kind not in "iu" or fr.dtype.kind not in "iu"))
+    ):
+        raise CloudError(f"{where}: track point and frame must be two (m,) integer arrays")
+    pt, fr = pt.astype(np.int64), fr.astype(np.int64)
+    if pt.size and (pt.min() < 0 or pt.max() >= n):
+        raise CloudError(f"{where}: track point indices must lie in [0, {n}); got [{pt.min()}, {pt.max()}]")
+    if fr.size and fr.min() < 0:
+        raise CloudError(f"{where}: track frame indices must be >= 0")
+    order = np.lexsort((fr, pt))
+    pt, fr = pt[order], fr[order]
+    keep = np.ones(pt.size, bool)
+    keep[1:] = (pt[1:] != pt[:-1]) | (fr[1:] != fr[:-1])
+    pt, fr = pt[keep], fr[keep]
+    offsets = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(pt, minlength=n), out=offsets[1:])
+    return Tracks(offsets, fr)
+
+
 class Cloud(NamedTuple):
     """A coloured point cloud.
 
     points : (n, 3) float64, metres.  colors : (n, 3) uint8 RGB.
     frame : (n,) int64 source-frame index per point, or None.
+    tracks : the frames that observed each point (:class:`Tracks`), or None.  A cloud with
+        tracks has ``frame`` too: each point's first frame (-1 without any), for readers that
+        know only ``frame``.
     """
 
     points: np.ndarray
     colors: np.ndarray
     frame: np.ndarray | None
+    tracks: Tracks | None = None
+
+    @property
+    def sources(self) -> Tracks | np.ndarray | None:
+        """What leave-one-view-out leaves out of each view: the tracks when known, else ``frame``."""
+        return self.tracks if self.tracks is not None else self.frame
 
 
-def _finish(path: Path, points, colors, frame, *, require_colors: bool, allow_empty: bool = False) -> Cloud:
+def _finish(
+    path: Path, points, colors, frame, *, require_colors: bool, allow_empty: bool = False, tracks=None
+) -> Cloud:
     """Validate and convert a cloud's arrays (any of the formats) into a :class:`Cloud`.
 
     ``path`` names the file in the errors; ``colors`` None gives black points
-    unless ``require_colors``.
+    unless ``require_colors``.  ``tracks``: ``(point, frame)`` pairs or :class:`Tracks`, or None;
+    with tracks, ``frame`` is each point's first frame.
     """
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
@@ -66,6 +135,10 @@ def _finish(path: Path, points, colors, frame, *, require_colors: bool, allow_em
         cols = np.zeros((pts.shape[0], 3), np.uint8)
     else:
         cols = _colors_uint8(path, colors, pts.shape)
+    if tracks is not None:
+        pairs = tracks.pairs if isinstance(tracks, Tracks) else tracks
+        tr = tracks_from_pairs(*pairs, pts.shape[0], where=str(path))
+        return Cloud(np.ascontiguousarray(pts), np.ascontiguousarray(cols), tr.first_frame(), tr)
     fr = None if frame is None else _frame_int64(path, frame, pts.shape[0])
     return Cloud(np.ascontiguousarray(pts), np.ascontiguousarray(cols), fr)
 
@@ -107,8 +180,11 @@ def read_cloud(path: str | os.PathLike, *, require_colors: bool = True, allow_em
     """Read a ``.ply`` (ascii, binary little/big endian), ``.pcd`` (via open3d) or ``.npz`` cloud.
 
     PLY: a ``vertex`` element with x, y, z (float or double), optional red, green, blue
-    (uchar, or float in [0, 1]) and optional integer ``frame``; other properties and elements
-    are ignored.  NPZ: arrays ``points`` (n, 3), ``colors`` (n, 3) and optional ``frame`` (n,).
+    (uchar, or float in [0, 1]) and optional integer ``frame``; an optional ``track`` element
+    after it (integer ``point`` and ``frame`` per row: point ``point`` was observed by frame
+    ``frame``) gives the cloud :class:`Tracks`; other properties and elements are ignored.
+    NPZ: arrays ``points`` (n, 3), ``colors`` (n, 3), optional ``frame`` (n,), and optional
+    ``track_point`` / ``track_frame`` (m,) pairs.
 
     Parameters
     ----------
@@ -122,7 +198,7 @@ def read_cloud(path: str | os.PathLike, *, require_colors: bool = True, allow_em
     Returns
     -------
     Cloud
-        points (n, 3) float64 metres, colors (n, 3) uint8, frame (n,) int64 or None.
+        points (n, 3) float64 metres, colors (n, 3) uint8, frame (n,) int64 or None, tracks or None.
 
     Raises
     ------
@@ -135,18 +211,18 @@ def read_cloud(path: str | os.PathLike, *, require_colors: bool = True, allow_em
         raise CloudError(f"{path}: file not found")
     suffix = path.suffix.lower()
     if suffix == ".ply":
-        pts, cols, fr = _read_ply(path)
+        pts, cols, fr, tr = _read_ply(path)
     elif suffix == ".pcd":
-        pts, cols, fr = _read_pcd(path)
+        pts, cols, fr, tr = _read_pcd(path)
     elif suffix == ".npz":
-        pts, cols, fr = _read_npz(path)
+        pts, cols, fr, tr = _read_npz(path)
     else:
         raise CloudError(f"{path}: unknown cloud format {path.suffix!r} (expected .ply, .pcd or .npz)")
-    return _finish(path, pts, cols, fr, require_colors=require_colors, allow_empty=allow_empty)
+    return _finish(path, pts, cols, fr, require_colors=require_colors, allow_empty=allow_empty, tracks=tr)
 
 
 def _read_npz(path: Path):
-    """(points, colours or None, frame or None) arrays of an ``.npz`` cloud, unchecked."""
+    """(points, colours or None, frame or None, track pairs or None) of an ``.npz`` cloud, unchecked."""
     try:
         with np.load(path, allow_pickle=False) as z:
             keys = set(z.files)
@@ -156,6 +232,7 @@ def _read_npz(path: Path):
                 z["points"],
                 (z["colors"] if "colors" in keys else None),
                 (z["frame"] if "frame" in keys else None),
+                ((z["track_point"], z["track_frame"]) if {"track_point", "track_frame"} <= keys else None),
             )
     except CloudError:
         raise
@@ -176,7 +253,7 @@ def _read_pcd(path: Path):
     if pts.shape[0] == 0:
         raise CloudError(f"{path}: no points (or a PCD open3d cannot read)")
     cols = np.asarray(pcd.colors) if pcd.has_colors() else None
-    return pts, cols, None
+    return pts, cols, None, None
 
 
 # ------------------------------------------------------------------ PLY reader
@@ -190,7 +267,7 @@ PlyElement = tuple[str, int, list[PlyProperty]]
 
 
 def _read_ply(path: Path):
-    """(points, colours or None, frame or None) arrays of the ``vertex`` element of a PLY file."""
+    """(points, colours or None, frame or None, track pairs or None) of a PLY (``vertex``, ``track``)."""
     raw = path.read_bytes()
     fmt, elements, body = _ply_header(path, raw)
     names = [e[0] for e in elements]
@@ -219,7 +296,25 @@ def _read_ply(path: Path):
         if PLY_TYPES[ftype][0] == "f":
             raise CloudError(f"{path}: 'frame' must be an integer property; got {ftype}")
         fr = np.asarray(get("frame")).astype(np.int64)
-    return pts, cols, fr
+    return pts, cols, fr, _ply_tracks(path, fmt, body, elements, names)
+
+
+def _ply_tracks(path: Path, fmt: str, body: bytes, elements: list[PlyElement], names: list[str]):
+    """``(point, frame)`` int64 arrays of the ``track`` element, or None when there is none."""
+    if "track" not in names:
+        return None
+    ti = names.index("track")
+    tnames = [p[0] for p in elements[ti][2]]
+    if not {"point", "frame"} <= set(tnames):
+        raise CloudError(f"{path}: the track element needs integer 'point' and 'frame' properties")
+    for name, lt, t in elements[ti][2]:
+        if t not in PLY_TYPES or lt is not None or PLY_TYPES[t][0] == "f":
+            raise CloudError(f"{path}: track property {name!r} must be a scalar integer")
+    if fmt == "ascii":
+        table = _ply_ascii_vertices(path, body, elements, ti)
+        return tuple(table[:, tnames.index(k)].astype(np.int64) for k in ("point", "frame"))
+    arr = _ply_binary_vertices(path, body, elements, ti, ">" if fmt == "binary_big_endian" else "<")
+    return arr["point"].astype(np.int64), arr["frame"].astype(np.int64)
 
 
 def _ply_header(path: Path, raw: bytes) -> tuple[str, list[PlyElement], bytes]:
@@ -332,6 +427,7 @@ def write_ply(
     colors=None,
     frame=None,
     *,
+    tracks: Tracks | None = None,
     ascii: bool = False,
     comment: str = CLOUD_COMMENT,
     require_colors: bool = True,
@@ -354,6 +450,9 @@ def write_ply(
         Required unless ``require_colors`` is False (the scorer renders colours).
     frame : (n,) int, optional
         Source-frame index of each point (< 2**31).
+    tracks : Tracks, optional
+        The frames that observed each point: written as a ``track`` element after the vertices
+        (int ``point``, int ``frame`` per observation); ``frame`` is then each point's first frame.
     ascii : bool
         Write ``format ascii 1.0`` (``%.9g`` coordinates) instead of binary little endian.
     comment : str
@@ -369,28 +468,36 @@ def write_ply(
         ``path``.
     """
     path = Path(path)
-    cloud = _finish(path, points, colors, frame, require_colors=require_colors, allow_empty=True)
+    cloud = _finish(
+        path, points, colors, frame, require_colors=require_colors, allow_empty=True, tracks=tracks
+    )
     if cloud.frame is not None and cloud.frame.size and cloud.frame.max() >= 1 << 31:
         raise CloudError(f"{path}: frame indices exceed int32")
-    vertices = _vertex_table(cloud, with_colors=colors is not None)
-    text = _ply_header_text("ascii 1.0" if ascii else "binary_little_endian 1.0", comment, vertices)
+    tables = [("vertex", _vertex_table(cloud, with_colors=colors is not None))]
+    if cloud.tracks is not None:
+        tables.append(("track", _track_table(cloud.tracks)))
+    text = _ply_header_text("ascii 1.0" if ascii else "binary_little_endian 1.0", comment, tables)
     with atomic_path(path, mode=mode) as tmp:
         if ascii:
             with open(tmp, "w", encoding="ascii", newline="\n") as fh:
                 fh.write(text)
-                formats = [_ASCII_FORMATS[vertices.dtype[k].str] for k in vertices.dtype.names]
-                np.savetxt(fh, vertices, fmt=formats, delimiter=" ")
+                for _, table in tables:
+                    formats = [_ASCII_FORMATS[table.dtype[k].str] for k in table.dtype.names]
+                    np.savetxt(fh, table, fmt=formats, delimiter=" ")
         else:
             with open(tmp, "wb") as fh:
                 fh.write(text.encode("ascii"))
-                fh.write(vertices.tobytes())
+                for _, table in tables:
+                    fh.write(table.tobytes())
     return path
 
 
-def _ply_header_text(fmt: str, comment: str, vertices: np.ndarray) -> str:
-    """The header of a PLY file of format ``fmt`` whose vertex element is ``vertices`` (structured)."""
-    header = ["ply", f"format {fmt}", f"comment {comment}", f"element vertex {len(vertices)}"]
-    header += [f"property {_PLY_NAMES[vertices.dtype[k].str]} {k}" for k in vertices.dtype.names]
+def _ply_header_text(fmt: str, comment: str, tables: list[tuple[str, np.ndarray]]) -> str:
+    """The header of a PLY file of format ``fmt`` with ``(element name, structured rows)`` ``tables``."""
+    header = ["ply", f"format {fmt}", f"comment {comment}"]
+    for name, table in tables:
+        header.append(f"element {name} {len(table)}")
+        header += [f"property {_PLY_NAMES[table.dtype[k].str]} {k}" for k in table.dtype.names]
     header.append("end_header")
     return "\n".join(header) + "\n"
 
@@ -411,6 +518,16 @@ def _vertex_table(cloud: Cloud, *, with_colors: bool) -> np.ndarray:
         arr["red"], arr["green"], arr["blue"] = cloud.colors[:, 0], cloud.colors[:, 1], cloud.colors[:, 2]
     if cloud.frame is not None:
         arr["frame"] = cloud.frame
+    return arr
+
+
+def _track_table(tracks: Tracks) -> np.ndarray:
+    """(m,) structured ``point``, ``frame`` ``<i4`` rows of a cloud's tracks."""
+    point, frame = tracks.pairs
+    if frame.size and frame.max() >= 1 << 31:
+        raise CloudError("track frame indices exceed int32")
+    arr = np.empty(point.size, dtype=np.dtype([("point", "<i4"), ("frame", "<i4")]))
+    arr["point"], arr["frame"] = point, frame
     return arr
 
 

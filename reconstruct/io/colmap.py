@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from reconstruct.check import DatasetError
+from reconstruct.io.cloud import tracks_from_pairs, write_ply
 from reconstruct.io.colmap_model import (
     ColmapCamera,
     ColmapImage,
@@ -58,6 +59,12 @@ class ColmapImport:
     """The model's COLMAP camera model; anything but a pinhole one was undistorted."""
     masks: bool = False
     """True when object masks were written (``object/<id>.png``)."""
+    points: int | None = None
+    """Points written to ``colmap_points.ply`` (None: not asked for)."""
+
+
+POINTS_FILE = "colmap_points.ply"
+"""The model's 3D points with their tracks, written into the panicle folder with ``points=True``."""
 
 
 def import_colmap(
@@ -70,6 +77,7 @@ def import_colmap(
     right_dir: Path | str | None = None,
     masks_dir: Path | str | None = None,
     field_of_view: str = "full",
+    points: bool = False,
     progress_factory: Callable[[int], object] | None = None,
 ) -> ColmapImport:
     """Write the panicle folder ``out`` (``DATASET/ID``) from a COLMAP sparse model.
@@ -106,6 +114,11 @@ def import_colmap(
     field_of_view : str
         ``full`` (default: every photo pixel kept, black borders) or ``crop`` (only pixels with
         photo content) for a distorted camera (:data:`reconstruct.io.undistort.FIELDS_OF_VIEW`).
+    points : bool
+        Also write the model's 3D points as ``colmap_points.ply`` (metres: times ``scale``) with
+        their colours and tracks: each point's ``track`` rows name the frames that observed it,
+        so that leave-one-view-out leaves it out of every one of them
+        (:class:`reconstruct.io.cloud.Tracks`).  Points seen by no registered image are dropped.
     progress_factory : callable, optional
         ``f(total)`` returning a progress bar (``update(1)`` per image, ``close()``).
 
@@ -113,8 +126,8 @@ def import_colmap(
     -------
     ColmapImport
         The folder, its frame ids and calibration, the unregistered images skipped, whether the
-        panicle was added to the dataset's ``panicles.csv``, the camera model, and whether object
-        masks were written.
+        panicle was added to the dataset's ``panicles.csv``, the camera model, whether object
+        masks were written, and how many points.
     """
     model_dir, images_dir, out = Path(model_dir), Path(images_dir), Path(out)
     _check_arguments(scale, rig, right_dir)
@@ -124,9 +137,10 @@ def import_colmap(
             _copy_images(tmp / sub, plan.ids, srcs, plan.undistort, what, bar)
         _write_masks(tmp / "object", plan.ids, plan.masks, plan.undistort, plan.left_what, bar)
         _write_metadata(tmp, out, plan.calib, plan.ids, plan.poses, plan.source)
+        n_points = _write_points(tmp / POINTS_FILE, plan.model, plan.scale) if points else None
     added = _register_or_remove(out)
     return ColmapImport(
-        out, tuple(plan.ids), plan.calib, plan.skipped, added, plan.camera.model, bool(plan.masks)
+        out, tuple(plan.ids), plan.calib, plan.skipped, added, plan.camera.model, bool(plan.masks), n_points
     )
 
 
@@ -161,6 +175,10 @@ class _ImportPlan:
     """The file whose image size the left images must have (for the messages)."""
     right_what: str
     """Likewise for the right images (the rig's ``calib.json``)."""
+    model: ColmapModel
+    """The model read (its points and image ids)."""
+    scale: float
+    """Metres per model unit."""
 
     @property
     def size(self) -> tuple[int, int]:
@@ -211,7 +229,20 @@ def _plan_import(
         "field_of_view": field_of_view if und.resamples else None,
     }
     return _ImportPlan(
-        ids, sources, rights, masks, camera, und, calib, poses, source, skipped, str(cams_file), str(rig)
+        ids,
+        sources,
+        rights,
+        masks,
+        camera,
+        und,
+        calib,
+        poses,
+        source,
+        skipped,
+        str(cams_file),
+        str(rig),
+        model,
+        scale,
     )
 
 
@@ -414,6 +445,22 @@ def _write_masks(
         obj = (m.reshape(h, w, -1).max(axis=2) > 0).astype(np.uint8) * 255
         write_png(folder / f"{fid}.png", und.mask(obj))
         bar.update(1)
+
+
+def _write_points(path: Path, model: ColmapModel, scale: float) -> int:
+    """The model's points seen by a registered image, with their tracks as frame indices; how many."""
+    frame_of = {im.image_id: k for k, im in enumerate(model.images)}  # images are in frame order
+    pts = model.points
+    counts = np.diff(pts.track_offsets)
+    point = np.repeat(np.arange(counts.size), counts)
+    known = np.array([i in frame_of for i in pts.track_image_ids.tolist()], dtype=bool)
+    frames = np.array([frame_of.get(i, -1) for i in pts.track_image_ids.tolist()], dtype=np.int64)
+    seen = np.zeros(counts.size, bool)
+    seen[point[known]] = True
+    new_index = np.cumsum(seen) - 1
+    tracks = tracks_from_pairs(new_index[point[known]], frames[known], int(seen.sum()), where=str(path))
+    write_ply(path, pts.xyz[seen] * scale, pts.rgb[seen], tracks=tracks, mode=0o644)
+    return int(seen.sum())
 
 
 def _write_metadata(

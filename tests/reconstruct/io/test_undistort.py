@@ -15,6 +15,7 @@ import pytest
 
 from reconstruct import camera as cam
 from reconstruct.io import load_panicle
+from reconstruct.io.cloud import read_cloud
 from reconstruct.io.colmap_model import ColmapCamera
 from reconstruct.io.undistort import undistortion
 
@@ -231,3 +232,41 @@ def test_real_capture_imports_from_its_distorted_model(tmp_path):
     assert len(p.frame_ids) == 53 and (p.calib.width, p.calib.height) == (1200, 1200)
     obj = cv2.imread(str(out / "object" / f"{p.frame_ids[0]}.png"), cv2.IMREAD_UNCHANGED)
     assert 0.05 < (obj > 0).mean() < 0.95
+
+
+def test_points_written_with_their_tracks(tmp_path, write_colmap_pycolmap, source):
+    """``--points``: the model's points (times --scale) with the frames that observed each."""
+    from bench.cli import main
+
+    p = load_panicle(source)
+    images = [
+        (k + 1, (1.0, 0.0, 0.0, 0.0), (0.01 * k, 0.0, 0.0), f"{fid}.png")
+        for k, fid in enumerate(p.frame_ids[:4])
+    ]
+    # image ids 4, 2, 1 observe point 0; image 3 point 1; point 2 is seen by image 2 only
+    points = [
+        ((0.0, 0.0, 0.5), (10, 20, 30), [(4, (1.0, 2.0)), (2, (3.0, 4.0)), (1, (5.0, 6.0))]),
+        ((0.1, 0.0, 0.6), (40, 50, 60), [(3, (7.0, 8.0))]),
+        ((0.0, 0.1, 0.7), (70, 80, 90), [(2, (9.0, 1.0))]),
+    ]
+    m = write_colmap_pycolmap(
+        tmp_path / "m",
+        p.calib.width,
+        p.calib.height,
+        "PINHOLE",
+        [300.0, 300.0, 160.5, 120.5],
+        images,
+        points=points,
+    )
+    out = tmp_path / "ds" / "p"
+    assert (
+        main(
+            ["import", "colmap", str(m), str(source / "left"), "--out", str(out), "--points", "--scale", "2"]
+        )
+        == 0
+    )
+    c = read_cloud(out / "colmap_points.ply")
+    np.testing.assert_allclose(c.points, 2 * np.array([xyz for xyz, _, _ in points]), atol=1e-6)
+    np.testing.assert_array_equal(c.colors, [rgb for _, rgb, _ in points])
+    got = [c.tracks.frames[c.tracks.offsets[k] : c.tracks.offsets[k + 1]].tolist() for k in range(3)]
+    assert got == [[0, 1, 3], [2], [1]]  # frames are image ids - 1 here (names sorted like ids)
