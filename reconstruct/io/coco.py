@@ -3,8 +3,9 @@
 :func:`import_coco` writes ``masks/<id>.png`` (uint16 instance ids) and
 ``scores/<id>.json`` (confidences) of an existing panicle folder from a COCO
 instances file, matching COCO images to frames by file-name stem.  Polygons
-and RLEs are decoded with pycocotools, as the COCO API does.  Both folders
-are replaced together or not at all
+are rasterised with pycocotools, as the COCO API does, into run lengths (RLE);
+each annotation's runs are then painted into its frame's mask, so that only
+its own pixels are written.  Both folders are replaced together or not at all
 (:func:`~reconstruct.io.files.staged_subfolders`).
 """
 
@@ -63,46 +64,97 @@ def _choose_category(path: Path, categories: list, wanted: str | None) -> tuple[
     raise DatasetError(f"{path}: no category {wanted!r} (have {listing})")
 
 
-def _decode(seg, h: int, w: int, where: str) -> np.ndarray:
-    """pycocotools decoding of one segmentation (COCO API's ``annToRLE`` + ``decode``)."""
+def _pycocotools(fn: Callable, *args):
+    """``fn(*args)`` of pycocotools, without its numpy-2 deprecation warning.
+
+    pycocotools 2.0.x under numpy 2 warns "__array__ implementation doesn't accept a copy keyword".
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"__array__ implementation", category=DeprecationWarning)
+        return fn(*args)
+
+
+def _string_counts(counts: bytes, where: str) -> np.ndarray:
+    """Run lengths (int64) of a compressed COCO RLE string, decoded as pycocotools' ``rleFrString`` does.
+
+    Each run length is written in characters ``'0'``..``'o'`` of 5 bits each, least significant
+    first, bit 0x20 meaning "more follow" and bit 0x10 of the last the sign; from the fourth on, a
+    run is stored as its difference to the run two before.
+    """
+    c = np.frombuffer(counts, dtype=np.uint8).astype(np.int64) - 48
+    if c.size == 0:
+        return c
+    if c.min() < 0 or c.max() > 63:
+        raise DatasetError(f"{where}: compressed RLE counts hold characters outside COCO's '0'..'o'")
+    last = (c & 0x20) == 0
+    if not last[-1]:
+        raise DatasetError(f"{where}: compressed RLE counts end in the middle of a run length")
+    ends = np.flatnonzero(last)
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    digit = np.arange(c.size) - np.repeat(starts, ends - starts + 1)
+    if digit.max() >= 12:
+        raise DatasetError(f"{where}: compressed RLE counts hold a run length of more than 60 bits")
+    values = np.add.reduceat((c & 0x1F) << (5 * digit), starts)
+    negative = (c[ends] & 0x10) != 0
+    values[negative] -= 1 << (5 * (digit[ends][negative] + 1))
+    values[1::2] = np.cumsum(values[1::2])
+    values[2::2] = np.cumsum(values[2::2])
+    return values
+
+
+def _segmentation_counts(seg, h: int, w: int, where: str) -> np.ndarray:
+    """:func:`_counts` of a segmentation; what cannot be decoded is refused in one line."""
+    try:
+        return _counts(seg, h, w, where)
+    except DatasetError:
+        raise
+    except (TypeError, ValueError, UnicodeEncodeError) as exc:
+        raise DatasetError(f"{where}: cannot decode the segmentation ({exc})") from None
+
+
+def _counts(seg, h: int, w: int, where: str) -> np.ndarray:
+    """Run lengths (int64) of a COCO segmentation over the column-major (h, w) frame, background first.
+
+    Polygons are rasterised by pycocotools (``frPyObjects`` + ``merge``, as the COCO API's
+    ``annToRLE``), whose cost grows with the outline, not the frame; RLEs are read as they are.
+    The runs add up to ``h * w``.
+    """
     if isinstance(seg, list):
         polys = [list(map(float, p)) for p in seg]
         if not polys or any(len(p) < 6 or len(p) % 2 for p in polys):
             raise DatasetError(f"{where}: a polygon needs at least 3 (x, y) points")
-        rle = mask_utils.merge(mask_utils.frPyObjects(polys, h, w))
+        rle = _pycocotools(mask_utils.merge, _pycocotools(mask_utils.frPyObjects, polys, h, w))
+        counts = _string_counts(rle["counts"], where)
     elif isinstance(seg, dict) and "counts" in seg and "size" in seg:
         if [int(v) for v in seg["size"]] != [h, w]:
             raise DatasetError(
                 f"{where}: RLE size {seg['size']} differs from the image size [{h}, {w}] (height, width)"
             )
         if isinstance(seg["counts"], list):
-            if sum(int(c) for c in seg["counts"]) != h * w:
+            counts = np.array([int(c) for c in seg["counts"]], dtype=np.int64)
+            if counts.sum() != h * w:
                 raise DatasetError(f"{where}: uncompressed RLE counts do not sum to {h}x{w} pixels")
-            rle = mask_utils.frPyObjects(seg, h, w)
         else:
-            counts = seg["counts"]
-            rle = {"size": [h, w], "counts": counts.encode("ascii") if isinstance(counts, str) else counts}
+            raw = seg["counts"]
+            counts = _string_counts(raw.encode("ascii") if isinstance(raw, str) else bytes(raw), where)
+            if counts.sum() != h * w:
+                raise DatasetError(f"{where}: compressed RLE counts do not sum to {h}x{w} pixels")
     else:
         raise DatasetError(f"{where}: segmentation must be a polygon list or an RLE {{'size', 'counts'}}")
-    return mask_utils.decode(rle)
+    if counts.size and counts.min() < 0:
+        raise DatasetError(f"{where}: RLE counts must not be negative")
+    return counts
 
 
-def _decode_segmentation(seg, h: int, w: int, where: str) -> np.ndarray:
-    """(h, w) bool mask of a COCO segmentation: polygons, uncompressed RLE or compressed RLE."""
-    try:
-        with warnings.catch_warnings():
-            # pycocotools 2.0.x under numpy 2 warns "__array__ implementation doesn't accept a copy keyword"
-            warnings.filterwarnings(
-                "ignore", message=r"__array__ implementation", category=DeprecationWarning
-            )
-            m = _decode(seg, h, w, where)
-    except DatasetError:
-        raise
-    except (TypeError, ValueError, UnicodeEncodeError) as exc:
-        raise DatasetError(f"{where}: cannot decode the segmentation ({exc})") from None
-    if m.shape[:2] != (h, w):
-        raise DatasetError(f"{where}: decoded mask is {m.shape[1]}x{m.shape[0]}, the image is {w}x{h}")
-    return m.astype(bool)
+def _paint_runs(flat: np.ndarray, counts: np.ndarray, value: int) -> None:
+    """Set the foreground runs of ``counts`` (every second run, the first being background) in ``flat``.
+
+    ``flat`` is the frame's mask flattened column-major (COCO's order), as a view; the work grows
+    with the number of runs and the pixels they cover.
+    """
+    bounds = np.cumsum(counts)
+    for a, b in zip(bounds[0::2].tolist(), bounds[1::2].tolist()):
+        flat[a:b] = value
 
 
 def import_coco(
@@ -129,6 +181,10 @@ def import_coco(
     drawn over an earlier one where they overlap); an instance's confidence is
     its annotation's ``score`` (1.0 when absent). A frame without annotations
     gets an all-zero mask. ``iscrowd`` annotations are skipped.
+
+    Each annotation is drawn over its own runs of pixels only (see :func:`_paint_runs`), into one
+    mask per frame, so the time grows with the annotated pixels rather than with the frame size
+    times the number of annotations.
     """
     annotations, panicle_dir = Path(annotations), Path(panicle_dir)
     panicle = load_panicle(panicle_dir, require_right=False)
@@ -279,14 +335,15 @@ def _frame_mask(
         raise DatasetError(
             f"{annotations}: image {image!r} has {len(anns)} instances; a uint16 mask holds 65535"
         )
-    mask = np.zeros(size, dtype=np.uint16)
+    h, w = size
+    mask_wh = np.zeros((w, h), dtype=np.uint16)  # transposed: its C order is COCO's column-major order
+    flat = mask_wh.reshape(-1)
     scores: dict[str, float] = {}
     for k, ann in enumerate(anns, start=1):
         where = f"{annotations}: annotations[{ann['_index']}] (id {ann.get('id')}, image {image!r})"
-        m = _decode_segmentation(ann["segmentation"], size[0], size[1], where)
+        _paint_runs(flat, _segmentation_counts(ann["segmentation"], h, w, where), k)
         score = ann.get("score", 1.0)
         if not isinstance(score, (int, float)) or isinstance(score, bool) or not (0.0 <= score <= 1.0):
             raise DatasetError(f"{where}: score {score!r} is not a confidence in [0, 1]")
-        mask[m] = k
         scores[str(k)] = float(score)
-    return mask, scores
+    return np.ascontiguousarray(mask_wh.T), scores

@@ -203,6 +203,18 @@ def write_colmap_binary_fixture():
     return write_colmap_binary
 
 
+@pytest.fixture(name="compressed_rle", scope="session")
+def compressed_rle_fixture():
+    """:func:`compressed_rle`."""
+    return compressed_rle
+
+
+@pytest.fixture(name="uncompressed_rle", scope="session")
+def uncompressed_rle_fixture():
+    """:func:`uncompressed_rle`."""
+    return uncompressed_rle
+
+
 @pytest.fixture(name="write_coco", scope="session")
 def write_coco_fixture():
     """:func:`write_coco`."""

@@ -2,7 +2,8 @@
 
 COCO instances (compressed and uncompressed RLE, polygons) written by ``conftest.py``'s writer
 round trip into a panicle's masks and scores, the imported panicle scores as the original does,
-and bad input is refused in one line.
+random polygons and RLEs give the masks of pycocotools' full-frame ``annToMask``, and bad input is
+refused in one line.
 """
 
 from __future__ import annotations
@@ -12,10 +13,12 @@ import shutil
 
 import cv2
 import numpy as np
+import pytest
+from pycocotools.coco import COCO
 
 from bench.cli import main
 from reconstruct import camera as cam
-from reconstruct.io import load_panicle, write_ply
+from reconstruct.io import import_coco, load_panicle, write_ply
 
 # ------------------------------------------------------------------ round trips
 
@@ -86,6 +89,84 @@ def test_same_score_as_original(roundtrip, tmp_path):
     assert a["n_seeds"] > 0
     for key in ("ab_mse", "ab_ssim", "n_seeds", "n_images"):
         assert a[key] == b[key], key
+
+
+# ------------------------------------------------------------------ against pycocotools' annToMask
+
+
+def random_polygon(rng, cx: float, cy: float, radius: float) -> list[float]:
+    """A star-shaped polygon of 3 to 24 vertices around (cx, cy), flattened ``[x0, y0, x1, y1, ...]``."""
+    n = int(rng.integers(3, 25))
+    angle = np.sort(rng.uniform(0.0, 2 * np.pi, n))
+    r = radius * rng.uniform(0.3, 1.0, n)
+    return np.stack([cx + r * np.cos(angle), cy + r * np.sin(angle)], axis=1).ravel().tolist()
+
+
+def random_segmentations(rng, h: int, w: int, n: int, compressed_rle, uncompressed_rle) -> list:
+    """``n`` segmentations over an (h, w) image, the ones that cover most of it first.
+
+    Polygons (one or several parts; inside the image, across its borders, sub-pixel, larger than the
+    image) and RLEs, compressed and not: random noise (many short runs), bands of whole columns (runs
+    that go on into the next column), masks holding pixel (0, 0) or the last pixel.
+    """
+    segs: list = [[random_polygon(rng, w / 2, h / 2, 2.5 * max(h, w))]]  # over all four borders
+    for dense in (compressed_rle, uncompressed_rle):
+        segs.append(dense(rng.random((h, w)) < 0.5))
+    for k in range(3, n):
+        kind = k % 5
+        if kind in (0, 1):  # seeds, some across a border
+            cx, cy = rng.uniform(-8, w + 8), rng.uniform(-8, h + 8)
+            segs.append([random_polygon(rng, cx, cy, rng.uniform(2, 25))])
+        elif kind == 2:  # two parts, the second maybe sub-pixel
+            cx, cy = rng.uniform(0, w), rng.uniform(0, h)
+            segs.append(
+                [random_polygon(rng, cx, cy, 12), random_polygon(rng, cx + 15, cy, rng.uniform(0.2, 6))]
+            )
+        else:
+            m = rng.random((h, w)) < 0.01
+            c0 = int(rng.integers(0, w - 3))
+            m[int(rng.integers(0, h)) :, c0] = m[:, c0 + 1] = True
+            m[: int(rng.integers(1, h)), c0 + 2] = True
+            m[0, 0], m[-1, -1] = k % 4 == 0, k % 4 == 2
+            segs.append(compressed_rle(m) if kind == 3 else uncompressed_rle(m))
+    return segs
+
+
+@pytest.mark.filterwarnings("ignore:__array__ implementation:DeprecationWarning")
+def test_masks_equal_pycocotools_full_frame_masks(
+    roundtrip, tmp_path, compressed_rle, uncompressed_rle, capsys
+):
+    """Each frame's mask is what pycocotools' full-frame ``annToMask`` gives, later drawn over earlier.
+
+    Polygons (inside the image, across its borders, several parts) and RLEs, compressed and not.
+    """
+    dest = tmp_path / "rand" / "p000"
+    shutil.copytree(roundtrip["bin"], dest)
+    p = load_panicle(dest, require_right=False)
+    h, w = p.calib.height, p.calib.width
+    rng = np.random.default_rng(18)
+    images, anns = [], []
+    for k, fid in enumerate(p.frame_ids[:3]):
+        images.append({"id": k, "file_name": f"{fid}.png", "width": w, "height": h})
+        for seg in random_segmentations(rng, h, w, 60, compressed_rle, uncompressed_rle):
+            anns.append({"id": len(anns) + 1, "image_id": k, "category_id": 1, "segmentation": seg})
+    obj = {"images": images, "annotations": anns, "categories": [{"id": 1, "name": "seed"}]}
+    (tmp_path / "rand.json").write_text(json.dumps(obj))
+    res = import_coco(tmp_path / "rand.json", dest)
+    assert res.n_instances == len(anns)
+    api = COCO()
+    api.dataset = json.loads((tmp_path / "rand.json").read_text())
+    api.createIndex()
+    capsys.readouterr()
+    for k, fid in enumerate(p.frame_ids[:3]):
+        want = np.zeros((h, w), dtype=np.uint16)
+        for i, ann in enumerate(api.imgToAnns[k], start=1):
+            want[api.annToMask(ann) > 0] = i
+        got = cv2.imread(str(dest / "masks" / f"{fid}.png"), cv2.IMREAD_UNCHANGED)
+        assert got.dtype == np.uint16
+        np.testing.assert_array_equal(got, want)
+        assert len(np.unique(want)) > 50  # most instances keep some pixels after the overlaps
+    assert not load_panicle(dest, require_right=False).load_mask(p.frame_ids[3]).any()
 
 
 # ------------------------------------------------------------------ bad input
