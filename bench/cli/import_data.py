@@ -52,6 +52,7 @@ def coco(args: argparse.Namespace) -> int:
         args.dataset,
         category=args.category,
         replace=args.replace,
+        boxes_as_ellipses=args.boxes_as_ellipses,
         progress_factory=lambda n: progress(n, "import coco"),
     )
     empty = (
@@ -60,8 +61,9 @@ def coco(args: argparse.Namespace) -> int:
         else ""
     )
     crowd = f", {res.skipped_crowd} iscrowd annotations skipped" if res.skipped_crowd else ""
+    boxes = f", {res.from_boxes} of them ellipses inscribed in their boxes" if res.from_boxes else ""
     print(
         f"wrote {Path(args.dataset) / 'masks'} and {Path(args.dataset) / 'scores'}: {res.n_instances} "
-        f"'{res.category}' instances{empty}{crowd}"
+        f"'{res.category}' instances{boxes}{empty}{crowd}"
     )
     return EXIT_OK

@@ -347,6 +347,13 @@ def add_import_coco(im_sub) -> None:
     io_.add_argument(
         "--replace", action="store_true", help="replace the panicle's existing masks/ and scores/"
     )
+    io_.add_argument(
+        "--boxes-as-ellipses",
+        action="store_true",
+        help="import an annotation with a bbox but an empty or missing segmentation (box-only exports) "
+        "as the ellipse inscribed in its box: the pixels whose centres lie inside it (default: refuse "
+        "such annotations)",
+    )
 
 
 def add_demo(sub) -> None:

@@ -38,6 +38,8 @@ class CocoImport:
     frames_without_annotations: tuple[str, ...]
     skipped_crowd: int
     """``iscrowd`` annotations (groups, not single seeds): not imported."""
+    from_boxes: int
+    """Box-only annotations imported as the ellipse inscribed in their box (``boxes_as_ellipses``)."""
 
 
 def _choose_category(path: Path, categories: list, wanted: str | None) -> tuple[int, str]:
@@ -157,12 +159,36 @@ def _paint_runs(flat: np.ndarray, counts: np.ndarray, value: int) -> None:
         flat[a:b] = value
 
 
+def _paint_box_ellipse(mask_wh: np.ndarray, bbox, value: int, where: str) -> None:
+    """Set the pixels whose centres lie in the ellipse inscribed in ``bbox`` to ``value``.
+
+    ``mask_wh`` is the frame's mask transposed, (w, h); ``bbox`` is COCO's ``[x, y, width, height]``
+    in pixels (pixel (0, 0) spans [0, 1) x [0, 1)).  Only the box's pixels are visited.
+    """
+    try:
+        x, y, bw, bh = (float(v) for v in bbox)
+    except (TypeError, ValueError):
+        raise DatasetError(f"{where}: bbox must be [x, y, width, height]; got {bbox!r}") from None
+    if not all(np.isfinite((x, y, bw, bh))) or bw <= 0 or bh <= 0:
+        raise DatasetError(f"{where}: bbox {bbox!r} needs a finite position and a positive width and height")
+    w, h = mask_wh.shape
+    c0, c1 = max(int(np.floor(x)), 0), min(int(np.ceil(x + bw)), w)
+    r0, r1 = max(int(np.floor(y)), 0), min(int(np.ceil(y + bh)), h)
+    if c0 >= c1 or r0 >= r1:
+        return
+    u = (np.arange(c0, c1) + 0.5 - (x + bw / 2)) / (bw / 2)
+    v = (np.arange(r0, r1) + 0.5 - (y + bh / 2)) / (bh / 2)
+    inside = u[:, None] ** 2 + v[None, :] ** 2 <= 1.0
+    mask_wh[c0:c1, r0:r1][inside] = value
+
+
 def import_coco(
     annotations: Path | str,
     panicle_dir: Path | str,
     *,
     category: str | None = None,
     replace: bool = False,
+    boxes_as_ellipses: bool = False,
     progress_factory: Callable[[int], object] | None = None,
 ) -> CocoImport:
     """Write ``masks/<id>.png`` and ``scores/<id>.json`` of a panicle from COCO instance annotations.
@@ -175,6 +201,9 @@ def import_coco(
         its frames by file-name stem (``left/000.png`` and ``000.jpg`` both match frame ``000``).
     category : the seed category's name or id (needed when the file has several).
     replace : replace existing ``masks/`` and ``scores/``.
+    boxes_as_ellipses : import an annotation that has a ``bbox`` but no segmentation (an empty or
+        missing ``segmentation``, as box-only exports write) as the ellipse inscribed in its box;
+        without it such annotations are refused.
     progress_factory : ``f(total)`` returning a progress bar (``update(1)`` per frame, ``close()``).
 
     Instance ids are 1..n per image in annotation order (a later annotation is
@@ -193,6 +222,7 @@ def import_coco(
     cat_id, cat_name = _choose_category(annotations, _categories(data), category)
     image_frame, frame_image = _match_images(annotations, data["images"], panicle, (h, w))
     per_frame, crowd = _group_annotations(annotations, data["annotations"], cat_id, image_frame, panicle)
+    from_boxes = _check_boxes(annotations, per_frame, cat_name, boxes_as_ellipses)
     if not replace:
         _refuse_existing(panicle_dir)
     empty = [fid for fid in panicle.frame_ids if not per_frame[fid]]
@@ -215,7 +245,7 @@ def import_coco(
             cat_name,
         )
     total = sum(len(anns) for anns in per_frame.values())
-    return CocoImport(panicle_dir, cat_name, total, tuple(empty), crowd)
+    return CocoImport(panicle_dir, cat_name, total, tuple(empty), crowd, from_boxes)
 
 
 # ------------------------------------------------------------------ steps of the import
@@ -290,7 +320,8 @@ def _group_annotations(
 ) -> tuple[dict[str, list[dict]], int]:
     """``(frame id -> its annotations of category cat_id, in file order; number of iscrowd ones skipped)``.
 
-    Each annotation kept gains ``_index``, its position in the file (for the messages).
+    Each annotation kept gains ``_index``, its position in the file (for the messages), and ``_box``:
+    True when it has a ``bbox`` but no segmentation (:func:`_has_no_segmentation`).
     """
     per_frame: dict[str, list[dict]] = {fid: [] for fid in panicle.frame_ids}
     crowd = 0
@@ -309,10 +340,39 @@ def _group_annotations(
         if ann.get("iscrowd"):
             crowd += 1
             continue
-        if "segmentation" not in ann:
-            raise DatasetError(f"{annotations}: annotations[{n}] (id {ann.get('id')}) has no 'segmentation'")
-        per_frame[image_frame[ann["image_id"]]].append(dict(ann, _index=n))
+        box = _has_no_segmentation(ann.get("segmentation"))
+        if box and "bbox" not in ann:
+            raise DatasetError(
+                f"{annotations}: annotations[{n}] (id {ann.get('id')}) has no 'segmentation' "
+                "(missing or empty) and no 'bbox'"
+            )
+        per_frame[image_frame[ann["image_id"]]].append(dict(ann, _index=n, _box=box))
     return per_frame, crowd
+
+
+def _has_no_segmentation(seg) -> bool:
+    """True for a missing, null or empty ``segmentation`` (``[]`` or ``[[]]``): a box-only annotation."""
+    return seg is None or (isinstance(seg, list) and all(isinstance(p, list) and not p for p in seg))
+
+
+def _check_boxes(annotations: Path, per_frame: dict[str, list[dict]], category: str, allowed: bool) -> int:
+    """The number of box-only annotations; refused in one line unless ``allowed`` (--boxes-as-ellipses)."""
+    kept = [ann for anns in per_frame.values() for ann in anns]
+    boxes = [ann for ann in kept if ann["_box"]]
+    if boxes and not allowed:
+        first = min(ann["_index"] for ann in boxes)
+        which = (
+            f"the file has boxes only: its {len(boxes)} '{category}' annotations have a 'bbox' and no "
+            "'segmentation'"
+            if len(boxes) == len(kept)
+            else f"{len(boxes)} of {len(kept)} '{category}' annotations have boxes only: a 'bbox' and no "
+            f"'segmentation' (first: annotations[{first}])"
+        )
+        raise DatasetError(
+            f"{annotations}: {which}; export instance masks (polygons or RLE), or give "
+            "--boxes-as-ellipses to import the ellipse inscribed in each box"
+        )
+    return len(boxes)
 
 
 def _refuse_existing(panicle_dir: Path) -> None:
@@ -341,7 +401,10 @@ def _frame_mask(
     scores: dict[str, float] = {}
     for k, ann in enumerate(anns, start=1):
         where = f"{annotations}: annotations[{ann['_index']}] (id {ann.get('id')}, image {image!r})"
-        _paint_runs(flat, _segmentation_counts(ann["segmentation"], h, w, where), k)
+        if ann["_box"]:
+            _paint_box_ellipse(mask_wh, ann["bbox"], k, where)
+        else:
+            _paint_runs(flat, _segmentation_counts(ann["segmentation"], h, w, where), k)
         score = ann.get("score", 1.0)
         if not isinstance(score, (int, float)) or isinstance(score, bool) or not (0.0 <= score <= 1.0):
             raise DatasetError(f"{where}: score {score!r} is not a confidence in [0, 1]")

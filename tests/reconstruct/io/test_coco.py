@@ -197,3 +197,93 @@ def test_coco_refuses_to_overwrite_masks_without_replace(roundtrip, tmp_path, ca
     capsys.readouterr()
     assert main(["import", "coco", str(coco), "--dataset", str(roundtrip["txt"]), "--category", "seed"]) == 2
     assert "--replace" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ box-only annotations
+
+
+def box_only_coco(path, panicle, boxes: dict[str, list], polygons: dict[str, list] | None = None) -> dict:
+    """A COCO file with a bbox and an empty ``segmentation`` per box (Roboflow's export), and polygons.
+
+    ``boxes`` / ``polygons`` map frame ids to ``[x, y, width, height]`` boxes / flat polygons; per
+    image the boxes come first.  Every other box has no ``segmentation`` key at all.
+    """
+    images, anns = [], []
+    for k, fid in enumerate(panicle.frame_ids):
+        images.append({"id": k, "file_name": f"{fid}.jpg", "width": panicle.calib.width})
+        for box in boxes.get(fid, []):
+            ann = {"id": len(anns) + 1, "image_id": k, "category_id": 1, "bbox": box, "area": box[2] * box[3]}
+            if len(anns) % 2 == 0:
+                ann["segmentation"] = []
+            anns.append(ann)
+        for poly in (polygons or {}).get(fid, []):
+            anns.append({"id": len(anns) + 1, "image_id": k, "category_id": 1, "segmentation": [poly]})
+    obj = {"images": images, "annotations": anns, "categories": [{"id": 1, "name": "seed"}]}
+    path.write_text(json.dumps(obj))
+    return obj
+
+
+def test_box_only_file_is_refused_in_one_line(roundtrip, tmp_path, refused):
+    """Boxes only: one line naming the file and how many, exit 2, nothing written."""
+    dest = tmp_path / "boxes" / "p000"
+    shutil.copytree(roundtrip["bin"], dest)
+    p = load_panicle(dest, require_right=False)
+    boxes = {fid: [[10.0 + 30 * j, 20.5, 18.0, 12.0] for j in range(4)] for fid in p.frame_ids[:3]}
+    box_only_coco(tmp_path / "boxes.json", p, boxes)
+    refused(
+        ["import", "coco", str(tmp_path / "boxes.json"), "--dataset", str(dest)],
+        f"{tmp_path / 'boxes.json'}: the file has boxes only: its 12 'seed' annotations have a 'bbox' "
+        "and no 'segmentation'",
+        dest / "masks",
+    )
+    assert sorted(q.name for q in dest.iterdir()) == ["calib.json", "left", "poses.json"]
+    # polygons and boxes mixed: how many of them are boxes, and the first
+    polys = {p.frame_ids[5]: [[50.0, 50.0, 70.0, 50.0, 60.0, 70.0]] * 3}
+    box_only_coco(tmp_path / "mixed.json", p, {p.frame_ids[5]: [[1.0, 2.0, 3.0, 4.0]] * 2}, polys)
+    refused(
+        ["import", "coco", str(tmp_path / "mixed.json"), "--dataset", str(dest)],
+        "2 of 5 'seed' annotations have boxes only: a 'bbox' and no 'segmentation' (first: annotations[0]); "
+        "export instance masks (polygons or RLE), or give --boxes-as-ellipses",
+        dest / "masks",
+    )
+    # neither a segmentation nor a box
+    obj = box_only_coco(tmp_path / "none.json", p, boxes)
+    del obj["annotations"][3]["bbox"]
+    (tmp_path / "none.json").write_text(json.dumps(obj))
+    refused(
+        ["import", "coco", str(tmp_path / "none.json"), "--dataset", str(dest), "--boxes-as-ellipses"],
+        "annotations[3] (id 4) has no 'segmentation' (missing or empty) and no 'bbox'",
+        dest / "masks",
+    )
+    assert sorted(q.name for q in dest.iterdir()) == ["calib.json", "left", "poses.json"]
+
+
+def test_boxes_as_ellipses_draws_the_inscribed_ellipse(roundtrip, tmp_path, capsys):
+    """``--boxes-as-ellipses``: the pixel centres inside each box's inscribed ellipse, clipped to the image;
+    the area is the ellipse's pi * a * b; polygons beside them are imported as before; the same bytes
+    on a second import."""
+    dest = tmp_path / "ellipses" / "p000"
+    shutil.copytree(roundtrip["bin"], dest)
+    p = load_panicle(dest, require_right=False)
+    h, w = p.calib.height, p.calib.width
+    fid = p.frame_ids[2]
+    inside = [[30.3, 40.7, 80.0, 48.0], [200.25, 100.5, 41.5, 63.0]]
+    across = [[w - 10.0, h - 6.0, 20.0, 12.0]]  # the bottom-right quarter is outside the image
+    poly = [150.0, 10.0, 190.0, 10.0, 170.0, 30.0]
+    box_only_coco(tmp_path / "boxes.json", p, {fid: inside + across}, {fid: [poly]})
+    argv = ["import", "coco", str(tmp_path / "boxes.json"), "--dataset", str(dest), "--boxes-as-ellipses"]
+    assert main(argv) == 0
+    assert "4 'seed' instances, 3 of them ellipses inscribed in their boxes" in capsys.readouterr().out
+    mask = cv2.imread(str(dest / "masks" / f"{fid}.png"), cv2.IMREAD_UNCHANGED)
+    for k, (x, y, bw, bh) in enumerate(inside, start=1):
+        rows, cols = np.nonzero(mask == k)
+        r, c = rows + 0.5, cols + 0.5  # pixel centres
+        assert r.min() >= y and r.max() <= y + bh and c.min() >= x and c.max() <= x + bw
+        assert abs(len(rows) / (np.pi * bw / 2 * bh / 2) - 1) < 0.01, k
+        assert abs(c.mean() - (x + bw / 2)) < 0.1 and abs(r.mean() - (y + bh / 2)) < 0.1
+    # a quarter of the ellipse is left in the image, around its corner
+    assert abs((mask == 3).sum() / (np.pi * 10 * 6 / 4) - 1) < 0.1 and mask[-1, -1] == 3
+    assert (mask == 4).sum() > 100 and set(np.unique(mask)) == {0, 1, 2, 3, 4}
+    first = (dest / "masks" / f"{fid}.png").read_bytes()
+    assert main([*argv, "--replace"]) == 0
+    assert (dest / "masks" / f"{fid}.png").read_bytes() == first
