@@ -148,22 +148,28 @@ def _counts(seg, h: int, w: int, where: str) -> np.ndarray:
     return counts
 
 
-def _paint_runs(flat: np.ndarray, counts: np.ndarray, value: int) -> None:
-    """Set the foreground runs of ``counts`` (every second run, the first being background) in ``flat``.
+def _paint_runs(mask: np.ndarray, counts: np.ndarray, value: int) -> None:
+    """Set the foreground runs of ``counts`` (every second run, the first being background) in ``mask``.
 
-    ``flat`` is the frame's mask flattened column-major (COCO's order), as a view; the work grows
-    with the number of runs and the pixels they cover.
+    ``mask`` is the frame's (h, w) mask; the runs go down its columns, left to right (COCO's
+    column-major order), and each is written as one slice per column it covers, so the work grows
+    with the runs and the pixels they cover, not with the frame.
     """
+    h = mask.shape[0]
     bounds = np.cumsum(counts)
     for a, b in zip(bounds[0::2].tolist(), bounds[1::2].tolist()):
-        flat[a:b] = value
+        while a < b:
+            col, row = divmod(a, h)
+            stop = min(b - col * h, h)
+            mask[row:stop, col] = value
+            a = col * h + stop
 
 
-def _paint_box_ellipse(mask_wh: np.ndarray, bbox, value: int, where: str) -> None:
-    """Set the pixels whose centres lie in the ellipse inscribed in ``bbox`` to ``value``.
+def _paint_box_ellipse(mask: np.ndarray, bbox, value: int, where: str) -> None:
+    """Set the pixels of ``mask`` (h, w) whose centres lie in the ellipse inscribed in ``bbox`` to ``value``.
 
-    ``mask_wh`` is the frame's mask transposed, (w, h); ``bbox`` is COCO's ``[x, y, width, height]``
-    in pixels (pixel (0, 0) spans [0, 1) x [0, 1)).  Only the box's pixels are visited.
+    ``bbox`` is COCO's ``[x, y, width, height]`` in pixels (pixel (0, 0) spans [0, 1) x [0, 1)).
+    Only the box's pixels are visited.
     """
     try:
         x, y, bw, bh = (float(v) for v in bbox)
@@ -171,15 +177,15 @@ def _paint_box_ellipse(mask_wh: np.ndarray, bbox, value: int, where: str) -> Non
         raise DatasetError(f"{where}: bbox must be [x, y, width, height]; got {bbox!r}") from None
     if not all(np.isfinite((x, y, bw, bh))) or bw <= 0 or bh <= 0:
         raise DatasetError(f"{where}: bbox {bbox!r} needs a finite position and a positive width and height")
-    w, h = mask_wh.shape
+    h, w = mask.shape
     c0, c1 = max(int(np.floor(x)), 0), min(int(np.ceil(x + bw)), w)
     r0, r1 = max(int(np.floor(y)), 0), min(int(np.ceil(y + bh)), h)
     if c0 >= c1 or r0 >= r1:
         return
     u = (np.arange(c0, c1) + 0.5 - (x + bw / 2)) / (bw / 2)
     v = (np.arange(r0, r1) + 0.5 - (y + bh / 2)) / (bh / 2)
-    inside = u[:, None] ** 2 + v[None, :] ** 2 <= 1.0
-    mask_wh[c0:c1, r0:r1][inside] = value
+    inside = v[:, None] ** 2 + u[None, :] ** 2 <= 1.0
+    mask[r0:r1, c0:c1][inside] = value
 
 
 def import_coco(
@@ -396,17 +402,16 @@ def _frame_mask(
             f"{annotations}: image {image!r} has {len(anns)} instances; a uint16 mask holds 65535"
         )
     h, w = size
-    mask_wh = np.zeros((w, h), dtype=np.uint16)  # transposed: its C order is COCO's column-major order
-    flat = mask_wh.reshape(-1)
+    mask = np.zeros(size, dtype=np.uint16)
     scores: dict[str, float] = {}
     for k, ann in enumerate(anns, start=1):
         where = f"{annotations}: annotations[{ann['_index']}] (id {ann.get('id')}, image {image!r})"
         if ann["_box"]:
-            _paint_box_ellipse(mask_wh, ann["bbox"], k, where)
+            _paint_box_ellipse(mask, ann["bbox"], k, where)
         else:
-            _paint_runs(flat, _segmentation_counts(ann["segmentation"], h, w, where), k)
+            _paint_runs(mask, _segmentation_counts(ann["segmentation"], h, w, where), k)
         score = ann.get("score", 1.0)
         if not isinstance(score, (int, float)) or isinstance(score, bool) or not (0.0 <= score <= 1.0):
             raise DatasetError(f"{where}: score {score!r} is not a confidence in [0, 1]")
         scores[str(k)] = float(score)
-    return np.ascontiguousarray(mask_wh.T), scores
+    return mask, scores
