@@ -2,9 +2,9 @@
 writes JSON (by default into ``bench/results/``).
 
 ``render`` (renderers, scoring a panicle), ``synth`` (the generator), ``jobs`` (``--jobs`` speed-up),
-``reconstruct`` (one ``panicle reconstruct``), ``count`` (counting, per step), ``metric_bias``
-(where the score's optimum lies) and ``fingerprint`` (hashes of every output of a fixed set of runs,
-to prove a refactor moved no byte).
+``reconstruct`` (one ``panicle reconstruct``), ``count`` (counting, per step), ``coco``
+(``panicle import coco`` on 18 MP photos), ``metric_bias`` (where the score's optimum lies) and
+``fingerprint`` (hashes of every output of a fixed set of runs, to prove a refactor moved no byte).
 """
 
 from pathlib import Path

@@ -91,3 +91,16 @@ def test_metric_bias_margin_is_how_much_the_best_beats_the_truth():
         assert best[k]["poses"] == "x" and best[k]["margin"] == pytest.approx(0.2)
     rows[1].update({k: (1.3 if metric_bias.LOWER_IS_BETTER[k] else 0.7) for k in metric_bias.SCORES})
     assert all(b["true_is_best"] and b["margin"] == 0 for b in metric_bias.best_poses(rows).values())
+
+
+def test_coco_benchmark_reference_writes_the_same_masks_and_is_unbound_after(tmp_path):
+    """bench.perf.coco's full-frame reference writes the masks the import writes (so its ratio compares
+    the same work), and ``import_coco`` makes its masks its own way again after the block."""
+    from bench.perf import coco as perf_coco
+
+    coco = perf_coco.write_case(tmp_path, frames=2, width=320, height=240, instances=40, seed=0)
+    _, fast = perf_coco.timed_import(coco, tmp_path / "p000")
+    with perf_coco.reference_masks():
+        _, reference = perf_coco.timed_import(coco, tmp_path / "p000")
+    assert len(fast) == 2 and fast == reference
+    assert perf_coco.coco_module._frame_mask is not perf_coco.full_frame_mask
