@@ -287,3 +287,23 @@ def test_boxes_as_ellipses_draws_the_inscribed_ellipse(roundtrip, tmp_path, caps
     first = (dest / "masks" / f"{fid}.png").read_bytes()
     assert main([*argv, "--replace"]) == 0
     assert (dest / "masks" / f"{fid}.png").read_bytes() == first
+
+
+def test_malformed_compressed_rle_is_refused(roundtrip, source, tmp_path, write_coco, refused):
+    """Compressed counts that stop short of the image (pycocotools would fill the rest from uninitialised
+    memory) or hold characters outside COCO's alphabet: one line naming the annotation, nothing written."""
+    dest = tmp_path / "bad" / "p000"
+    shutil.copytree(roundtrip["bin"], dest)
+    obj = write_coco(tmp_path / "a.json", load_panicle(source), style="rle")
+    n = next(k for k, a in enumerate(obj["annotations"]) if isinstance(a["segmentation"]["counts"], str))
+    for counts, match in (
+        ("52", "compressed RLE counts do not sum to 240x320"),
+        ("5 2", "compressed RLE counts hold characters outside COCO's"),
+    ):
+        obj["annotations"][n]["segmentation"]["counts"] = counts
+        (tmp_path / "a.json").write_text(json.dumps({k: v for k, v in obj.items() if k != "_written"}))
+        refused(
+            ["import", "coco", str(tmp_path / "a.json"), "--dataset", str(dest), "--category", "seed"],
+            f"annotations[{n}] (id {n + 1}, image {obj['images'][0]['file_name']!r}): {match}",
+            dest / "masks",
+        )
