@@ -172,7 +172,7 @@ def _paint_box_ellipse(mask: np.ndarray, bbox, value: int, where: str) -> None:
     Only the box's pixels are visited.
     """
     try:
-        x, y, bw, bh = (float(v) for v in bbox)
+        x, y, bw, bh = (float(v) for v in bbox) if isinstance(bbox, list) else ()
     except (TypeError, ValueError):
         raise DatasetError(f"{where}: bbox must be [x, y, width, height]; got {bbox!r}") from None
     if not all(np.isfinite((x, y, bw, bh))) or bw <= 0 or bh <= 0:
