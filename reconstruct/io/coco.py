@@ -3,8 +3,9 @@
 :func:`import_coco` writes ``masks/<id>.png`` (uint16 instance ids) and
 ``scores/<id>.json`` (confidences) of an existing panicle folder from a COCO
 instances file, matching COCO images to frames by file-name stem.  Polygons
-and RLEs are decoded with pycocotools, as the COCO API does.  Both folders
-are replaced together or not at all
+are rasterised with pycocotools, as the COCO API does, into run lengths (RLE);
+each annotation's runs are then painted into its frame's mask, so that only
+its own pixels are written.  Both folders are replaced together or not at all
 (:func:`~reconstruct.io.files.staged_subfolders`).
 """
 
@@ -37,6 +38,8 @@ class CocoImport:
     frames_without_annotations: tuple[str, ...]
     skipped_crowd: int
     """``iscrowd`` annotations (groups, not single seeds): not imported."""
+    from_boxes: int
+    """Box-only annotations imported as the ellipse inscribed in their box (``boxes_as_ellipses``)."""
 
 
 def _choose_category(path: Path, categories: list, wanted: str | None) -> tuple[int, str]:
@@ -63,46 +66,126 @@ def _choose_category(path: Path, categories: list, wanted: str | None) -> tuple[
     raise DatasetError(f"{path}: no category {wanted!r} (have {listing})")
 
 
-def _decode(seg, h: int, w: int, where: str) -> np.ndarray:
-    """pycocotools decoding of one segmentation (COCO API's ``annToRLE`` + ``decode``)."""
+def _pycocotools(fn: Callable, *args):
+    """``fn(*args)`` of pycocotools, without its numpy-2 deprecation warning.
+
+    pycocotools 2.0.x under numpy 2 warns "__array__ implementation doesn't accept a copy keyword".
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"__array__ implementation", category=DeprecationWarning)
+        return fn(*args)
+
+
+def _string_counts(counts: bytes, where: str) -> np.ndarray:
+    """Run lengths (int64) of a compressed COCO RLE string, decoded as pycocotools' ``rleFrString`` does.
+
+    Each run length is written in characters ``'0'``..``'o'`` of 5 bits each, least significant
+    first, bit 0x20 meaning "more follow" and bit 0x10 of the last the sign; from the fourth on, a
+    run is stored as its difference to the run two before.
+    """
+    c = np.frombuffer(counts, dtype=np.uint8).astype(np.int64) - 48
+    if c.size == 0:
+        return c
+    if c.min() < 0 or c.max() > 63:
+        raise DatasetError(f"{where}: compressed RLE counts hold characters outside COCO's '0'..'o'")
+    last = (c & 0x20) == 0
+    if not last[-1]:
+        raise DatasetError(f"{where}: compressed RLE counts end in the middle of a run length")
+    ends = np.flatnonzero(last)
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    digit = np.arange(c.size) - np.repeat(starts, ends - starts + 1)
+    if digit.max() >= 12:
+        raise DatasetError(f"{where}: compressed RLE counts hold a run length of more than 60 bits")
+    values = np.add.reduceat((c & 0x1F) << (5 * digit), starts)
+    negative = (c[ends] & 0x10) != 0
+    values[negative] -= 1 << (5 * (digit[ends][negative] + 1))
+    values[1::2] = np.cumsum(values[1::2])
+    values[2::2] = np.cumsum(values[2::2])
+    return values
+
+
+def _segmentation_counts(seg, h: int, w: int, where: str) -> np.ndarray:
+    """:func:`_counts` of a segmentation; what cannot be decoded is refused in one line."""
+    try:
+        return _counts(seg, h, w, where)
+    except DatasetError:
+        raise
+    except (TypeError, ValueError, UnicodeEncodeError) as exc:
+        raise DatasetError(f"{where}: cannot decode the segmentation ({exc})") from None
+
+
+def _counts(seg, h: int, w: int, where: str) -> np.ndarray:
+    """Run lengths (int64) of a COCO segmentation over the column-major (h, w) frame, background first.
+
+    Polygons are rasterised by pycocotools (``frPyObjects`` + ``merge``, as the COCO API's
+    ``annToRLE``), whose cost grows with the outline, not the frame; RLEs are read as they are.
+    The runs add up to ``h * w``.
+    """
     if isinstance(seg, list):
         polys = [list(map(float, p)) for p in seg]
         if not polys or any(len(p) < 6 or len(p) % 2 for p in polys):
             raise DatasetError(f"{where}: a polygon needs at least 3 (x, y) points")
-        rle = mask_utils.merge(mask_utils.frPyObjects(polys, h, w))
+        rle = _pycocotools(mask_utils.merge, _pycocotools(mask_utils.frPyObjects, polys, h, w))
+        counts = _string_counts(rle["counts"], where)
     elif isinstance(seg, dict) and "counts" in seg and "size" in seg:
         if [int(v) for v in seg["size"]] != [h, w]:
             raise DatasetError(
                 f"{where}: RLE size {seg['size']} differs from the image size [{h}, {w}] (height, width)"
             )
         if isinstance(seg["counts"], list):
-            if sum(int(c) for c in seg["counts"]) != h * w:
+            counts = np.array([int(c) for c in seg["counts"]], dtype=np.int64)
+            if counts.sum() != h * w:
                 raise DatasetError(f"{where}: uncompressed RLE counts do not sum to {h}x{w} pixels")
-            rle = mask_utils.frPyObjects(seg, h, w)
         else:
-            counts = seg["counts"]
-            rle = {"size": [h, w], "counts": counts.encode("ascii") if isinstance(counts, str) else counts}
+            raw = seg["counts"]
+            counts = _string_counts(raw.encode("ascii") if isinstance(raw, str) else bytes(raw), where)
+            if counts.sum() != h * w:
+                raise DatasetError(f"{where}: compressed RLE counts do not sum to {h}x{w} pixels")
     else:
         raise DatasetError(f"{where}: segmentation must be a polygon list or an RLE {{'size', 'counts'}}")
-    return mask_utils.decode(rle)
+    if counts.size and counts.min() < 0:
+        raise DatasetError(f"{where}: RLE counts must not be negative")
+    return counts
 
 
-def _decode_segmentation(seg, h: int, w: int, where: str) -> np.ndarray:
-    """(h, w) bool mask of a COCO segmentation: polygons, uncompressed RLE or compressed RLE."""
+def _paint_runs(mask: np.ndarray, counts: np.ndarray, value: int) -> None:
+    """Set the foreground runs of ``counts`` (every second run, the first being background) in ``mask``.
+
+    ``mask`` is the frame's (h, w) mask; the runs go down its columns, left to right (COCO's
+    column-major order), and each is written as one slice per column it covers, so the work grows
+    with the runs and the pixels they cover, not with the frame.
+    """
+    h = mask.shape[0]
+    bounds = np.cumsum(counts)
+    for a, b in zip(bounds[0::2].tolist(), bounds[1::2].tolist()):
+        while a < b:
+            col, row = divmod(a, h)
+            stop = min(b - col * h, h)
+            mask[row:stop, col] = value
+            a = col * h + stop
+
+
+def _paint_box_ellipse(mask: np.ndarray, bbox, value: int, where: str) -> None:
+    """Set the pixels of ``mask`` (h, w) whose centres lie in the ellipse inscribed in ``bbox`` to ``value``.
+
+    ``bbox`` is COCO's ``[x, y, width, height]`` in pixels (pixel (0, 0) spans [0, 1) x [0, 1)).
+    Only the box's pixels are visited.
+    """
     try:
-        with warnings.catch_warnings():
-            # pycocotools 2.0.x under numpy 2 warns "__array__ implementation doesn't accept a copy keyword"
-            warnings.filterwarnings(
-                "ignore", message=r"__array__ implementation", category=DeprecationWarning
-            )
-            m = _decode(seg, h, w, where)
-    except DatasetError:
-        raise
-    except (TypeError, ValueError, UnicodeEncodeError) as exc:
-        raise DatasetError(f"{where}: cannot decode the segmentation ({exc})") from None
-    if m.shape[:2] != (h, w):
-        raise DatasetError(f"{where}: decoded mask is {m.shape[1]}x{m.shape[0]}, the image is {w}x{h}")
-    return m.astype(bool)
+        x, y, bw, bh = (float(v) for v in bbox) if isinstance(bbox, list) else ()
+    except (TypeError, ValueError):
+        raise DatasetError(f"{where}: bbox must be [x, y, width, height]; got {bbox!r}") from None
+    if not all(np.isfinite((x, y, bw, bh))) or bw <= 0 or bh <= 0:
+        raise DatasetError(f"{where}: bbox {bbox!r} needs a finite position and a positive width and height")
+    h, w = mask.shape
+    c0, c1 = max(int(np.floor(x)), 0), min(int(np.ceil(x + bw)), w)
+    r0, r1 = max(int(np.floor(y)), 0), min(int(np.ceil(y + bh)), h)
+    if c0 >= c1 or r0 >= r1:
+        return
+    u = (np.arange(c0, c1) + 0.5 - (x + bw / 2)) / (bw / 2)
+    v = (np.arange(r0, r1) + 0.5 - (y + bh / 2)) / (bh / 2)
+    inside = v[:, None] ** 2 + u[None, :] ** 2 <= 1.0
+    mask[r0:r1, c0:c1][inside] = value
 
 
 def import_coco(
@@ -111,6 +194,7 @@ def import_coco(
     *,
     category: str | None = None,
     replace: bool = False,
+    boxes_as_ellipses: bool = False,
     progress_factory: Callable[[int], object] | None = None,
 ) -> CocoImport:
     """Write ``masks/<id>.png`` and ``scores/<id>.json`` of a panicle from COCO instance annotations.
@@ -123,12 +207,19 @@ def import_coco(
         its frames by file-name stem (``left/000.png`` and ``000.jpg`` both match frame ``000``).
     category : the seed category's name or id (needed when the file has several).
     replace : replace existing ``masks/`` and ``scores/``.
+    boxes_as_ellipses : import an annotation that has a ``bbox`` but no segmentation (an empty or
+        missing ``segmentation``, as box-only exports write) as the ellipse inscribed in its box;
+        without it such annotations are refused.
     progress_factory : ``f(total)`` returning a progress bar (``update(1)`` per frame, ``close()``).
 
     Instance ids are 1..n per image in annotation order (a later annotation is
     drawn over an earlier one where they overlap); an instance's confidence is
     its annotation's ``score`` (1.0 when absent). A frame without annotations
     gets an all-zero mask. ``iscrowd`` annotations are skipped.
+
+    Each annotation is drawn over its own runs of pixels only (see :func:`_paint_runs`), into one
+    mask per frame, so the time grows with the annotated pixels rather than with the frame size
+    times the number of annotations.
     """
     annotations, panicle_dir = Path(annotations), Path(panicle_dir)
     panicle = load_panicle(panicle_dir, require_right=False)
@@ -137,6 +228,7 @@ def import_coco(
     cat_id, cat_name = _choose_category(annotations, _categories(data), category)
     image_frame, frame_image = _match_images(annotations, data["images"], panicle, (h, w))
     per_frame, crowd = _group_annotations(annotations, data["annotations"], cat_id, image_frame, panicle)
+    from_boxes = _check_boxes(annotations, per_frame, cat_name, boxes_as_ellipses)
     if not replace:
         _refuse_existing(panicle_dir)
     empty = [fid for fid in panicle.frame_ids if not per_frame[fid]]
@@ -159,7 +251,7 @@ def import_coco(
             cat_name,
         )
     total = sum(len(anns) for anns in per_frame.values())
-    return CocoImport(panicle_dir, cat_name, total, tuple(empty), crowd)
+    return CocoImport(panicle_dir, cat_name, total, tuple(empty), crowd, from_boxes)
 
 
 # ------------------------------------------------------------------ steps of the import
@@ -234,7 +326,8 @@ def _group_annotations(
 ) -> tuple[dict[str, list[dict]], int]:
     """``(frame id -> its annotations of category cat_id, in file order; number of iscrowd ones skipped)``.
 
-    Each annotation kept gains ``_index``, its position in the file (for the messages).
+    Each annotation kept gains ``_index``, its position in the file (for the messages), and ``_box``:
+    True when it has a ``bbox`` but no segmentation (:func:`_has_no_segmentation`).
     """
     per_frame: dict[str, list[dict]] = {fid: [] for fid in panicle.frame_ids}
     crowd = 0
@@ -253,10 +346,39 @@ def _group_annotations(
         if ann.get("iscrowd"):
             crowd += 1
             continue
-        if "segmentation" not in ann:
-            raise DatasetError(f"{annotations}: annotations[{n}] (id {ann.get('id')}) has no 'segmentation'")
-        per_frame[image_frame[ann["image_id"]]].append(dict(ann, _index=n))
+        box = _has_no_segmentation(ann.get("segmentation"))
+        if box and "bbox" not in ann:
+            raise DatasetError(
+                f"{annotations}: annotations[{n}] (id {ann.get('id')}) has no 'segmentation' "
+                "(missing or empty) and no 'bbox'"
+            )
+        per_frame[image_frame[ann["image_id"]]].append(dict(ann, _index=n, _box=box))
     return per_frame, crowd
+
+
+def _has_no_segmentation(seg) -> bool:
+    """True for a missing, null or empty ``segmentation`` (``[]`` or ``[[]]``): a box-only annotation."""
+    return seg is None or (isinstance(seg, list) and all(isinstance(p, list) and not p for p in seg))
+
+
+def _check_boxes(annotations: Path, per_frame: dict[str, list[dict]], category: str, allowed: bool) -> int:
+    """The number of box-only annotations; refused in one line unless ``allowed`` (--boxes-as-ellipses)."""
+    kept = [ann for anns in per_frame.values() for ann in anns]
+    boxes = [ann for ann in kept if ann["_box"]]
+    if boxes and not allowed:
+        first = min(ann["_index"] for ann in boxes)
+        which = (
+            f"the file has boxes only: its {len(boxes)} '{category}' annotations have a 'bbox' and no "
+            "'segmentation'"
+            if len(boxes) == len(kept)
+            else f"{len(boxes)} of {len(kept)} '{category}' annotations have boxes only: a 'bbox' and no "
+            f"'segmentation' (first: annotations[{first}])"
+        )
+        raise DatasetError(
+            f"{annotations}: {which}; export instance masks (polygons or RLE), or give "
+            "--boxes-as-ellipses to import the ellipse inscribed in each box"
+        )
+    return len(boxes)
 
 
 def _refuse_existing(panicle_dir: Path) -> None:
@@ -279,14 +401,17 @@ def _frame_mask(
         raise DatasetError(
             f"{annotations}: image {image!r} has {len(anns)} instances; a uint16 mask holds 65535"
         )
+    h, w = size
     mask = np.zeros(size, dtype=np.uint16)
     scores: dict[str, float] = {}
     for k, ann in enumerate(anns, start=1):
         where = f"{annotations}: annotations[{ann['_index']}] (id {ann.get('id')}, image {image!r})"
-        m = _decode_segmentation(ann["segmentation"], size[0], size[1], where)
+        if ann["_box"]:
+            _paint_box_ellipse(mask, ann["bbox"], k, where)
+        else:
+            _paint_runs(mask, _segmentation_counts(ann["segmentation"], h, w, where), k)
         score = ann.get("score", 1.0)
         if not isinstance(score, (int, float)) or isinstance(score, bool) or not (0.0 <= score <= 1.0):
             raise DatasetError(f"{where}: score {score!r} is not a confidence in [0, 1]")
-        mask[m] = k
         scores[str(k)] = float(score)
     return mask, scores
