@@ -11,6 +11,7 @@ Layout (units metres, OpenCV camera convention)::
         left/000.png  right/000.png
         masks/000.png          optional, uint16 seed instance ids, 0 = background
         scores/000.json        optional, {"<instance id>": confidence in [0, 1]}
+        object/000.png         optional (v1 extension), uint8 object mask, 0 = background
         gt/                    synthetic only: poses_true.json, seeds.csv, depth/000.npy
 
 :func:`validate_panicle` lists every problem of a panicle folder, one line
@@ -20,6 +21,10 @@ scores and ground truth on demand (with the readers of
 :mod:`reconstruct.io.formats`).  :func:`load_dataset` opens a dataset folder
 (``panicles.csv``, read by :func:`read_panicle_table`, or every sub-folder
 with a ``poses.json``).
+
+The object masks are a v1 extension: where a panicle has an ``object/``
+folder, every frame has one (:meth:`Panicle.load_object`; None without the
+folder).
 """
 
 from __future__ import annotations
@@ -35,12 +40,14 @@ from reconstruct.io.formats import (
     Calibration,
     Frame,
     monocular_problem,
+    object_mask_problem,
     png_size,
     read_calib,
     read_gt_seeds,
     read_image,
     read_mask,
     read_npy,
+    read_object_mask,
     read_poses,
     read_scores,
 )
@@ -58,6 +65,8 @@ class Panicle:
     has_masks: bool
     has_scores: bool
     has_gt: bool
+    has_objects: bool = False
+    """Whether the panicle has object masks (``object/<id>.png``, one per frame)."""
 
     @property
     def frame_ids(self) -> list[str]:
@@ -81,6 +90,10 @@ class Panicle:
         """``masks/<fid>.png`` (seed instance ids)."""
         return self.root / "masks" / f"{fid}.png"
 
+    def object_path(self, fid: str) -> Path:
+        """``object/<fid>.png`` (the object mask of the left image)."""
+        return self.root / "object" / f"{fid}.png"
+
     def scores_path(self, fid: str) -> Path:
         """``scores/<fid>.json`` (instance confidences)."""
         return self.root / "scores" / f"{fid}.json"
@@ -100,6 +113,15 @@ class Panicle:
     def load_mask(self, fid: str) -> np.ndarray:
         """(h, w) int64 seed instance ids (0 = background)."""
         return read_mask(self.mask_path(fid), expect=(self.calib.height, self.calib.width))
+
+    def load_object(self, fid: str) -> np.ndarray | None:
+        """(h, w) bool object mask of the left image (True = object), None when the panicle has none.
+
+        What it bounds: the patch samplers of :mod:`metrics` take no patch centre outside it.
+        """
+        if not self.has_objects:
+            return None
+        return read_object_mask(self.object_path(fid), expect=(self.calib.height, self.calib.width))
 
     def load_scores(self, fid: str) -> dict[int, float]:
         """Instance id -> confidence; every instance scores 1.0 when no scores file exists."""
@@ -156,7 +178,8 @@ def validate_panicle(path: Path, *, require_right: bool = True) -> list[str]:
     finite poses, non-zero baseline); every frame has a left image (and a right
     one when ``require_right``) whose PNG header matches calib's size; the
     number of images equals the number of poses; masks and score files, where
-    present, match their image in size and parse.
+    present, match their image in size and parse; where an ``object/`` folder
+    exists, every frame has an object mask, an 8-bit gray PNG of its image's size.
     """
     path = Path(path)
     problems: list[str] = []
@@ -185,6 +208,7 @@ def validate_panicle(path: Path, *, require_right: bool = True) -> list[str]:
             m = masks / f"{fid}.png"
             if m.is_file():
                 problems += _size_problems(m, calib, "mask is {}, its image is {}")
+    problems += _object_problems(path, ids, calib)
     scores = path / "scores"
     if scores.is_dir():
         for fid in ids:
@@ -222,6 +246,33 @@ def _image_problems(
     return problems
 
 
+def _object_problems(path: Path, ids: list[str], calib: Calibration | None) -> list[str]:
+    """Problems with the object masks ``path/object/<id>.png``, one line each (none without the folder).
+
+    The folder is optional, but where it exists it must hold one mask per frame: a sampler bounded
+    by the object on some frames and not on others would mix two kinds of patch in one score.
+    """
+    folder = path / "object"
+    if not folder.exists():
+        return []
+    if not folder.is_dir():
+        return [f"{folder}: not a folder (object masks go in object/<frame id>.png)"]
+    expect = None if calib is None else (calib.height, calib.width)
+    problems: list[str] = []
+    for fid in ids:
+        png = folder / f"{fid}.png"
+        if not png.is_file():
+            problems.append(
+                f"{png}: missing object mask for frame {fid} in poses.json "
+                "(where object/ exists every frame needs one; remove the folder to score without)"
+            )
+            continue
+        problem = object_mask_problem(png, expect)
+        if problem:
+            problems.append(problem)
+    return problems
+
+
 def _size_problems(png: Path, calib: Calibration | None, text: str) -> list[str]:
     """The problem with a PNG's header: not a PNG, or a size other than the calibration's.
 
@@ -249,7 +300,8 @@ def load_panicle(path: Path, *, require_right: bool = True) -> Panicle:
     has_masks = all((path / "masks" / f"{f.id}.png").is_file() for f in frames)
     has_scores = all((path / "scores" / f"{f.id}.json").is_file() for f in frames)
     has_gt = (path / "gt" / "poses_true.json").is_file()
-    return Panicle(path, path.name, calib, frames, has_right, has_masks, has_scores, has_gt)
+    has_objects = (path / "object").is_dir()  # validated: then every frame has one
+    return Panicle(path, path.name, calib, frames, has_right, has_masks, has_scores, has_gt, has_objects)
 
 
 def read_panicle_table(path: Path) -> tuple[list[str], list[dict[str, str]]]:

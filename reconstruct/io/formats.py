@@ -3,8 +3,9 @@
 One function per file kind: ``calib.json`` (:func:`read_calib`), poses files
 (:func:`read_poses`, :func:`write_poses`), images and instance masks
 (:func:`read_image`, :func:`read_mask`, with :func:`read_png_header` to check
-a PNG without decoding it), per-frame confidences (:func:`read_scores`) and
-the ground-truth seeds (:func:`read_gt_seeds`).  Each validates what it reads
+a PNG without decoding it), the optional object masks (:func:`read_object_mask`,
+checked from the header by :func:`object_mask_problem`), per-frame confidences
+(:func:`read_scores`) and the ground-truth seeds (:func:`read_gt_seeds`).  Each validates what it reads
 and raises :class:`~reconstruct.check.DatasetError` with one line naming the
 file; :mod:`reconstruct.io.dataset` assembles them into a panicle.
 """
@@ -315,6 +316,61 @@ def read_mask(path: Path, *, expect: tuple[int, int] | None = None) -> np.ndarra
             f"{path}: mask is {img.shape[1]}x{img.shape[0]}, its image is {expect[1]}x{expect[0]}"
         )
     return img.astype(np.int64)
+
+
+PNG_COLOUR_TYPES = {0: "gray", 2: "RGB", 3: "palette", 4: "gray + alpha", 6: "RGBA"}
+"""The PNG colour types by their ``IHDR`` code, as messages name them."""
+
+OBJECT_MASK_FORMAT = "an 8-bit single-channel (gray) PNG, 0 = background, nonzero = object"
+"""What an object mask must be, as messages say it."""
+
+
+def object_mask_problem(path: Path, expect: tuple[int, int] | None = None) -> str | None:
+    """The problem of an object mask PNG read from its header alone (None: none found).
+
+    Parameters
+    ----------
+    path : the ``object/<id>.png`` file.
+    expect : (height, width) of its image, or None to skip the size check.
+
+    Returns one line naming the file: not a PNG, a header cut short, a bit depth or colour type
+    other than 8-bit gray, or another size than its image.  A body that does not decode is found
+    when the mask is read (:func:`read_object_mask`), as for images.
+    """
+    path = Path(path)
+    header = read_png_header(path)
+    if header is None:
+        return f"{path}: not a PNG file (bad header)"
+    if header.bit_depth is None:
+        return f"{path}: truncated PNG header"
+    if header.bit_depth != 8 or header.colour_type != 0:
+        kind = PNG_COLOUR_TYPES.get(header.colour_type, f"colour type {header.colour_type}")
+        return (
+            f"{path}: an object mask must be {OBJECT_MASK_FORMAT}; got {header.bit_depth}-bit {kind} "
+            "(save it as 8-bit gray, e.g. PIL mode 'L')"
+        )
+    if expect is not None and (header.height, header.width) != tuple(expect):
+        return f"{path}: object mask is {header.width}x{header.height}, its image is {expect[1]}x{expect[0]}"
+    return None
+
+
+def read_object_mask(path: Path, *, expect: tuple[int, int] | None = None) -> np.ndarray:
+    """Read an object mask PNG (``object/<id>.png``) as (h, w) bool, True = object.
+
+    The file must be an 8-bit single-channel PNG: 0 = background, any other value = object.
+    ``expect`` : (height, width) of its image (a mismatch is a :class:`DatasetError`).
+    A missing, non-PNG, undecodable, 16-bit or multi-channel file is a :class:`DatasetError`
+    naming the file.
+    """
+    img = _decode_png(path, cv2.IMREAD_UNCHANGED)
+    if img.ndim != 2 or img.dtype != np.uint8:
+        got = f"{img.shape[2]} channels" if img.ndim == 3 else f"{img.dtype.itemsize * 8}-bit values"
+        raise DatasetError(f"{path}: an object mask must be {OBJECT_MASK_FORMAT}; got {got}")
+    if expect is not None and img.shape != tuple(expect):
+        raise DatasetError(
+            f"{path}: object mask is {img.shape[1]}x{img.shape[0]}, its image is {expect[1]}x{expect[0]}"
+        )
+    return img != 0
 
 
 def read_scores(path: Path) -> dict[int, float]:

@@ -11,7 +11,15 @@ import pytest
 
 from bench.cli import main
 from reconstruct.check import DatasetError
-from reconstruct.io import Calibration, load_dataset, load_panicle, read_calib, read_poses, validate_panicle
+from reconstruct.io import (
+    Calibration,
+    load_dataset,
+    load_panicle,
+    read_calib,
+    read_object_mask,
+    read_poses,
+    validate_panicle,
+)
 
 
 @pytest.fixture()
@@ -153,3 +161,74 @@ def test_monocular_calib_round_trip_and_checks(tmp_path):
     (tmp_path / "calib.json").write_text(json.dumps(bad))
     with pytest.raises(DatasetError, match="K_right is null"):
         read_calib(tmp_path / "calib.json")
+
+
+# ---------------------------------------------------------------- object masks (v1 extension)
+
+
+def _write_objects(folder, p, value=255):
+    """One 8-bit object mask per frame of panicle ``p`` in ``folder/object``: where GT depth hit something."""
+    (folder / "object").mkdir()
+    for fid in p.frame_ids:
+        obj = np.where(p.load_gt_depth(fid) > 0, value, 0).astype(np.uint8)
+        cv2.imwrite(str(folder / "object" / f"{fid}.png"), obj)
+
+
+def test_object_masks_are_optional_and_read_as_bool(panicle_copy, tiny_panicle):
+    p = load_panicle(panicle_copy)
+    assert not p.has_objects and p.load_object(p.frame_ids[0]) is None
+    _write_objects(panicle_copy, tiny_panicle, value=7)  # any nonzero value is object
+    p = load_panicle(panicle_copy)
+    assert p.has_objects
+    for fid in p.frame_ids[:3]:
+        obj = p.load_object(fid)
+        assert obj.dtype == bool and obj.shape == (240, 320)
+        np.testing.assert_array_equal(obj, tiny_panicle.load_gt_depth(fid) > 0)
+    assert read_object_mask(p.object_path(p.frame_ids[0])).any()
+
+
+def test_object_mask_missing_for_a_frame(panicle_copy, tiny_panicle):
+    _write_objects(panicle_copy, tiny_panicle)
+    (panicle_copy / "object" / "005.png").unlink()
+    line = _one_problem(panicle_copy, r"object/005.png: missing object mask for frame 005")
+    assert "remove the folder" in line
+
+
+@pytest.mark.parametrize(
+    "image, match",
+    [
+        (np.zeros((10, 12), np.uint8), r"object mask is 12x10, its image is 320x240"),
+        (np.zeros((240, 320), np.uint16), r"must be an 8-bit single-channel \(gray\) PNG.*got 16-bit gray"),
+        (np.zeros((240, 320, 3), np.uint8), r"must be an 8-bit single-channel \(gray\) PNG.*got 8-bit RGB"),
+    ],
+)
+def test_object_mask_of_the_wrong_size_or_kind(panicle_copy, tiny_panicle, image, match):
+    _write_objects(panicle_copy, tiny_panicle)
+    cv2.imwrite(str(panicle_copy / "object" / "002.png"), image)
+    line = _one_problem(panicle_copy, match)
+    assert "object/002.png" in line
+
+
+def test_object_mask_not_a_png_or_corrupt(panicle_copy, tiny_panicle):
+    _write_objects(panicle_copy, tiny_panicle)
+    (panicle_copy / "object" / "003.png").write_bytes(b"not a png at all, just text padding....")
+    _one_problem(panicle_copy, r"object/003.png: not a PNG")
+    path = panicle_copy / "object" / "003.png"
+    shutil.copyfile(panicle_copy / "object" / "004.png", path)
+    path.write_bytes(path.read_bytes()[:60])  # header intact: found when read
+    p = load_panicle(panicle_copy)
+    with pytest.raises(DatasetError, match="003.png: corrupt PNG"):
+        p.load_object("003")
+
+
+def test_object_reader_refuses_what_validation_would(tmp_path):
+    """read_object_mask on its own (no header check first) still names the file and the problem."""
+    cv2.imwrite(str(tmp_path / "a.png"), np.zeros((4, 5, 3), np.uint8))
+    with pytest.raises(DatasetError, match=r"a.png: an object mask must be .*; got 3 channels"):
+        read_object_mask(tmp_path / "a.png")
+    cv2.imwrite(str(tmp_path / "b.png"), np.zeros((4, 5), np.uint16))
+    with pytest.raises(DatasetError, match=r"b.png: an object mask must be .*; got 16-bit values"):
+        read_object_mask(tmp_path / "b.png")
+    cv2.imwrite(str(tmp_path / "c.png"), np.zeros((4, 5), np.uint8))
+    with pytest.raises(DatasetError, match=r"c.png: object mask is 5x4, its image is 6x4"):
+        read_object_mask(tmp_path / "c.png", expect=(4, 6))
