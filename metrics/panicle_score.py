@@ -1,7 +1,8 @@
 """Ground-truth-free score of a point-cloud reconstruction (the paper's αβ-MSE and αβ-SSIM).
 
 For every frame i of a panicle: the sampler λ picks up to K seeds in the left
-image's seed mask (:mod:`metrics.sampler`); for each seed k the photo patch
+image's seed mask (:mod:`metrics.sampler`; where the panicle has object masks,
+only seeds centred on the object); for each seed k the photo patch
 α_ik is cut from ``left/<frame>.png`` and the render patch β_ik from the cloud
 rendered into the same camera (only the patch windows are rendered); both are
 grayscale and min/max normalised (:mod:`metrics.patches`); then
@@ -247,12 +248,20 @@ def _prepare_inputs(
 # ---------------------------------------------------------------- step 2: frames
 
 
+def _object_mask(panicle: Any, fid: str) -> np.ndarray | None:
+    """Frame ``fid``'s object mask ((h, w) bool), None where the panicle has none (or cannot have one)."""
+    load = getattr(panicle, "load_object", None)
+    return None if load is None else load(fid)
+
+
 def _load_frame(
     panicle: Any, frame_ids: list[str], sampler: SamplerConfig, i: int
 ) -> tuple[list[SeedSample], np.ndarray | None]:
-    """Sample frame i's seeds from its mask and scores; its photo only when a seed passed."""
+    """Sample frame i's seeds from its mask, scores and object mask; its photo only when a seed passed."""
     fid = frame_ids[i]
-    seeds = sample_seeds(panicle.load_mask(fid), panicle.load_scores(fid), sampler, i)
+    seeds = sample_seeds(
+        panicle.load_mask(fid), panicle.load_scores(fid), sampler, i, object_mask=_object_mask(panicle, fid)
+    )
     photo = panicle.load_left(fid) if seeds else None
     return seeds, photo
 
@@ -412,7 +421,8 @@ def score_panicle(
     frame_ids_of_points : (n,) int frame index (position in ``panicle.frames``) of each
         point's source frame, or None (then leave-one-view-out is unavailable).
     panicle : a :class:`reconstruct.io.Panicle` (anything with ``frames``, ``poses``,
-        ``calib``, ``has_masks``, ``load_left``, ``load_mask``, ``load_scores``).
+        ``calib``, ``has_masks``, ``load_left``, ``load_mask``, ``load_scores``; and
+        ``load_object``, where it has object masks: no patch centre is taken off the object).
     poses : (n_frames, 4, 4) camera-to-world poses of the left camera to render with,
         or None = ``panicle.poses`` (the dataset's arm poses).
     config : :class:`ScoreConfig` (default: K = 10, splat renderer, point size 1).

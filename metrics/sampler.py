@@ -11,7 +11,12 @@ mask is a candidate when
    around the vertical centre line;
 4. its patch (circle of radius ``r = clip(patch_radius_scale * sqrt(area / π),
    min_radius_px, max_radius_px)`` plus the context ring of
-   :data:`metrics.patches.CONTEXT_PX`) lies inside the image.
+   :data:`metrics.patches.CONTEXT_PX`) lies inside the image;
+5. where the panicle has an object mask (``object/<frame>.png``), its centre
+   pixel (:func:`metrics.patches.centre_pixel` of the centroid) is object: a
+   "seed" on the backdrop is a segmentation error, not part of what is scored.
+   Without an object mask (the synthetic data) this filter is absent and the
+   draw is the same as before it existed.
 
 K candidates are drawn without replacement (all of them when there are fewer
 than K) with ``numpy.random.default_rng(SeedSequence([seed, frame_index]))``:
@@ -154,8 +159,24 @@ def slab_columns(width: int, config: SamplerConfig) -> tuple[int, int]:
     return max(0, int(math.floor(width / 2.0 - grow))), min(width, int(math.ceil(width / 2.0 + grow)) + 1)
 
 
+def _check_object(object_mask: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray | None:
+    """The object mask as (h, w) bool of the seed mask's ``shape`` (None stays None)."""
+    if object_mask is None:
+        return None
+    obj = np.asarray(object_mask)
+    if obj.dtype != bool or obj.shape != shape:
+        raise InputError(
+            f"object_mask must be a {shape_text(shape)} bool array like the seed mask; "
+            f"got {obj.dtype} {shape_text(obj.shape)}"
+        )
+    return obj
+
+
 def _candidate_table(
-    mask: np.ndarray, scores: Mapping[int, float], config: SamplerConfig
+    mask: np.ndarray,
+    scores: Mapping[int, float],
+    config: SamplerConfig,
+    object_mask: np.ndarray | None = None,
 ) -> tuple[np.ndarray, ...]:
     """Columns (ids, u, v, radius, area, confidence) of the instances that pass λ's filters, by id."""
     m = np.asarray(mask)
@@ -164,6 +185,7 @@ def _candidate_table(
             f"mask must be an (h, w) integer array of instance ids; got shape {shape_text(m.shape)}"
         )
     h, w = m.shape
+    obj = _check_object(object_mask, (h, w))
     c0, c1 = slab_columns(w, config)
     ids, area, cu, cv = instance_stats(m[:, c0:c1])
     cu = cu + c0
@@ -184,6 +206,8 @@ def _candidate_table(
         cut.append(m[:, c1 - 1])
     if cut:
         ok &= ~np.isin(ids, np.concatenate(cut))
+    if obj is not None:  # the centre pixels of the rows still in are inside the image
+        ok[ok] = obj[y[ok], x[ok]]
     return ids[ok], cu[ok], cv[ok], radius[ok], area[ok], conf[ok]
 
 
@@ -196,19 +220,31 @@ def _samples(table: tuple[np.ndarray, ...], rows) -> list[SeedSample]:
     ]
 
 
-def candidates(mask: np.ndarray, scores: Mapping[int, float], config: SamplerConfig) -> list[SeedSample]:
-    """Every instance that passes λ's filters (confidence, area, band, patch inside), by instance id.
+def candidates(
+    mask: np.ndarray,
+    scores: Mapping[int, float],
+    config: SamplerConfig,
+    *,
+    object_mask: np.ndarray | None = None,
+) -> list[SeedSample]:
+    """Every instance that passes λ's filters (confidence, area, band, patch inside, on the object), by id.
 
     Only the column slab of :func:`slab_columns` is read (the band plus a margin of twice
     the largest patch radius); an instance that reaches a cut edge of the slab is larger
-    than any patch and is skipped.
+    than any patch and is skipped.  ``object_mask`` : (h, w) bool, True = object, or None
+    (no object filter).
     """
-    table = _candidate_table(mask, scores, config)
+    table = _candidate_table(mask, scores, config, object_mask)
     return _samples(table, range(table[0].size))
 
 
 def sample_seeds(
-    mask: np.ndarray, scores: Mapping[int, float], config: SamplerConfig, rng_key: int
+    mask: np.ndarray,
+    scores: Mapping[int, float],
+    config: SamplerConfig,
+    rng_key: int,
+    *,
+    object_mask: np.ndarray | None = None,
 ) -> list[SeedSample]:
     """λ: up to ``config.k`` seeds of one image, deterministic in ``(config.seed, rng_key)``.
 
@@ -218,12 +254,15 @@ def sample_seeds(
     scores : instance id -> confidence in [0, 1].
     config : :class:`SamplerConfig`.
     rng_key : the frame's index in its panicle (>= 0); seeds the frame's random stream.
+    object_mask : (h, w) bool, True = object (``object/<frame>.png``), or None.  Seeds whose
+        centre pixel is background are dropped before the draw, so K are still drawn where K
+        are on the object.
 
     Returns the sampled seeds sorted by instance id (an empty list when no instance qualifies):
     ``candidates(...)[j]`` for ``j`` in ``sorted(rng.choice(len(candidates), k, replace=False))``.
     """
     rng = frame_rng(config, rng_key)
-    table = _candidate_table(mask, scores, config)
+    table = _candidate_table(mask, scores, config, object_mask)
     n = table[0].size
     if n <= config.k:
         return _samples(table, range(n))

@@ -4,6 +4,7 @@ known cloud, and against real pose error on the synthetic tiny tier."""
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import replace
 
 import numpy as np
@@ -14,7 +15,7 @@ from metrics.aggregate import panicle_mean
 from metrics.panicle_score import SEED_COLUMNS, PanicleScore, ScoreConfig, score_panicle
 from metrics.patches import cut_patch
 from metrics.render import get_renderer, prepare_cloud
-from metrics.sampler import SamplerConfig
+from metrics.sampler import SamplerConfig, sample_seeds
 from metrics.similarity import PSNR_CAP_DB
 from reconstruct.camera import backproject_depth, look_at, make_K, small_transform, transform
 from reconstruct.io import load_panicle, write_json, write_png
@@ -201,6 +202,38 @@ def test_score_input_errors(synthetic, tmp_path):
     strict = replace(CFG, sampler=SamplerConfig(min_confidence=0.95))
     with pytest.raises(ValueError, match="no seed passed the sampler"):
         score_panicle(pts, cols, None, panicle, None, strict)
+
+
+def centre_pixels(s):
+    """(rows, columns) of the centre pixels of a score's sampled patches (floor(x + 1/2))."""
+    return np.floor(s.seeds["v"] + 0.5).astype(int), np.floor(s.seeds["u"] + 0.5).astype(int)
+
+
+def with_objects(panicle, dest, object_of):
+    """A copy of ``panicle``'s folder at ``dest`` with ``object/<id>.png`` = ``object_of(id)`` (bool)."""
+    shutil.copytree(panicle.root, dest)
+    for fid in panicle.frame_ids:
+        write_png(dest / "object" / f"{fid}.png", np.where(object_of(fid), 255, 0).astype(np.uint8))
+    return load_panicle(dest, require_right=False)
+
+
+def test_seed_sampler_is_bounded_by_the_object_masks(synthetic, tmp_path):
+    """Object masks that leave out the right half of every image: every sampled seed centre is object,
+    and each frame's seeds are exactly the sampler's draw under that object mask."""
+    panicle, pts, cols, _, _ = synthetic
+    half = np.zeros((IMG_H, IMG_W), bool)
+    half[:, : IMG_W // 2] = True
+    bounded = with_objects(panicle, tmp_path / "p000", lambda fid: half)
+    free = score_panicle(pts, cols, None, panicle, None, CFG)
+    s = score_panicle(pts, cols, None, bounded, None, CFG)
+    assert s.n_seeds > 0 and half[centre_pixels(s)].all()
+    assert not half[centre_pixels(free)].all()
+    for i, fid in enumerate(panicle.frame_ids):
+        want = sample_seeds(
+            panicle.load_mask(fid), panicle.load_scores(fid), CFG.sampler, i, object_mask=half
+        )
+        assert s.seeds["seed"][s.seeds["image"] == i].tolist() == [w.instance for w in want]
+    assert s.ab_mse == 0.0 and s.ab_ssim == 1.0  # still a perfect reconstruction of what is scored
 
 
 # ---------------------------------------------------------------- against real error on the tiny tier

@@ -180,6 +180,37 @@ def test_fewer_candidates_than_k_returns_all(field):
     assert sample_seeds(np.zeros((50, 50), np.int64), {}, cfg, 0) == []
 
 
+def test_object_mask_drops_seeds_centred_on_the_background(field):
+    """With an object mask the candidates are those without it whose rounded centroid is object; the
+    draw of K then runs over those (the same stream), so K are still drawn where K are on the object."""
+    mask, scores, _ = field
+    cfg = SamplerConfig(k=4, seed=3)
+    everything = candidates(mask, scores, cfg)
+    obj = np.zeros(mask.shape, bool)
+    obj[:, :150] = True  # the left half of the image is the object
+    obj[60:100, 130:150] = False  # with a hole in it
+    inside = candidates(mask, scores, cfg, object_mask=obj)
+    expect = [c for c in everything if obj[int(math.floor(c.v + 0.5)), int(math.floor(c.u + 0.5))]]
+    assert inside == expect and 0 < len(inside) < len(everything)
+    got = sample_seeds(mask, scores, cfg, 2, object_mask=obj)
+    pick = np.sort(
+        np.random.default_rng(np.random.SeedSequence([3, 2])).choice(len(inside), 4, replace=False)
+    )
+    assert got == [inside[j] for j in pick]
+    # an all-object mask changes nothing: the draw is the one without a mask
+    full = np.ones(mask.shape, bool)
+    assert sample_seeds(mask, scores, cfg, 2, object_mask=full) == sample_seeds(mask, scores, cfg, 2)
+    assert sample_seeds(mask, scores, cfg, 2, object_mask=np.zeros(mask.shape, bool)) == []
+
+
+def test_object_mask_must_be_a_bool_image_of_the_mask_size(field):
+    mask, scores, _ = field
+    with pytest.raises(ValueError, match=r"object_mask must be a \(200, 300\) bool array .*got uint8"):
+        candidates(mask, scores, SamplerConfig(), object_mask=np.ones(mask.shape, np.uint8))
+    with pytest.raises(ValueError, match=r"object_mask must be a \(200, 300\) bool array .*\(10, 10\)"):
+        sample_seeds(mask, scores, SamplerConfig(), 0, object_mask=np.ones((10, 10), bool))
+
+
 @pytest.mark.parametrize(
     "kwargs, msg",
     [
