@@ -1,7 +1,8 @@
 """Ground-truth-free scores of point-cloud reconstructions (the paper's αβ-MSE and αβ-SSIM).
 
 Render a cloud into every camera of a panicle (:mod:`metrics.render`), sample seeds along
-each image's centre line (:mod:`metrics.sampler`), cut photo and render patches around them
+each image's centre line (:mod:`metrics.sampler`; or texture corners, for captures without
+seed masks: :mod:`metrics.features`), cut photo and render patches around them
 (:mod:`metrics.patches`), compare them (:mod:`metrics.similarity`, also importable as
 :mod:`metrics.scores`; per seed: :mod:`metrics.seed_scores`) and average the per-seed scores
 (:mod:`metrics.aggregate`); :func:`score_panicle` (:mod:`metrics.panicle_score`) runs it all
@@ -25,6 +26,13 @@ __getattr__, __dir__, __all__ = _lazy.attach(
             "mean_ci",
             "mean_ci_finite",
             "panicle_mean",
+        ],
+        "features": [
+            "FeatureSample",
+            "FeatureSamplerConfig",
+            "corners",
+            "feature_region",
+            "sample_features",
         ],
         "panicle_score": [
             "SEED_COLUMNS",
