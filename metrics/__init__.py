@@ -35,6 +35,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
             "sample_features",
         ],
         "panicle_score": [
+            "SAMPLERS",
             "SEED_COLUMNS",
             "PanicleScore",
             "ScoreConfig",
@@ -53,7 +54,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
         ],
         "sampler": ["SamplerConfig", "SeedSample", "candidates", "sample_seeds"],
         "score_fields": ["LOWER_IS_BETTER", "TABLE_FIELDS"],
-        "seed_scores": ["SeedScores", "patch_windows", "score_seed"],
+        "seed_scores": ["PatchSample", "SeedScores", "patch_windows", "score_seed"],
         "similarity": [
             "gradient",
             "gradient_energy",

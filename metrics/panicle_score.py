@@ -2,7 +2,9 @@
 
 For every frame i of a panicle: the sampler λ picks up to K seeds in the left
 image's seed mask (:mod:`metrics.sampler`; where the panicle has object masks,
-only seeds centred on the object); for each seed k the photo patch
+only seeds centred on the object; for a capture without seed masks, texture
+corners instead: :mod:`metrics.features`, ``ScoreConfig(sampler=FeatureSamplerConfig())``);
+for each seed k the photo patch
 α_ik is cut from ``left/<frame>.png`` and the render patch β_ik from the cloud
 rendered into the same camera (only the patch windows are rendered); both are
 grayscale and min/max normalised (:mod:`metrics.patches`); then
@@ -42,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from metrics.aggregate import panicle_mean
+from metrics.features import FeatureSamplerConfig, sample_features
 from metrics.patches import CONTEXT_PX
 from metrics.render import (
     RENDERERS,
@@ -51,8 +54,8 @@ from metrics.render import (
     get_renderer,
     prepare_cloud,
 )
-from metrics.sampler import SamplerConfig, SeedSample, sample_seeds
-from metrics.seed_scores import patch_windows, score_seed
+from metrics.sampler import SamplerConfig, sample_seeds
+from metrics.seed_scores import PatchSample, patch_windows, score_seed
 from reconstruct.check import InputError, check_labels, shape_text
 
 log = logging.getLogger(__name__)
@@ -64,12 +67,19 @@ SEED_COLUMNS = (
 """Columns of :attr:`PanicleScore.seeds` (one row per sampled seed)."""
 
 
+SAMPLERS = (SamplerConfig, FeatureSamplerConfig)
+"""The sampler configs :class:`ScoreConfig` takes; each class's ``name`` is what ``score.json`` records."""
+
+
 @dataclass(frozen=True)
 class ScoreConfig:
     """Configuration of :func:`score_panicle`."""
 
-    sampler: SamplerConfig = field(default_factory=SamplerConfig)
-    """The seed sampler λ (K per image, confidence, band, patch radius)."""
+    sampler: SamplerConfig | FeatureSamplerConfig = field(default_factory=SamplerConfig)
+    """Where the patches are centred: a :class:`~metrics.sampler.SamplerConfig` samples seeds from the
+    seed masks (the paper's λ: K per image, confidence, band, patch radius); a
+    :class:`~metrics.features.FeatureSamplerConfig` samples texture corners, for captures without
+    seed masks.  ``score.json`` names the one used (``"sampler": "seeds"`` or ``"features"``)."""
 
     renderer: str = "splat"
     """Back end: "splat" (fast, default), "surfel" (surface splatting), "osmesa" (pyrender reference) or
@@ -102,8 +112,11 @@ class ScoreConfig:
     def __post_init__(self):
         if self.renderer not in RENDERERS:
             raise InputError(f"unknown renderer {self.renderer!r}; valid names: {', '.join(RENDERERS)}")
-        if not isinstance(self.sampler, SamplerConfig):
-            raise InputError(f"sampler must be a SamplerConfig; got {type(self.sampler).__name__}")
+        if not isinstance(self.sampler, SAMPLERS):
+            raise InputError(
+                "sampler must be a SamplerConfig or a FeatureSamplerConfig; "
+                f"got {type(self.sampler).__name__}"
+            )
 
 
 @dataclass(frozen=True)
@@ -115,7 +128,7 @@ class PanicleScore:
     panicle_id : the panicle's id.
     ab_mse, ab_ssim, psnr : means over all sampled seeds (NaN never: a panicle without
         seeds raises).  lower ab_mse / higher ab_ssim = better.
-    n_seeds : sampled seeds in all images.  n_images : images that contributed a seed.
+    n_seeds : sampled seeds (or feature patches) in all images.  n_images : images that contributed one.
     renderer, point_size : how β was rendered.
     lovo_ab_mse, lovo_ab_ssim, lovo_psnr : leave-one-view-out means, None when not requested.
     rel_ab_mse, lovo_rel_ab_mse : means of the per-seed relative gradient error
@@ -123,10 +136,11 @@ class PanicleScore:
         the lovo one None when not requested.  Unlike ab_mse they do not grow with how
         textured the photos are, so they are the scores to compare between captures.
     seeds : per-seed columns (:data:`SEED_COLUMNS`), arrays of length n_seeds; ``image`` is
-        the frame's index, ``frame_id`` its id, ``seed`` the mask instance id, ``u, v`` the
-        seed centroid (px), ``radius`` the circle radius (px), ``coverage`` the fraction of
+        the frame's index, ``frame_id`` its id, ``seed`` the mask instance id (0 for a feature
+        patch, which has none: its row is told apart by frame and centre), ``u, v`` the
+        seed centroid or corner (px), ``radius`` the circle radius (px), ``coverage`` the fraction of
         circle pixels the render covered; the ``lovo_*`` columns are NaN when not requested.
-    config : the ScoreConfig used.
+    config : the ScoreConfig used (its ``sampler`` says which sampler placed the patches).
     """
 
     panicle_id: str
@@ -146,7 +160,11 @@ class PanicleScore:
     config: ScoreConfig = field(repr=False, default_factory=ScoreConfig)
 
     def to_json(self) -> dict:
-        """The ``score.json`` object (no per-seed rows): scores, counts, renderer and config."""
+        """The ``score.json`` object (no per-seed rows): scores, counts, renderer, sampler and config.
+
+        ``"sampler"`` is ``"seeds"`` or ``"features"`` (the sampler config's ``name``); its settings are
+        ``config["sampler"]``.
+        """
         cov = self.seeds["coverage"]
         return {
             "ab_mse": self.ab_mse,
@@ -156,6 +174,7 @@ class PanicleScore:
             "n_images": self.n_images,
             "renderer": self.renderer,
             "point_size": self.point_size,
+            "sampler": self.config.sampler.name,
             "lovo_ab_mse": self.lovo_ab_mse,
             "lovo_ab_ssim": self.lovo_ab_ssim,
             "lovo_psnr": self.lovo_psnr,
@@ -198,10 +217,11 @@ def _check_inputs(
     labels : (n_points,) int64 frame index per point, or None.
     """
     where = _panicle_name(panicle)
-    if not getattr(panicle, "has_masks", False):
+    if isinstance(config.sampler, SamplerConfig) and not getattr(panicle, "has_masks", False):
         raise InputError(
             f"{where}: no seed masks (masks/ folder with one uint16 PNG per frame); "
-            "the αβ scores sample seeds from the masks"
+            "the seed sampler samples seeds from the masks; without them, score texture patches "
+            "with --sampler features (ScoreConfig(sampler=FeatureSamplerConfig()))"
         )
     n_frames = len(panicle.frames)
     P = panicle.poses if poses is None else np.asarray(poses, dtype=np.float64)
@@ -255,15 +275,21 @@ def _object_mask(panicle: Any, fid: str) -> np.ndarray | None:
 
 
 def _load_frame(
-    panicle: Any, frame_ids: list[str], sampler: SamplerConfig, i: int
-) -> tuple[list[SeedSample], np.ndarray | None]:
-    """Sample frame i's seeds from its mask, scores and object mask; its photo only when a seed passed."""
+    panicle: Any, frame_ids: list[str], sampler: SamplerConfig | FeatureSamplerConfig, i: int
+) -> tuple[list[PatchSample], np.ndarray | None]:
+    """Sample frame i's patches and read its photo (only when a patch was sampled).
+
+    Seeds come from the frame's seed mask and scores, texture features from its photo; both stay
+    on the object where the panicle has object masks.
+    """
     fid = frame_ids[i]
-    seeds = sample_seeds(
-        panicle.load_mask(fid), panicle.load_scores(fid), sampler, i, object_mask=_object_mask(panicle, fid)
-    )
-    photo = panicle.load_left(fid) if seeds else None
-    return seeds, photo
+    obj = _object_mask(panicle, fid)
+    if isinstance(sampler, FeatureSamplerConfig):
+        photo = panicle.load_left(fid)
+        features = sample_features(photo, sampler, i, object_mask=obj)
+        return features, (photo if features else None)
+    seeds = sample_seeds(panicle.load_mask(fid), panicle.load_scores(fid), sampler, i, object_mask=obj)
+    return seeds, (panicle.load_left(fid) if seeds else None)
 
 
 @contextlib.contextmanager
@@ -298,7 +324,7 @@ def _loaded_frames(
 def _frame_rows(
     i: int,
     fid: str,
-    seeds: list[SeedSample],
+    seeds: list[PatchSample],
     photo: np.ndarray,
     windows: list[Render],
     lovo_windows: list[Render] | None,
@@ -351,8 +377,18 @@ def _score_frames(
 # ---------------------------------------------------------------- step 3: the seed table and its summary
 
 
-def _no_seed_error(panicle: Any, n_images: int, sampler: SamplerConfig) -> InputError:
-    """The error for a panicle in which no image yielded a seed, naming the sampler's filters."""
+def _no_seed_error(panicle: Any, n_images: int, sampler: SamplerConfig | FeatureSamplerConfig) -> InputError:
+    """The error for a panicle in which no image yielded a seed (or feature), naming the sampler's filters."""
+    if isinstance(sampler, FeatureSamplerConfig):
+        bound = (
+            f"with their whole {sampler.radius_px:g} px circle on the object masks"
+            if getattr(panicle, "has_objects", False)
+            else f"at least {sampler.radius_px:g} + {CONTEXT_PX} px from the border"
+        )
+        return InputError(
+            f"{_panicle_name(panicle)}: no texture feature passed the sampler in any of {n_images} images "
+            f"(Shi-Tomasi corners of at least {sampler.quality_level:g} x the strongest, {bound})"
+        )
     return InputError(
         f"{_panicle_name(panicle)}: no seed passed the sampler in any of {n_images} images "
         f"(confidence >= {sampler.min_confidence}, centroid within {sampler.band_frac:.0%} of the width "

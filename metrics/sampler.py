@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
@@ -44,6 +44,9 @@ from reconstruct.check import InputError, shape_text
 @dataclass(frozen=True)
 class SamplerConfig:
     """Configuration of the seed sampler λ."""
+
+    name: ClassVar[str] = "seeds"
+    """What ``score.json`` calls this sampler (its ``"sampler"`` key)."""
 
     k: int = 10
     """Seeds sampled per image (the paper's K)."""

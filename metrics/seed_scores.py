@@ -16,10 +16,16 @@ from typing import NamedTuple
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
+from metrics.features import FeatureSample
 from metrics.patches import centre_pixel, cut_patch, half_size, patch_from_crop
 from metrics.render import PreparedCloud, Render, Renderer
 from metrics.sampler import SeedSample
 from metrics.similarity import gradient_mse, laplacian_ssim, psnr, relative_gradient_mse
+
+PatchSample = SeedSample | FeatureSample
+"""A patch to score: a sampled seed (:mod:`metrics.sampler`) or texture feature
+(:mod:`metrics.features`); what is read of it is its centre ``u, v`` and ``radius_px`` (pixels),
+and its ``instance`` (0 for a feature)."""
 
 SMOOTH_TRUNCATE = 2.0
 """Truncation of the pre-smoothing Gaussian, in sigmas (a 5 x 5 kernel at 1 px)."""
@@ -47,10 +53,10 @@ def patch_windows(
     cloud: PreparedCloud,
     camera: tuple[np.ndarray, int, int],
     T_world_cam: np.ndarray,
-    seeds: list[SeedSample],
+    seeds: list[PatchSample],
     exclude_label: int | None = None,
 ) -> list[Render]:
-    """The patch window of every seed in one camera: side ``2 half_size + 1`` around its centre pixel.
+    """The patch window of every seed or feature in one camera: side ``2 half_size + 1`` around its centre.
 
     camera : ``(K, width, height)`` with K (3, 3) pixels.  T_world_cam : (4, 4) camera-to-world pose.
     exclude_label : leave out the points with this label (leave-one-view-out); None = all points.
@@ -64,9 +70,9 @@ def patch_windows(
 
 
 def score_seed(
-    photo: np.ndarray, window: Render, seed: SeedSample, smooth_sigma_px: float = 0.0
+    photo: np.ndarray, window: Render, seed: PatchSample, smooth_sigma_px: float = 0.0
 ) -> SeedScores:
-    """Score one seed: α cut from ``photo`` (h, w, 3) uint8 against β from its rendered ``window``.
+    """Score one seed (or feature): α cut from ``photo`` (h, w, 3) uint8 against β from its ``window``.
 
     smooth_sigma_px : Gaussian pre-smoothing of both grey patches before the gradient and the
         Laplacian, pixels (0 = none); PSNR always compares the unsmoothed patches.

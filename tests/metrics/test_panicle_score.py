@@ -5,15 +5,16 @@ from __future__ import annotations
 
 import json
 import shutil
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
 from scipy import ndimage
 
 from metrics.aggregate import panicle_mean
+from metrics.features import FeatureSamplerConfig, sample_features
 from metrics.panicle_score import SEED_COLUMNS, PanicleScore, ScoreConfig, score_panicle
-from metrics.patches import cut_patch
+from metrics.patches import circle_mask, cut_patch
 from metrics.render import get_renderer, prepare_cloud
 from metrics.sampler import SamplerConfig, sample_seeds
 from metrics.similarity import PSNR_CAP_DB
@@ -197,8 +198,12 @@ def test_score_input_errors(synthetic, tmp_path):
     with pytest.raises(ValueError, match="unknown renderer"):
         ScoreConfig(renderer="gl")
     bare = replace(panicle, has_masks=False)
-    with pytest.raises(ValueError, match=r"no seed masks \(masks/ folder"):
+    with pytest.raises(ValueError, match=r"no seed masks \(masks/ folder.*with --sampler features"):
         score_panicle(pts, cols, None, bare, None, CFG)
+    with pytest.raises(
+        ValueError, match="sampler must be a SamplerConfig or a FeatureSamplerConfig; got dict"
+    ):
+        ScoreConfig(sampler={"k": 3})
     strict = replace(CFG, sampler=SamplerConfig(min_confidence=0.95))
     with pytest.raises(ValueError, match="no seed passed the sampler"):
         score_panicle(pts, cols, None, panicle, None, strict)
@@ -234,6 +239,50 @@ def test_seed_sampler_is_bounded_by_the_object_masks(synthetic, tmp_path):
         )
         assert s.seeds["seed"][s.seeds["image"] == i].tolist() == [w.instance for w in want]
     assert s.ab_mse == 0.0 and s.ab_ssim == 1.0  # still a perfect reconstruction of what is scored
+
+
+FEATURES = replace(CFG, sampler=FeatureSamplerConfig(k=8, radius_px=8.0, min_distance_px=16.0))
+"""Texture-feature patches on the synthetic panicle (its 192 x 144 images hold ~10 such corners each)."""
+
+
+def test_feature_patches_score_a_panicle_without_seed_masks(synthetic):
+    """No masks/: the feature sampler places the patches, and the photos being renders of the cloud,
+    the cloud scores perfectly; pose noise makes it worse; score.json names the sampler."""
+    panicle, pts, cols, frames, poses = synthetic
+    bare = replace(panicle, has_masks=False, has_scores=False)
+    s = score_panicle(pts, cols, frames, bare, None, replace(FEATURES, leave_one_view_out=True))
+    assert s.n_images == 6 and 6 * 4 <= s.n_seeds <= 6 * 8
+    assert s.ab_mse == 0.0 and s.ab_ssim == 1.0 and s.rel_ab_mse == 0.0
+    assert (s.seeds["seed"] == 0).all() and (s.seeds["radius"] == 8.0).all()
+    assert s.lovo_ab_mse > 0 and np.isfinite(s.seeds["lovo_ssim"]).all()
+    for i, fid in enumerate(panicle.frame_ids):  # the rows are the sampler's draw, frame by frame
+        want = sample_features(panicle.load_left(fid), FEATURES.sampler, i)
+        got = [(u, v) for u, v, im in zip(s.seeds["u"], s.seeds["v"], s.seeds["image"]) if im == i]
+        assert got == [(w.u, w.v) for w in want]
+    out = s.to_json()
+    assert out["sampler"] == "features" and out["config"]["sampler"] == asdict(FEATURES.sampler)
+    assert score_panicle(pts, cols, None, panicle, None, CFG).to_json()["sampler"] == "seeds"
+    rng = np.random.default_rng(1)
+    noisy = np.stack([T @ small_transform(rng.normal(0, 0.0005, 3), rng.normal(0, 0.0004, 3)) for T in poses])
+    worse = score_panicle(pts, cols, None, bare, noisy, FEATURES)
+    assert worse.n_seeds == score_panicle(pts, cols, None, bare, None, FEATURES).n_seeds  # same patches
+    assert worse.ab_mse > 0.0 and worse.ab_ssim < 1.0
+
+
+def test_feature_patches_stay_on_the_object(synthetic, tmp_path):
+    """With object masks every feature circle lies on the object (checked with scipy's erosion)."""
+    panicle, pts, cols, _, _ = synthetic
+    yy, xx = np.mgrid[0:IMG_H, 0:IMG_W]
+    obj = (xx - 80) ** 2 + (yy - 70) ** 2 <= 45**2
+    bounded = replace(with_objects(panicle, tmp_path / "p000", lambda fid: obj), has_masks=False)
+    s = score_panicle(pts, cols, None, bounded, None, FEATURES)
+    inside = ndimage.binary_erosion(obj, structure=circle_mask(8.0), border_value=0)
+    assert s.n_seeds > 0 and inside[centre_pixels(s)].all()
+    with_none = with_objects(panicle, tmp_path / "p001", lambda fid: np.zeros_like(obj))
+    with pytest.raises(
+        ValueError, match=r"no texture feature passed the sampler in any of 6 images \(.*object"
+    ):
+        score_panicle(pts, cols, None, with_none, None, FEATURES)
 
 
 # ---------------------------------------------------------------- against real error on the tiny tier
