@@ -6,6 +6,7 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
+from metrics.features import FeatureSamplerConfig
 from metrics.panicle_score import ScoreConfig
 from metrics.sampler import SamplerConfig
 from reconstruct.check import InputError
@@ -61,10 +62,35 @@ def select_panicles(dataset: Path, wanted: list[str] | None) -> tuple[Dataset, l
     return ds, ids
 
 
+FEATURE_OPTIONS = {"patch_radius": "radius_px", "min_distance": "min_distance_px"}
+"""The feature sampler's own options: argparse name (``--patch-radius``, ...) -> its
+:class:`~metrics.features.FeatureSamplerConfig` field."""
+
+
+def sampler_config(args: argparse.Namespace) -> SamplerConfig | FeatureSamplerConfig:
+    """The patch sampler of ``--sampler``, ``--k``, ``--score-seed`` and the feature options.
+
+    ``--patch-radius`` and ``--min-distance`` with the seed sampler are refused: it sizes each
+    circle from its seed's area and spaces nothing, so they would be ignored without a word.
+    """
+    given = {f: getattr(args, a) for a, f in FEATURE_OPTIONS.items() if getattr(args, a, None) is not None}
+    kind = getattr(args, "sampler", "seeds")
+    if kind == "features":
+        return replace(FeatureSamplerConfig(), k=args.k, seed=args.score_seed, **given)
+    if kind != "seeds":
+        raise InputError(f"unknown sampler {kind!r}; choose seeds or features")
+    if given:
+        option = "--" + next(a for a, f in FEATURE_OPTIONS.items() if f in given).replace("_", "-")
+        raise InputError(
+            f"{option} applies to --sampler features (the seed sampler sizes each circle by its seed)"
+        )
+    return replace(SamplerConfig(), k=args.k, seed=args.score_seed)
+
+
 def score_config(args: argparse.Namespace) -> ScoreConfig:
-    """The score config of the ``scoring`` options (``--renderer``, ``--k``, ``--point-size``, ...)."""
+    """The score config of the ``scoring`` options (``--renderer``, ``--sampler``, ``--k``, ...)."""
     return ScoreConfig(
-        sampler=replace(SamplerConfig(), k=args.k, seed=args.score_seed),
+        sampler=sampler_config(args),
         renderer=args.renderer,
         point_size=args.point_size,
         leave_one_view_out=not args.no_lovo,

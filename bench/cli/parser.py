@@ -389,7 +389,7 @@ def add_dataset_args(p: argparse.ArgumentParser) -> None:
 
 
 def add_score_args(p: argparse.ArgumentParser) -> None:
-    """The ``scoring`` options (renderer, seeds per image, point size, LOVO, smoothing, sampler seed)."""
+    """The ``scoring`` options (renderer, sampler, patches per image, point size, LOVO, smoothing, seed)."""
     g = p.add_argument_group("scoring")
     g.add_argument(
         "--renderer",
@@ -397,7 +397,36 @@ def add_score_args(p: argparse.ArgumentParser) -> None:
         default="splat",
         help="renderer for the score (default splat; surfel: oriented discs decided at pixel centres)",
     )
-    g.add_argument("--k", type=int, default=10, metavar="K", help="seeds sampled per image (default 10)")
+    g.add_argument(
+        "--sampler",
+        choices=("seeds", "features"),
+        default="seeds",
+        help="where the patches are centred: seeds of the masks/ seed masks (default; the paper's sampler), "
+        "or features: strong, well-spread texture corners (Shi-Tomasi), for captures without seed masks; "
+        "both stay on the object where the panicle has object/ masks",
+    )
+    g.add_argument(
+        "--k",
+        type=int,
+        default=10,
+        metavar="K",
+        help="patches (seeds or features) sampled per image (default 10)",
+    )
+    g.add_argument(
+        "--patch-radius",
+        type=float,
+        default=None,
+        metavar="PX",
+        help="circle radius of every feature patch, pixels (--sampler features only; default 10)",
+    )
+    g.add_argument(
+        "--min-distance",
+        type=float,
+        default=None,
+        metavar="PX",
+        help="smallest distance between two feature centres of an image, pixels "
+        "(--sampler features only; default 20)",
+    )
     g.add_argument(
         "--point-size", type=int, default=1, metavar="PX", help="rendered point size in pixels (default 1)"
     )
@@ -416,7 +445,7 @@ def add_score_args(p: argparse.ArgumentParser) -> None:
         "(default 1; 0 = the paper's plain operators)",
     )
     g.add_argument(
-        "--score-seed", type=int, default=0, metavar="S", help="seed of the seed sampler (default 0)"
+        "--score-seed", type=int, default=0, metavar="S", help="seed of the patch sampler's draw (default 0)"
     )
 
 

@@ -19,6 +19,9 @@ from reconstruct.io import Panicle, load_panicle, read_cloud, read_poses, write_
 
 log = logging.getLogger("panicle")
 
+PATCH_WORDS = {"seeds": "seeds", "features": "feature patches"}
+"""What the summary line calls the patches of each sampler (by its ``name``)."""
+
 
 def run(args: argparse.Namespace) -> int:
     """Score ``--cloud`` against ``--panicle`` (or every ``cloud.ply`` of ``--dataset RUN``)."""
@@ -83,5 +86,5 @@ def score_one(
     print(
         f"{panicle.id}: ab-MSE {s.ab_mse:.4g}  ab-SSIM {s.ab_ssim:.4f}  PSNR {s.psnr:.2f} dB  "
         f"relative ab-MSE {s.rel_ab_mse:.4f}  "
-        f"({s.n_seeds} seeds in {s.n_images} images){lovo} -> {out}"
+        f"({s.n_seeds} {PATCH_WORDS[cfg.sampler.name]} in {s.n_images} images){lovo} -> {out}"
     )
