@@ -142,9 +142,10 @@ def _seeds_text(ref: dict | None, score: dict | None, cfg: ReportConfig) -> str:
     ]
     if score:
         samp = (score.get("config") or {}).get("sampler") or {}
+        features = score.get("sampler") == "features"  # score.json before the key: the seed sampler
         seeds.append(
-            f"seed sampler seed {score.get('seed', samp.get('seed'))} (K = {samp.get('k', '?')} seeds per "
-            "image, "
+            f"{'feature' if features else 'seed'} sampler seed {score.get('seed', samp.get('seed'))} "
+            f"(K = {samp.get('k', '?')} {'texture features' if features else 'seeds'} per image, "
             f"renderer {score.get('renderer')})"
         )
     seeds.append(f"report: {cfg.n_splits} splits seed {cfg.split_seed}, 2D view pick seed {cfg.view_seed}")
