@@ -122,6 +122,12 @@ def test_quality_level_drops_weak_corners():
     assert len(strong) == 4 and all(s.u < 100 for s in strong)
     weak = sample_features(img, replace(cfg, quality_level=1e-5), 0)
     assert len(weak) == 8
+    # the level is relative to the strongest corner of the region: on an object holding only the
+    # weak square, its corners qualify
+    obj = np.zeros((H, W), bool)
+    obj[90:150, 140:200] = True
+    only = sample_features(img, cfg, 0, object_mask=obj)
+    assert sorted((s.u, s.v) for s in only) == [(150, 100), (150, 139), (189, 100), (189, 139)]
 
 
 @pytest.mark.parametrize(

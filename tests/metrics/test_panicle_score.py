@@ -242,7 +242,7 @@ def test_seed_sampler_is_bounded_by_the_object_masks(synthetic, tmp_path):
 
 
 FEATURES = replace(CFG, sampler=FeatureSamplerConfig(k=8, radius_px=8.0, min_distance_px=16.0))
-"""Texture-feature patches on the synthetic panicle (its 192 x 144 images hold ~10 such corners each)."""
+"""Texture-feature patches on the synthetic panicle: up to 8 per image, 8 px circles at least 16 px apart."""
 
 
 def test_feature_patches_score_a_panicle_without_seed_masks(synthetic):
