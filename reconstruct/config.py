@@ -15,6 +15,7 @@ from reconstruct.check import InputError
 from reconstruct.count.config import CountConfig
 from reconstruct.count.total import TotalConfig
 from reconstruct.fuse import FuseConfig
+from reconstruct.monocular import MonocularConfig
 from reconstruct.register.config import VARIANTS, RegisterConfig
 from reconstruct.segment import SegmentConfig
 from reconstruct.stereo import StereoConfig
@@ -48,7 +49,10 @@ class PipelineConfig:
     """Fit the stereo disparity range to the depth range implied by the poses."""
     depth_dir: Path | None = None
     """Per-frame depth maps ``<depth_dir>/<frame id>.npy`` (float metres along the left camera's optical axis,
-    0 or NaN = none) used instead of stereo: the way to reconstruct a monocular capture."""
+    0 or NaN = none) used instead of stereo."""
+    monocular: MonocularConfig = field(default_factory=MonocularConfig)
+    """How a capture without a right camera is reconstructed: each frame with its best posed neighbours
+    as stereo pairs (:mod:`reconstruct.monocular`)."""
 
 
 def variant_config(name: str, base: PipelineConfig | None = None) -> PipelineConfig:

@@ -32,6 +32,7 @@ from reconstruct.io import (
     load_disparity,
     monocular_problem,
 )
+from reconstruct.monocular import MonocularConfig, check_pairs, choose_pairs, monocular_depth
 from reconstruct.provenance import config_dict
 from reconstruct.rectify import Rectified, check_calib_size, check_pair, rectify_pair
 from reconstruct.segment import SegmentConfig, frame_instances, scores_at
@@ -373,22 +374,26 @@ class FrameSettings(Protocol):
     def depth_dir(self) -> Path | None:
         """Per-frame depth maps ``<depth_dir>/<frame id>.npy`` used instead of stereo, or None."""
 
+    @property
+    def monocular(self) -> MonocularConfig:
+        """How frames of a capture without a right camera are paired (:mod:`reconstruct.monocular`)."""
+
 
 # ------------------------------------------------------------------ the frames of a panicle
 
 
-def frames_key(config: FrameSettings) -> str:
-    """Short hash of the settings a frame cloud depends on (stereo, segmentation), naming its cache folder."""
-    text = json.dumps(
-        {
-            "stereo": config_dict(config.stereo),
-            "segment": config_dict(config.segment),
-            "fit_depth_range": config.fit_depth_range,
-            "depth_dir": str(config.depth_dir),
-        },
-        sort_keys=True,
-        default=str,
-    )
+def frames_key(config: FrameSettings, *, monocular: bool = False) -> str:
+    """Short hash of the settings a frame cloud depends on (stereo, segmentation; for a ``monocular``
+    capture the pairing too), naming its cache folder."""
+    settings = {
+        "stereo": config_dict(config.stereo),
+        "segment": config_dict(config.segment),
+        "fit_depth_range": config.fit_depth_range,
+        "depth_dir": str(config.depth_dir),
+    }
+    if monocular:
+        settings["monocular"] = config_dict(config.monocular)
+    text = json.dumps(settings, sort_keys=True, default=str)
     return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
@@ -408,12 +413,17 @@ def frame_clouds(
     ``only``: the indices of the frames to make (and return), e.g. one chunk
     of a panicle's frames per worker; the cache is the same.
     """
-    if panicle.calib.monocular and config.depth_dir is None:
+    mono = panicle.calib.monocular and config.depth_dir is None
+    if mono and config.stereo.backend != "sgbm":
         raise DatasetError(monocular_problem(panicle.root / "calib.json"))
     if cache_dir is not None:
-        cache_dir = Path(cache_dir) / frames_key(config)
+        cache_dir = Path(cache_dir) / frames_key(config, monocular=mono)
     stereo = config.stereo
-    if config.fit_depth_range and stereo.backend == "sgbm":
+    pairs = None
+    if mono:
+        pairs = choose_pairs(panicle.poses, config.monocular)
+        check_pairs(panicle, pairs, config.monocular, warn=only is None or 0 in only)
+    elif config.fit_depth_range and stereo.backend == "sgbm":
         stereo = stereo.for_calibration(panicle.calib, cam.depth_range(panicle.poses))
     out = []
     for i, fid in enumerate(panicle.frame_ids):
@@ -423,17 +433,41 @@ def frame_clouds(
         if path is not None and path.is_file():
             fc = load_frame_cloud(path)
         else:
-            fc = _make_frame_cloud(panicle, i, config, stereo)
+            fc = (
+                _make_frame_cloud(panicle, i, config, stereo)
+                if pairs is None
+                else _monocular_frame_cloud(panicle, i, pairs[i], config)
+            )
             if path is not None:
                 save_frame_cloud(path, fc)
         out.append(fc)
         if len(fc.points) == 0:
             log.warning("%s frame %s: no valid disparity; frame skipped", panicle.id, fid)
-        elif not np.any(fc.instance > 0):
+        elif not np.any(fc.instance > 0) and (panicle.has_masks or not mono):
             log.warning("%s frame %s: no seeds in this frame", panicle.id, fid)
         if progress:
             progress()
     return out
+
+
+def _monocular_frame_cloud(panicle: Panicle, i: int, pairs: list[int], config: FrameSettings) -> FrameCloud:
+    """The cloud of frame ``i`` of a capture without a right camera, from its stereo ``pairs``.
+
+    Its seed instances are the dataset's masks when there are any; without, the frame has no
+    seeds: the built-in segmenter is tuned to flash-lit panicles, not to whatever else a
+    monocular capture shows.  Background pixels of the object mask are dropped.
+    """
+    fid = panicle.frame_ids[i]
+    seg = frame_instances(panicle, fid, config.segment) if panicle.has_masks else None
+    depth = monocular_depth(panicle, i, pairs, config.stereo, config.monocular, panicle.load_object(fid))
+    return depth_frame_cloud(
+        panicle.load_left(fid),
+        depth,
+        panicle.calib.K_left,
+        frame_index=i,
+        mask=None if seg is None else seg.mask,
+        scores=None if seg is None else seg.scores,
+    )
 
 
 def _make_frame_cloud(panicle: Panicle, i: int, config: FrameSettings, stereo: StereoConfig) -> FrameCloud:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +49,7 @@ from reconstruct.io import (
     write_seed_sites_ply,
     write_text,
 )
+from reconstruct.monocular import fusion_voxel
 from reconstruct.provenance import provenance
 from reconstruct.register import make_frame, register
 
@@ -122,13 +123,23 @@ def reconstruct_panicle(
         for i in idx
     ]
     t0 = time.perf_counter()
-    reg = register(reg_frames, config.register, workers=workers)
-    timing["register"] = time.perf_counter() - t0
-    timing.update({f"register_{k}": v for k, v in reg.timings.items()})
     poses = priors.copy()
-    poses[idx] = reg.poses
+    if any(np.any(frames[i].instance > 0) for i in idx):
+        reg = register(reg_frames, config.register, workers=workers)
+        timing.update({f"register_{k}": v for k, v in reg.timings.items()})
+        poses[idx] = reg.poses
+    else:
+        log.warning(
+            "%s: no seed in any frame: the seed-based registration has nothing to hold on to; "
+            "keeping the given poses",
+            panicle.id,
+        )
+    timing["register"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    cloud = fuse([frames[i] for i in idx], poses[idx], config.fuse)
+    fuse_config = config.fuse
+    if panicle.calib.monocular and config.depth_dir is None:  # SfM units: a voxel of pixel footprints
+        fuse_config = replace(fuse_config, voxel_m=fusion_voxel(priors, K, config.monocular))
+    cloud = fuse([frames[i] for i in idx], poses[idx], fuse_config)
     cloud = FusedCloud(cloud.points, cloud.colors, idx[cloud.frame].astype(np.int32), cloud.instance)
     seeds = seed_centres(frames, poses)
     timing["fuse"] = time.perf_counter() - t0

@@ -100,7 +100,7 @@ def is_rectified(calib: Calibration, tol: float = RECTIFIED_TOL) -> bool:
     return bool(same_k and no_rot and x_only)
 
 
-class _Geometry(NamedTuple):
+class RectifyGeometry(NamedTuple):
     """The rectified calibration and ``cv2.stereoRectify``'s rotations R1, R2 and projections P1, P2."""
 
     calib: Calibration
@@ -110,7 +110,7 @@ class _Geometry(NamedTuple):
     P2: np.ndarray
 
 
-def _rectify_geometry(calib: Calibration) -> _Geometry:
+def rectify_geometry(calib: Calibration) -> RectifyGeometry:
     """``cv2.stereoRectify`` of a non-rectified rig: rectified calibration and OpenCV's R1, R2, P1, P2."""
     check_baseline(calib)
     size = (int(calib.width), int(calib.height))
@@ -143,12 +143,12 @@ def _rectify_geometry(calib: Calibration) -> _Geometry:
     calib_r = Calibration(
         width=calib.width, height=calib.height, K_left=K_new, K_right=K_new.copy(), T_left_right=T_new
     )
-    return _Geometry(calib_r, R1, R2, P1, P2)
+    return RectifyGeometry(calib_r, R1, R2, P1, P2)
 
 
 def rectified_calibration(calib: Calibration) -> Calibration:
     """The calibration of the rectified pair that :func:`rectify_pair` makes (``calib`` when rectified)."""
-    return calib if is_rectified(calib) else _rectify_geometry(calib).calib
+    return calib if is_rectified(calib) else rectify_geometry(calib).calib
 
 
 def rectify_pair(left: np.ndarray, right: np.ndarray, calib: Calibration) -> Rectified:
@@ -169,7 +169,7 @@ def rectify_pair(left: np.ndarray, right: np.ndarray, calib: Calibration) -> Rec
     check_baseline(calib)
     if is_rectified(calib):
         return Rectified(left, right, calib, np.eye(3), None)
-    geo = _rectify_geometry(calib)
+    geo = rectify_geometry(calib)
     size = (int(calib.width), int(calib.height))
     m1l, m2l = cv2.initUndistortRectifyMap(
         np.asarray(calib.K_left, dtype=np.float64), np.zeros(5), geo.R1, geo.P1, size, cv2.CV_32FC1

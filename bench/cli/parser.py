@@ -105,8 +105,14 @@ def add_reconstruct(sub) -> None:
     r.add_argument(
         "--depth-dir",
         metavar="DIR",
-        help="per-frame depth maps <DIR>/<frame_id>.npy (metres, left camera) instead of stereo; "
-        "works for monocular captures",
+        help="per-frame depth maps <DIR>/<frame_id>.npy (metres, left camera) instead of stereo",
+    )
+    r.add_argument(
+        "--set",
+        action="append",
+        metavar="FIELD=VALUE",
+        help="override a pipeline config field (repeatable), e.g. monocular.neighbours=3 or "
+        "fuse.voxel_m=0.0005",
     )
     r.add_argument("--no-score", action="store_true", help="skip the ground-truth-free score")
     add_score_args(r)

@@ -5,15 +5,17 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from bench.cli.check import overrides
 from bench.cli.common import EXIT_OK
 from bench.cli.options import pipeline_base, score_config, select_panicles, variants
 from bench.experiments import reconstruct_run
+from bench.gate.check import apply_overrides
 
 
 def run(args: argparse.Namespace) -> int:
     """Reconstruct (and score, unless ``--no-score``) into ``RUN/<panicle>/<variant>/``; one line per unit."""
     names = variants(args.variant)
-    base = pipeline_base(args)
+    base = apply_overrides(pipeline_base(args), overrides(args.set))
     run_dir = Path(args.out)
     _, ids = select_panicles(Path(args.dataset), args.panicle)
     score = None if args.no_score else score_config(args)

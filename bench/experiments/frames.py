@@ -13,7 +13,7 @@ from pathlib import Path
 from bench.experiments.executor import executor, run_units
 from reconstruct.count.count2d import count2d
 from reconstruct.frames import FrameCloud, FrameSettings, frame_clouds
-from reconstruct.io import Panicle, load_panicle, read_poses, write_json
+from reconstruct.io import Panicle, load_panicle, read_calib, read_poses, write_json
 
 
 def panicle_frames(
@@ -21,11 +21,12 @@ def panicle_frames(
 ) -> tuple[Panicle, list[FrameCloud]]:
     """A panicle and its per-frame clouds (all, or the frames ``only``), cached in ``run/pid/_frames``.
 
-    Right images are needed only where SGBM stereo makes the depth (not with precomputed
-    disparities or depth maps).
+    Right images are needed only where SGBM stereo makes the depth of a stereo rig (not with
+    precomputed disparities or depth maps, nor for a monocular capture, whose frames pair up).
     """
     sgbm = base.stereo.backend == "sgbm" and base.depth_dir is None
-    p = load_panicle(Path(dataset) / pid, require_right=sgbm)
+    mono = read_calib(Path(dataset) / pid / "calib.json").monocular
+    p = load_panicle(Path(dataset) / pid, require_right=sgbm and not mono)
     frames = frame_clouds(
         p, base, cache_dir=Path(run) / pid / "_frames", only=None if only is None else set(only)
     )
@@ -39,7 +40,8 @@ def prepare_frames(
     (``count2d.json``, with the first chunk); returns the number of frames made."""
     p, frames = panicle_frames(dataset, run, pid, base, only)
     c2 = Path(run) / pid / "count2d.json"
-    if (only is None or 0 in only) and not c2.is_file():
+    seeds = p.has_masks or not p.calib.monocular  # a monocular capture without masks has no seeds to count
+    if seeds and (only is None or 0 in only) and not c2.is_file():
         write_json(c2, count2d(p, base.segment))
     return len(frames)
 

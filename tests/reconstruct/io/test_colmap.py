@@ -152,7 +152,7 @@ def test_scale_multiplies_camera_centres(roundtrip, tmp_path, source):
 
 
 @pytest.mark.parametrize("extra", [[], ["--disparity-dir", "DISP"]])
-def test_reconstruct_refuses_monocular(roundtrip, tmp_path, capsys, extra):
+def test_reconstruct_of_a_monocular_import_without_pairs_refused(roundtrip, tmp_path, capsys, extra):
     extra = [str(tmp_path) if a == "DISP" else a for a in extra]
     capsys.readouterr()
     code = main(
@@ -160,7 +160,10 @@ def test_reconstruct_refuses_monocular(roundtrip, tmp_path, capsys, extra):
     )
     err = capsys.readouterr().err.strip()
     assert code == 2 and "\n" not in err
-    assert "monocular calibration" in err and "panicle score" in err
+    if extra:  # precomputed disparities need a right camera
+        assert "monocular calibration" in err and "panicle score" in err
+    else:  # the tiny tier's views are 26 degrees apart, diagonally: no monocular stereo pair
+        assert "no two frames make a stereo pair" in err
 
 
 # ------------------------------------------------------------------ bad input
