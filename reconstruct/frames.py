@@ -382,9 +382,12 @@ class FrameSettings(Protocol):
 # ------------------------------------------------------------------ the frames of a panicle
 
 
-def frames_key(config: FrameSettings, *, monocular: bool = False) -> str:
+def frames_key(config: FrameSettings, *, monocular: bool = False, objects: bool = False) -> str:
     """Short hash of the settings a frame cloud depends on (stereo, segmentation; for a ``monocular``
-    capture the pairing too), naming its cache folder."""
+    capture the pairing too; whether ``objects`` masks cut the background), naming its cache folder.
+
+    Without either flag the key is what it was before they existed, so existing caches stay valid.
+    """
     settings = {
         "stereo": config_dict(config.stereo),
         "segment": config_dict(config.segment),
@@ -393,6 +396,8 @@ def frames_key(config: FrameSettings, *, monocular: bool = False) -> str:
     }
     if monocular:
         settings["monocular"] = config_dict(config.monocular)
+    if objects:
+        settings["object_masks"] = True
     text = json.dumps(settings, sort_keys=True, default=str)
     return hashlib.sha1(text.encode()).hexdigest()[:12]
 
@@ -417,7 +422,7 @@ def frame_clouds(
     if mono and config.stereo.backend != "sgbm":
         raise DatasetError(monocular_problem(panicle.root / "calib.json"))
     if cache_dir is not None:
-        cache_dir = Path(cache_dir) / frames_key(config, monocular=mono)
+        cache_dir = Path(cache_dir) / frames_key(config, monocular=mono, objects=panicle.has_objects)
     stereo = config.stereo
     pairs = None
     if mono:
@@ -485,17 +490,36 @@ def _make_frame_cloud(panicle: Panicle, i: int, config: FrameSettings, stereo: S
     left = panicle.load_left(fid)
     if config.depth_dir is not None:
         depth = load_depth(Path(config.depth_dir), fid, left.shape[:2])
-        return depth_frame_cloud(
+        fc = depth_frame_cloud(
             left, depth, panicle.calib.K_left, frame_index=i, mask=seg.mask, scores=seg.scores
         )
-    right = panicle.load_right(fid) if stereo.backend == "sgbm" else left
-    return frame_cloud(
-        left,
-        right,
-        panicle.calib,
-        frame_index=i,
-        mask=seg.mask,
-        scores=seg.scores,
-        config=stereo,
-        frame_id=fid,
+    else:
+        right = panicle.load_right(fid) if stereo.backend == "sgbm" else left
+        fc = frame_cloud(
+            left,
+            right,
+            panicle.calib,
+            frame_index=i,
+            mask=seg.mask,
+            scores=seg.scores,
+            config=stereo,
+            frame_id=fid,
+        )
+    return on_object(fc, panicle.load_object(fid))
+
+
+def on_object(fc: FrameCloud, obj: np.ndarray | None) -> FrameCloud:
+    """``fc`` without the points whose pixel is background in the object mask ``obj`` (None: all kept)."""
+    if obj is None:
+        return fc
+    keep = obj[fc.pixels[:, 0], fc.pixels[:, 1]]
+    if keep.all():
+        return fc
+    return FrameCloud(
+        points=fc.points[keep],
+        colors=fc.colors[keep],
+        pixels=fc.pixels[keep],
+        frame=fc.frame,
+        instance=fc.instance[keep],
+        score=fc.score[keep],
     )

@@ -1,7 +1,7 @@
 """The whole path on a real capture: distorted COLMAP model -> dense cloud -> score -> pose-noise response.
 
     python -m bench.perf.real_capture PATH [--work DIR] [--jobs 2] [--k 20]
-        [--rot-deg 0.1,0.2,0.5,1,2] [--trans-rel 0.0005,0.001,0.002,0.005,0.01] [--trials 3]
+        [--rot-deg 0.02,0.05,0.1,0.2,0.5] [--trans-rel 0.0005,0.001,0.002,0.005,0.01] [--trials 3]
         [--out bench/results/real_capture.json]
 
 PATH holds ``sparse/0`` (a COLMAP model, any supported camera), ``images/`` and optionally
@@ -73,7 +73,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument(
         "--smooth", type=float, default=2.0, help="score's pre-smoothing sigma, pixels (the cloud's spacing)"
     )
-    ap.add_argument("--rot-deg", default="0.1,0.2,0.5,1,2", help="rotation noise sigmas, degrees per axis")
+    ap.add_argument(
+        "--rot-deg", default="0.02,0.05,0.1,0.2,0.5", help="rotation noise sigmas, degrees per axis"
+    )
     ap.add_argument("--trans-rel", default="0.0005,0.001,0.002,0.005,0.01", help="translation noise sigmas")
     ap.add_argument("--trials", type=int, default=3, help="draws per noise scale")
     ap.add_argument("--out", type=Path, default=RESULTS / "real_capture.json", help="JSON written")

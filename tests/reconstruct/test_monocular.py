@@ -169,16 +169,11 @@ def _monocular_copy(tiny_dataset, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def ring_panicle(tmp_path_factory):
-    """One synthetic panicle seen from 48 posed views (two rings of 24, 15 degrees apart), right images
-    and right camera removed: a monocular capture with ground-truth depth."""
-    from bench.synthetic.config import SynthConfig, Tier
-    from bench.synthetic.writer import synth_dataset
-
-    ds = tmp_path_factory.mktemp("ring") / "data"
-    tier = Tier("ring", 1, (100, 150), 48, 320, 240, ring_dz_m=0.03)
-    synth_dataset(ds, SynthConfig(tier=tier, n_panicles=1, seed=0))
-    shutil.rmtree(ds / "p000" / "right")
+def ring_panicle(ring_capture, tmp_path_factory):
+    """The 48-view synthetic panicle with its right images and right camera removed: a monocular
+    capture with ground-truth depth."""
+    ds = tmp_path_factory.mktemp("ring_mono") / "data"
+    shutil.copytree(ring_capture, ds, ignore=shutil.ignore_patterns("right"))
     calib = json.loads((ds / "p000" / "calib.json").read_text())
     calib["K_right"] = calib["T_left_right"] = None
     (ds / "p000" / "calib.json").write_text(json.dumps(calib))
