@@ -20,6 +20,7 @@ COMMANDS = {
     "validate": "bench.cli.validate",
     "report": "bench.cli.report",
     "check": "bench.cli.check",
+    "compare": "bench.cli.compare",
     "import": "bench.cli.import_data",
     "demo": "bench.cli.demo",
 }
@@ -50,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_validate,
         add_report,
         add_check,
+        add_compare,
         add_import,
         add_demo,
     ):
@@ -278,6 +280,43 @@ def add_check(sub) -> None:
         metavar="SCALE",
         help="degrade refined poses by the noise model (gate self-test)",
     )
+
+
+def add_compare(sub) -> None:
+    """Add ``panicle compare`` to ``sub`` (the parent parser's sub-parsers)."""
+    c = sub.add_parser(
+        "compare",
+        help="paired per-seed test: is the candidate run worse than the baseline run?",
+        description="Match the sampled seeds of BASE_RUN/<panicle>/<variant>/score_seeds.csv and the "
+        "candidate's, and test per score whether the candidate is worse (one-sided Wilcoxon signed-rank, "
+        "bootstrap interval of the mean difference); exit 1 when a gated score is worse at --alpha by "
+        "more than --margin.",
+    )
+    c.add_argument("base", metavar="BASE_RUN", help="the baseline run folder")
+    c.add_argument("candidate", metavar="CANDIDATE_RUN", help="the candidate run folder (same dataset)")
+    c.add_argument("--alpha", type=float, default=0.01, help="significance level (default 0.01)")
+    c.add_argument(
+        "--margin",
+        type=float,
+        default=0.02,
+        help="smallest relative worsening of the mean that fails (default 0.02 = 2 %%)",
+    )
+    c.add_argument(
+        "--scores",
+        default="lovo_mse,lovo_ssim",
+        help="per-seed scores that can fail the comparison (default lovo_mse,lovo_ssim)",
+    )
+    c.add_argument(
+        "--base-variant", metavar="NAME", help="compare this variant of each panicle (default: every variant)"
+    )
+    c.add_argument(
+        "--candidate-variant",
+        metavar="NAME",
+        help="... with this variant of the candidate run (e.g. two variants of one ablation run)",
+    )
+    c.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    c.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    c.add_argument("--junit", metavar="FILE", help="write a JUnit XML report of the gated scores")
 
 
 def add_import(sub) -> None:
