@@ -38,8 +38,8 @@ def update(args: argparse.Namespace, work: Path, baseline_path: Path, sets: tupl
         overrides=sets,
         pose_noise_scale=args.pose_noise,
     )
-    samples, secs = gate.measure(work, cfg, run_seeds=range(args.run_seeds))
-    baseline = gate.build_baseline(samples, cfg, secs)
+    samples, seeds, secs = gate.measure_with_seeds(work, cfg, run_seeds=range(args.run_seeds))
+    baseline = gate.build_baseline(samples, cfg, secs, seeds=seeds)
     gate.write_baseline(baseline_path, baseline)
     print(
         f"wrote baseline {baseline_path} ({len(baseline['figures'])} figure groups, "
@@ -62,8 +62,11 @@ def measure_against(
         overrides=sets,
         pose_noise_scale=args.pose_noise,
     )
-    (figs,), secs = gate.measure(work, cfg, run_seeds=[args.run_seed])
-    return gate.compare(figs, baseline), secs
+    (figs,), seeds, secs = gate.measure_with_seeds(work, cfg, run_seeds=[args.run_seed])
+    rows = gate.compare(figs, baseline)
+    if args.run_seed == 0:  # the baseline keeps the per-seed scores of run seed 0
+        rows += gate.paired_rows(seeds, baseline)
+    return rows, secs
 
 
 def run(args: argparse.Namespace) -> int:

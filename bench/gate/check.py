@@ -31,6 +31,7 @@ count) would otherwise fail on any float-level change; 10 % is a third of the
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -43,6 +44,7 @@ import numpy as np
 from bench import synthetic as synth
 from bench.experiments import fuse_and_score, panicle_frames, perturb_poses, score_cloud
 from bench.gate.comparison import compare_figures
+from bench.gate.paired import PAIRED_SCORES, PairedConfig, compare_seeds
 from metrics.panicle_score import PanicleScore, ScoreConfig
 from metrics.sampler import SamplerConfig
 from metrics.score_fields import LOWER_IS_BETTER as SCORE_LOWER_IS_BETTER
@@ -170,13 +172,19 @@ def unit_figures(s: PanicleScore, pose_error: dict, count: int, gt_count: int) -
     }
 
 
-def score_all(recs: dict, run_seed: int) -> dict[str, dict[str, float]]:
-    """Figures per ``<panicle>/<variant>`` and ``overall/<variant>``."""
+def score_all(recs: dict, run_seed: int, seeds: dict | None = None) -> dict[str, dict[str, float]]:
+    """Figures per ``<panicle>/<variant>`` and ``overall/<variant>``.
+
+    ``seeds``: when given, filled with each ``<panicle>/<variant>``'s per-seed scores
+    (:func:`compact_seed_rows`) for the paired comparison.
+    """
     cfg = ScoreConfig(sampler=replace(SamplerConfig(), seed=run_seed), leave_one_view_out=True)
     figs: dict[str, dict[str, float]] = {}
     for (pid, v), (p, rec, gt) in recs.items():
         s = score_cloud(p, rec.cloud.points, rec.cloud.colors, rec.cloud.frame, rec.poses, cfg)
         figs[f"{pid}/{v}"] = unit_figures(s, rec.pose_error, rec.count.count, gt)
+        if seeds is not None:
+            seeds[f"{pid}/{v}"] = compact_seed_rows(s.seed_rows())
     for v in sorted({k.split("/")[1] for k in figs}):
         rows = [f for k, f in figs.items() if k.endswith("/" + v)]
         figs[f"overall/{v}"] = {m: float(np.mean([r[m] for r in rows])) for m in FIGURES}
@@ -185,15 +193,95 @@ def score_all(recs: dict, run_seed: int) -> dict[str, dict[str, float]]:
 
 def measure(work: Path, config: CheckConfig, run_seeds: Sequence[int]) -> tuple[list[dict], float]:
     """Figures for each run seed (one reconstruction, scored per seed); returns them and the seconds taken."""
+    samples, _, secs = measure_with_seeds(work, config, run_seeds)
+    return samples, secs
+
+
+def measure_with_seeds(
+    work: Path, config: CheckConfig, run_seeds: Sequence[int]
+) -> tuple[list[dict], dict, float]:
+    """:func:`measure`, and the per-seed scores of the first run seed (``{unit: compact rows}``)."""
     t0 = time.perf_counter()
     data = ensure_data(work, config)
     run = work / f"run-{int(time.time() * 1000)}"
     recs = reconstruct_all(data, run, config)
-    return [score_all(recs, s) for s in run_seeds], time.perf_counter() - t0
+    seeds: dict = {}
+    samples = [score_all(recs, s, seeds if k == 0 else None) for k, s in enumerate(run_seeds)]
+    return samples, seeds, time.perf_counter() - t0
 
 
-def build_baseline(samples: list[dict], config: CheckConfig, seconds: float) -> dict:
-    """Baseline file content: value, spreads and tolerance of every figure."""
+SEED_KEY = ("frame_id", "seed", "u", "v")
+"""Columns that identify a sampled seed in the baseline's per-seed scores."""
+
+
+def compact_seed_rows(rows: list[dict]) -> list[list]:
+    """Per-seed score rows as ``[frame_id, seed, u, v, *PAIRED_SCORES]`` lists, values to 6 significant
+    digits (a baseline file of a few tens of kB; the current run is rounded alike before the test, so
+    an unchanged pipeline differs by exactly 0)."""
+    out = []
+    for r in rows:
+        vals = [float(f"{float(r[k]):.6g}") if r.get(k) is not None else None for k in PAIRED_SCORES]
+        out.append(
+            [
+                str(r["frame_id"]),
+                int(r["seed"]),
+                float(f"{float(r['u']):.6g}"),
+                float(f"{float(r['v']):.6g}"),
+                *vals,
+            ]
+        )
+    return out
+
+
+def _seed_table(rows: list[list]) -> dict[tuple, dict[str, float]]:
+    """Compact rows as :func:`bench.gate.paired.compare_seeds` takes them."""
+    return {
+        tuple(r[:4]): {k: (math.nan if v is None else float(v)) for k, v in zip(PAIRED_SCORES, r[4:])}
+        for r in rows
+    }
+
+
+def paired_rows(seeds: dict, baseline: dict, config: PairedConfig | None = None) -> list[dict]:
+    """Check-table rows of the paired per-seed comparison of this run with the baseline's seeds.
+
+    One row per gated score of each unit both have and of each variant's units pooled
+    (``overall/<variant>``); ``worse`` where the paired test fails (:mod:`bench.gate.paired`).  A
+    baseline without per-seed scores gives none.
+    """
+    stored = baseline.get("seeds", {}).get("units", {})
+    by_variant: dict[str, list] = {}
+    for u in stored:
+        if u in seeds:
+            by_variant.setdefault(u.split("/")[1], []).append(
+                (u, _seed_table(stored[u]), _seed_table(seeds[u]))
+            )
+    out = []
+    for variant, units in by_variant.items():  # pooled per variant: the variants are different pipelines
+        for r in compare_seeds(units, config):
+            if not r.gated:
+                continue
+            name = f"overall/{variant}" if r.name == "pooled" else r.name
+            note = f"paired: {100 * r.relative:+.1f}% on {r.n} seeds, p = {r.p_value:.2g}" if r.failed else ""
+            out.append(
+                {
+                    "figure": f"paired {name}",
+                    "metric": r.score,
+                    "baseline": r.base_mean,
+                    "value": r.cand_mean,
+                    "delta": r.cand_mean - r.base_mean,
+                    "tolerance": (config or PairedConfig()).margin * abs(r.base_mean),
+                    "worse": r.failed,
+                    "note": note,
+                }
+            )
+    return out
+
+
+def build_baseline(
+    samples: list[dict], config: CheckConfig, seconds: float, seeds: dict | None = None
+) -> dict:
+    """Baseline file content: value, spreads and tolerance of every figure; with ``seeds`` (the first
+    run seed's per-seed scores, :func:`measure_with_seeds`) those too, for the paired comparison."""
     keys = list(samples[0])
     panicle_keys = [k for k in keys if not k.startswith("overall/")]
     figures = {}
@@ -233,6 +321,7 @@ def build_baseline(samples: list[dict], config: CheckConfig, seconds: float) -> 
         },
         "seconds": seconds,
         "figures": figures,
+        **({} if seeds is None else {"seeds": {"columns": [*SEED_KEY, *PAIRED_SCORES], "units": seeds}}),
         "provenance": provenance(config, seed=config.data_seed),
     }
 

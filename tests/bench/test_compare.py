@@ -145,3 +145,25 @@ def test_runs_with_other_seeds_share_nothing_and_say_so(tmp_path, capsys):
     capsys.readouterr()
     assert main(["compare", str(tmp_path / "a"), str(tmp_path / "b")]) == 2
     assert "share no sampled seed" in capsys.readouterr().err
+
+
+def test_check_pairs_this_run_with_the_baselines_seeds():
+    """`panicle check`'s paired rows: identical per-seed scores pass with zero change, a 10 % rise fails."""
+    from bench.gate.check import compact_seed_rows, paired_rows
+
+    rng = np.random.default_rng(7)
+    rows = {u: _rows(rng, 160) for u in ("p000/ours", "p001/ours", "p000/arm-kinematics")}
+    stored = {u: compact_seed_rows(r) for u, r in rows.items()}
+    baseline = {"seeds": {"units": stored}}
+    same = paired_rows({u: compact_seed_rows(r) for u, r in rows.items()}, baseline)
+    assert {r["figure"] for r in same} == {
+        "paired p000/ours", "paired p001/ours", "paired p000/arm-kinematics",
+        "paired overall/ours", "paired overall/arm-kinematics",
+    }  # fmt: skip
+    assert not any(r["worse"] for r in same) and all(r["delta"] == 0 for r in same)
+    worse = {u: [dict(x, lovo_mse=x["lovo_mse"] * 1.1) for x in r] for u, r in rows.items()}
+    bad = [
+        r for r in paired_rows({u: compact_seed_rows(r) for u, r in worse.items()}, baseline) if r["worse"]
+    ]
+    assert {r["metric"] for r in bad} == {"lovo_mse"} and "paired overall/ours" in {r["figure"] for r in bad}
+    assert paired_rows(stored, {}) == []  # an older baseline without per-seed scores

@@ -84,8 +84,9 @@ def baseline(tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("run_seed", [11, 12, 13])
+@pytest.mark.parametrize("run_seed", [0, 11, 12, 13])
 def test_unchanged_pipeline_passes(baseline, run_seed):
+    """Other sampler seeds pass on the figures; seed 0, the baseline's own, also on the paired seeds."""
     path, work = baseline
     assert main(["check", "--baseline", str(path), "--work", str(work), "--run-seed", str(run_seed)]) == 0
 
@@ -112,6 +113,8 @@ def test_degraded_pipeline_fails_naming_the_figure(baseline, tmp_path, capsys):
     assert "trans_mm_median" in out and "WORSE" in out
     failed = [tc.get("name") for tc in ET.parse(junit).getroot() if tc.find("failure") is not None]
     assert "overall/ours trans_mm_median" in failed
+    # without ground truth too: the same seeds, paired, are worse (arm poses, no registration)
+    assert "paired overall/ours lovo_mse" in failed
 
 
 @pytest.mark.slow
