@@ -294,28 +294,13 @@ def consistent_depth(depths: list[np.ndarray], config: MonocularConfig) -> np.nd
     if not enough.any():
         return out
     Dv = D[:, enough]
-    with np.errstate(invalid="ignore"), _quiet_nan_median():
-        med = np.nanmedian(Dv, axis=0)
+    med = np.nanmedian(Dv, axis=0)  # every column kept has at least one finite depth
     agree = np.isfinite(Dv) & (np.abs(Dv - med) <= config.consistency_rel * med)
     n_agree = agree.sum(axis=0)
     mean = np.where(agree, Dv, 0.0).sum(axis=0) / np.maximum(n_agree, 1)
     vals = np.where(n_agree >= need, mean, np.nan).astype(np.float32)
     out[enough] = vals
     return out
-
-
-class _quiet_nan_median:
-    """Silence numpy's "All-NaN slice" warning (such columns are dropped right after)."""
-
-    def __enter__(self):
-        import warnings
-
-        self._ctx = warnings.catch_warnings()
-        self._ctx.__enter__()
-        warnings.simplefilter("ignore", RuntimeWarning)
-
-    def __exit__(self, *exc):
-        return self._ctx.__exit__(*exc)
 
 
 def monocular_depth(

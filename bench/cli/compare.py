@@ -7,8 +7,15 @@ import time
 from pathlib import Path
 
 from bench.cli.common import EXIT_CHECK_FAILED, EXIT_OK
+from bench.experiments.paired import (
+    PAIRED_SCORES,
+    PairedConfig,
+    compare_seeds,
+    failed,
+    read_seed_rows,
+    run_units,
+)
 from bench.gate.check import write_junit
-from bench.gate.paired import PAIRED_SCORES, PairedConfig, compare_seeds, failed, read_seed_rows, run_units
 from reconstruct.check import InputError
 from reconstruct.io import write_json
 

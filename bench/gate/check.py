@@ -43,8 +43,8 @@ import numpy as np
 
 from bench import synthetic as synth
 from bench.experiments import fuse_and_score, panicle_frames, perturb_poses, score_cloud
+from bench.experiments.paired import PAIRED_SCORES, PairedConfig, compare_seeds
 from bench.gate.comparison import compare_figures
-from bench.gate.paired import PAIRED_SCORES, PairedConfig, compare_seeds
 from metrics.panicle_score import PanicleScore, ScoreConfig
 from metrics.sampler import SamplerConfig
 from metrics.score_fields import LOWER_IS_BETTER as SCORE_LOWER_IS_BETTER
@@ -234,7 +234,7 @@ def compact_seed_rows(rows: list[dict]) -> list[list]:
 
 
 def _seed_table(rows: list[list]) -> dict[tuple, dict[str, float]]:
-    """Compact rows as :func:`bench.gate.paired.compare_seeds` takes them."""
+    """Compact rows as :func:`bench.experiments.paired.compare_seeds` takes them."""
     return {
         tuple(r[:4]): {k: (math.nan if v is None else float(v)) for k, v in zip(PAIRED_SCORES, r[4:])}
         for r in rows
@@ -245,7 +245,7 @@ def paired_rows(seeds: dict, baseline: dict, config: PairedConfig | None = None)
     """Check-table rows of the paired per-seed comparison of this run with the baseline's seeds.
 
     One row per gated score of each unit both have and of each variant's units pooled
-    (``overall/<variant>``); ``worse`` where the paired test fails (:mod:`bench.gate.paired`).  A
+    (``overall/<variant>``); ``worse`` where the paired test fails (:mod:`bench.experiments.paired`).  A
     baseline without per-seed scores gives none.
     """
     stored = baseline.get("seeds", {}).get("units", {})

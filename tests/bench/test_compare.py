@@ -1,4 +1,4 @@
-"""`panicle compare` (`bench.gate.paired`): paired per-seed comparison of two runs.
+"""`panicle compare` (`bench.experiments.paired`): paired per-seed comparison of two runs.
 
 References: the exact one-sided signed-rank p-value by enumerating all sign flips (small n),
 closed-form means, and synthetic per-seed tables with a known shift.
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from bench.gate.paired import PAIRED_SCORES, PairedConfig, compare_pairs, compare_seeds, read_seed_rows
+from bench.experiments.paired import PAIRED_SCORES, PairedConfig, compare_pairs, compare_seeds, read_seed_rows
 
 COLUMNS = ("image", "frame_id", "seed", "u", "v", "radius", "coverage", *PAIRED_SCORES, "psnr", "lovo_psnr")
 
