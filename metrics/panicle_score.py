@@ -244,10 +244,10 @@ def _check_inputs(
                 "leave_one_view_out needs frame_ids_of_points (the source frame index of every point)"
             )
         return P, None
-    return P, _point_labels(frame_ids_of_points, n_points, n_frames, str(where))
+    return P, point_labels(frame_ids_of_points, n_points, n_frames, str(where))
 
 
-def _point_labels(frame_ids_of_points: Any, n_points: int, n_frames: int, where: str) -> np.ndarray:
+def point_labels(frame_ids_of_points: Any, n_points: int, n_frames: int, where: str) -> np.ndarray:
     """(n,) int64 source frame per point, or (n, w) bit words of each point's track (a
     :class:`~reconstruct.io.cloud.Tracks`, :func:`metrics.render.label_words`)."""
     if isinstance(frame_ids_of_points, Tracks):

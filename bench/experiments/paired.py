@@ -113,11 +113,19 @@ def read_seed_rows(path: Path) -> dict[tuple, dict[str, float]]:
         missing = [c for c in (*KEY, *PAIRED_SCORES[3:]) if c not in (reader.fieldnames or [])]
         if missing:
             raise DatasetError(f"{path}: not a score_seeds.csv (no column {missing[0]!r})")
-        out = {}
-        for row in reader:
-            key = (row["frame_id"], row["seed"], row["u"], row["v"])
-            out[key] = {s: float(row[s]) if row.get(s) not in (None, "") else math.nan for s in PAIRED_SCORES}
-    return out
+        return seed_table(reader)
+
+
+def seed_table(rows: Iterable[Mapping]) -> dict[tuple, dict[str, float]]:
+    """Per-seed rows (``score_seeds.csv``'s, or :meth:`PanicleScore.seed_rows`) as
+    ``{(frame_id, seed, u, v): {score: value}}``, the key as text (as the CSV writes it), missing or
+    empty values NaN."""
+    return {
+        tuple(str(r[k]) for k in KEY): {
+            s: float(r[s]) if r.get(s) not in (None, "") else math.nan for s in PAIRED_SCORES
+        }
+        for r in rows
+    }
 
 
 def paired_differences(base: Mapping[tuple, dict], cand: Mapping[tuple, dict], score: str) -> np.ndarray:

@@ -24,7 +24,7 @@ import numpy as np
 
 from bench import synthetic as synth
 from bench.experiments import panicle_frames, score_cloud
-from bench.experiments.paired import PAIRED_SCORES, PairedConfig, compare_seeds
+from bench.experiments.paired import PairedConfig, compare_seeds, seed_table
 from bench.perf import RESULTS
 from metrics.panicle_score import ScoreConfig
 from metrics.sampler import SamplerConfig
@@ -35,14 +35,6 @@ from reconstruct.pipeline import reconstruct_panicle
 
 MARGINS = (0.02, 0.05, 0.08)
 """Margins at which the pooled decisions alone are counted."""
-
-
-def seed_table(s) -> dict[tuple, dict[str, float]]:
-    """A score's per-seed rows keyed by (frame, seed, u, v), as :func:`compare_seeds` takes them."""
-    return {
-        (str(r["frame_id"]), str(r["seed"]), str(r["u"]), str(r["v"])): {k: r[k] for k in PAIRED_SCORES}
-        for r in s.seed_rows()
-    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             c1 = fuse(frames, poses, replace(base.fuse, voxel_m=base.fuse.voxel_m * jitter))
             s0 = score_cloud(p, c0.points, c0.colors, c0.frame, poses, cfg)
             s1 = score_cloud(p, c1.points, c1.colors, c1.frame, poses, cfg)
-            units.append((p.id, seed_table(s0), seed_table(s1)))
+            units.append((p.id, seed_table(s0.seed_rows()), seed_table(s1.seed_rows())))
         res = compare_seeds(units, PairedConfig())
         pooled = {r.score: r for r in res if r.name == "pooled"}
         rows.append(
@@ -106,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             a, b = recs["ours"], recs[v]
             sa = score_cloud(p, a.cloud.points, a.cloud.colors, a.cloud.frame, a.poses, cfg0)
             sb = score_cloud(p, b.cloud.points, b.cloud.colors, b.cloud.frame, b.poses, cfg0)
-            units.append((p.id, seed_table(sa), seed_table(sb)))
+            units.append((p.id, seed_table(sa.seed_rows()), seed_table(sb.seed_rows())))
         res = compare_seeds(units, PairedConfig())
         power[v] = {
             "failed": any(r.failed for r in res),

@@ -41,8 +41,8 @@ import numpy as np
 from bench.experiments import reconstruct_run, score_cloud
 from bench.perf import RESULTS
 from metrics.features import FeatureSamplerConfig
-from metrics.panicle_score import ScoreConfig
-from metrics.render import get_renderer, label_words, prepare_cloud
+from metrics.panicle_score import ScoreConfig, point_labels
+from metrics.render import get_renderer, prepare_cloud
 from metrics.score_fields import LOWER_IS_BETTER
 from reconstruct import camera as cam
 from reconstruct.config import PipelineConfig
@@ -94,11 +94,7 @@ def noisy_poses(poses: np.ndarray, kind: str, sigma: float, trial: int) -> np.nd
 
 def lovo_coverage(panicle, points, colors, sources, poses, point_size: int) -> list[float]:
     """Per view: the share of its object-mask pixels the leave-one-view-out splat render covers."""
-    n = len(panicle.frame_ids)
-    if hasattr(sources, "offsets"):
-        labels = label_words(sources.offsets, sources.frames, n)
-    else:
-        labels = np.asarray(sources, np.int64)
+    labels = point_labels(sources, len(points), len(panicle.frame_ids), str(panicle.root))
     cloud = prepare_cloud(points, colors, labels)
     r = get_renderer("splat", point_size=point_size)
     K, w, h = panicle.calib.K_left, panicle.calib.width, panicle.calib.height
