@@ -57,8 +57,8 @@ class MonocularConfig:
     min_baseline_ratio: float = 0.03
     """Shortest baseline, as a fraction of the scene centre's depth (0.03: about 1.7 degrees)."""
     max_baseline_ratio: float = 0.45
-    """Longest baseline, as a fraction of that depth (0.45: about 26 degrees; photogrammetry
-    captures of an object are often 15-20 degrees apart)."""
+    """Longest baseline, as a fraction of that depth (0.45: about 26 degrees, wide enough for
+    object captures whose neighbouring photos are far apart)."""
     target_baseline_ratio: float = 0.15
     """Preferred baseline fraction (about 9 degrees); neighbours are ranked by their distance to it."""
     max_axis_angle_deg: float = 30.0
@@ -69,7 +69,8 @@ class MonocularConfig:
     """Pairs that must agree on a pixel (fewer when the frame has fewer pairs)."""
     stride: int = 2
     """Cell size of the monocular depth maps, pixels: one point per cell of stride x stride pixels
-    (the median depth of the pair's points in it); 1200x1200 photos at 1 give ~20 M points."""
+    (the median depth of the pair's points in it), so that a frame gives a quarter of its pixels
+    at 2 rather than all of them."""
     voxel_px: float = 1.0
     """Fusion voxel edge, in pixel footprints (depth / focal length) at the scene centre's median depth."""
     image_scale: float = 0.5
@@ -212,8 +213,9 @@ def rectified_points(
 
     The rotations that make epipolar lines rows are ``cv2.stereoRectify``'s; the rectified camera
     matrices are chosen here.  OpenCV's (zero-disparity principal points, only valid pixels) zoom a
-    converging pair in by 2-4x and put its object hundreds of pixels apart, so that little of it
-    is in both images.  Here both keep the original focal length, the left one is centred on the
+    converging pair in and put its object a disparity ``f b / z`` apart, a large part of the image
+    width, so that little of it is in both images (``docs/notes/real_capture.md``).  Here both
+    keep the original focal length, the left one is centred on the
     scene ``centre`` (a point in the left camera's frame), and the right one is shifted so that
     the farthest depth has a disparity of a few pixels: the object overlaps in both images, SGBM
     searches disparities from 0, and depth is ``f b / (d + f b / far - margin)``.  SGBM settings
