@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from bench.cli.common import EXIT_CHECK_FAILED, EXIT_OK
@@ -29,9 +31,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(
             f"--scores: unknown per-seed score {unknown[0]!r}; choose from {', '.join(PAIRED_SCORES)}"
         )
-    if not (0 < args.alpha < 1 and args.margin >= 0):
-        raise InputError("--alpha must lie in (0, 1) and --margin be >= 0")
-    cfg = PairedConfig(alpha=args.alpha, margin=args.margin, gated=gated, seed=args.seed)
+    if not 0 < args.alpha < 1:
+        raise InputError(f"--alpha must lie in (0, 1); got {args.alpha}")
+    cfg = PairedConfig(alpha=args.alpha, gated=gated, seed=args.seed, per_unit=not args.pooled_only)
+    cfg = with_margins(cfg, args.margin)
     variants = None
     if args.base_variant or args.candidate_variant:
         variants = (args.base_variant or "ours", args.candidate_variant or "ours")
@@ -52,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
                 "metric": r.score,
                 "baseline": r.base_mean,
                 "value": r.cand_mean,
-                "tolerance": args.margin,
+                "tolerance": cfg.margin_of(r.score),
                 "worse": r.failed,
                 "note": f"{r.score} worse by {100 * r.relative:+.1f}% (p = {r.p_value:.2g}, {r.n} seeds)"
                 if r.failed
@@ -65,11 +68,35 @@ def run(args: argparse.Namespace) -> int:
     if bad:
         print(
             f"WORSE: {len(bad)} of {sum(r.gated for r in results)} gated comparisons "
-            f"(p < {args.alpha}, > {100 * args.margin:.1f}%)"
+            f"(p < {args.alpha}, beyond "
+            + ", ".join(f"{s} {100 * cfg.margin_of(s):.1f}%" for s in cfg.gated)
+            + ")"
         )
         return EXIT_CHECK_FAILED
     print("no gated score is worse")
     return EXIT_OK
+
+
+def with_margins(cfg: PairedConfig, options: list[str]) -> PairedConfig:
+    """``cfg`` with the ``--margin`` options applied in order: ``FRACTION`` sets every score's margin
+    (dropping earlier per-score ones), ``SCORE=FRACTION`` one score's."""
+    margin, margins = cfg.margin, dict(cfg.margins)
+    for text in options:
+        score, _, value = text.rpartition("=")
+        try:
+            m = float(value)
+        except ValueError:
+            m = math.nan
+        if not (math.isfinite(m) and m >= 0):
+            raise InputError(f"--margin {text}: expected FRACTION or SCORE=FRACTION with a fraction >= 0")
+        if not score:
+            margin, margins = m, {}
+        elif score not in PAIRED_SCORES:
+            known = ", ".join(PAIRED_SCORES)
+            raise InputError(f"--margin {text}: unknown score {score!r}; choose from {known}")
+        else:
+            margins[score] = m
+    return replace(cfg, margin=margin, margins=tuple(sorted(margins.items())))
 
 
 def table(results) -> str:

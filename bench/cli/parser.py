@@ -297,9 +297,16 @@ def add_compare(sub) -> None:
     c.add_argument("--alpha", type=float, default=0.01, help="significance level (default 0.01)")
     c.add_argument(
         "--margin",
-        type=float,
-        default=0.02,
-        help="smallest relative worsening of the mean that fails (default 0.02 = 2 %%)",
+        action="append",
+        default=[],
+        metavar="[SCORE=]FRACTION",
+        help="smallest relative worsening of the mean that fails: FRACTION for every score, or "
+        "SCORE=FRACTION for one (repeatable; default 0.03, lovo_ssim 0.12)",
+    )
+    c.add_argument(
+        "--pooled-only",
+        action="store_true",
+        help="fail on the pooled comparison only (each panicle is still reported)",
     )
     c.add_argument(
         "--scores",

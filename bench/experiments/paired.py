@@ -42,6 +42,11 @@ PAIRED_SCORES = ("lovo_mse", "lovo_ssim", "lovo_rel_mse", "mse", "ssim", "rel_ms
 """Per-seed columns of ``score_seeds.csv`` compared (leave-one-view-out first)."""
 GATED_SCORES = ("lovo_mse", "lovo_ssim")
 """The scores whose failure fails the comparison by default (the paper's two, held out)."""
+SCORE_MARGINS = (("lovo_ssim", 0.12),)
+"""Default per-score margins (:attr:`PairedConfig.margins`) beside :attr:`PairedConfig.margin`: the
+held-out SSIM of a no-change re-run moves about four times as much as the held-out MSE.  Both
+defaults lie just above the largest per-panicle change measured between no-change re-runs
+(``python -m bench.perf.paired_gate``; ``docs/notes/paired_gate.md``)."""
 KEY = ("frame_id", "seed", "u", "v")
 """Columns that identify one sampled patch."""
 _PANICLE_FIELD = {
@@ -61,14 +66,24 @@ class PairedConfig:
 
     alpha: float = 0.01
     """Significance level of the one-sided signed-rank test."""
-    margin: float = 0.02
-    """Smallest relative worsening (mean difference / baseline mean magnitude) that fails."""
+    margin: float = 0.03
+    """Smallest relative worsening (mean difference / baseline mean magnitude) that fails, for every
+    score not in ``margins``."""
+    margins: tuple[tuple[str, float], ...] = SCORE_MARGINS
+    """``(score, margin)`` pairs overriding ``margin`` for those scores."""
+    per_unit: bool = True
+    """Also test each unit (at ``alpha / n_units``) besides the pooled comparison; False gates on the
+    pooled comparison alone (each unit is still reported)."""
     gated: tuple[str, ...] = GATED_SCORES
     """Scores that can fail the comparison; the others are reported only."""
     n_boot: int = 2000
     """Bootstrap resamples of the confidence interval."""
     seed: int = 0
     """Seed of the bootstrap."""
+
+    def margin_of(self, score: str) -> float:
+        """The margin that applies to ``score``."""
+        return dict(self.margins).get(score, self.margin)
 
 
 @dataclass(frozen=True)
@@ -156,7 +171,7 @@ def compare_pairs(
     p = _signed_rank_p(d)
     rel = mean / abs(base_mean) if base_mean != 0 else (math.inf if mean > 0 else 0.0)
     gated = score in config.gated
-    failed = gated and p < (config.alpha if level is None else level) and rel > config.margin
+    failed = gated and p < (config.alpha if level is None else level) and rel > config.margin_of(score)
     return PairedResult(
         name, score, n, base_mean, cand_mean, mean, lo, hi, float(np.mean(d > 0)), p, rel, gated, failed
     )
@@ -188,7 +203,7 @@ def compare_seeds(
         for s in PAIRED_SCORES:
             pairs = paired_differences(base, cand, s)
             pooled[s].append(pairs)
-            out.append(compare_pairs(name, s, pairs, config, level))
+            out.append(compare_pairs(name, s, pairs, config, level if config.per_unit else 0.0))
     for s in PAIRED_SCORES:
         out.append(
             compare_pairs("pooled", s, np.concatenate(pooled[s]) if pooled[s] else np.zeros((0, 2)), config)

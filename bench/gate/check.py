@@ -136,7 +136,7 @@ def apply_overrides(base, overrides: Sequence[tuple[str, str]]):
 def ensure_data(work: Path, config: CheckConfig) -> Path:
     """The seeded synthetic dataset (synthesised once into ``work``)."""
     data = work / f"data-{config.tier}-s{config.data_seed}-n{config.n_panicles or 'default'}"
-    if not (data / "synth.json").is_file():
+    if not (data / "panicles.csv").is_file():  # written last
         synth.synth_dataset(data, synth.make_config(config.tier, config.n_panicles, seed=config.data_seed))
     return data
 
@@ -269,7 +269,7 @@ def paired_rows(seeds: dict, baseline: dict, config: PairedConfig | None = None)
                     "baseline": r.base_mean,
                     "value": r.cand_mean,
                     "delta": r.cand_mean - r.base_mean,
-                    "tolerance": (config or PairedConfig()).margin * abs(r.base_mean),
+                    "tolerance": (config or PairedConfig()).margin_of(r.score) * abs(r.base_mean),
                     "worse": r.failed,
                     "note": note,
                 }

@@ -16,6 +16,7 @@ import pytest
 
 from bench.cli import main
 from bench.experiments.paired import PAIRED_SCORES, PairedConfig, compare_pairs, compare_seeds, read_seed_rows
+from reconstruct.check import InputError
 
 COLUMNS = ("image", "frame_id", "seed", "u", "v", "radius", "coverage", *PAIRED_SCORES, "psnr", "lovo_psnr")
 
@@ -72,8 +73,57 @@ def test_signed_rank_p_equals_exact_enumeration(seed):
 
 def test_higher_is_better_scores_count_a_drop_as_worse():
     base = np.linspace(0.5, 0.9, 40)
-    r = compare_pairs("x", "lovo_ssim", np.c_[base, base - 0.05], PairedConfig())
-    assert r.mean_diff == pytest.approx(0.05) and r.worse_share == 1.0 and r.failed
+    r = compare_pairs("x", "lovo_ssim", np.c_[base, base - 0.1], PairedConfig())
+    assert r.mean_diff == pytest.approx(0.1) and r.worse_share == 1.0 and r.failed
+    assert r.relative == pytest.approx(0.1 / 0.7)
+
+
+def test_each_score_has_its_own_margin():
+    """A 7 % SSIM drop is within lovo_ssim's default margin (12 %) but beyond a 5 % one; the
+    default margin of the other scores does not apply to lovo_ssim."""
+    base = np.linspace(0.5, 0.9, 40)
+    pairs = np.c_[base, base - 0.05]  # 0.05 / 0.7 = 7.1 % worse
+    assert PairedConfig().margin_of("lovo_ssim") == 0.12 and PairedConfig().margin_of("lovo_mse") == 0.03
+    assert not compare_pairs("x", "lovo_ssim", pairs, PairedConfig()).failed
+    assert compare_pairs("x", "lovo_ssim", pairs, PairedConfig(margins=(("lovo_ssim", 0.05),))).failed
+    assert not compare_pairs(
+        "x", "lovo_ssim", pairs, PairedConfig(margin=0.0, margins=(("lovo_ssim", 0.1),))
+    ).failed
+
+
+def test_pooled_only_reports_units_but_does_not_fail_on_them():
+    """One panicle 10 % worse among nine unchanged: per unit it fails; pooled (1 % worse) it does not."""
+    rng = np.random.default_rng(6)
+    units = []
+    for k in range(10):
+        base = {
+            ("f", i, 0, 0): {s: float(v) for s in PAIRED_SCORES} for i, v in enumerate(rng.uniform(1, 2, 200))
+        }
+        cand = {key: {s: v * (1.1 if k == 0 else 1.0) for s, v in row.items()} for key, row in base.items()}
+        units.append((f"p{k:03d}/ours", base, cand))
+    res = compare_seeds(units, PairedConfig())
+    assert [r.name for r in res if r.failed] == ["p000/ours"]
+    res = compare_seeds(units, PairedConfig(per_unit=False))
+    assert not any(r.failed for r in res)
+    assert next(r for r in res if r.name == "p000/ours" and r.score == "lovo_mse").relative == pytest.approx(
+        0.1
+    )
+
+
+def test_margin_options_set_every_score_or_one():
+    from bench.cli.compare import with_margins
+
+    cfg = with_margins(PairedConfig(), ["lovo_mse=0.01"])
+    assert (
+        cfg.margin_of("lovo_mse") == 0.01
+        and cfg.margin_of("lovo_ssim") == 0.12
+        and cfg.margin_of("mse") == 0.03
+    )
+    cfg = with_margins(PairedConfig(), ["0.05", "lovo_ssim=0.2"])
+    assert cfg.margin_of("lovo_mse") == 0.05 and cfg.margin_of("lovo_ssim") == 0.2
+    for bad in ["x", "lovo_msee=0.1", "-1", "nan", "lovo_mse=inf"]:
+        with pytest.raises(InputError, match="--margin"):
+            with_margins(PairedConfig(), [bad])
 
 
 def test_margin_and_alpha_decide_failure():
