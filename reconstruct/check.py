@@ -15,6 +15,9 @@ stderr and exit code 2, while any other exception is a bug and surfaces as a tra
 from __future__ import annotations
 
 import math
+import os
+import re
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -193,3 +196,51 @@ def check_windows(centres: Any, half_sizes: Any) -> tuple[np.ndarray, np.ndarray
     if h.size and (not np.all(np.rint(h) == h) or h.min() < 0):
         raise InputError("half_sizes must be integers >= 0")
     return c, h.astype(np.int64)
+
+
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+=@,() -]*")
+"""Safe panicle and frame ids: ASCII letters, digits, ``_ . + = @ , ( ) -`` and spaces, first a letter,
+digit or ``_`` (so never ``.``, ``..`` or a hidden or option-like name), with no ``..`` inside.
+Ids become file and folder names (``RUN/<panicle>/``, ``left/<frame>.png``); a separator, a parent
+reference or a control character in one would name a file elsewhere."""
+MAX_NAME_LENGTH = 128
+"""Longest id, characters (file systems allow 255 bytes per name; ids get suffixes)."""
+
+
+def name_problem(name: Any) -> str | None:
+    """Why ``name`` is not a safe id (:data:`NAME_PATTERN`, :data:`MAX_NAME_LENGTH`), or None."""
+    if not isinstance(name, str) or not name:
+        return "is empty" if name == "" else f"is not text ({type(name).__name__})"
+    if len(name) > MAX_NAME_LENGTH:
+        return f"is {len(name)} characters long (at most {MAX_NAME_LENGTH})"
+    if not NAME_PATTERN.fullmatch(name) or ".." in name or name != name.strip():
+        return (
+            "is not a safe name (letters, digits, _ . + = @ , ( ) - and inner spaces; "
+            "no path separator, no '..', no control character, not starting with '.' or '-')"
+        )
+    return None
+
+
+def check_name(name: Any, *, what: str, where: str | None = None) -> str:
+    """``name`` when it is a safe id, else :class:`DatasetError` naming ``where`` (the file it came from).
+
+    what : what the name is, for the message (``"frame id"``, ``"panicle id"``).
+    """
+    problem = name_problem(name)
+    if problem is not None:
+        raise DatasetError(f"{_prefix(where)}{what} {name!r} {problem}")
+    return name
+
+
+def check_inside(path: Any, root: Any, *, what: str) -> Path:
+    """``path`` when it lies in ``root`` or below once ``..`` segments are resolved lexically, else
+    :class:`DatasetError`: a name read from a file (a COLMAP image name, an id) may not lead a read or
+    a write out of its folder.  Symbolic links are not followed: a link the user put in a folder is
+    their choice, a ``..`` in a file is not.
+
+    what : what the path is, for the message (``"image"``, ``"output folder"``).
+    """
+    p, r = Path(path), Path(root)
+    if not Path(os.path.normpath(os.path.abspath(p))).is_relative_to(os.path.normpath(os.path.abspath(r))):
+        raise DatasetError(f"{p}: {what} lies outside {r}")
+    return p

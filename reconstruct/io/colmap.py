@@ -16,6 +16,7 @@ import csv
 import io
 import logging
 import math
+import os
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from reconstruct.check import DatasetError
+from reconstruct.check import DatasetError, check_inside, check_name
 from reconstruct.io.cloud import tracks_from_pairs, write_ply
 from reconstruct.io.colmap_model import (
     ColmapCamera,
@@ -291,7 +292,10 @@ def _shared_camera(model: ColmapModel, cams_file: Path) -> ColmapCamera:
 
 def _frame_ids(model: ColmapModel, images: list[ColmapImage]) -> list[str]:
     """The frame id (file stem) of each image; two images with one stem are refused."""
-    ids = [Path(im.name).stem for im in images]
+    ids = [
+        check_name(Path(im.name).stem, what=f"frame id of image {im.name!r}", where=str(model.source))
+        for im in images
+    ]
     seen: dict[str, str] = {}
     for im, fid in zip(images, ids):
         if fid in seen:
@@ -305,7 +309,7 @@ def _frame_ids(model: ColmapModel, images: list[ColmapImage]) -> list[str]:
 
 def _model_image(images_dir: Path, image: ColmapImage, model: ColmapModel) -> Path:
     """The file of a registered image, ``images_dir/NAME``."""
-    src = images_dir / image.name
+    src = check_inside(images_dir / image.name, images_dir, what=f"image {image.name!r} of {model.source}")
     if not src.is_file():
         raise DatasetError(f"{src}: image {image.name} of {model.source} not found in {images_dir}")
     return src
@@ -415,6 +419,7 @@ def _mask_files(masks_dir: Path, images: list[ColmapImage]) -> list[Path]:
     for im in images:
         name = Path(im.name)
         candidates = [masks_dir / name.with_suffix(".png"), masks_dir / f"{name}.png", masks_dir / name]
+        check_inside(candidates[2], masks_dir, what=f"object mask of image {im.name!r}")
         found = next((c for c in candidates if c.is_file()), None)
         if found is None:
             raise DatasetError(
@@ -472,7 +477,7 @@ def _write_metadata(
     """
     write_json(tmp / "calib.json", calib.to_json())
     write_poses(tmp / "poses.json", ids, poses, extra={"source": source})
-    problems = validate_panicle(tmp, require_right=not calib.monocular)
+    problems = validate_panicle(tmp, require_right=not calib.monocular, name=Path(os.path.abspath(out)).name)
     if problems:
         raise DatasetError(problems[0].replace(str(tmp), str(out)))
 

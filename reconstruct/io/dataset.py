@@ -30,12 +30,13 @@ folder).
 from __future__ import annotations
 
 import csv
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from reconstruct.check import DatasetError
+from reconstruct.check import DatasetError, check_name, name_problem
 from reconstruct.io.formats import (
     Calibration,
     Frame,
@@ -171,7 +172,7 @@ class Dataset:
 # ---------------------------------------------------------------- validation
 
 
-def validate_panicle(path: Path, *, require_right: bool = True) -> list[str]:
+def validate_panicle(path: Path, *, require_right: bool = True, name: str | None = None) -> list[str]:
     """Every problem with a panicle folder, one line each (empty list = valid).
 
     Checks: calib.json and poses.json parse and are well formed (K 3x3, rigid
@@ -179,12 +180,17 @@ def validate_panicle(path: Path, *, require_right: bool = True) -> list[str]:
     one when ``require_right``) whose PNG header matches calib's size; the
     number of images equals the number of poses; masks and score files, where
     present, match their image in size and parse; where an ``object/`` folder
-    exists, every frame has an object mask, an 8-bit gray PNG of its image's size.
+    exists, every frame has an object mask, an 8-bit gray PNG of its image's size; the folder's
+    name (or ``name``, the one it is about to get) is a safe id (:func:`reconstruct.check.name_problem`).
     """
     path = Path(path)
     problems: list[str] = []
     if not path.is_dir():
         return [f"{path}: panicle folder not found"]
+    pid = _panicle_id(path) if name is None else name
+    bad_name = name_problem(pid)
+    if bad_name is not None:
+        problems.append(f"{path}: the panicle folder's name {pid!r} {bad_name}")
     calib = frames = None
     try:
         calib = read_calib(path / "calib.json")
@@ -287,6 +293,11 @@ def _size_problems(png: Path, calib: Calibration | None, text: str) -> list[str]
     return []
 
 
+def _panicle_id(path: Path) -> str:
+    """A panicle folder's id: its name, of the absolute path (so that ``.`` names the folder)."""
+    return Path(os.path.abspath(path)).name
+
+
 def load_panicle(path: Path, *, require_right: bool = True) -> Panicle:
     """Validate and open a panicle folder; raises :class:`DatasetError` (first problem)."""
     path = Path(path)
@@ -301,7 +312,9 @@ def load_panicle(path: Path, *, require_right: bool = True) -> Panicle:
     has_scores = all((path / "scores" / f"{f.id}.json").is_file() for f in frames)
     has_gt = (path / "gt" / "poses_true.json").is_file()
     has_objects = (path / "object").is_dir()  # validated: then every frame has one
-    return Panicle(path, path.name, calib, frames, has_right, has_masks, has_scores, has_gt, has_objects)
+    return Panicle(
+        path, _panicle_id(path), calib, frames, has_right, has_masks, has_scores, has_gt, has_objects
+    )
 
 
 def read_panicle_table(path: Path) -> tuple[list[str], list[dict[str, str]]]:
@@ -336,14 +349,23 @@ def load_dataset(root: Path) -> Dataset:
     table: dict[str, dict[str, str]] = {}
     if table_path.is_file():
         _, rows = read_panicle_table(table_path)
-        for row in rows:
-            table[row["panicle_id"]] = row
+        for n, row in enumerate(rows, start=2):
+            pid = check_name(row["panicle_id"], what=f"panicle id (line {n})", where=str(table_path))
+            if pid in table:
+                raise DatasetError(f"{table_path}: panicle id {pid!r} appears twice (line {n})")
+            table[pid] = row
         ids = tuple(table)
         for pid in ids:
             if not (root / pid).is_dir():
                 raise DatasetError(f"{table_path}: panicle {pid} listed but {root / pid} does not exist")
     else:
-        ids = tuple(sorted(p.name for p in root.iterdir() if (p / "poses.json").is_file()))
+        ids = tuple(
+            sorted(
+                check_name(p.name, what="panicle folder", where=str(root))
+                for p in root.iterdir()
+                if (p / "poses.json").is_file()
+            )
+        )
     if not ids:
         raise DatasetError(f"{root}: no panicles (no panicles.csv and no sub-folder with poses.json)")
     return Dataset(root, ids, table)

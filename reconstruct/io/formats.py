@@ -22,7 +22,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from reconstruct.check import RIGID_TOL, DatasetError, rigidity_error
+from reconstruct.check import RIGID_TOL, DatasetError, check_name, rigidity_error
 from reconstruct.io.files import write_json
 
 FORMAT_VERSION = 1
@@ -188,7 +188,7 @@ def read_poses(path: Path) -> tuple[Frame, ...]:
     for n, item in enumerate(data["frames"]):
         if not isinstance(item, dict) or "id" not in item or "T_world_cam" not in item:
             raise DatasetError(f"{path}: frame #{n} needs 'id' and 'T_world_cam'")
-        fid = str(item["id"])
+        fid = check_name(str(item["id"]), what="frame id", where=str(path))
         if fid in seen:
             raise DatasetError(f"{path}: frame id {fid} appears twice")
         seen.add(fid)
