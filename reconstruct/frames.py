@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -43,6 +44,7 @@ from reconstruct.stereo import (
     disparity_in_roi,
     disparity_range,
 )
+from reconstruct.units import RECORD_SUFFIX, unit_key, write_record
 
 log = logging.getLogger(__name__)
 
@@ -307,8 +309,9 @@ def save_frame_cloud(path: Path, fc: FrameCloud) -> None:
 
 
 def load_frame_cloud(path: Path) -> FrameCloud:
-    """Read a frame cloud written by :func:`save_frame_cloud`."""
-    with np.load(path) as z:
+    """Read a frame cloud written by :func:`save_frame_cloud` (the file is opened here, so that a
+    damaged one is closed again when numpy refuses it)."""
+    with open(path, "rb") as fh, np.load(fh) as z:
         return FrameCloud(
             points=z["points"],
             colors=z["colors"],
@@ -430,14 +433,15 @@ def frame_clouds(
         check_pairs(panicle, pairs, config.monocular, warn=only is None or 0 in only)
     elif config.fit_depth_range and stereo.backend == "sgbm":
         stereo = stereo.for_calibration(panicle.calib, cam.depth_range(panicle.poses))
+    key = None if cache_dir is None else unit_key({"frames": cache_dir.name}, [panicle.root])
     out = []
+    stale = []
     for i, fid in enumerate(panicle.frame_ids):
         if only is not None and i not in only:
             continue
         path = cache_dir / f"{fid}.npz" if cache_dir else None
-        if path is not None and path.is_file():
-            fc = load_frame_cloud(path)
-        else:
+        fc = None if path is None else _cached_frame_cloud(path, key, stale)
+        if fc is None:
             fc = (
                 _make_frame_cloud(panicle, i, config, stereo)
                 if pairs is None
@@ -445,6 +449,7 @@ def frame_clouds(
             )
             if path is not None:
                 save_frame_cloud(path, fc)
+                write_record(path.with_suffix(RECORD_SUFFIX), key, [path])
         out.append(fc)
         if len(fc.points) == 0:
             log.warning("%s frame %s: no valid disparity; frame skipped", panicle.id, fid)
@@ -452,7 +457,38 @@ def frame_clouds(
             log.warning("%s frame %s: no seeds in this frame", panicle.id, fid)
         if progress:
             progress()
+    if stale:
+        log.warning(
+            "%s: %d cached frame cloud(s) cannot be reused and were made again (first: frame %s, %s)",
+            panicle.id,
+            len(stale),
+            *stale[0],
+        )
     return out
+
+
+def _cached_frame_cloud(path: Path, key: str, stale: list) -> FrameCloud | None:
+    """The frame cloud cached at ``path`` when its record (``<frame id>.record.json``) holds ``key``
+    (same settings, inputs and code) and it reads back whole; else None, noting why in ``stale``.
+
+    Only the record's key is compared, not the cloud's hash: a paper-tier frame cloud is tens of MB,
+    read by every unit, and a damaged ``.npz`` fails to load (zip CRC) anyway.
+    """
+    record = path.with_suffix(RECORD_SUFFIX)
+    if not path.is_file():
+        return None
+    try:
+        same = json.loads(record.read_text()).get("key") == key
+    except (OSError, ValueError, AttributeError):
+        same = False
+    if not same:
+        stale.append((path.stem, "made with other inputs or code, or unfinished"))
+        return None
+    try:
+        return load_frame_cloud(path)
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        stale.append((path.stem, "damaged"))
+        return None
 
 
 def _monocular_frame_cloud(panicle: Panicle, i: int, pairs: list[int], config: FrameSettings) -> FrameCloud:

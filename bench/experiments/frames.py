@@ -7,13 +7,17 @@ unit reads them from ``<run>/<panicle>/_frames/`` (:func:`reconstruct.frames.fra
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from bench.experiments.executor import executor, run_units
 from reconstruct.count.count2d import count2d
 from reconstruct.frames import FrameCloud, FrameSettings, frame_clouds
 from reconstruct.io import Panicle, load_panicle, read_calib, read_poses, write_json
+
+log = logging.getLogger(__name__)
 
 
 def panicle_frames(
@@ -69,6 +73,32 @@ def stereo_units(
             idx = list(range(c * n // k, (c + 1) * n // k))
             out.append((str(dataset), str(run), pid, base, None if k == 1 else idx))
     return out
+
+
+def redo_units(units: Sequence, problem: Callable[[Any], str | None], what: str) -> list:
+    """The ``units`` that must be (re)made: those whose ``problem(unit)`` is not None.
+
+    Each unit has a ``label`` (for the message).  Units never finished are made silently; finished
+    ones that cannot be reused (made with other settings, inputs or code, or damaged since) are
+    recomputed, and one warning says how many and why (the first unit's reason).
+    """
+    todo, stale = [], []
+    for u in units:
+        why = problem(u)
+        if why is not None:
+            todo.append(u)
+            if not why.startswith("not finished"):
+                stale.append((u, why))
+    if stale:
+        u, why = stale[0]
+        log.warning(
+            "%d finished %s unit(s) cannot be reused and are recomputed (first: %s: %s)",
+            len(stale),
+            what,
+            u.label,
+            why,
+        )
+    return todo
 
 
 def run_after_stereo(

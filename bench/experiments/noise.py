@@ -24,7 +24,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from bench.experiments.frames import panicle_frames, run_after_stereo
+from bench.experiments.frames import panicle_frames, redo_units, run_after_stereo
 from bench.experiments.scoring import score_cloud
 from bench.experiments.tables import GT_ERROR_COLUMNS, table_csv
 from metrics.panicle_score import PanicleScore, ScoreConfig
@@ -35,6 +35,7 @@ from reconstruct.evaluate import gt_errors
 from reconstruct.frames import FrameCloud
 from reconstruct.fuse import FuseConfig, FusedCloud, fuse
 from reconstruct.io import Panicle, write_json, write_text
+from reconstruct.units import RECORD_SUFFIX, record_problem, unit_key, write_record
 
 TRANS_SIGMA_M = 0.0004
 """Translation noise per axis at scale 1 (the paper: 0.4 mm)."""
@@ -125,9 +126,27 @@ class NoiseUnit:
         """The unit's row: ``run/noise/<panicle>/s<scale>_t<trial>.json``."""
         return Path(self.run) / "noise" / self.panicle / f"s{self.scale:g}_t{self.trial}.json"
 
+    @property
+    def record(self) -> Path:
+        """The unit's completion record, written after its row."""
+        return self.path.with_name(self.path.stem + RECORD_SUFFIX)
+
+    @property
+    def label(self) -> str:
+        """``<panicle> scale <s> trial <t>``, for messages."""
+        return f"{self.panicle} scale {self.scale:g} trial {self.trial}"
+
+    @property
+    def key(self) -> str:
+        """What makes this unit (:func:`reconstruct.units.unit_key`): all its fields but the run
+        folder, the code, and the panicle's input files."""
+        settings = {"unit": "noise", **{k: v for k, v in vars(self).items() if k not in ("dataset", "run")}}
+        return unit_key(settings, [Path(self.dataset) / self.panicle])
+
 
 def noise_unit(u: NoiseUnit) -> dict:
     """Perturb, re-fuse, render, score one (panicle, scale, trial); writes its JSON row."""
+    u.record.unlink(missing_ok=True)
     p, frames = panicle_frames(u.dataset, u.run, u.panicle, u.base)
     base_poses = p.load_gt_poses() if p.has_gt else p.poses
     poses = perturb_poses(base_poses, u.scale, u.seed, u.panicle_index, u.trial)
@@ -141,6 +160,7 @@ def noise_unit(u: NoiseUnit) -> dict:
     if r.gt_errors is not None:
         row.update(r.gt_errors)
     write_json(u.path, row)
+    write_record(u.record, u.key, [u.path])
     return row
 
 
@@ -168,7 +188,7 @@ def noise_run(
         for s in scales
         for t in range(trials)
     ]
-    todo = [u for u in units if not u.path.is_file()]
+    todo = redo_units(units, lambda u: record_problem(u.record, u.key), "noise")
     run_after_stereo(
         dataset, run, panicle_ids, base, todo, noise_unit, desc="noise", jobs=jobs, scheduler=scheduler
     )

@@ -15,13 +15,14 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from bench.experiments.frames import panicle_frames, run_after_stereo
+from bench.experiments.frames import panicle_frames, redo_units, run_after_stereo
 from bench.experiments.scoring import score_cloud, score_json, seed_rows_csv
 from metrics.panicle_score import ScoreConfig
 from metrics.score_fields import TABLE_FIELDS
 from reconstruct.config import PipelineConfig, variant_config
 from reconstruct.io import write_json, write_text
 from reconstruct.pipeline import reconstruct_panicle, write_reconstruction
+from reconstruct.units import RECORD_SUFFIX, record_problem, unit_key, write_record
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,19 @@ class ReconUnit:
         """``run/<panicle>/<variant>``."""
         return Path(self.run) / self.panicle / self.variant
 
+    @property
+    def label(self) -> str:
+        """``<panicle>/<variant>``, for messages."""
+        return f"{self.panicle}/{self.variant}"
+
+    @property
+    def key(self) -> str:
+        """What makes this unit (:func:`reconstruct.units.unit_key`): its panicle, variant and
+        configs, the code, and the panicle's input files (``threads`` does not change the result)."""
+        settings = {"unit": "reconstruction", "panicle": self.panicle, "variant": self.variant}
+        settings |= {"base": self.base, "score": self.score}
+        return unit_key(settings, [Path(self.dataset) / self.panicle])
+
 
 def recon_unit(u: ReconUnit) -> str:
     """Reconstruct, count and score one panicle x variant into its folder (``run.json`` last).
@@ -54,18 +68,35 @@ def recon_unit(u: ReconUnit) -> str:
     p, frames = panicle_frames(u.dataset, u.run, u.panicle, u.base)
     cfg = variant_config(u.variant, u.base)
     folder = u.folder
+    clear_unit(folder)
     rec = reconstruct_panicle(p, frames, cfg, out_dir=None, workers=u.threads)
     if u.score is not None:
         s = score_cloud(p, rec.cloud.points, rec.cloud.colors, rec.cloud.frame, rec.poses, u.score)
         write_text(folder / "score_seeds.csv", seed_rows_csv(s))
         write_json(folder / "score.json", score_json(s, {"variant": u.variant}))
-    write_reconstruction(folder, p, rec, cfg)  # run.json is written last: the unit is complete
+    write_reconstruction(folder, p, rec, cfg)
+    write_record(folder / RECORD, u.key, [f for f in folder.iterdir() if f.name != RECORD])
     return str(folder)
 
 
-def unit_done(folder: Path, need_score: bool) -> bool:
-    """Whether a unit's folder is complete (``run.json``, and ``score.json`` where a score is asked for)."""
-    return (folder / "run.json").is_file() and (not need_score or (folder / "score.json").is_file())
+RECORD = "unit" + RECORD_SUFFIX
+"""A unit folder's completion record (:func:`reconstruct.units.write_record`), written last."""
+
+
+def clear_unit(folder: Path) -> None:
+    """Empty a unit folder that is about to be (re)made: its record first, so that a run killed
+    meanwhile leaves an unfinished unit, then the files of an earlier run (a score.json made with other
+    settings must not outlive them)."""
+    (folder / RECORD).unlink(missing_ok=True)
+    if folder.is_dir():
+        for f in folder.iterdir():
+            if f.is_file():
+                f.unlink()
+
+
+def unit_problem(u: ReconUnit) -> str | None:
+    """Why a unit's folder cannot be reused (:func:`reconstruct.units.record_problem`), or None."""
+    return record_problem(u.folder / RECORD, u.key)
 
 
 VARIANT_COST = {"full-cloud-icp": 4, "ours": 3, "no-shift": 2, "no-final-opt": 1, "arm-kinematics": 0}
@@ -89,7 +120,7 @@ def reconstruct_run(
     Returns the table rows of every unit (done before or now), panicle-major in the given orders.
     """
     units = [ReconUnit(str(dataset), str(run), pid, v, base, score) for pid in panicle_ids for v in variants]
-    todo = [u for u in units if not unit_done(u.folder, score is not None)]
+    todo = redo_units(units, unit_problem, "reconstruction")
     if todo and not scheduler and len(todo) < jobs:  # idle cores: each unit registers on several threads
         todo = [replace(u, threads=jobs // len(todo)) for u in todo]
     # The slowest variants first, so that no worker is left with a long unit at the end.

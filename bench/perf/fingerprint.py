@@ -48,7 +48,10 @@ from bench.perf import REPOSITORY
 VOLATILE_KEYS = frozenset({"git_commit", "date", "seconds"})
 """JSON keys whose values depend on when or from which commit a file was written, not on the inputs."""
 VOLATILE_FILES = frozenset({"timing.json", "timing.csv"})
-"""Files that hold wall-clock stage times only."""
+"""Files that hold wall-clock stage times only.  Units' completion records (names ending in
+:data:`RECORD_SUFFIX`: input times, the commit) are left out too."""
+RECORD_SUFFIX = ".record.json"
+"""As :data:`reconstruct.units.RECORD_SUFFIX` (spelled out: a revision without it must run this script)."""
 HTML_VOLATILE = re.compile(
     rb'<dt>(git commit|run date|report written)</dt><dd>.*?</dd>|<section id="timing">.*?</section>', re.S
 )
@@ -160,7 +163,7 @@ def hash_tree(work: Path, known: dict[Path, tuple] | None = None) -> dict[str, s
     known = {} if known is None else known
     out = {}
     for p in sorted(work.rglob("*")):
-        if not p.is_file() or p.name in VOLATILE_FILES:
+        if not p.is_file() or p.name in VOLATILE_FILES or p.name.endswith(RECORD_SUFFIX):
             continue
         st = p.stat()
         stamp = (st.st_ino, st.st_mtime_ns, st.st_size)

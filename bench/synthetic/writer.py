@@ -269,9 +269,11 @@ def synth_dataset(out: Path, config: SynthConfig, progress_factory=None) -> list
     """Write a whole synthetic dataset (dataset v1 + gt/) to ``out``.
 
     Panicles already complete (their ``gt/panicle.json`` exists, which is
-    written last) are kept, so an interrupted run resumes.  A folder written
-    with other settings (a finished dataset's ``synth.json``, or a kept
-    panicle's lighting) is refused with an :class:`InputError` instead of being mixed.
+    written last) are kept, so an interrupted run resumes.  ``synth.json`` is
+    written before the first panicle and ``panicles.csv`` last, so a folder
+    written with other settings (its ``synth.json``, or a kept panicle's
+    lighting), finished or not, is refused with an :class:`InputError` instead
+    of being mixed.
 
     Parameters
     ----------
@@ -287,6 +289,8 @@ def synth_dataset(out: Path, config: SynthConfig, progress_factory=None) -> list
     out = Path(out)
     _check_resume(out, config)
     out.mkdir(parents=True, exist_ok=True)
+    # Before the first panicle: a run killed mid-way and resumed with other settings is refused.
+    _write_synth_json(out, config)
     rows = []
     total = config.n_panicles * config.tier.n_views
     bar = progress_factory(total) if progress_factory else None
@@ -304,9 +308,13 @@ def synth_dataset(out: Path, config: SynthConfig, progress_factory=None) -> list
     w = csv.DictWriter(buf, fieldnames=_PANICLES_COLUMNS, lineterminator="\n")
     w.writeheader()
     w.writerows(rows)
-    write_text(out / "panicles.csv", buf.getvalue())
+    write_text(out / "panicles.csv", buf.getvalue())  # last: the dataset is complete
+    return rows
+
+
+def _write_synth_json(out: Path, config: SynthConfig) -> None:
+    """``synth.json``: the generator and its settings."""
     write_json(
         out / "synth.json",
         {"format_version": 1, "generator": "panicle-bench synth", "config": _synth_record(config)},
     )
-    return rows

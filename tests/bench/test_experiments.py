@@ -101,8 +101,8 @@ def test_killed_noise_run_resumes_to_the_same_table(tiny_dataset, frames_run, tm
     )
     deadline = time.time() + 300
 
-    def finished():
-        return [p for p in (killed / "noise").rglob("*.json") if not p.name.startswith(".")]
+    def finished():  # units with a completion record
+        return [p for p in (killed / "noise").rglob("*.record.json") if not p.name.startswith(".")]
 
     while time.time() < deadline and len(finished()) < 2:
         time.sleep(0.05)

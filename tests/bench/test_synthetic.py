@@ -223,3 +223,32 @@ def test_resume_refuses_other_settings(tmp_path, tiny_dataset):
     assert (data / "p000" / "left" / "000.png").read_bytes() == before
     synth.synth_dataset(data, synth.make_config("tiny", seed=0))  # same settings: every panicle is kept
     assert (data / "synth.json").is_file() and (data / "p000" / "left" / "000.png").read_bytes() == before
+
+
+def test_a_run_killed_mid_way_refuses_to_resume_with_another_seed(tmp_path):
+    """Issue 20: killed after its first panicle and resumed with --seed 1, synth mixed panicles of two
+    seeds under a synth.json naming only the second.  synth.json is written before the first panicle."""
+    cfg = synth.make_config("tiny", n_panicles=2, seed=0)
+
+    class Killed(Exception):
+        pass
+
+    class Bar:
+        def __init__(self, total):
+            self.n = 0
+
+        def update(self, n):
+            self.n += n
+            if self.n > cfg.tier.n_views:  # the first panicle is complete, the second under way
+                raise Killed
+
+        def close(self):
+            pass
+
+    data = tmp_path / "d"
+    with pytest.raises(Killed):
+        synth.synth_dataset(data, cfg, progress_factory=Bar)
+    assert (data / "p000" / "gt" / "panicle.json").is_file() and not (data / "panicles.csv").exists()
+    with pytest.raises(ValueError, match=r"synth\.json.*seed 0, not 1"):
+        synth.synth_dataset(data, synth.make_config("tiny", n_panicles=2, seed=1))
+    assert main(["synth", str(data), "--tier", "tiny", "--panicles", "2", "--seed", "1"]) == 2
