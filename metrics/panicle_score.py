@@ -183,15 +183,30 @@ class PanicleScore:
             "rel_ab_mse": self.rel_ab_mse,
             "lovo_rel_ab_mse": self.lovo_rel_ab_mse,
             "mean_coverage": float(cov.mean()) if cov.size else None,
+            "low_coverage": self.low_coverage,
             "panicle_id": self.panicle_id,
             "config": asdict(self.config),
         }
+
+    @property
+    def low_coverage(self) -> bool:
+        """Whether the render covered less than :data:`MIN_COVERAGE` of the sampled circles on
+        average: such a score compares photos mostly with background and does not rank with covered
+        ones (``score.json`` says so, and the commands warn)."""
+        cov = self.seeds["coverage"]
+        return bool(cov.size == 0 or float(cov.mean()) < MIN_COVERAGE)
 
     def seed_rows(self) -> list[dict]:
         """The per-seed table as a list of dicts (for CSV writers)."""
         cols = {k: v.tolist() for k, v in self.seeds.items()}
         return [{k: cols[k][j] for k in SEED_COLUMNS} for j in range(self.n_seeds)]
 
+
+MIN_COVERAGE = 0.5
+"""Smallest mean coverage of the sampled circles (share of circle pixels the render covered) of a
+score that counts as covering the photos (:attr:`PanicleScore.low_coverage`).  A reconstruction's
+own cloud covers most of its seeds' circles; one that covers less than half renders mostly
+background, which the αβ-fit can match better than a real, slightly misplaced cloud."""
 
 _NO_LOVO = (math.nan, math.nan, math.nan, math.nan)
 """The ``lovo_*`` cells of a seed row when leave-one-view-out was not requested."""
@@ -247,6 +262,35 @@ def _check_inputs(
     return P, point_labels(frame_ids_of_points, n_points, n_frames, str(where))
 
 
+def _check_in_view(points: np.ndarray, poses: np.ndarray, panicle: Any, sample: int = 20_000) -> None:
+    """:class:`InputError` when no point of the cloud (an evenly strided sample of at most ``sample``)
+    lies in front of a camera and inside its image: nothing would be rendered, and an empty render
+    must not be scored (it once scored better than the real cloud)."""
+    if len(points) == 0:
+        return
+    pts = points[:: max(1, len(points) // sample)].astype(np.float64)
+    calib = panicle.calib
+    K = np.asarray(calib.K_left, dtype=np.float64)
+    for T in poses:
+        R, t = T[:3, :3], T[:3, 3]
+        cam_pts = (pts - t) @ R  # world -> camera: R.T (p - t)
+        z = cam_pts[:, 2]
+        front = z > 1e-9
+        if not front.any():
+            continue
+        uv = cam_pts[front] @ K.T
+        u, v = uv[:, 0] / uv[:, 2], uv[:, 1] / uv[:, 2]
+        if np.any((u >= -0.5) & (u < calib.width - 0.5) & (v >= -0.5) & (v < calib.height - 0.5)):
+            return
+    centre = np.median(pts, axis=0)
+    nearest = float(np.min(np.linalg.norm(poses[:, :3, 3] - centre, axis=1)))
+    raise InputError(
+        f"{_panicle_name(panicle)}: no point of the cloud lies in any camera's view (the cloud's centre "
+        f"is {nearest:.3g} m from the nearest camera); are the cloud and the poses in the same frame "
+        "and unit?"
+    )
+
+
 def point_labels(frame_ids_of_points: Any, n_points: int, n_frames: int, where: str) -> np.ndarray:
     """(n,) int64 source frame per point, or (n, w) bit words of each point's track (a
     :class:`~reconstruct.io.cloud.Tracks`, :func:`metrics.render.label_words`)."""
@@ -290,6 +334,7 @@ def _prepare_inputs(
     """
     cloud = prepare_cloud(points, colors, None)
     P, labels = _check_inputs(panicle, poses, frame_ids_of_points, len(cloud), config)
+    _check_in_view(cloud.points, P, panicle)
     if labels is not None:
         cloud = PreparedCloud(cloud.points, cloud.colors, labels, _viewpoints(labels, P, frame_ids_of_points))
     return cloud, P

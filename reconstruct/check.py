@@ -57,6 +57,11 @@ class DatasetError(InputError):
         self.problems = problems or [message]
 
 
+class EnvironmentProblem(RuntimeError):
+    """The machine, not the input, failed (an unreachable scheduler, a worker pool that died):
+    ``str(err)`` is one line saying what and what to check."""
+
+
 def _prefix(where: str | None) -> str:
     return f"{where}: " if where else ""
 

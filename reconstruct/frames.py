@@ -432,7 +432,21 @@ def frame_clouds(
         pairs = choose_pairs(panicle.poses, config.monocular)
         check_pairs(panicle, pairs, config.monocular, warn=only is None or 0 in only)
     elif config.fit_depth_range and stereo.backend == "sgbm":
-        stereo = stereo.for_calibration(panicle.calib, cam.depth_range(panicle.poses))
+        try:
+            zrange = cam.depth_range(panicle.poses)
+        except InputError as exc:
+            raise DatasetError(f"{panicle.root / 'poses.json'}: {exc}") from None
+        try:
+            stereo = stereo.for_calibration(panicle.calib, zrange)
+        except InputError as exc:  # the rig cannot be rectified
+            raise DatasetError(f"{panicle.root / 'calib.json'}: {exc}") from None
+    if stereo.backend == "sgbm" and not mono and stereo.num_disparities > panicle.calib.width:
+        # SGBM's cost volume is width x height x disparities: bound it before it is allocated
+        raise DatasetError(
+            f"{panicle.root / 'calib.json'}: the stereo search spans {stereo.num_disparities} disparities, "
+            f"more than the image is wide ({panicle.calib.width} px): is the baseline of T_left_right in "
+            "metres, and are the poses' distances to the panicle right?"
+        )
     key = None if cache_dir is None else unit_key({"frames": cache_dir.name}, [panicle.root])
     out = []
     stale = []
@@ -442,11 +456,18 @@ def frame_clouds(
         path = cache_dir / f"{fid}.npz" if cache_dir else None
         fc = None if path is None else _cached_frame_cloud(path, key, stale)
         if fc is None:
-            fc = (
-                _make_frame_cloud(panicle, i, config, stereo)
-                if pairs is None
-                else _monocular_frame_cloud(panicle, i, pairs[i], config)
-            )
+            try:
+                fc = (
+                    _make_frame_cloud(panicle, i, config, stereo)
+                    if pairs is None
+                    else _monocular_frame_cloud(panicle, i, pairs[i], config)
+                )
+            except DatasetError:
+                raise
+            except InputError as exc:  # a stage's message names its argument; say which capture it was
+                if str(exc).startswith("rectify_pair"):  # the rig itself
+                    raise DatasetError(f"{panicle.root / 'calib.json'}: {exc}") from None
+                raise DatasetError(f"{panicle.root}: frame {fid}: {exc}") from None
             if path is not None:
                 save_frame_cloud(path, fc)
                 write_record(path.with_suffix(RECORD_SUFFIX), key, [path])

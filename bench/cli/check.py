@@ -11,6 +11,7 @@ from bench import gate
 from bench.cli.common import EXIT_CHECK_FAILED, EXIT_OK
 from bench.cli.options import variants
 from reconstruct.check import InputError
+from reconstruct.config import PipelineConfig
 
 
 def overrides(items: list[str] | None) -> tuple[tuple[str, str], ...]:
@@ -73,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     """Gate this tree's pipeline on the baseline: exit 1 with a table of the figures that got worse."""
     baseline_path = Path(args.baseline)
     sets = overrides(args.set)
+    gate.apply_overrides(PipelineConfig(), sets)  # a bad --set fails now, not after the synthesis
     with tempfile.TemporaryDirectory(prefix="panicle-check-") as tmp:
         work = Path(args.work) if args.work else Path(tmp)
         if args.update:

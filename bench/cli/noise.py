@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from bench.cli.common import EXIT_OK
@@ -17,7 +18,7 @@ def scales(text: str) -> list[float]:
         vals = [float(t) for t in text.split(",") if t.strip()]
     except ValueError:
         raise InputError(f"--scales must be comma-separated numbers; got {text!r}") from None
-    if not vals or any(v < 0 or v != v for v in vals):
+    if not vals or any(not (math.isfinite(v) and v >= 0) for v in vals):
         raise InputError(f"--scales must be non-negative numbers; got {text!r}")
     return vals
 

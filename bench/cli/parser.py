@@ -7,8 +7,10 @@ The parser only describes the command line; it imports none of the commands' mod
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from pathlib import Path
+from typing import NoReturn
 
 COMMANDS = {
     "synth": "bench.cli.synth",
@@ -31,9 +33,46 @@ DEFAULT_BASELINE = Path(__file__).resolve().parents[1] / "baselines" / "tiny.jso
 """``panicle check``'s baseline: the tiny tier's, shipped with the package."""
 
 
+class Parser(argparse.ArgumentParser):
+    """An argparse parser whose usage errors are one line on stderr (exit 2), like every other
+    refusal of the command; ``--help`` still prints the usage."""
+
+    def error(self, message: str) -> NoReturn:
+        """Print ``PROG: error: MESSAGE (see PROG --help)`` and exit 2."""
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def number(kind: type, low: float | None = None, high: float | None = None, *, above: bool = False):
+    """An argparse ``type`` that reads an int or a finite float in ``[low, high]`` (``(low, high]`` with
+    ``above``), so that ``--smooth nan``, ``--jobs 0`` or ``--k -3`` are refused before anything runs."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {'an integer' if kind is int else 'a number'}, got {text!r}"
+            ) from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+        if low is not None and (value < low or (above and value == low)):
+            raise argparse.ArgumentTypeError(f"must be {'>' if above else '>='} {low:g}, got {text}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"must be <= {high:g}, got {text}")
+        return value
+
+    return parse
+
+
+SEED = number(int, 0, 2**32 - 1)
+"""A random seed (numpy's range)."""
+COUNT = number(int, 1)
+"""A count of at least one (panicles, trials, jobs, patches)."""
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``panicle`` parser; ``args.command`` names the command (a key of :data:`COMMANDS`)."""
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="panicle",
         description="Reconstruct sorghum panicles in 3D, count their seeds, and score reconstructions "
         "without ground truth.",
@@ -71,9 +110,9 @@ def add_synth(sub) -> None:
         "--tier", choices=("tiny", "small", "paper"), default="tiny", help="benchmark tier (default tiny)"
     )
     s.add_argument(
-        "--panicles", type=int, default=None, metavar="N", help="number of panicles (default: the tier's)"
+        "--panicles", type=COUNT, default=None, metavar="N", help="number of panicles (default: the tier's)"
     )
-    s.add_argument("--seed", type=int, default=0, metavar="S", help="master random seed (default 0)")
+    s.add_argument("--seed", type=SEED, default=0, metavar="S", help="master random seed (default 0)")
     s.add_argument(
         "--lighting",
         choices=("flash", "ambient"),
@@ -171,13 +210,13 @@ def add_noise(sub) -> None:
     )
     n.add_argument(
         "--trials",
-        type=int,
+        type=COUNT,
         default=3,
         metavar="T",
         help="trials per scale (default 3: with 1, a trial's noise draw and seed sample move the per-panicle "
         "means enough to cost validate's noise correlations a few hundredths)",
     )
-    n.add_argument("--seed", type=int, default=0, metavar="S", help="noise seed (default 0)")
+    n.add_argument("--seed", type=SEED, default=0, metavar="S", help="noise seed (default 0)")
     add_score_args(n)
     add_parallel_args(n)
 
@@ -248,9 +287,11 @@ def add_check(sub) -> None:
         help="with --update: tier to gate on (default tiny)",
     )
     k.add_argument(
-        "--panicles", type=int, default=None, metavar="N", help="with --update: panicles of the tier"
+        "--panicles", type=COUNT, default=None, metavar="N", help="with --update: panicles of the tier"
     )
-    k.add_argument("--data-seed", type=int, default=0, metavar="S", help="with --update: synthetic data seed")
+    k.add_argument(
+        "--data-seed", type=SEED, default=0, metavar="S", help="with --update: synthetic data seed"
+    )
     k.add_argument(
         "--variants",
         metavar="NAME,...",
@@ -258,12 +299,14 @@ def add_check(sub) -> None:
     )
     k.add_argument(
         "--run-seeds",
-        type=int,
+        type=COUNT,
         default=5,
         metavar="N",
         help="with --update: run seeds measured for the spread (default 5)",
     )
-    k.add_argument("--run-seed", type=int, default=0, metavar="S", help="this run's sampler seed (default 0)")
+    k.add_argument(
+        "--run-seed", type=SEED, default=0, metavar="S", help="this run's sampler seed (default 0)"
+    )
     k.add_argument(
         "--work", metavar="DIR", help="keep the synthetic data and runs here (default: a temporary folder)"
     )
@@ -275,7 +318,7 @@ def add_check(sub) -> None:
     )
     k.add_argument(
         "--pose-noise",
-        type=float,
+        type=number(float, 0, 1000),
         default=0.0,
         metavar="SCALE",
         help="degrade refined poses by the noise model (gate self-test)",
@@ -294,7 +337,12 @@ def add_compare(sub) -> None:
     )
     c.add_argument("base", metavar="BASE_RUN", help="the baseline run folder")
     c.add_argument("candidate", metavar="CANDIDATE_RUN", help="the candidate run folder (same dataset)")
-    c.add_argument("--alpha", type=float, default=0.01, help="significance level (default 0.01)")
+    c.add_argument(
+        "--alpha",
+        type=number(float, 0, 1, above=True),
+        default=0.01,
+        help="significance level (default 0.01)",
+    )
     c.add_argument(
         "--margin",
         action="append",
@@ -321,7 +369,7 @@ def add_compare(sub) -> None:
         metavar="NAME",
         help="... with this variant of the candidate run (e.g. two variants of one ablation run)",
     )
-    c.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    c.add_argument("--seed", type=SEED, default=0, help="bootstrap seed")
     c.add_argument("--json", metavar="FILE", help="write the results as JSON")
     c.add_argument("--junit", metavar="FILE", help="write a JUnit XML report of the gated scores")
 
@@ -362,7 +410,7 @@ def add_import_colmap(im_sub) -> None:
     )
     ic.add_argument(
         "--scale",
-        type=float,
+        type=number(float, 0, above=True),
         default=1.0,
         metavar="M",
         help="metres per model unit (default 1: the model is metric)",
@@ -440,10 +488,10 @@ def add_demo(sub) -> None:
         "--out", default="demo-out", metavar="DIR", help="output folder (default demo-out; resumes)"
     )
     d.add_argument("--tier", choices=("tiny", "small"), default="tiny")
-    d.add_argument("--seed", type=int, default=0, metavar="S")
+    d.add_argument("--seed", type=SEED, default=0, metavar="S")
     d.add_argument(
         "--jobs",
-        type=int,
+        type=COUNT,
         default=min(2, os.cpu_count() or 1),
         metavar="N",
         help="worker processes (default 2)",
@@ -486,28 +534,32 @@ def add_score_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--k",
-        type=int,
+        type=COUNT,
         default=10,
         metavar="K",
         help="patches (seeds or features) sampled per image (default 10)",
     )
     g.add_argument(
         "--patch-radius",
-        type=float,
+        type=number(float, 0, 1000, above=True),
         default=None,
         metavar="PX",
         help="circle radius of every feature patch, pixels (--sampler features only; default 10)",
     )
     g.add_argument(
         "--min-distance",
-        type=float,
+        type=number(float, 0, 10000),
         default=None,
         metavar="PX",
         help="smallest distance between two feature centres of an image, pixels "
         "(--sampler features only; default 20)",
     )
     g.add_argument(
-        "--point-size", type=int, default=1, metavar="PX", help="rendered point size in pixels (default 1)"
+        "--point-size",
+        type=number(int, 1, 64),
+        default=1,
+        metavar="PX",
+        help="rendered point size in pixels (default 1)",
     )
     g.add_argument(
         "--no-lovo",
@@ -517,21 +569,21 @@ def add_score_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--smooth",
-        type=float,
+        type=number(float, 0, 50),
         default=1.0,
         metavar="PX",
         help="Gaussian smoothing of both patches before gradient/Laplacian, pixels "
         "(default 1; 0 = the paper's plain operators)",
     )
     g.add_argument(
-        "--score-seed", type=int, default=0, metavar="S", help="seed of the patch sampler's draw (default 0)"
+        "--score-seed", type=SEED, default=0, metavar="S", help="seed of the patch sampler's draw (default 0)"
     )
 
 
 def add_parallel_args(p: argparse.ArgumentParser) -> None:
     """``--jobs`` and ``--scheduler``: where the units of reconstruct, noise and ablate run."""
     g = p.add_argument_group("parallel")
-    g.add_argument("--jobs", type=int, default=1, metavar="N", help="local worker processes (default 1)")
+    g.add_argument("--jobs", type=COUNT, default=1, metavar="N", help="local worker processes (default 1)")
     g.add_argument(
         "--scheduler",
         metavar="ADDRESS",

@@ -87,4 +87,9 @@ def score_one(
         f"{panicle.id}: ab-MSE {s.ab_mse:.4g}  ab-SSIM {s.ab_ssim:.4f}  PSNR {s.psnr:.2f} dB  "
         f"relative ab-MSE {s.rel_ab_mse:.4f}  "
         f"({s.n_seeds} {PATCH_WORDS[cfg.sampler.name]} in {s.n_images} images){lovo} -> {out}"
+        + (
+            "  [LOW COVERAGE: the render misses most sampled circles; not comparable]"
+            if s.low_coverage
+            else ""
+        )
     )

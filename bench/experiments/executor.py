@@ -13,6 +13,7 @@ import contextlib
 import logging
 import multiprocessing as mp
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -20,6 +21,8 @@ from typing import Any
 
 import cv2
 from tqdm import tqdm
+
+from reconstruct.check import EnvironmentProblem
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +33,10 @@ _THREAD_VARS = (
     "LP_NUM_THREADS",
     "NUMEXPR_NUM_THREADS",
 )
+
+
+SCHEDULER_TIMEOUT_S = 5
+"""Seconds to wait for a ``--scheduler`` to answer before saying it is unreachable."""
 
 
 @contextlib.contextmanager
@@ -44,10 +51,17 @@ def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[cf.Executo
             # dask is an optional extra (pip install '.[dask]'): imported only when a cluster is asked for.
             from dask.distributed import Client
         except ImportError:
-            raise RuntimeError(
+            raise EnvironmentProblem(
                 "--scheduler needs dask.distributed: pip install 'dask[distributed]'"
             ) from None
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise EnvironmentProblem(
+                f"--scheduler {scheduler}: no Dask scheduler answered within {SCHEDULER_TIMEOUT_S} s "
+                f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no reply'}); "
+                "is `dask scheduler` running there?"
+            ) from None
         try:
             yield client.get_executor()
         finally:
@@ -60,10 +74,24 @@ def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[cf.Executo
     for k in _THREAD_VARS:
         os.environ[k] = "1"
     try:
-        with cf.ProcessPoolExecutor(
-            max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init
-        ) as ex:
+        ex = cf.ProcessPoolExecutor(
+            max_workers=jobs,
+            mp_context=mp.get_context("spawn"),
+            initializer=_worker_init,
+            initargs=(os.getpid(),),
+        )
+        try:
             yield ex
+        except BaseException:
+            # Ctrl-C or a failed unit: drop the pending units and stop the running ones now instead of
+            # waiting for them (a unit's files are atomic and its record comes last, so a stopped unit
+            # leaves nothing that a re-run would take for finished).  The pool keeps its processes in a
+            # private dict; there is no public way to stop a running call.
+            for proc in list(getattr(ex, "_processes", {}).values()):
+                proc.kill()
+            ex.shutdown(wait=False, cancel_futures=True)
+            raise
+        ex.shutdown(wait=True)
     finally:
         for k, v in saved.items():
             if v is None:
@@ -72,7 +100,7 @@ def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[cf.Executo
                 os.environ[k] = v
 
 
-def _worker_init() -> None:
+def _worker_init(parent: int) -> None:
     """Start-up of a pool worker: one thread for OpenCV (the pool is the parallelism).
 
     torch, OpenMP, BLAS and llvmpipe take their one thread from the environment the pool was started
@@ -81,6 +109,22 @@ def _worker_init() -> None:
     """
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     cv2.setNumThreads(1)  # OpenCV's own thread pool ignores OMP_NUM_THREADS
+    _die_with_parent(parent)
+
+
+def _die_with_parent(parent: int) -> None:
+    """Ask Linux to kill this worker when ``parent``, the process that started the pool, dies
+    (``PR_SET_PDEATHSIG``), so that a killed ``panicle --jobs N`` leaves no worker computing units
+    nobody will collect.  A worker whose parent died while it was still starting (its imports take
+    seconds) exits at once.  Where prctl is missing (not Linux) the pool's own shutdown is all there is."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:
+        os._exit(1)
 
 
 class _InlineExecutor(cf.Executor):

@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import csv
 import io
+import logging
 
 import numpy as np
 
-from metrics.panicle_score import PanicleScore, ScoreConfig, score_panicle
+from metrics.panicle_score import MIN_COVERAGE, PanicleScore, ScoreConfig, score_panicle
 from metrics.score_fields import LOWER_IS_BETTER, TABLE_FIELDS
 from reconstruct.io import Panicle
 from reconstruct.provenance import provenance
+
+log = logging.getLogger(__name__)
 
 SCORES = tuple(f for f in TABLE_FIELDS if f in LOWER_IS_BETTER)
 """The scores among the table fields, in table order (``ab_mse``, ``ab_ssim``, ``psnr``, ...)."""
@@ -38,7 +41,17 @@ def score_cloud(
     frame : (n,) int source frame of each point, or its Tracks (for the leave-one-view-out score), or None.
     poses : (m, 4, 4) camera-to-world poses to render with; None for the panicle's own.
     """
-    return score_panicle(points, colors, frame, panicle, poses, score_config)
+    s = score_panicle(points, colors, frame, panicle, poses, score_config)
+    if s.low_coverage:
+        cov = s.seeds["coverage"]
+        log.warning(
+            "%s: the render covers %.0f%% of the sampled circles on average (less than %.0f%%): the "
+            "score is flagged low_coverage in score.json and does not rank with covered ones",
+            panicle.id,
+            100 * float(cov.mean()) if cov.size else 0.0,
+            100 * MIN_COVERAGE,
+        )
+    return s
 
 
 def score_json(s: PanicleScore, extra: dict | None = None) -> dict:

@@ -49,7 +49,7 @@ from metrics.panicle_score import PanicleScore, ScoreConfig
 from metrics.sampler import SamplerConfig
 from metrics.score_fields import LOWER_IS_BETTER as SCORE_LOWER_IS_BETTER
 from reconstruct.check import DatasetError, InputError
-from reconstruct.config import PipelineConfig, variant_config
+from reconstruct.config import VARIANT_NAMES, PipelineConfig, variant_config
 from reconstruct.io import load_dataset, write_json, write_text
 from reconstruct.pipeline import reconstruct_panicle
 from reconstruct.provenance import provenance
@@ -425,12 +425,51 @@ def load_baseline(path: Path) -> dict:
             f"{path}: baseline not found (create it with `panicle check --update --baseline {path}`)"
         )
     try:
-        b = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
+        b = json.loads(path.read_text(encoding="utf-8-sig"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise DatasetError(f"{path}: corrupt baseline JSON ({exc})") from None
-    if b.get("format") != BASELINE_VERSION or "figures" not in b or "check" not in b:
+    if not isinstance(b, dict) or b.get("format") != BASELINE_VERSION:
         raise DatasetError(f"{path}: not a panicle check baseline (format {BASELINE_VERSION})")
+    problem = baseline_problem(b)
+    if problem is not None:
+        raise DatasetError(f"{path}: {problem}")
     return b
+
+
+def baseline_problem(b: dict) -> str | None:
+    """What is wrong inside a baseline's content, or None: its ``check`` settings (a known tier and
+    variants), and every figure a finite value with a finite tolerance >= 0 (a NaN value or
+    tolerance is a figure that can never fail; a negative one fails on an improvement)."""
+    chk, figures = b.get("check"), b.get("figures")
+    if not isinstance(chk, dict) or not isinstance(figures, dict) or not figures:
+        return "a baseline needs a 'check' object and a non-empty 'figures' object"
+    if not isinstance(chk.get("tier"), str) or chk["tier"] not in synth.TIERS:
+        return f"check.tier {chk.get('tier')!r} is not a tier ({', '.join(synth.TIERS)})"
+    for field, none_ok in (("data_seed", False), ("n_panicles", True)):
+        x = chk.get(field)
+        if not ((none_ok and x is None) or (isinstance(x, int) and not isinstance(x, bool) and x >= 0)):
+            return f"check.{field} must be an integer >= 0{' or null' if none_ok else ''}; got {x!r}"
+    names = chk.get("variants")
+    if (
+        not isinstance(names, list)
+        or not names
+        or any(not isinstance(v, str) or v not in VARIANT_NAMES for v in names)
+    ):
+        return f"check.variants {names!r} must list known variants ({', '.join(VARIANT_NAMES)})"
+    for key, ms in figures.items():
+        if not isinstance(ms, dict):
+            return f"figures[{key!r}] must be an object of figures"
+        for m, f in ms.items():
+            where = f"figures[{key!r}][{m!r}]"
+            if not isinstance(f, dict) or f.get("worse_if") not in ("higher", "lower"):
+                return f"{where} needs 'value', 'tolerance' and 'worse_if' ('higher' or 'lower')"
+            for field in ("value", "tolerance"):
+                x = f.get(field)
+                if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                    return f"{where}.{field} must be a finite number; got {x!r}"
+            if f["tolerance"] < 0:
+                return f"{where}.tolerance must be >= 0; got {f['tolerance']!r}"
+    return None
 
 
 def write_baseline(path: Path, baseline: dict) -> None:

@@ -224,7 +224,8 @@ def read_cloud(path: str | os.PathLike, *, require_colors: bool = True, allow_em
 def _read_npz(path: Path):
     """(points, colours or None, frame or None, track pairs or None) of an ``.npz`` cloud, unchecked."""
     try:
-        with np.load(path, allow_pickle=False) as z:
+        # opened here: numpy leaves its own file handle open when it refuses a damaged archive
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             keys = set(z.files)
             if "points" not in keys:
                 raise CloudError(f"{path}: no 'points' array (has {sorted(keys)})")
@@ -236,7 +237,9 @@ def _read_npz(path: Path):
             )
     except CloudError:
         raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, NotImplementedError, RuntimeError) as exc:
+        # zipfile raises NotImplementedError for an unknown compression method and RuntimeError for
+        # an encrypted member: a damaged header can claim either
         raise CloudError(f"{path}: corrupt NPZ ({exc})") from None
 
 
@@ -245,15 +248,79 @@ def _read_pcd(path: Path):
     # Open3D takes over a second to import and reads nothing else here: only .pcd files pay for it.
     import open3d as o3d
 
-    head = path.read_bytes()[:4096]
-    if b"POINTS" not in head and b"WIDTH" not in head:
-        raise CloudError(f"{path}: corrupt PCD (no PCD header)")
-    pcd = o3d.io.read_point_cloud(str(path), format="pcd")
+    problem = _pcd_header_problem(path.read_bytes())
+    if problem is not None:
+        raise CloudError(f"{path}: corrupt PCD ({problem})")
+    level = o3d.utility.get_verbosity_level()
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # its warnings are not our one line
+    try:
+        pcd = o3d.io.read_point_cloud(str(path), format="pcd")
+    except (MemoryError, RuntimeError) as exc:
+        raise CloudError(f"{path}: corrupt PCD (open3d: {type(exc).__name__})") from None
+    finally:
+        o3d.utility.set_verbosity_level(level)
     pts = np.asarray(pcd.points)
     if pts.shape[0] == 0:
         raise CloudError(f"{path}: no points (or a PCD open3d cannot read)")
     cols = np.asarray(pcd.colors) if pcd.has_colors() else None
     return pts, cols, None, None
+
+
+_PCD_KEYS = ("FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "POINTS", "DATA")
+
+
+def _pcd_header_problem(raw: bytes) -> str | None:
+    """What is wrong with a PCD file's header, or None.  Open3D allocates what a header claims before
+    reading (a damaged ``WIDTH`` line ends in ``std::bad_alloc``) and prints warnings of its own, so
+    the header is checked here first: every key present once, ``x y z`` among the fields, sizes,
+    types and counts one per field, ``WIDTH x HEIGHT = POINTS``, and no more points than the file
+    can hold."""
+    end = raw.find(b"\nDATA ")
+    if end < 0:
+        return "no DATA line in the header"
+    stop = raw.find(b"\n", end + 1)
+    try:
+        lines = raw[: stop if stop >= 0 else len(raw)].decode("ascii").splitlines()
+    except UnicodeDecodeError:
+        return "the header is not ASCII text"
+    header: dict[str, list[str]] = {}
+    for line in lines:
+        words = line.split()
+        if not words or words[0].startswith("#"):
+            continue
+        if words[0] in header:
+            return f"{words[0]} appears twice"
+        header[words[0]] = words[1:]
+    missing = [k for k in _PCD_KEYS if k not in header]
+    if missing:
+        return f"no {missing[0]} line in the header"
+    fields = header["FIELDS"]
+    if not {"x", "y", "z"} <= set(fields):
+        return "the fields do not include x, y and z"
+    if not (len(header["SIZE"]) == len(header["TYPE"]) == len(header["COUNT"]) == len(fields)):
+        return "SIZE, TYPE and COUNT must give one entry per field"
+    try:
+        sizes = [int(v) for v in header["SIZE"]]
+        counts = [int(v) for v in header["COUNT"]]
+        width, height, points = (int(header[k][0]) for k in ("WIDTH", "HEIGHT", "POINTS"))
+    except (ValueError, IndexError):
+        return "SIZE, COUNT, WIDTH, HEIGHT and POINTS must be integers"
+    if any(v not in (1, 2, 4, 8) for v in sizes) or any(c < 1 for c in counts):
+        return "sizes must be 1, 2, 4 or 8 bytes and counts at least 1"
+    if any(t not in ("F", "I", "U") for t in header["TYPE"]):
+        return "types must be F, I or U"
+    if min(width, height, points) < 0 or width * height != points:
+        return f"WIDTH x HEIGHT ({width} x {height}) is not POINTS ({points})"
+    body = len(raw) - (stop + 1 if stop >= 0 else len(raw))
+    row = sum(s * c for s, c in zip(sizes, counts))
+    kind = header["DATA"][0] if header["DATA"] else ""
+    if kind not in ("ascii", "binary", "binary_compressed"):
+        return f"unknown DATA {kind!r}"
+    if (kind == "binary" and points * row > body) or (kind == "ascii" and points > raw.count(b"\n") + 1):
+        return f"POINTS {points} is more than the file holds"
+    if points * row > 2**32:
+        return f"POINTS {points} would take more than 4 GB"
+    return None
 
 
 # ------------------------------------------------------------------ PLY reader

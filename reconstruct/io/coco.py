@@ -66,6 +66,11 @@ def _choose_category(path: Path, categories: list, wanted: str | None) -> tuple[
     raise DatasetError(f"{path}: no category {wanted!r} (have {listing})")
 
 
+POLYGON_REACH = 4
+"""Polygon coordinates may lie this many image sizes (the larger side) from the origin: outlines that
+leave the frame are clipped, coordinates far beyond it are errors."""
+
+
 def _pycocotools(fn: Callable, *args):
     """``fn(*args)`` of pycocotools, without its numpy-2 deprecation warning.
 
@@ -110,7 +115,7 @@ def _segmentation_counts(seg, h: int, w: int, where: str) -> np.ndarray:
         return _counts(seg, h, w, where)
     except DatasetError:
         raise
-    except (TypeError, ValueError, UnicodeEncodeError) as exc:
+    except (TypeError, ValueError, UnicodeEncodeError, OverflowError) as exc:
         raise DatasetError(f"{where}: cannot decode the segmentation ({exc})") from None
 
 
@@ -125,6 +130,14 @@ def _counts(seg, h: int, w: int, where: str) -> np.ndarray:
         polys = [list(map(float, p)) for p in seg]
         if not polys or any(len(p) < 6 or len(p) % 2 for p in polys):
             raise DatasetError(f"{where}: a polygon needs at least 3 (x, y) points")
+        flat = np.array([v for p in polys for v in p], dtype=np.float64)
+        reach = POLYGON_REACH * max(h, w)
+        if not np.isfinite(flat).all() or np.abs(flat).max() > reach:
+            # pycocotools rasterises the outline at 5x: a coordinate of 1e12 is a crash inside it
+            raise DatasetError(
+                f"{where}: polygon coordinates must be finite and within {reach:g} px of the image "
+                f"({w}x{h}); got {flat[~np.isfinite(flat) | (np.abs(flat) > reach)][0]:g}"
+            )
         rle = _pycocotools(mask_utils.merge, _pycocotools(mask_utils.frPyObjects, polys, h, w))
         counts = _string_counts(rle["counts"], where)
     elif isinstance(seg, dict) and "counts" in seg and "size" in seg:
@@ -278,7 +291,14 @@ def _categories(data: dict) -> list:
     """The file's ``categories``; without any, one per category id the annotations use (named by its id)."""
     categories = data.get("categories")
     if not isinstance(categories, list) or not categories:
-        ids = sorted({a.get("category_id") for a in data["annotations"] if isinstance(a, dict)}, key=str)
+        ids = sorted(
+            {
+                a["category_id"]
+                for a in data["annotations"]
+                if isinstance(a, dict) and _is_id(a.get("category_id"))
+            },
+            key=str,
+        )
         categories = [{"id": i, "name": str(i)} for i in ids]
     return categories
 
@@ -298,6 +318,10 @@ def _match_images(
     for n, im in enumerate(images):
         if not isinstance(im, dict) or "id" not in im or "file_name" not in im:
             raise DatasetError(f"{annotations}: images[{n}] needs 'id' and 'file_name'")
+        if not _is_id(im["id"]) or not isinstance(im["file_name"], str):
+            raise DatasetError(
+                f"{annotations}: images[{n}] needs an integer or text 'id' and a text 'file_name'"
+            )
         name = str(im["file_name"])
         fid = Path(name.replace("\\", "/")).stem
         if fid not in frames:
@@ -336,6 +360,10 @@ def _group_annotations(
             raise DatasetError(
                 f"{annotations}: annotations[{n}] needs 'image_id', 'category_id' and 'segmentation'"
             )
+        if not (_is_id(ann["image_id"]) and _is_id(ann["category_id"])):
+            raise DatasetError(
+                f"{annotations}: annotations[{n}]: 'image_id' and 'category_id' must be integers or text"
+            )
         if ann["category_id"] != cat_id:
             continue
         if ann["image_id"] not in image_frame:
@@ -354,6 +382,11 @@ def _group_annotations(
             )
         per_frame[image_frame[ann["image_id"]]].append(dict(ann, _index=n, _box=box))
     return per_frame, crowd
+
+
+def _is_id(value: object) -> bool:
+    """Whether a COCO id is usable: an integer or a text (not a bool, a float, a list or null)."""
+    return isinstance(value, (int, str)) and not isinstance(value, bool)
 
 
 def _has_no_segmentation(seg) -> bool:

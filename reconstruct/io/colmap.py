@@ -36,7 +36,13 @@ from reconstruct.io.colmap_model import (
 )
 from reconstruct.io.dataset import read_panicle_table, validate_panicle
 from reconstruct.io.files import progress_bar, staged_folder, write_json, write_png, write_text
-from reconstruct.io.formats import Calibration, read_calib, read_png_header, write_poses
+from reconstruct.io.formats import (
+    Calibration,
+    encoded_image_problem,
+    read_calib,
+    read_png_header,
+    write_poses,
+)
 from reconstruct.io.undistort import Undistortion, undistortion
 
 log = logging.getLogger(__name__)
@@ -398,12 +404,16 @@ def _copy_image(src: Path, dst: Path, und: Undistortion, what: str) -> None:
     """
     size = und.size
     info = read_png_header(src)
+    data = src.read_bytes()
+    problem = encoded_image_problem(data)
+    if problem is not None:
+        raise DatasetError(f"{src}: corrupt image, {problem}")
     if not und.resamples and info is not None and info.bit_depth == 8 and info.colour_type in (0, 2):
         if (info.height, info.width) != size:
             raise DatasetError(f"{src}: image is {info.width}x{info.height}, {what} says {size[1]}x{size[0]}")
         shutil.copyfile(src, dst)
         return
-    img = cv2.imdecode(np.frombuffer(src.read_bytes(), dtype=np.uint8), cv2.IMREAD_COLOR)
+    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     if img is None:
         raise DatasetError(f"{src}: cannot decode the image (corrupt, or a format OpenCV cannot read)")
     if img.shape[:2] != size:

@@ -110,6 +110,10 @@ def read_colmap_model(model_dir: Path | str) -> ColmapModel:
     suffix = _layout(model_dir)
     if suffix == ".bin":
         _check_cameras_bin(model_dir / "cameras.bin")
+    else:
+        for name in ("cameras.txt", "points3D.txt"):
+            _text(model_dir / name)
+        _check_images_txt(model_dir / "images.txt")
     rec = pycolmap.Reconstruction()
     try:
         (rec.read_binary if suffix == ".bin" else rec.read_text)(str(model_dir))
@@ -124,7 +128,12 @@ def read_colmap_model(model_dir: Path | str) -> ColmapModel:
         )
         for cid, c in rec.cameras.items()
     }
-    images = tuple(sorted((_image(model_dir, im) for im in rec.images.values() if im.has_pose), key=_name))
+    try:
+        images = tuple(
+            sorted((_image(model_dir, im) for im in rec.images.values() if im.has_pose), key=_name)
+        )
+    except UnicodeDecodeError:
+        raise DatasetError(f"{model_dir}: an image name in the model is not UTF-8") from None
     if not images:
         raise DatasetError(f"{model_dir}: the model has no registered image")
     return ColmapModel(cameras, images, _points(rec, model_dir), model_dir)
@@ -151,6 +160,54 @@ def _layout(model_dir: Path) -> str:
     raise DatasetError(
         f"{model_dir}: not a COLMAP sparse model (no cameras/images/points3D .bin or .txt; {hint})"
     )
+
+
+def _text(path: Path) -> str:
+    """A model text file as UTF-8 (COLMAP writes it so); another encoding is refused naming the byte."""
+    data = path.read_bytes()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise DatasetError(
+            f"{path}: not UTF-8 text (byte {exc.start} is 0x{data[exc.start]:02x}); COLMAP writes UTF-8"
+        ) from None
+
+
+def _is_number(word: str) -> bool:
+    try:
+        float(word)
+    except ValueError:
+        return False
+    return True
+
+
+def _check_images_txt(path: Path) -> None:
+    """Refuse an ``images.txt`` whose lines do not come in pairs.
+
+    COLMAP's text reader takes the line after each image line as its POINTS2D line, whatever it
+    holds; with the POINTS2D lines left out it reads every second image as the points of the one
+    before and imports half the frames.  Each image line (``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID
+    NAME``) must be followed by a line of ``X Y POINT3D_ID`` triples (possibly empty).
+    """
+    lines = _text(path).split("\n")
+    k = 0
+    while k < len(lines):
+        line = lines[k].strip()
+        if not line or line.startswith("#"):
+            k += 1
+            continue
+        words = line.split()
+        if len(words) < 10 or not all(_is_number(w) for w in words[:9]):
+            raise DatasetError(
+                f"{path}: line {k + 1} is not an image line (IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME)"
+            )
+        points = lines[k + 1].split() if k + 1 < len(lines) else []
+        if len(points) % 3 or not all(_is_number(w) for w in points):
+            raise DatasetError(
+                f"{path}: line {k + 2} should be the POINTS2D line (X Y POINT3D_ID triples, or empty) "
+                f"of image {words[9]!r} on line {k + 1}; were the POINTS2D lines left out?"
+            )
+        k += 2
 
 
 def _check_cameras_bin(path: Path) -> None:

@@ -29,7 +29,6 @@ folder).
 
 from __future__ import annotations
 
-import csv
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +43,7 @@ from reconstruct.io.formats import (
     object_mask_problem,
     png_size,
     read_calib,
+    read_csv_rows,
     read_gt_seeds,
     read_image,
     read_mask,
@@ -203,6 +203,12 @@ def validate_panicle(path: Path, *, require_right: bool = True, name: str | None
     if frames is None:
         return problems
     ids = [f.id for f in frames]
+    poses = np.stack([f.T_world_cam for f in frames])
+    if len(frames) > 1 and np.abs(poses - poses[0]).max() <= 1e-12:
+        problems.append(
+            f"{path / 'poses.json'}: all {len(frames)} poses are the same matrix; a capture needs "
+            "the camera (or the panicle) to move between frames (were the poses written at all?)"
+        )
     if require_right and calib is not None and calib.monocular:
         problems.insert(0, monocular_problem(path / "calib.json"))
         require_right = False
@@ -332,12 +338,10 @@ def read_panicle_table(path: Path) -> tuple[list[str], list[dict[str, str]]]:
     rows : list of dict
         One ``{column: text}`` per row (``csv.DictReader``'s rows).
     """
-    with open(path, newline="") as fh:
-        reader = csv.DictReader(fh)
-        fields = list(reader.fieldnames or [])
-        if "panicle_id" not in fields:
-            raise DatasetError(f"{path}: expected a header with a 'panicle_id' column")
-        return fields, list(reader)
+    fields, rows = read_csv_rows(path)
+    if "panicle_id" not in fields:
+        raise DatasetError(f"{path}: expected a header with a 'panicle_id' column")
+    return fields, rows
 
 
 def load_dataset(root: Path) -> Dataset:

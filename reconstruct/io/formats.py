@@ -13,8 +13,10 @@ file; :mod:`reconstruct.io.dataset` assembles them into a panicle.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -99,9 +101,32 @@ def read_json(path: Path) -> object:
     if not path.is_file():
         raise DatasetError(f"{path}: file not found")
     try:
-        return json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        return json.loads(read_text_file(path))
+    except (OSError, json.JSONDecodeError) as exc:
         raise DatasetError(f"{path}: corrupt JSON ({exc})") from None
+
+
+def read_text_file(path: Path) -> str:
+    """A text file's content, UTF-8 with or without a byte-order mark (spreadsheets write one); another
+    encoding is a :class:`DatasetError` naming the file and the first bad byte."""
+    data = Path(path).read_bytes()
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        guess = "UTF-16" if data[:2] in (b"\xff\xfe", b"\xfe\xff") else "not UTF-8"
+        raise DatasetError(
+            f"{path}: the file is {guess} (byte {exc.start} is 0x{data[exc.start]:02x}); save it as UTF-8"
+        ) from None
+
+
+def read_csv_rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+    """The header and the rows of a CSV file (:func:`read_text_file`'s decoding; ``csv.DictReader``'s
+    rows); a file the csv module cannot parse is a :class:`DatasetError`."""
+    try:
+        reader = csv.DictReader(io.StringIO(read_text_file(path), newline=""))
+        return list(reader.fieldnames or []), list(reader)
+    except csv.Error as exc:
+        raise DatasetError(f"{path}: not a CSV table ({exc})") from None
 
 
 def read_npy(path: Path, what: str, dtype: np.dtype | type | None = None) -> np.ndarray:
@@ -151,8 +176,10 @@ def read_calib(path: Path) -> Calibration:
         if key not in data and not (monocular and key == "K_right"):
             raise DatasetError(f"{path}: missing key '{key}'")
     w, h = data["width"], data["height"]
-    if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0):
+    if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0) or isinstance(w, bool):
         raise DatasetError(f"{path}: width and height must be positive integers; got {w!r}, {h!r}")
+    if w * h > MAX_IMAGE_PIXELS:
+        raise DatasetError(f"{path}: {w}x{h} is more than the {MAX_IMAGE_PIXELS:.0e} pixels this suite reads")
     Kl = _matrix(data["K_left"], (3, 3), path, "K_left")
     if not monocular and data["K_right"] is None:
         raise DatasetError(
@@ -165,6 +192,11 @@ def read_calib(path: Path) -> Calibration:
         if K[0, 0] <= 0 or K[1, 1] <= 0 or np.any(K[2] != [0, 0, 1]) or K[1, 0] != 0 or K[2, 0] != 0:
             raise DatasetError(
                 f"{path}: {name} is not a pinhole camera matrix [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0"
+            )
+        if max(K[0, 0], K[1, 1]) > MAX_FOCAL_PX or np.abs(K[:2, 2]).max() > MAX_FOCAL_PX:
+            raise DatasetError(
+                f"{path}: {name} has a focal length or principal point beyond {MAX_FOCAL_PX:.0e} pixels "
+                f"(fx {K[0, 0]:.3g}, fy {K[1, 1]:.3g}); K is in pixels"
             )
     if monocular:
         return Calibration(width=w, height=h, K_left=Kl, K_right=None, T_left_right=None)
@@ -242,6 +274,14 @@ class PngHeader(NamedTuple):
     """0 gray, 2 RGB, 3 palette, 4 gray + alpha, 6 RGBA; None when the file ends before it."""
 
 
+MAX_FOCAL_PX = 1e6
+"""Largest focal length or principal-point coordinate accepted, pixels (a 500 mm lens on 1 um pixels
+is 5e5 px): beyond it a calibration is in other units or corrupt, and the disparity range explodes."""
+MAX_IMAGE_PIXELS = 100_000_000
+"""Largest image decoded, pixels (a 100-megapixel frame takes 300 MB as RGB, a few GB through
+stereo): a header claiming more is refused before any allocation."""
+
+
 def read_png_header(path: Path) -> PngHeader | None:
     """The header of a PNG file without decoding the pixels; None for a file of another format.
 
@@ -270,7 +310,43 @@ def png_size(path: Path) -> tuple[int, int]:
     header = read_png_header(path)
     if header is None:
         raise DatasetError(f"{path}: not a PNG file (bad header)")
+    if header.height * header.width > MAX_IMAGE_PIXELS or 0 in (header.height, header.width):
+        raise DatasetError(
+            f"{path}: the PNG header claims {header.width}x{header.height} pixels; this suite reads "
+            f"images of 1 to {MAX_IMAGE_PIXELS:.0e} pixels (downscale the capture)"
+        )
     return header.height, header.width
+
+
+def png_problem(data: bytes) -> str | None:
+    """Why the bytes of a PNG file are damaged, or None: every chunk's length and CRC-32 are checked
+    and the stream must end with IEND.  This finds truncated and overwritten files before libpng
+    does, so that no library line reaches stderr before the suite's own (a CRC pass costs a small
+    part of a decode)."""
+    pos = len(PNG_SIGNATURE)
+    while pos + 12 <= len(data):
+        n = int.from_bytes(data[pos : pos + 4], "big")
+        kind = data[pos + 4 : pos + 8]
+        end = pos + 12 + n
+        if end > len(data):
+            return f"truncated (chunk {kind.decode('latin-1')!r} runs past the end of the file)"
+        if zlib.crc32(data[pos + 4 : pos + 8 + n]) != int.from_bytes(data[pos + 8 + n : end], "big"):
+            return f"damaged (chunk {kind.decode('latin-1')!r} fails its CRC check)"
+        if kind == b"IEND":
+            return None
+        pos = end
+    return "truncated (no IEND chunk)"
+
+
+def encoded_image_problem(data: bytes) -> str | None:
+    """Why an encoded image file is damaged, or None: a PNG's chunks (:func:`png_problem`); a JPEG
+    must end with its end-of-image marker (a truncated JPEG decodes, grey where the bytes stop, after
+    a libjpeg warning on stderr).  Other formats are left to the decoder."""
+    if data.startswith(PNG_SIGNATURE):
+        return png_problem(data)
+    if data.startswith(b"\xff\xd8") and b"\xff\xd9" not in data[-4096:]:
+        return "truncated (the JPEG has no end-of-image marker)"
+    return None
 
 
 def _decode_png(path: Path, flags: int) -> np.ndarray:
@@ -279,7 +355,11 @@ def _decode_png(path: Path, flags: int) -> np.ndarray:
     if not path.is_file():
         raise DatasetError(f"{path}: file not found")
     png_size(path)  # header check first: a clear message for non-PNG files
-    buf = np.frombuffer(path.read_bytes(), dtype=np.uint8)
+    data = path.read_bytes()
+    problem = png_problem(data)
+    if problem is not None:
+        raise DatasetError(f"{path}: corrupt PNG, {problem}")
+    buf = np.frombuffer(data, dtype=np.uint8)
     img = cv2.imdecode(buf, flags)
     if img is None:
         raise DatasetError(f"{path}: corrupt PNG (cannot decode)")
@@ -413,11 +493,9 @@ def read_gt_seeds(path: Path) -> dict[str, np.ndarray]:
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: file not found")
-    with open(path, newline="") as fh:
-        reader = csv.DictReader(fh)
-        if reader.fieldnames is None or any(c not in reader.fieldnames for c in SEED_COLUMNS):
-            raise DatasetError(f"{path}: expected columns {','.join(SEED_COLUMNS)}")
-        rows = list(reader)
+    fields, rows = read_csv_rows(path)
+    if any(c not in fields for c in SEED_COLUMNS):
+        raise DatasetError(f"{path}: expected columns {','.join(SEED_COLUMNS)}")
     try:
         return {
             "seed_id": np.array([int(r["seed_id"]) for r in rows], dtype=np.int64),

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from reconstruct.check import DatasetError
-from reconstruct.io.formats import xyz_columns
+from reconstruct.io.formats import read_csv_rows, xyz_columns
 
 
 def seed_centres_csv(seeds: dict, frame_ids: list[str]) -> str:
@@ -34,8 +34,11 @@ def seed_centres_csv(seeds: dict, frame_ids: list[str]) -> str:
 
 def read_seed_centres(path: Path) -> np.ndarray:
     """(k, 3) world seed centres of a run's ``seeds.csv`` (empty when it has no rows)."""
-    with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
+    fields, rows = read_csv_rows(path)
+    missing = [c for c in ("frame", "instance", "x", "y", "z", "score") if c not in fields]
+    if missing:
+        what = "is empty (no header line)" if not fields else f"lacks the column(s) {', '.join(missing)}"
+        raise DatasetError(f"{path}: {what}; expected columns frame,instance,x,y,z,score")
     try:
         return xyz_columns(rows)
     except (KeyError, ValueError) as exc:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib.util
 import subprocess
 import sys
@@ -80,3 +81,37 @@ def test_interrupt_exits_130(monkeypatch, capsys):
     _command(monkeypatch, KeyboardInterrupt())
     assert main(["validate", "RUN"]) == 130
     assert capsys.readouterr().err == "interrupted\n"
+
+
+@pytest.mark.parametrize(
+    "exc",
+    [
+        OSError(errno.ENOSPC, "No space left on device", "/full/run/cloud.ply"),
+        OSError(errno.EROFS, "Read-only file system", "/ro/run"),
+        PermissionError(errno.EACCES, "Permission denied", "/locked/run"),
+    ],
+)
+def test_machine_failures_are_one_line_and_exit_1(monkeypatch, capsys, exc):
+    """Disk full, read-only or forbidden folders are the machine's problem: one line, exit 1, no traceback
+    (as root the suite cannot make a folder unwritable, so the command raises them itself)."""
+    _command(monkeypatch, exc)
+    assert main(["validate", "RUN"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and exc.filename in err[0] and exc.strerror in err[0]
+
+
+def test_an_environment_problem_is_exit_1(monkeypatch, capsys):
+    from reconstruct.check import EnvironmentProblem
+
+    _command(monkeypatch, EnvironmentProblem("--scheduler tcp://x:1: no Dask scheduler answered"))
+    assert main(["validate", "RUN"]) == 1
+    assert (
+        capsys.readouterr().err
+        == "panicle validate: error: --scheduler tcp://x:1: no Dask scheduler answered\n"
+    )
+
+
+def test_other_os_errors_are_still_bugs(monkeypatch):
+    _command(monkeypatch, OSError(errno.EBADF, "Bad file descriptor"))
+    with pytest.raises(OSError):
+        main(["validate", "RUN"])

@@ -71,8 +71,12 @@ def test_choose_pairs_skips_vertical_baselines_and_wide_angles():
 def test_no_pair_is_one_line_and_exit_2(tiny_dataset, tmp_path, capsys):
     ds = _monocular_copy(tiny_dataset, tmp_path)
     poses = json.loads((ds / "p000" / "poses.json").read_text())
-    for f in poses["frames"]:  # every camera at the first one's place: no baseline anywhere
-        f["T_world_cam"] = poses["frames"][0]["T_world_cam"]
+    T0 = np.array(poses["frames"][0]["T_world_cam"])
+    for k, f in enumerate(poses["frames"]):  # every camera at the first one's place: no baseline anywhere
+        c, s = np.cos(1e-3 * k), np.sin(1e-3 * k)  # (turned a little: identical poses are refused at load)
+        T = T0.copy()
+        T[:3, :3] = T0[:3, :3] @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        f["T_world_cam"] = T.tolist()
     (ds / "p000" / "poses.json").write_text(json.dumps(poses))
     capsys.readouterr()
     assert main(["reconstruct", str(ds), "--out", str(tmp_path / "run"), "--no-score"]) == 2
