@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -440,6 +441,18 @@ def frame_clouds(
             stereo = stereo.for_calibration(panicle.calib, zrange)
         except InputError as exc:  # the rig cannot be rectified
             raise DatasetError(f"{panicle.root / 'calib.json'}: {exc}") from None
+    if stereo.backend == "sgbm" and stereo.mode in ("hh", "hh4"):
+        need = (
+            2 * panicle.calib.width * panicle.calib.height * stereo.num_disparities * 2
+        )  # int16 costs, twice
+        have = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else None
+        if have and need > have:
+            raise DatasetError(
+                f"{panicle.root / 'calib.json'}: full 8-path SGBM (stereo.mode={stereo.mode}) of "
+                f"{panicle.calib.width}x{panicle.calib.height} images over {stereo.num_disparities} "
+                f"disparities needs about {need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB are free; "
+                "use stereo.mode=sgbm_3way (the default) or a narrower depth range"
+            )
     if stereo.backend == "sgbm" and not mono and stereo.num_disparities > panicle.calib.width:
         # SGBM's cost volume is width x height x disparities: bound it before it is allocated
         raise DatasetError(

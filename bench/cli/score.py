@@ -74,7 +74,12 @@ def score_one(
     if cloud.frame is None and cfg.leave_one_view_out:
         log.warning("%s has no per-point frame ids: leave-one-view-out score skipped", cloud_path)
         cfg = replace(cfg, leave_one_view_out=False)
-    s = score_cloud(panicle, cloud.points, cloud.colors, cloud.sources, poses, cfg)
+    try:
+        s = score_cloud(panicle, cloud.points, cloud.colors, cloud.sources, poses, cfg)
+    except DatasetError:
+        raise
+    except InputError as exc:  # about the cloud and its frame ids: name the cloud's file
+        raise DatasetError(f"{cloud_path}: {exc}") from None
     write_text(out.with_name(out.stem + "_seeds.csv"), seed_rows_csv(s))
     write_json(out, score_json(s, {"cloud": str(cloud_path)}))
     lovo = (

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.experiments.frames import panicle_frames, redo_units, run_after_stereo
-from bench.experiments.scoring import score_cloud, score_json, seed_rows_csv
+from bench.experiments.scoring import SCORES, score_cloud, score_json, seed_rows_csv
 from metrics.panicle_score import ScoreConfig
 from metrics.score_fields import TABLE_FIELDS
 from reconstruct.config import PipelineConfig, variant_config
@@ -132,7 +132,9 @@ def reconstruct_run(
 
 
 def read_recon_row(folder: Path, pid: str, variant: str) -> dict:
-    """The ablation-table row of a finished unit, from its files."""
+    """The ablation-table row of a finished unit, from its files.  A score flagged ``low_coverage``
+    (:attr:`metrics.panicle_score.PanicleScore.low_coverage`) is left empty in the row, so that the
+    tables and the report never rank it against covered ones."""
     row: dict[str, Any] = {"panicle": pid, "variant": variant}
     c = json.loads((folder / "count.json").read_text())
     row["count"] = c["count"]
@@ -141,7 +143,8 @@ def read_recon_row(folder: Path, pid: str, variant: str) -> dict:
     if (folder / "score.json").is_file():
         s = json.loads((folder / "score.json").read_text())
         for k in TABLE_FIELDS:
-            row[k] = s.get(k)
+            # a render that missed most of its circles gives no score to rank (score.json keeps it)
+            row[k] = None if s.get("low_coverage") and k in SCORES else s.get(k)
     if (folder / "pose_error.json").is_file():
         row.update(json.loads((folder / "pose_error.json").read_text()))
     return row

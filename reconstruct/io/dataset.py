@@ -29,6 +29,7 @@ folder).
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +53,8 @@ from reconstruct.io.formats import (
     read_poses,
     read_scores,
 )
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -299,6 +302,29 @@ def _size_problems(png: Path, calib: Calibration | None, text: str) -> list[str]
     return []
 
 
+_WARNED: set[str] = set()
+"""``poses.json`` files already warned about in this process (a panicle is loaded by every unit)."""
+
+
+def _warn_if_collinear(poses_path: Path, poses: np.ndarray) -> None:
+    """Warn once when three or more camera centres lie on one line (second singular value of the
+    centred centres under 1 % of the first): legitimate on a rail, but then the ring-based depth
+    range and the registration's loop closures have little to work with; a sign of poses written
+    wrong (one coordinate only) otherwise."""
+    c = poses[:, :3, 3]
+    if len(c) < 3 or str(poses_path) in _WARNED:
+        return
+    sv = np.linalg.svd(c - c.mean(axis=0), compute_uv=False)
+    if sv[0] > 0 and sv[1] < 0.01 * sv[0]:
+        _WARNED.add(str(poses_path))
+        log.warning(
+            "%s: the %d camera centres lie on a line; fine for a rail, but check the poses if the "
+            "capture went around the panicle",
+            poses_path,
+            len(c),
+        )
+
+
 def _panicle_id(path: Path) -> str:
     """A panicle folder's id: its name, of the absolute path (so that ``.`` names the folder)."""
     return Path(os.path.abspath(path)).name
@@ -318,6 +344,7 @@ def load_panicle(path: Path, *, require_right: bool = True) -> Panicle:
     has_scores = all((path / "scores" / f"{f.id}.json").is_file() for f in frames)
     has_gt = (path / "gt" / "poses_true.json").is_file()
     has_objects = (path / "object").is_dir()  # validated: then every frame has one
+    _warn_if_collinear(path / "poses.json", np.stack([f.T_world_cam for f in frames]))
     return Panicle(
         path, _panicle_id(path), calib, frames, has_right, has_masks, has_scores, has_gt, has_objects
     )

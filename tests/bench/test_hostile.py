@@ -283,3 +283,72 @@ def test_a_rig_with_the_right_camera_on_the_left_names_calib_json(panicle_copy, 
     assert main(["reconstruct", str(panicle_copy.parent), "--out", str(panicle_copy.parent / "run")]) == 2
     line = _one_line(capsys)
     assert "calib.json: rectify_pair: the right camera is left of the left camera" in line
+
+
+def test_stereo_memory_is_checked_before_allocation(tiny_dataset, tmp_path, capsys, monkeypatch):
+    """Full 8-path SGBM holds a width x height x disparities cost volume: more than the free memory
+    is one line saying what to change (here the free memory is made small)."""
+    import reconstruct.frames as frames
+
+    real = os.sysconf
+    monkeypatch.setattr(
+        frames.os, "sysconf", lambda name: 1000 if name == "SC_AVPHYS_PAGES" else real(name)
+    )  # 4 MB free
+    argv = ["reconstruct", str(tiny_dataset), "--out", str(tmp_path / "run"), "--panicle", "p000"]
+    assert main([*argv, "--set", "stereo.mode=hh"]) == 2
+    line = _one_line(capsys)
+    assert "stereo.mode=hh" in line and "GiB are free" in line and "sgbm_3way" in line
+
+
+def test_cameras_that_all_look_away_name_poses_json(panicle_copy, capsys):
+    poses = json.loads((panicle_copy / "poses.json").read_text())
+    flip = np.diag([-1.0, 1.0, -1.0, 1.0])  # half a turn about each camera's y axis: looking outwards
+    for f in poses["frames"]:
+        f["T_world_cam"] = (np.array(f["T_world_cam"]) @ flip).tolist()
+    (panicle_copy / "poses.json").write_text(json.dumps(poses))
+    assert main(["reconstruct", str(panicle_copy.parent), "--out", str(panicle_copy.parent / "run")]) == 2
+    line = _one_line(capsys)
+    assert "poses.json: no camera looks towards the common scene centre" in line
+
+
+def test_a_cloud_with_bad_frame_ids_names_its_file(panicle_copy, tmp_path, capsys):
+    """Issue 20: a cloud's bad frame ids were reported without the cloud's file."""
+    from reconstruct.io import load_panicle
+
+    centre = load_panicle(panicle_copy).poses[:, :3, 3].mean(axis=0)
+    pts = np.random.default_rng(2).normal(0, 0.005, (300, 3)) + centre
+    cloud = tmp_path / "c.ply"
+    write_ply(cloud, pts, np.full((300, 3), 100, np.uint8), np.full(300, 999, np.int64))  # no frame 999
+    assert (
+        main(
+            [
+                "score",
+                "--cloud",
+                str(cloud),
+                "--panicle",
+                str(panicle_copy),
+                "--out",
+                str(tmp_path / "s.json"),
+            ]
+        )
+        == 2
+    )
+    line = _one_line(capsys)
+    assert line.startswith(f"panicle score: error: {cloud}: ") and "999" in line
+
+
+def test_collinear_cameras_get_one_warning(panicle_copy, caplog):
+    import logging
+
+    from reconstruct.io import load_panicle
+
+    poses = json.loads((panicle_copy / "poses.json").read_text())
+    for k, f in enumerate(poses["frames"]):  # every camera on the x axis, 1 cm apart
+        T = np.eye(4)
+        T[0, 3] = 0.01 * k
+        f["T_world_cam"] = T.tolist()
+    (panicle_copy / "poses.json").write_text(json.dumps(poses))
+    with caplog.at_level(logging.WARNING):
+        load_panicle(panicle_copy)
+        load_panicle(panicle_copy)
+    assert caplog.text.count("camera centres lie on a line") == 1

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from bench import experiments
+from bench.experiments.reconstruction import read_recon_row
 from metrics.panicle_score import ScoreConfig
 from metrics.sampler import SamplerConfig
 from reconstruct.config import PipelineConfig
@@ -122,3 +123,16 @@ def test_stale_or_damaged_frame_clouds_are_made_again(tiny_dataset, p000_run, ca
     assert "2 cached frame cloud(s) cannot be reused" in caplog.text
     assert [f.read_bytes() for f in npz] == ref
     assert len(frames) == len(p.frame_ids) and all(np.isfinite(f.points).all() for f in frames)
+
+
+def test_a_low_coverage_score_does_not_enter_the_table(tmp_path):
+    """The ablation row of a unit whose render missed most circles has no scores (they cannot rank)."""
+    unit = tmp_path / "p000" / "ours"
+    unit.mkdir(parents=True)
+    (unit / "count.json").write_text(json.dumps({"count": 5, "clusters": 5}))
+    base = {"ab_mse": 0.001, "ab_ssim": 0.9, "n_seeds": 40, "mean_coverage": 0.2}
+    (unit / "score.json").write_text(json.dumps({**base, "low_coverage": True}))
+    row = read_recon_row(unit, "p000", "ours")
+    assert row["ab_mse"] is None and row["ab_ssim"] is None and row["count"] == 5
+    (unit / "score.json").write_text(json.dumps({**base, "low_coverage": False}))
+    assert read_recon_row(unit, "p000", "ours")["ab_mse"] == 0.001
