@@ -202,6 +202,9 @@ class PanicleScore:
         return [{k: cols[k][j] for k in SEED_COLUMNS} for j in range(self.n_seeds)]
 
 
+SeedHook = Callable[[int, PatchSample, np.ndarray, Render, Render | None], None]
+"""What :func:`score_panicle` calls for every sampled seed (its ``on_seed``)."""
+
 MIN_COVERAGE = 0.5
 """Smallest mean coverage of the sampled circles (share of circle pixels the render covered) of a
 score that counts as covering the photos (:attr:`PanicleScore.low_coverage`).  A reconstruction's
@@ -404,10 +407,13 @@ def _frame_rows(
     windows: list[Render],
     lovo_windows: list[Render] | None,
     smooth_sigma_px: float,
+    on_seed: SeedHook | None = None,
 ) -> list[tuple]:
     """One row per seed of frame i, in :data:`SEED_COLUMNS` order (plain scores, then leave-one-view-out)."""
     rows = []
     for j, s in enumerate(seeds):
+        if on_seed is not None:
+            on_seed(i, s, photo, windows[j], None if lovo_windows is None else lovo_windows[j])
         plain = score_seed(photo, windows[j], s, smooth_sigma_px)
         if lovo_windows is not None:
             lm, ls, lp, lr, _ = score_seed(photo, lovo_windows[j], s, smooth_sigma_px)
@@ -425,6 +431,7 @@ def _score_frames(
     poses: np.ndarray,
     renderer: Renderer,
     config: ScoreConfig,
+    on_seed: SeedHook | None = None,
 ) -> list[tuple]:
     """The seed rows of every frame, in frame order (frames without a sampled seed add none)."""
     calib = panicle.calib
@@ -445,7 +452,9 @@ def _score_frames(
                 if config.leave_one_view_out
                 else None
             )
-            rows.extend(_frame_rows(i, frame_ids[i], seeds, photo, windows, lovo, config.smooth_sigma_px))
+            rows.extend(
+                _frame_rows(i, frame_ids[i], seeds, photo, windows, lovo, config.smooth_sigma_px, on_seed)
+            )
     return rows
 
 
@@ -522,6 +531,8 @@ def score_panicle(
     panicle: Any,
     poses: Any = None,
     config: ScoreConfig | None = None,
+    *,
+    on_seed: SeedHook | None = None,
 ) -> PanicleScore:
     """Score a reconstruction of one panicle against its own photos (no ground truth).
 
@@ -538,6 +549,9 @@ def score_panicle(
     poses : (n_frames, 4, 4) camera-to-world poses of the left camera to render with,
         or None = ``panicle.poses`` (the dataset's arm poses).
     config : :class:`ScoreConfig` (default: K = 10, splat renderer, point size 1).
+    on_seed : called for every sampled seed as ``on_seed(frame index, seed, photo, window, lovo
+        window or None)`` with the render windows already made, so that other comparisons of the
+        same patches cost no render (:mod:`bench.experiments.sweep`).
 
     Raises InputError (a ValueError) for a panicle without seed masks, for inconsistent
     inputs, and when no image yields a single sampled seed.
@@ -546,7 +560,7 @@ def score_panicle(
     cloud, P = _prepare_inputs(points, colors, frame_ids_of_points, panicle, poses, config)
     renderer = get_renderer(config.renderer, point_size=config.point_size, device=config.device)
     frame_ids = _frame_ids(panicle)
-    rows = _score_frames(panicle, frame_ids, cloud, P, renderer, config)
+    rows = _score_frames(panicle, frame_ids, cloud, P, renderer, config, on_seed)
     if not rows:
         raise _no_seed_error(panicle, len(frame_ids), config.sampler)
     result = _summarise(panicle, _seed_table(rows), renderer, config)

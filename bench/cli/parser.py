@@ -18,6 +18,7 @@ COMMANDS = {
     "count": "bench.cli.count",
     "score": "bench.cli.score",
     "noise": "bench.cli.noise",
+    "sweep": "bench.cli.sweep",
     "ablate": "bench.cli.ablate",
     "validate": "bench.cli.validate",
     "report": "bench.cli.report",
@@ -86,6 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_count,
         add_score,
         add_noise,
+        add_sweep,
         add_ablate,
         add_validate,
         add_report,
@@ -219,6 +221,31 @@ def add_noise(sub) -> None:
     n.add_argument("--seed", type=SEED, default=0, metavar="S", help="noise seed (default 0)")
     add_score_args(n)
     add_parallel_args(n)
+
+
+def add_sweep(sub) -> None:
+    """Add ``panicle sweep`` to ``sub`` (the parent parser's sub-parsers)."""
+    w = sub.add_parser(
+        "sweep",
+        help="the paper's metric selection: every patch comparison against injected pose noise",
+        description="As panicle noise, but each seed's photo and render patches are compared in every "
+        "combination of colour (rgb, grey) x normalisation (minmax, none) x representation (intensity, "
+        "gradient, Laplacian) x comparison (MSE, SSIM), plus PSNR, plain and leave-one-view-out, for "
+        "each --smooths sigma; rendered once. Writes RUN/sweep.csv and RUN/sweep_summary.csv.",
+    )
+    add_dataset_args(w)
+    w.add_argument("--scales", default="0,1,2,4,8", help="noise scales (default 0,1,2,4,8)")
+    w.add_argument("--trials", type=COUNT, default=3, metavar="T", help="trials per scale (default 3)")
+    w.add_argument("--seed", type=SEED, default=0, metavar="S", help="noise seed (default 0)")
+    w.add_argument(
+        "--smooths",
+        default="0,1,2",
+        metavar="PX,...",
+        help="pre-smoothing sigmas of the gradient and Laplacian, pixels (default 0,1,2: a factor of "
+        "the sweep)",
+    )
+    add_score_args(w)
+    add_parallel_args(w)
 
 
 def add_ablate(sub) -> None:

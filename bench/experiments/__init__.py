@@ -29,6 +29,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
         "frames": ["panicle_frames", "prepare_frames", "stereo_units"],
         "reconstruction": ["reconstruct_run"],
         "scoring": ["SCORES", "score_cloud", "score_json", "seed_rows_csv"],
+        "sweep": ["SWEEP_COLUMNS", "SUMMARY_COLUMNS", "SweepUnit", "sweep_run", "sweep_unit"],
         "tables": ["GT_ERROR_COLUMNS", "TRUE_ERRORS", "read_csv_rows", "table_csv"],
         "validation": ["VALIDATION_COLUMNS", "VALIDATION_METRICS", "validation"],
     },

@@ -1,0 +1,109 @@
+"""The sweep's comparisons: the paper's two are the score's own per-seed values, the others match naive
+references, and the harness writes one row per panicle x scale x trial x measure."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from metrics.patches import centre_pixel, circle_mask, half_size, luma
+from metrics.render import Render
+from metrics.sampler import SeedSample
+from metrics.seed_scores import score_seed
+from metrics.similarity import ssim_map
+from metrics.sweep import COMBINATIONS, PAPER, combination_values
+
+
+def _pair(seed: int, radius: float = 6.0):
+    """A textured photo with a seed-sized patch, and a render window of the same square (blurred, shifted)."""
+    rng = np.random.default_rng(seed)
+    photo = (rng.random((60, 60, 3)) * 255).astype(np.uint8)
+    photo = np.clip(photo.astype(float) + 60 * np.sin(np.arange(60) / 3.0)[:, None, None], 0, 255).astype(
+        np.uint8
+    )
+    s = SeedSample(1, 30.3, 29.6, radius, 100, 1.0)
+    x, y = centre_pixel((s.u, s.v))
+    h = half_size(radius)
+    alpha = photo[y - h : y + h + 1, x - h : x + h + 1]
+    beta = np.roll(alpha, 1, axis=1).copy()
+    beta[:2] = 0  # an empty render strip
+    depth = np.where(beta.max(axis=2) > 0, 0.3, 0.0).astype(np.float32)
+    return photo, s, alpha, Render(beta, depth), circle_mask(radius)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("smooth", [0.0, 1.0])
+def test_the_paper_pair_is_the_score_itself(seed, smooth):
+    photo, s, alpha, window, circle = _pair(seed)
+    v = combination_values(alpha, window.rgb, circle, smooth)
+    ref = score_seed(photo, window, s, smooth)
+    assert v[COMBINATIONS.index(PAPER[0])] == ref.mse
+    assert v[COMBINATIONS.index(PAPER[1])] == ref.ssim
+    assert v[COMBINATIONS.index("grey/minmax/intensity/psnr")] == ref.psnr
+
+
+def test_other_combinations_match_naive_references():
+    _, _, alpha, window, circle = _pair(3)
+    v = dict(zip(COMBINATIONS, combination_values(alpha, window.rgb, circle, 0.0)))
+    a, b = luma(alpha), luma(window.rgb)
+    assert v["grey/none/intensity/mse"] == pytest.approx(float(((a - b) ** 2)[circle].mean()), rel=1e-12)
+    per = []
+    for k in range(3):
+        ca, cb = alpha[..., k].astype(float), window.rgb[..., k].astype(float)
+        lo, hi = ca[circle].min(), ca[circle].max()
+        lo2, hi2 = cb[circle].min(), cb[circle].max()
+        na, nb = (ca - lo) / (hi - lo), (cb - lo2) / (hi2 - lo2)
+        per.append(ssim_map(na, nb)[circle].mean())
+    assert v["rgb/minmax/intensity/ssim"] == pytest.approx(float(np.mean(per)), rel=1e-12)
+    # a pure brightness change: invisible to minmax normalisation, visible without it
+    dim = (alpha.astype(float) * 0.5).astype(np.uint8)
+    w = dict(zip(COMBINATIONS, combination_values(alpha, dim, circle, 0.0)))
+    assert w["grey/none/intensity/mse"] > 0.01 and w["grey/minmax/intensity/mse"] < 1e-3
+
+
+def test_identical_patches_are_perfect_in_every_comparison():
+    _, _, alpha, _, circle = _pair(4)
+    v = dict(zip(COMBINATIONS, combination_values(alpha, alpha.copy(), circle, 1.0)))
+    for name, x in v.items():
+        if name.endswith("/mse"):
+            assert x == 0, name
+        elif name.endswith("/ssim"):
+            assert x == pytest.approx(1.0), name
+        else:
+            assert x >= 100.0, name  # PSNR of identical patches: metrics.similarity.psnr's cap
+
+
+def test_a_sweep_run_writes_every_measure_and_the_paper_pair_responds(tiny_dataset, tmp_path):
+    from bench import experiments
+    from bench.experiments.sweep import sweep_run
+    from metrics.panicle_score import ScoreConfig
+    from metrics.sampler import SamplerConfig
+    from reconstruct.config import PipelineConfig
+
+    run = tmp_path / "run"
+    experiments.prepare_frames(str(tiny_dataset), str(run), "p000", PipelineConfig())
+    cfg = ScoreConfig(sampler=SamplerConfig(k=4), leave_one_view_out=True)  # 64 seeds: a quick run
+    table, summary = sweep_run(tiny_dataset, run, ["p000"], [0.0, 8.0], 2, 0, PipelineConfig(), cfg,
+                               smooths=(0.0, 1.0))  # fmt: skip
+    rows = list(csv.DictReader(table.read_text().splitlines()))
+    assert len(rows) == 2 * 2 * 2 * 2 * len(COMBINATIONS)
+    summ = {r["measure"]: r for r in csv.DictReader(summary.read_text().splitlines())}
+    assert len(summ) == 2 * 2 * len(COMBINATIONS)
+    for c in PAPER:  # scale 8 is far worse than 0: both of the paper's choices see it
+        assert float(summ[f"lovo/s1/{c}"]["spearman_scale"]) > 0.5 and summ[f"lovo/s1/{c}"]["paper"] == "1"
+    # resumable: a second call recomputes nothing and writes the same bytes
+    before = table.read_bytes()
+    sweep_run(tiny_dataset, run, ["p000"], [0.0, 8.0], 2, 0, PipelineConfig(), cfg, smooths=(0.0, 1.0))
+    assert table.read_bytes() == before
+
+
+@pytest.mark.parametrize("bad", ["-1", "nan", "x", ""])
+def test_bad_smoothing_lists_are_one_line(tiny_dataset, tmp_path, capsys, bad):
+    from bench.cli import main
+
+    assert main(["sweep", str(tiny_dataset), "--out", str(tmp_path / "run"), "--smooths", bad]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--smooths" in err[0]
+    assert not (tmp_path / "run").exists()
