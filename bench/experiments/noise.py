@@ -103,28 +103,17 @@ def fuse_and_score(
     return FusedScore(cloud, s, errors)
 
 
-@dataclass(frozen=True)
-class NoiseUnit:
-    """One panicle x noise scale x trial of a noise run."""
+class TrialUnit:
+    """What a unit of one panicle x noise scale x trial (``dataset``, ``run``, ``panicle``, ``scale``,
+    ``trial`` fields) knows of its files: its row ``run/<KIND>/<panicle>/s<scale>_t<trial>.json``, its
+    completion record beside it, its label and key.  ``KIND`` names the harness (``noise``, ``sweep``)."""
 
-    dataset: str
-    run: str
-    panicle: str
-    panicle_index: int
-    """The panicle's position in the run (part of the noise draw's seed)."""
-    scale: float
-    trial: int
-    seed: int
-    """The run's noise seed (``--seed``)."""
-    base: PipelineConfig
-    """The pipeline config of the frame clouds and the fusion."""
-    score: ScoreConfig
-    """The score to compute."""
+    KIND = "noise"
 
     @property
     def path(self) -> Path:
-        """The unit's row: ``run/noise/<panicle>/s<scale>_t<trial>.json``."""
-        return Path(self.run) / "noise" / self.panicle / f"s{self.scale:g}_t{self.trial}.json"
+        """The unit's row: ``run/<KIND>/<panicle>/s<scale>_t<trial>.json``."""
+        return Path(self.run) / self.KIND / self.panicle / f"s{self.scale:g}_t{self.trial}.json"
 
     @property
     def record(self) -> Path:
@@ -140,8 +129,27 @@ class NoiseUnit:
     def key(self) -> str:
         """What makes this unit (:func:`reconstruct.units.unit_key`): all its fields but the run
         folder, the code, and the panicle's input files."""
-        settings = {"unit": "noise", **{k: v for k, v in vars(self).items() if k not in ("dataset", "run")}}
+        settings = {"unit": self.KIND, **{k: v for k, v in vars(self).items() if k not in ("dataset", "run")}}
         return unit_key(settings, [Path(self.dataset) / self.panicle])
+
+
+@dataclass(frozen=True)
+class NoiseUnit(TrialUnit):
+    """One panicle x noise scale x trial of a noise run."""
+
+    dataset: str
+    run: str
+    panicle: str
+    panicle_index: int
+    """The panicle's position in the run (part of the noise draw's seed)."""
+    scale: float
+    trial: int
+    seed: int
+    """The run's noise seed (``--seed``)."""
+    base: PipelineConfig
+    """The pipeline config of the frame clouds and the fusion."""
+    score: ScoreConfig
+    """The score to compute."""
 
 
 def noise_unit(u: NoiseUnit) -> dict:

@@ -26,7 +26,7 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from bench.experiments.frames import panicle_frames, redo_units, run_after_stereo
-from bench.experiments.noise import perturb_poses
+from bench.experiments.noise import TrialUnit, perturb_poses
 from bench.experiments.tables import table_csv
 from metrics.panicle_score import ScoreConfig, score_panicle
 from metrics.patches import centre_pixel, circle_mask, half_size
@@ -35,7 +35,7 @@ from reconstruct.config import PipelineConfig
 from reconstruct.evaluate import gt_errors
 from reconstruct.fuse import fuse
 from reconstruct.io import write_json, write_text
-from reconstruct.units import RECORD_SUFFIX, record_problem, unit_key, write_record
+from reconstruct.units import record_problem, write_record
 
 SWEEP_COLUMNS = ("panicle", "scale", "trial", "measure", "smooth", "lovo", "combination", "value",
                  "trans_mm_median", "rot_deg_median")  # fmt: skip
@@ -51,8 +51,10 @@ def measure_name(smooth: float, lovo: bool, combination: str) -> str:
 
 
 @dataclass(frozen=True)
-class SweepUnit:
-    """One panicle × noise scale × trial of a sweep."""
+class SweepUnit(TrialUnit):
+    """One panicle × noise scale × trial of a sweep (its files: as a noise unit's)."""
+
+    KIND = "sweep"
 
     dataset: str
     run: str
@@ -64,24 +66,6 @@ class SweepUnit:
     base: PipelineConfig
     score: ScoreConfig
     smooths: tuple[float, ...]
-
-    @property
-    def path(self) -> Path:
-        """The unit's row: ``run/sweep/<panicle>/s<scale>_t<trial>.json``."""
-        return Path(self.run) / "sweep" / self.panicle / f"s{self.scale:g}_t{self.trial}.json"
-
-    @property
-    def record(self) -> Path:
-        return self.path.with_name(self.path.stem + RECORD_SUFFIX)
-
-    @property
-    def label(self) -> str:
-        return f"{self.panicle} scale {self.scale:g} trial {self.trial}"
-
-    @property
-    def key(self) -> str:
-        settings = {"unit": "sweep", **{k: v for k, v in vars(self).items() if k not in ("dataset", "run")}}
-        return unit_key(settings, [Path(self.dataset) / self.panicle])
 
 
 def sweep_unit(u: SweepUnit) -> dict:
