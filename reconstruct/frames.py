@@ -433,33 +433,9 @@ def frame_clouds(
         pairs = choose_pairs(panicle.poses, config.monocular)
         check_pairs(panicle, pairs, config.monocular, warn=only is None or 0 in only)
     elif config.fit_depth_range and stereo.backend == "sgbm":
-        try:
-            zrange = cam.depth_range(panicle.poses)
-        except InputError as exc:
-            raise DatasetError(f"{panicle.root / 'poses.json'}: {exc}") from None
-        try:
-            stereo = stereo.for_calibration(panicle.calib, zrange)
-        except InputError as exc:  # the rig cannot be rectified
-            raise DatasetError(f"{panicle.root / 'calib.json'}: {exc}") from None
-    if stereo.backend == "sgbm" and stereo.mode in ("hh", "hh4"):
-        need = (
-            2 * panicle.calib.width * panicle.calib.height * stereo.num_disparities * 2
-        )  # int16 costs, twice
-        have = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else None
-        if have and need > have:
-            raise DatasetError(
-                f"{panicle.root / 'calib.json'}: full 8-path SGBM (stereo.mode={stereo.mode}) of "
-                f"{panicle.calib.width}x{panicle.calib.height} images over {stereo.num_disparities} "
-                f"disparities needs about {need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB are free; "
-                "use stereo.mode=sgbm_3way (the default) or a narrower depth range"
-            )
-    if stereo.backend == "sgbm" and not mono and stereo.num_disparities > panicle.calib.width:
-        # SGBM's cost volume is width x height x disparities: bound it before it is allocated
-        raise DatasetError(
-            f"{panicle.root / 'calib.json'}: the stereo search spans {stereo.num_disparities} disparities, "
-            f"more than the image is wide ({panicle.calib.width} px): is the baseline of T_left_right in "
-            "metres, and are the poses' distances to the panicle right?"
-        )
+        stereo = _fitted_stereo(panicle, stereo)
+    if stereo.backend == "sgbm":
+        _check_stereo_size(panicle, stereo, mono)
     key = None if cache_dir is None else unit_key({"frames": cache_dir.name}, [panicle.root])
     out = []
     stale = []
@@ -499,6 +475,42 @@ def frame_clouds(
             *stale[0],
         )
     return out
+
+
+def _fitted_stereo(panicle: Panicle, stereo: StereoConfig) -> StereoConfig:
+    """``stereo`` with the disparity range of the depths the poses put the panicle at; a pose set no
+    camera of which looks at the scene, or a rig that cannot be rectified, names its file."""
+    try:
+        zrange = cam.depth_range(panicle.poses)
+    except InputError as exc:
+        raise DatasetError(f"{panicle.root / 'poses.json'}: {exc}") from None
+    try:
+        return stereo.for_calibration(panicle.calib, zrange)
+    except InputError as exc:  # the rig cannot be rectified
+        raise DatasetError(f"{panicle.root / 'calib.json'}: {exc}") from None
+
+
+def _check_stereo_size(panicle: Panicle, stereo: StereoConfig, mono: bool) -> None:
+    """Refuse an SGBM search too large to allocate, before it is: full 8-path SGBM holds a width x
+    height x disparities cost volume (int16, twice), which must fit the free memory; and no rig
+    needs more disparities than the image is wide (a baseline in the wrong unit does)."""
+    w, h = panicle.calib.width, panicle.calib.height
+    if stereo.mode in ("hh", "hh4"):
+        need = 2 * w * h * stereo.num_disparities * 2
+        have = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else None
+        if have and need > have:
+            raise DatasetError(
+                f"{panicle.root / 'calib.json'}: full 8-path SGBM (stereo.mode={stereo.mode}) of "
+                f"{w}x{h} images over {stereo.num_disparities} disparities needs about "
+                f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB are free; "
+                "use stereo.mode=sgbm_3way (the default) or a narrower depth range"
+            )
+    if not mono and stereo.num_disparities > w:
+        raise DatasetError(
+            f"{panicle.root / 'calib.json'}: the stereo search spans {stereo.num_disparities} disparities, "
+            f"more than the image is wide ({w} px): is the baseline of T_left_right in "
+            "metres, and are the poses' distances to the panicle right?"
+        )
 
 
 def _cached_frame_cloud(path: Path, key: str, stale: list) -> FrameCloud | None:
