@@ -132,6 +132,16 @@ class TrialUnit:
         settings = {"unit": self.KIND, **{k: v for k, v in vars(self).items() if k not in ("dataset", "run")}}
         return unit_key(settings, [Path(self.dataset) / self.panicle])
 
+    def problem(self) -> str | None:
+        """Why this unit's files cannot be reused (:func:`reconstruct.units.record_problem`), or None."""
+        return record_problem(self.record, self.key)
+
+    def poses(self, panicle: Panicle) -> np.ndarray:
+        """The unit's perturbed poses: the true poses where ``gt/`` exists (else the dataset's), with
+        the noise of its scale, trial and seed (:func:`perturb_poses`)."""
+        base = panicle.load_gt_poses() if panicle.has_gt else panicle.poses
+        return perturb_poses(base, self.scale, self.seed, self.panicle_index, self.trial)
+
 
 @dataclass(frozen=True)
 class NoiseUnit(TrialUnit):
@@ -156,8 +166,7 @@ def noise_unit(u: NoiseUnit) -> dict:
     """Perturb, re-fuse, render, score one (panicle, scale, trial); writes its JSON row."""
     u.record.unlink(missing_ok=True)
     p, frames = panicle_frames(u.dataset, u.run, u.panicle, u.base)
-    base_poses = p.load_gt_poses() if p.has_gt else p.poses
-    poses = perturb_poses(base_poses, u.scale, u.seed, u.panicle_index, u.trial)
+    poses = u.poses(p)
     r = fuse_and_score(p, frames, poses, u.base.fuse, score=u.score, gt_seed=u.seed)
     row: dict[str, Any] = {
         "panicle": u.panicle,
@@ -196,7 +205,7 @@ def noise_run(
         for s in scales
         for t in range(trials)
     ]
-    todo = redo_units(units, lambda u: record_problem(u.record, u.key), "noise")
+    todo = redo_units(units, NoiseUnit.problem, "noise")
     run_after_stereo(
         dataset, run, panicle_ids, base, todo, noise_unit, desc="noise", jobs=jobs, scheduler=scheduler
     )

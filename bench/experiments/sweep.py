@@ -26,7 +26,7 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from bench.experiments.frames import panicle_frames, redo_units, run_after_stereo
-from bench.experiments.noise import TrialUnit, perturb_poses
+from bench.experiments.noise import NoiseUnit
 from bench.experiments.tables import table_csv
 from metrics.panicle_score import ScoreConfig, score_panicle
 from metrics.patches import centre_pixel, circle_mask, half_size
@@ -35,7 +35,7 @@ from reconstruct.config import PipelineConfig
 from reconstruct.evaluate import gt_errors
 from reconstruct.fuse import fuse
 from reconstruct.io import write_json, write_text
-from reconstruct.units import record_problem, write_record
+from reconstruct.units import write_record
 
 SWEEP_COLUMNS = ("panicle", "scale", "trial", "measure", "smooth", "lovo", "combination", "value",
                  "trans_mm_median", "rot_deg_median")  # fmt: skip
@@ -51,29 +51,20 @@ def measure_name(smooth: float, lovo: bool, combination: str) -> str:
 
 
 @dataclass(frozen=True)
-class SweepUnit(TrialUnit):
-    """One panicle × noise scale × trial of a sweep (its files: as a noise unit's)."""
+class SweepUnit(NoiseUnit):
+    """One panicle × noise scale × trial of a sweep: a noise unit's draw and files (under ``sweep/``),
+    compared at every smoothing sigma of ``smooths``."""
 
     KIND = "sweep"
 
-    dataset: str
-    run: str
-    panicle: str
-    panicle_index: int
-    scale: float
-    trial: int
-    seed: int
-    base: PipelineConfig
-    score: ScoreConfig
-    smooths: tuple[float, ...]
+    smooths: tuple[float, ...] = (0.0, 1.0, 2.0)
 
 
 def sweep_unit(u: SweepUnit) -> dict:
     """Perturb, fuse, render once and compare every way; writes the unit's JSON row."""
     u.record.unlink(missing_ok=True)
     p, frames = panicle_frames(u.dataset, u.run, u.panicle, u.base)
-    base_poses = p.load_gt_poses() if p.has_gt else p.poses
-    poses = perturb_poses(base_poses, u.scale, u.seed, u.panicle_index, u.trial)
+    poses = u.poses(p)
     cloud = fuse(frames, poses, u.base.fuse)
     sums: dict[tuple[float, bool], list[np.ndarray]] = {
         (s, lv): [] for s in u.smooths for lv in (False, True)
@@ -205,7 +196,7 @@ def sweep_run(
         for s in scales
         for t in range(trials)
     ]
-    todo = redo_units(units, lambda u: record_problem(u.record, u.key), "sweep")
+    todo = redo_units(units, SweepUnit.problem, "sweep")
     run_after_stereo(
         dataset, run, panicle_ids, base, todo, sweep_unit, desc="sweep", jobs=jobs, scheduler=scheduler
     )
