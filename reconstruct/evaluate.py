@@ -29,15 +29,14 @@ median and 90th percentile in millimetres and degrees (:func:`pose_errors`), and
 in millimetres."""
 
 
-def pose_errors(est: np.ndarray, true: np.ndarray) -> dict[str, float]:
-    """Pose errors after the best global rigid alignment of ``est`` onto ``true``.
+def camera_errors(est: np.ndarray, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each camera's pose error after the best global rigid alignment of ``est`` onto ``true``.
 
-    est, true : (n, 4, 4) camera-to-world, n >= 3.  The alignment A is Umeyama
-    (no scale) of the estimated onto the true camera centres; then for each
-    frame the translation error is the centre distance and the rotation error
-    the angle of ``R_true.T @ (A @ T_est).R``.
-    Returns ``trans_mm_median``, ``trans_mm_p90`` (millimetres) and ``rot_deg_median``,
-    ``rot_deg_p90`` (degrees).
+    est, true : (n, 4, 4) camera-to-world, n >= 3, in the same frame order.  The alignment A is
+    Umeyama (no scale) of the estimated onto the true camera centres; then for each frame the
+    translation error is the centre distance and the rotation error the angle of
+    ``R_true.T @ (A @ T_est).R``.
+    Returns the (n,) translation errors in millimetres and the (n,) rotation errors in degrees.
     """
     est = np.asarray(est, dtype=np.float64)
     true = np.asarray(true, dtype=np.float64)
@@ -48,8 +47,13 @@ def pose_errors(est: np.ndarray, true: np.ndarray) -> dict[str, float]:
     A = cam.umeyama(est[:, :3, 3], true[:, :3, 3])
     aligned = np.einsum("ab,nbc->nac", A, est)
     d = np.array([cam.pose_difference(a, t) for a, t in zip(aligned, true)])
-    t_mm = d[:, 0] * 1000.0
-    r_deg = np.degrees(d[:, 1])
+    return d[:, 0] * 1000.0, np.degrees(d[:, 1])
+
+
+def pose_errors(est: np.ndarray, true: np.ndarray) -> dict[str, float]:
+    """Summary of :func:`camera_errors`: ``trans_mm_median``, ``trans_mm_p90`` (millimetres) and
+    ``rot_deg_median``, ``rot_deg_p90`` (degrees) over the cameras."""
+    t_mm, r_deg = camera_errors(est, true)
     return {
         "trans_mm_median": float(np.median(t_mm)),
         "trans_mm_p90": float(np.percentile(t_mm, 90)),

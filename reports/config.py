@@ -23,6 +23,9 @@ class ReportConfig:
     """Best and worst seeds (by patch SSIM) shown each in the qualitative figure."""
     max_cloud_points: int = 80_000
     """Points drawn in the cloud picture (a seeded random subset above this)."""
+    viewer_points: int = 40_000
+    """Points per variant's cloud in the 3D viewer (a seeded random subset above this): five variants
+    come to about 2.4 MB of page."""
     render_patches: bool = True
     """Re-render the saved cloud.ply for the rendered seed patches (else photo patches only)."""
 

@@ -347,3 +347,114 @@ def cloud_views(views: Sequence[dict]) -> Figure:
         ax.set_title(v["title"], fontsize=9, pad=18 if v.get("sites") is not None else 6)
     fig.tight_layout()
     return fig
+
+
+def _heatmap(
+    ax,
+    values: np.ndarray,
+    colour: np.ndarray,
+    rows: Sequence[str],
+    cols: Sequence[str],
+    spec: str,
+    outline: Sequence[int] = (),
+) -> None:
+    """Draw one heatmap panel: ``colour`` (in [-1, 1], NaN grey) as RdYlGn, ``values`` printed in the cells.
+
+    values, colour : (len(rows), len(cols)) float. spec : the cells' number format. outline : row
+    indices framed in black (the paper's choices).
+    """
+    cmap = plt.get_cmap("RdYlGn").with_extremes(bad="0.92")
+    ax.imshow(
+        np.ma.masked_invalid(colour), cmap=cmap, vmin=-1, vmax=1, aspect="auto", interpolation="nearest"
+    )
+    for i in range(values.shape[0]):
+        for j in range(values.shape[1]):
+            v = values[i, j]
+            text = format(v, spec) if np.isfinite(v) else "n/a"
+            dark = np.isfinite(colour[i, j]) and abs(colour[i, j]) > 0.75
+            ax.text(j, i, text, ha="center", va="center", fontsize=6.5, color="white" if dark else "black")
+    for i in outline:
+        ax.add_patch(
+            plt.Rectangle(
+                (-0.5, i - 0.5), values.shape[1], 1, fill=False, edgecolor="black", lw=1.6, clip_on=False
+            )
+        )
+    ax.set_xticks(range(len(cols)), cols, rotation=35, ha="right", fontsize=7)
+    ax.set_yticks(range(len(rows)), rows, fontsize=7)
+    ax.tick_params(length=0)
+    for s in ax.spines.values():
+        s.set_visible(False)
+
+
+def validation_heatmaps(panels: Sequence[dict]) -> Figure:
+    """The validation table as heatmaps, one panel per source.
+
+    Each panel: ``title`` (the source), ``rows`` (score labels), ``cols`` (error measures), ``values``
+    (len(rows), len(cols)) raw Spearman correlations and ``agreement`` the same signed so that +1 is a
+    score that ranks exactly like the error (the cell colour: green agrees, red disagrees).
+    """
+    n_cols = sum(max(len(p["cols"]), 1) for p in panels)
+    fig, axes = plt.subplots(
+        1,
+        len(panels),
+        figsize=(1.7 + 0.5 * n_cols + 0.15 * len(panels), 0.3 * max(len(p["rows"]) for p in panels) + 1.5),
+        squeeze=False,
+        gridspec_kw={"width_ratios": [max(len(p["cols"]), 1) for p in panels]},
+    )
+    for k, (ax, p) in enumerate(zip(axes[0], panels)):
+        _heatmap(
+            ax, p["values"], p["agreement"], p["rows"] if k == 0 else [""] * len(p["rows"]), p["cols"], "+.2f"
+        )
+        ax.set_title(p["title"], fontsize=8.5)
+    fig.tight_layout()
+    return fig
+
+
+def sweep_heatmap(
+    rows: Sequence[str], cols: Sequence[str], values: np.ndarray, colour: np.ndarray, outline: Sequence[int]
+) -> Figure:
+    """The metric sweep as one heatmap: a row per measure, a column per statistic and smoothing.
+
+    values : (len(rows), len(cols)) the statistics (signed so that higher is better); colour : the same
+    scaled to [-1, 1] per column (the cell colour); outline : the rows of the paper's two choices.
+    """
+    fig, ax = plt.subplots(figsize=(1.9 + 0.62 * len(cols), 0.17 * len(rows) + 1.4))
+    _heatmap(ax, values, colour, rows, cols, ".2f", outline)
+    ax.xaxis.tick_top()
+    ax.set_xticks(range(len(cols)), cols, rotation=35, ha="left", fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def pose_error_ring(lines: Sequence[dict], n_panicles: int) -> Figure:
+    """True pose error per camera around the ring, one line per variant.
+
+    Each line: ``variant``, ``azimuth`` (k,) degrees of the camera around the panicle axis (from the
+    first camera), ``trans_mm`` (k,) mean over panicles of the camera's translation error (mm),
+    ``rot_deg`` (k,) the same for rotation (degrees).
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 3.4), squeeze=False)
+    colours = plt.get_cmap("tab10")
+    for j, (key, label) in enumerate(
+        (("trans_mm", "translation error, mm"), ("rot_deg", "rotation error, deg"))
+    ):
+        ax = axes[0][j]
+        for k, line in enumerate(lines):
+            ax.plot(
+                line["azimuth"],
+                np.maximum(line[key], 1e-4),
+                "o-",
+                ms=2.5,
+                lw=1.1,
+                color=colours(k),
+                label=VARIANT_LABELS.get(line["variant"], line["variant"]),
+            )
+        ax.set_yscale("log")
+        ax.set_xlabel("camera azimuth around the panicle, degrees from the first camera")
+        ax.set_ylabel(f"true {label}" + (f" (mean of {n_panicles})" if n_panicles > 1 else ""))
+        ax.set_xlim(0, 360)
+        ax.set_xticks(range(0, 361, 45))
+        ax.grid(alpha=0.3, which="both")
+    axes[0][1].legend(fontsize=7, frameon=False, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    return fig

@@ -40,6 +40,8 @@ PAGE_CSS = (
     "pre{font-size:.75em;max-height:24em;overflow:auto;background:#fafafa;padding:.5em}"
     "nav ol{columns:2;font-size:.9em}\n"
     "code{font-size:.92em}small{color:#666}\n"
+    "table.verdict td:last-child{text-align:center}details>summary{cursor:pointer;color:#245}\n"
+    ".viewer-controls{font-size:.9em;margin:.3em 0}.viewer-controls label{margin-right:.8em}\n"
 )
 """The page's style sheet, inlined in ``<style>`` so that index.html needs no other file to display."""
 

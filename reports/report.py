@@ -31,9 +31,13 @@ from reports.sections import (
     section_ablation,
     section_counts,
     section_noise,
+    section_pose_ring,
     section_qualitative,
+    section_sweep,
     section_timing,
     section_validation,
+    section_verdict,
+    section_viewer,
 )
 
 
@@ -60,9 +64,13 @@ def build_report(
     w = Writer(out)
     fits: list[dict] = []
     sections = [
+        section_verdict(run, w),
         section_ablation(run, w),
+        section_pose_ring(run, w),
+        section_viewer(run, w, cfg),
         section_noise(run, w),
         section_validation(run, w),
+        section_sweep(run, w),
         section_counts(run, w, cfg, fits),
         section_2d3d(run, w, cfg, fits),
         section_qualitative(run, w, cfg),
@@ -80,12 +88,13 @@ def build_report(
 
 
 def _page(run: Run, cfg: ReportConfig, sections: list[Section], files: list[tuple[str, str]]) -> str:
-    """The whole index.html: header, notes on what is missing, contents, sections and the file list."""
+    """The whole index.html: the first section (the verdict, on the first screen), the run's header, notes
+    on what is missing, contents, the other sections and the file list."""
     missing = [s.title for s in sections if s.body and all(b.startswith('<p class="note">') for b in s.body)]
     nav = "".join(f'<li><a href="#{s.id}">{esc(s.title)}</a></li>' for s in sections)
-    body = "".join(
-        f'<section id="{s.id}"><h2>{esc(s.title)}</h2>{"".join(s.body)}</section>' for s in sections
-    )
+    first, rest = sections[0], sections[1:]
+    verdict = f'<section id="{first.id}"><h2>{esc(first.title)}</h2>{"".join(first.body)}</section>'
+    body = "".join(f'<section id="{s.id}"><h2>{esc(s.title)}</h2>{"".join(s.body)}</section>' for s in rest)
     file_list = "".join(f"<li>{file_link(n)} — {esc(d)}</li>" for n, d in files)
     top_notes = note("Not in this run: " + esc("; ".join(missing)) + ". See each section.") if missing else ""
     if run.dataset_note:
@@ -99,6 +108,6 @@ def _page(run: Run, cfg: ReportConfig, sections: list[Section], files: list[tupl
         "<p>3D reconstruction, seed counting and ground-truth-free scoring of sorghum panicles. Every number "
         "below is "
         "reproducible from the CSV files beside this page (listed at the end).</p>"
-        f"{header(run, cfg)}{top_notes}<nav><ol>{nav}</ol></nav>{body}"
+        f"{verdict}<h2>This run</h2>{header(run, cfg)}{top_notes}<nav><ol>{nav}</ol></nav>{body}"
         f'<section id="files"><h2>Files</h2><ul>{file_list}</ul></section></body></html>\n'
     )

@@ -62,7 +62,7 @@ class Run:
     count2d: dict[str, dict] = field(default_factory=dict)
     """panicle id -> parsed count2d.json."""
     tables: dict[str, pd.DataFrame] = field(default_factory=dict)
-    """noise / ablation / ablation_summary / validation tables that exist."""
+    """noise / ablation / ablation_summary / validation / sweep_summary tables that exist."""
     dataset: Path | None = None
     """The dataset folder (from run.json or the caller), None where it is unknown or missing here."""
     dataset_note: str | None = None
@@ -145,7 +145,7 @@ def scan_run(root: Path, dataset: Path | None = None) -> Run:
             "`ablate`)"
         )
     run = Run(root)
-    for name in ("noise", "ablation", "ablation_summary", "validation"):
+    for name in ("noise", "ablation", "ablation_summary", "validation", "sweep_summary"):
         p = root / f"{name}.csv"
         if p.is_file():
             run.tables[name] = read_table(p)

@@ -18,13 +18,27 @@ def steps(args: argparse.Namespace) -> list[list[str]]:
         ["synth", str(data), "--tier", args.tier, "--seed", str(args.seed)],
         ["ablate", str(data), "--out", str(run_dir), *jobs],
         ["noise", str(data), "--out", str(run_dir), "--scales", "0,2,8,16", "--trials", "1", *jobs],
+        [
+            "sweep",
+            str(data),
+            "--out",
+            str(run_dir),
+            "--scales",
+            "0,2,8",
+            "--trials",
+            "2",
+            "--smooths",
+            "1",
+            *jobs,
+        ],
         ["validate", str(run_dir)],
         ["report", str(run_dir), "--out", str(report)],
     ]
 
 
 def run(args: argparse.Namespace) -> int:
-    """Synthesise a tier, reconstruct all variants, count, score, a short noise sweep, validation, report."""
+    """Synthesise a tier, reconstruct all variants, count, score, a short noise sweep and metric sweep,
+    validation, report."""
     for step in steps(args):
         print(f"== panicle {' '.join(step)}", flush=True)
         code = main(step)

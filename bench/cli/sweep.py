@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 from bench.cli.common import EXIT_OK
@@ -43,4 +44,12 @@ def run(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
     )
     print(f"wrote {table} and {summary}")
+    no_gt = [pid for pid in ids if not (Path(args.dataset) / pid / "gt" / "poses_true.json").is_file()]
+    if no_gt:
+        print(
+            f"note: {len(no_gt)} of {len(ids)} panicles have no ground truth (gt/poses_true.json): their "
+            "true-error columns (trans_mm_median, rot_deg_median, spearman_error) are absent; the noise "
+            "response is measured all the same",
+            file=sys.stderr,
+        )
     return EXIT_OK

@@ -6,9 +6,12 @@ import lazy_loader as _lazy
 __getattr__, __dir__, __all__ = _lazy.attach(
     __name__,
     submod_attrs={
+        "cloud3d": ["section_pose_ring", "section_viewer"],
         "counts": ["section_2d3d", "section_counts"],
         "run_info": ["header", "section_timing"],
         "scores": ["section_ablation", "section_noise", "section_validation"],
+        "sweep": ["section_sweep"],
+        "verdict": ["section_verdict"],
         "views": ["section_qualitative"],
     },
 )

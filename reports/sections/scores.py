@@ -305,13 +305,59 @@ def section_validation(run: Run, w: Writer) -> Section:
         np.isfinite(df["spearman"]) & sign.notna(), np.where(np.sign(df["spearman"]) == sign, "yes", "no"), ""
     )
     sec.body.append(_VALIDATION_TEXT)
-    sec.body.append(
-        table_html(
-            df[["source", "metric", "against", "n", "spearman", "expected sign", "agrees"]],
-            {"n": "d", "spearman": "+.3f"},
-            key=lambda r, c: (
-                f"validation.{r['source']}.{r['metric']}.{r['against']}" if c == "spearman" else None
-            ),
+    panels = validation_panels(df)
+    if panels:
+        files = w.figure(figures.validation_heatmaps(panels), "validation", "validation heatmap")
+        sec.body.append(
+            figure_html(
+                files,
+                "Spearman correlation of each score with each error measure, one panel per source",
+                "Each cell: the Spearman correlation of a score (row) with an error measure (column); green "
+                "where its sign is the expected one (the score worsens as the error grows), red where it is "
+                f"not, the deeper the stronger. Values: {file_link('validation.csv')}.",
+            )
         )
+    table = table_html(
+        df[["source", "metric", "against", "n", "spearman", "expected sign", "agrees"]],
+        {"n": "d", "spearman": "+.3f"},
+        key=lambda r, c: (
+            f"validation.{r['source']}.{r['metric']}.{r['against']}" if c == "spearman" else None
+        ),
     )
+    sec.body.append(f"<details><summary>The full table ({len(df)} rows)</summary>{table}</details>")
     return sec
+
+
+VALIDATION_SOURCES = ("noise", "noise-within", "ablation", "ablation-within", "ablation-ceiling")
+"""The heatmap's panels, in order (the sources of ``validation.csv``; others follow sorted)."""
+
+
+def validation_panels(df: pd.DataFrame) -> list[dict]:
+    """The panels of :func:`reports.figures.validation_heatmaps` from ``validation.csv``'s rows.
+
+    One panel per source (:data:`VALIDATION_SOURCES` first), rows the scores in the table's order,
+    columns the error measures (``scale`` first); ``agreement`` is the correlation times the score's
+    expected sign (NaN for a score of unknown direction).
+    """
+    sources = [s for s in VALIDATION_SOURCES if s in set(df["source"])]
+    sources += sorted(set(df["source"]) - set(VALIDATION_SOURCES))
+    metrics = list(dict.fromkeys(df["metric"]))
+    panels = []
+    for src in sources:
+        sel = df[df["source"] == src]
+        seen = list(dict.fromkeys(sel["against"]))
+        against = sorted(seen, key=lambda a: (a != "scale", seen.index(a)))
+        values = np.full((len(metrics), len(against)), np.nan)
+        for r in sel.itertuples(index=False):
+            values[metrics.index(r.metric), against.index(r.against)] = float(r.spearman)
+        sign = np.array([_EXPECTED_SIGN.get(m, np.nan) for m in metrics], dtype=float)[:, None]
+        panels.append(
+            {
+                "title": src,
+                "rows": [figures.METRIC_LABELS.get(m, m).split(" (")[0] for m in metrics],
+                "cols": [figures.METRIC_LABELS.get(a, a).split(",")[0].replace("true ", "") for a in against],
+                "values": values,
+                "agreement": values * sign,
+            }
+        )
+    return panels

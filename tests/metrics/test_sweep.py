@@ -107,3 +107,24 @@ def test_bad_smoothing_lists_are_one_line(tiny_dataset, tmp_path, capsys, bad):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--smooths" in err[0]
     assert not (tmp_path / "run").exists()
+
+
+def test_a_sweep_without_ground_truth_runs_and_says_the_true_error_is_absent(tiny_dataset, tmp_path, capsys):
+    """gt/ removed: the noise response is measured, the true-error columns are empty, and a note says so."""
+    import shutil
+
+    from bench.cli import main
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    shutil.rmtree(data / "p000" / "gt")
+    run = tmp_path / "run"
+    args = ["sweep", str(data), "--out", str(run), "--panicle", "p000", "--scales", "0,8", "--trials", "2"]
+    assert main([*args, "--smooths", "1", "--k", "4", "--no-lovo"]) == 0
+    err = capsys.readouterr().err
+    assert "1 of 1 panicles have no ground truth" in err and "true-error columns" in err
+    rows = list(csv.DictReader((run / "sweep.csv").read_text().splitlines()))
+    assert rows and all(r["trans_mm_median"] == "" for r in rows)
+    summ = {r["measure"]: r for r in csv.DictReader((run / "sweep_summary.csv").read_text().splitlines())}
+    assert all(r["spearman_error"] in ("", "nan") for r in summ.values())
+    assert float(summ[f"s1/{PAPER[0]}"]["spearman_scale"]) > 0.5  # the noise response: gradient MSE sees it

@@ -83,6 +83,7 @@ def make_dataset(root: Path, rng) -> pd.DataFrame:
             {"width": W, "height": H, "K_left": K, "K_right": K, "T_left_right": np.eye(4).tolist()},
         )
         _write_json(root / pid / "poses.json", _poses_json(poses))
+        _write_json(root / pid / "gt" / "poses_true.json", _poses_json(poses))
         (root / pid / "left").mkdir()
         for k in range(4):
             img = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
@@ -91,6 +92,16 @@ def make_dataset(root: Path, rng) -> pd.DataFrame:
 
 
 # ------------------------------------------------------------------ one variant folder
+
+
+def variant_poses(poses: list[np.ndarray], j: int) -> list[np.ndarray]:
+    """The poses variant number ``j`` "estimated": camera k moved by j x (sin k, cos k, 0.5) mm (no draw)."""
+    out = []
+    for k, T in enumerate(poses):
+        T = T.copy()
+        T[:3, 3] += j * 1e-3 * np.array([np.sin(k), np.cos(k), 0.5])
+        out.append(T)
+    return out
 
 
 def _write_cloud(f: Path, rng, poses: list[np.ndarray]) -> None:
@@ -236,6 +247,43 @@ def _write_noise_tables(run: Path, nrows: list[dict], scores: bool) -> None:
     )
 
 
+def sweep_rows(pids, seed: int = 11, truth: bool = True) -> list[dict]:
+    """sweep.csv rows of two smoothings x plain/held-out x every combination: each measure's value grows
+    with the scale by a slope of its own (the paper's pair among the steepest), with noise; drawn from a
+    generator of their own (``seed``), so the main stream is unchanged."""
+    from bench.experiments.sweep import measure_name
+    from metrics.sweep import COMBINATIONS, LOWER_IS_BETTER, PAPER
+
+    g = np.random.default_rng(seed)
+    rows = []
+    for pid in pids:
+        for scale in (0.0, 2.0, 8.0):
+            for trial in range(2):
+                err = 0.4 * scale * (1 + g.uniform(0, 0.2))
+                for smooth in (0.0, 1.0):
+                    for lovo in (0, 1):
+                        for c, comb in enumerate(COMBINATIONS):
+                            slope = (2.0 if comb in PAPER else 0.1 * (c % 7)) * (1 + lovo)
+                            v = slope * err + g.normal(0, 1.0)
+                            rows.append(
+                                {
+                                    "panicle": pid, "scale": scale, "trial": trial,
+                                    "measure": measure_name(smooth, bool(lovo), comb), "smooth": smooth,
+                                    "lovo": lovo, "combination": comb,
+                                    "value": v if LOWER_IS_BETTER[comb] else -v,
+                                    "trans_mm_median": err if truth else None, "rot_deg_median": None,
+                                }
+                            )  # fmt: skip
+    return rows
+
+
+def write_sweep_summary(run: Path, rows: list[dict]) -> None:
+    """sweep_summary.csv of ``rows`` with the harness's own summary and writer."""
+    from bench.experiments.sweep import SUMMARY_COLUMNS, summary_rows
+
+    (run / "sweep_summary.csv").write_text(experiments.table_csv(summary_rows(rows), SUMMARY_COLUMNS))
+
+
 def make_run(
     run: Path, ds: Path, table: pd.DataFrame, rng, *, variants=VARIANTS, noise=True, count2d=True, scores=True
 ) -> dict:
@@ -251,7 +299,7 @@ def make_run(
         for j, v in enumerate(variants):
             f = run / pid / v
             f.mkdir(parents=True)
-            _write_cloud(f, rng, poses)
+            _write_cloud(f, rng, variant_poses(poses, j))
             row = _write_count(f, rng, gt, j, pid, v)
             if scores:
                 row.update(_write_scores(f, rng, j))
@@ -282,6 +330,7 @@ def full_report(tmp_path_factory):
     rng = np.random.default_rng(5)
     table = make_dataset(tmp / "ds", rng)
     made = make_run(tmp / "run", tmp / "ds", table, rng)
+    write_sweep_summary(tmp / "run", sweep_rows(table["panicle_id"][:2]))
     out = tmp / "out"
     assert main(["report", str(tmp / "run"), "--out", str(out)]) == 0
     return tmp, table, made, out

@@ -51,8 +51,8 @@ class _Page(HTMLParser):
             self.srcs.append(a["src"])
         if tag == "a" and "href" in a:
             self.hrefs.append(a["href"])
-        if tag in ("script", "link"):
-            self.scripts += 1
+        if tag == "link" or (tag == "script" and "src" in a):
+            self.scripts += 1  # a script or style sheet from another file: the page must inline its own
 
     def handle_endtag(self, tag):
         if tag in ("span", "td") and self._open:
@@ -75,16 +75,54 @@ def value(page: _Page, key: str) -> float:
     return float(v) if v else math.nan
 
 
-def check_images_in_chromium(out: Path, tmp: Path) -> list:
-    """[(src, naturalWidth)] of every <img>, from headless Chromium (the page copied with a load script)."""
+_PROBE = """<script>
+window.addEventListener('load', function () { setTimeout(function () {
+  var r = {images: [], resources: [], links: [], ids: [], canvas: null, errors: window.__probeErrors};
+  for (const i of document.images) r.images.push([i.getAttribute('src'), i.naturalWidth]);
+  r.resources = performance.getEntriesByType('resource').map(function (e) { return e.name; });
+  for (const a of document.querySelectorAll('a[href]')) r.links.push(a.getAttribute('href'));
+  r.ids = Array.from(document.querySelectorAll('[id]')).map(function (e) { return e.id; });
+  var c = document.querySelector('.viewer3d canvas');
+  if (c) {
+    var count = function () {
+      var d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data, n = 0, red = 0;
+      for (var k = 0; k < d.length; k += 4) {
+        if (d[k] !== 255 || d[k + 1] !== 255 || d[k + 2] !== 255) n++;
+        if (d[k] === 214 && d[k + 1] === 39 && d[k + 2] === 40) red++;
+      }
+      return [n, red];
+    };
+    var before = count(), box = document.querySelector('.viewer3d input[name=sites]');
+    if (box) box.click();
+    var after = count();
+    r.canvas = {w: c.width, h: c.height, nonblank: before[0], red_before: before[1], red_after: after[1]};
+  }
+  var p = document.createElement('pre'); p.id = 'probe'; p.textContent = JSON.stringify(r);
+  document.body.appendChild(p);
+}, 0); });
+</script>"""
+"""Appended to the page: after load, the images' widths, every resource the page fetched, its links and
+ids, and the 3D viewer's canvas (pixels that are not the white background; the red seed-site pixels
+before and after its "counted seed sites" box is clicked), as JSON in ``<pre id="probe">``."""
+
+_ERRORS = (
+    "<script>window.__probeErrors = []; window.addEventListener('error', function (e) "
+    "{ window.__probeErrors.push(String(e.message)); });</script>"
+)
+"""Put first in ``<head>``: records every script error of the page."""
+
+
+def browser_probe(out: Path, tmp: Path) -> dict:
+    """What headless Chromium saw of ``out/index.html`` (:data:`_PROBE`), with the network cut off.
+
+    The page is copied with the probe scripts; the browser gets a proxy that does not exist and a host
+    resolver that finds nothing, so that a request to the network would fail (and still be listed).
+    """
     probe = out / "_probe.html"
     text = (out / "index.html").read_text(encoding="utf-8")
-    script = (
-        "<script>window.addEventListener('load',function(){var r=[];for(const i of document.images)"
-        "r.push([i.getAttribute('src'),i.naturalWidth]);var p=document.createElement('pre');p.id='imgcheck';"
-        "p.textContent=JSON.stringify(r);document.body.appendChild(p);});</script>"
+    probe.write_text(
+        text.replace("<head>", "<head>" + _ERRORS, 1).replace("</body>", _PROBE + "</body>"), encoding="utf-8"
     )
-    probe.write_text(text.replace("</body>", script + "</body>"), encoding="utf-8")
     try:
         res = subprocess.run(
             [
@@ -96,6 +134,8 @@ def check_images_in_chromium(out: Path, tmp: Path) -> list:
                 "--disable-background-networking",
                 "--disable-component-update",
                 "--disable-sync",
+                "--proxy-server=http://127.0.0.1:9",
+                "--host-resolver-rules=MAP * ~NOTFOUND",
                 f"--user-data-dir={tmp / 'chromium-profile'}",
                 "--virtual-time-budget=10000",
                 "--allow-file-access-from-files",
@@ -104,13 +144,18 @@ def check_images_in_chromium(out: Path, tmp: Path) -> list:
             ],
             capture_output=True,
             text=True,
-            timeout=60,
+            timeout=120,
         )
     finally:
         probe.unlink()
-    m = re.search(r'<pre id="imgcheck">(.*?)</pre>', res.stdout, re.S)
+    m = re.search(r'<pre id="probe">(.*?)</pre>', res.stdout, re.S)
     assert m, f"chromium did not run the probe (rc {res.returncode}): {res.stderr[-500:]}"
     return json.loads(html.unescape(m.group(1)))
+
+
+def check_images_in_chromium(out: Path, tmp: Path) -> list:
+    """[(src, naturalWidth)] of every <img>, from headless Chromium (:func:`browser_probe`)."""
+    return browser_probe(out, tmp)["images"]
 
 
 # ------------------------------------------------------------------ tests
@@ -331,9 +376,36 @@ def test_bad_run_folder_exits_2(tmp_path, capsys):
     not CHROMIUM.is_file(),
     reason="headless check needs Debian's chromium at /usr/bin/chromium (apt-get install chromium)",
 )
-def test_every_image_loads_in_headless_chromium(full_report):
+def test_page_works_offline_in_headless_chromium(full_report):
+    """Every image loads, nothing is fetched from outside the report folder, every link resolves, no
+    script fails, and the 3D viewer draws the cloud and, when its box is clicked, the seed sites."""
     tmp, _, _, out = full_report
-    imgs = check_images_in_chromium(out, tmp)
-    assert len(imgs) == 7
-    bad = [s for s, w in imgs if not w]
+    seen = browser_probe(out, tmp)
+    assert seen["errors"] == []
+    assert len(seen["images"]) == 10
+    bad = [s for s, w in seen["images"] if not w]
     assert not bad, f"images that did not load: {bad}"
+    outside = [u for u in seen["resources"] if not u.startswith(("file:", "data:"))]
+    assert not outside, f"requests that left the page: {outside}"
+    for href in seen["links"]:
+        if href.startswith("#"):
+            assert href[1:] in seen["ids"], href
+        else:
+            assert "://" not in href and (out / href).is_file(), href
+    c = seen["canvas"]
+    assert c is not None, "no viewer canvas"
+    assert c["nonblank"] >= 400, c  # the 400 points of the cloud (2 x 2 px each) cover at least 400 px
+    assert c["red_before"] == 0 < c["red_after"], c  # seed sites drawn only once switched on
+
+
+@pytest.mark.skipif(not CHROMIUM.is_file(), reason="needs Debian's chromium at /usr/bin/chromium")
+def test_the_browser_probe_sees_a_request_that_leaves_the_page(tmp_path):
+    """The offline check can fail: a page that asks the network for an image has that request listed."""
+    out = tmp_path / "page"
+    out.mkdir()
+    (out / "index.html").write_text(
+        '<!DOCTYPE html><html><head></head><body><img src="http://example.invalid/x.png"></body></html>'
+    )
+    seen = browser_probe(out, tmp_path)
+    assert seen["resources"] == ["http://example.invalid/x.png"]
+    assert seen["images"] == [["http://example.invalid/x.png", 0]] and seen["canvas"] is None
