@@ -33,18 +33,15 @@ import numpy as np
 from scipy import ndimage
 from scipy.ndimage import gaussian_filter
 
-from metrics.patches import luma, normalise
+from metrics.patches import luma
 from metrics.seed_scores import SMOOTH_TRUNCATE
 from metrics.similarity import (
+    PSNR_CAP_DB,
     SSIM_K1,
     SSIM_K2,
     SSIM_SIGMA,
     SSIM_TRUNCATE,
     _data_range,
-    gradient,
-    gradient_mse,
-    laplacian,
-    psnr,
 )
 
 COLOURS = ("grey", "rgb")
@@ -61,22 +58,53 @@ LOWER_IS_BETTER = {c: c.endswith("/mse") for c in COMBINATIONS}
 """Which way each combination improves."""
 
 
-def _channels(crop: np.ndarray, colour: str) -> list[np.ndarray]:
-    """The float planes compared, in [0, 1]: one grey plane (:func:`metrics.patches.luma`) or the
-    three RGB channels."""
+def _planes(crop: np.ndarray) -> np.ndarray:
+    """(4, s, s) float64 planes in [0, 1] of an (s, s, 3) uint8 crop: the grey plane
+    (:func:`metrics.patches.luma`), then the three RGB channels."""
     crop = np.asarray(crop)
-    if colour == "grey" or crop.ndim == 2:
-        return [luma(crop)]
-    return [crop[..., k].astype(np.float64) / 255.0 for k in range(3)]
+    rgb = np.moveaxis(crop.astype(np.float64) / 255.0, -1, 0)
+    return np.concatenate([luma(crop)[None], rgb])
 
 
-def _prepare(plane: np.ndarray, circle: np.ndarray, norm: str) -> np.ndarray:
-    """A plane normalised as ``norm`` says (:func:`metrics.patches.normalise` for ``minmax``)."""
-    return normalise(plane, circle) if norm == "minmax" else plane
+_PLANES = {"grey": [0], "rgb": [1, 2, 3]}
+"""Which of :func:`_planes`' planes each colour compares."""
 
 
-def _smooth(plane: np.ndarray, sigma: float) -> np.ndarray:
-    return gaussian_filter(plane, sigma, mode="nearest", truncate=SMOOTH_TRUNCATE) if sigma > 0 else plane
+def _minmax(planes: np.ndarray, circle: np.ndarray) -> np.ndarray:
+    """:func:`metrics.patches.normalise` of every plane of a (n, s, s) stack (the same arithmetic)."""
+    vals = planes[:, circle]
+    lo, hi = vals.min(axis=1), vals.max(axis=1)
+    span = hi - lo
+    flat = span <= 0
+    out = (planes - lo[:, None, None]) / np.where(flat, 1.0, span)[:, None, None]
+    out[flat] = 0.0
+    return out
+
+
+def _stack(crop: np.ndarray, circle: np.ndarray) -> np.ndarray:
+    """(8, s, s): the planes of every (colour, normalisation) of :data:`_GROUPS`, in that order."""
+    planes = _planes(crop)
+    by_norm = {"minmax": _minmax(planes, circle), "none": planes}
+    return np.concatenate([by_norm[norm][_PLANES[colour]] for colour, norm in _GROUPS])
+
+
+_GROUPS = tuple(itertools.product(COLOURS, NORMALISATIONS))
+"""(colour, normalisation) in :data:`COMBINATIONS`' order; :func:`_stack` holds their planes in turn."""
+
+
+def _circle_means(stack: np.ndarray, circle: np.ndarray) -> np.ndarray:
+    """(n,) mean over the circle of each plane of a (n, s, s) stack, plane by plane: numpy sums a row of a
+    2-D array in another order than a 1-D array, and the paper's pair must be the score's to the bit."""
+    return np.array([float(plane[circle].mean()) for plane in stack])
+
+
+def _laplacian(stack: np.ndarray) -> np.ndarray:
+    """:func:`metrics.similarity.laplacian` of every plane of a (n, s, s) stack: scipy's
+    ``ndimage.laplace`` sums the second differences along the rows, then the columns (the same
+    arithmetic, plane by plane)."""
+    out = ndimage.correlate1d(stack, [1.0, -2.0, 1.0], axis=1, mode="nearest")
+    out += ndimage.correlate1d(stack, [1.0, -2.0, 1.0], axis=2, mode="nearest")
+    return out
 
 
 def _ssim_means(pairs: list[tuple[np.ndarray, np.ndarray]], circle: np.ndarray) -> np.ndarray:
@@ -85,8 +113,11 @@ def _ssim_means(pairs: list[tuple[np.ndarray, np.ndarray]], circle: np.ndarray) 
     :func:`metrics.similarity.ssim_map`: the paper's Laplacian SSIM comes out bit for bit).  A pair
     whose images are one and the same constant gives 1."""
     n = len(pairs)
-    ranges = np.array([_data_range(a, b) for a, b in pairs], dtype=np.float64)
     stack = np.stack([m for a, b in pairs for m in (a, b, a * a, b * b, a * b)])
+    xa, xb = stack[0::5], stack[1::5]
+    ranges = np.maximum(xa.max(axis=(1, 2)), xb.max(axis=(1, 2))) - np.minimum(
+        xa.min(axis=(1, 2)), xb.min(axis=(1, 2))
+    )
     f = ndimage.gaussian_filter(
         stack, sigma=(0.0, SSIM_SIGMA, SSIM_SIGMA), truncate=SSIM_TRUNCATE, mode="reflect"
     )
@@ -97,30 +128,9 @@ def _ssim_means(pairs: list[tuple[np.ndarray, np.ndarray]], circle: np.ndarray) 
     with np.errstate(invalid="ignore", divide="ignore"):
         vx, vy, vxy = uxx - ux * ux, uyy - uy * uy, uxy - ux * uy
         maps = ((2 * ux * uy + c1) * (2 * vxy + c2)) / ((ux * ux + uy * uy + c1) * (vx + vy + c2))
-    out = np.array([m[circle].mean() for m in maps])  # pair by pair: the same summation as ssim_map's users
+    out = _circle_means(maps, circle)  # pair by pair: the same summation as ssim_map's users
     out[ranges == 0] = 1.0
     return out
-
-
-def _plane_values(a: np.ndarray, b: np.ndarray, circle: np.ndarray, smooth: float) -> tuple[dict, list]:
-    """The MSE and PSNR values of one plane pair by ``representation/comparison``, and the pairs whose
-    SSIM is wanted (``(key, weight, a, b)``); smoothing, gradients and Laplacians are made once."""
-    out = {
-        "intensity/mse": float(((a - b) ** 2)[circle].mean()),
-        "intensity/psnr": psnr(a, b, circle),
-    }
-    sa, sb = _smooth(a, smooth), _smooth(b, smooth)
-    (ax, ay), (bx, by) = gradient(sa), gradient(sb)
-    out["gradient/mse"] = gradient_mse(sa, sb, circle)
-    la, lb = laplacian(sa), laplacian(sb)
-    out["laplacian/mse"] = float(((la - lb) ** 2)[circle].mean())
-    wanted = [
-        ("intensity/ssim", 1.0, a, b),
-        ("gradient/ssim", 0.5, ax, bx),
-        ("gradient/ssim", 0.5, ay, by),
-        ("laplacian/ssim", 1.0, la, lb),
-    ]
-    return out, wanted
 
 
 def combination_values(
@@ -132,25 +142,40 @@ def combination_values(
         its render window), circle : (s, s) bool, smooth : pre-smoothing sigma, pixels.
     A flat patch gives what the underlying measure gives (:mod:`metrics.similarity`).
     """
-    sums: dict[str, list[float]] = {}
-    requests: list[tuple[str, float]] = []
-    pairs: list[tuple[np.ndarray, np.ndarray]] = []
-    for colour in COLOURS:
-        planes = list(zip(_channels(alpha_crop, colour), _channels(beta_crop, colour)))
-        for norm in NORMALISATIONS:
-            for a, b in planes:
-                direct, wanted = _plane_values(
-                    _prepare(a, circle, norm), _prepare(b, circle, norm), circle, smooth
-                )
-                for key, v in direct.items():
-                    sums.setdefault(f"{colour}/{norm}/{key}", []).append(v)
-                for key, weight, x, y in wanted:
-                    requests.append((f"{colour}/{norm}/{key}", weight / len(planes)))
-                    pairs.append((x, y))
-    ssim_sums: dict[str, float] = {}
-    for (name, weight), v in zip(requests, _ssim_means(pairs, circle)):
-        ssim_sums[name] = ssim_sums.get(name, 0.0) + weight * float(v)
-    out = np.empty(len(COMBINATIONS), dtype=np.float64)
-    for k, name in enumerate(COMBINATIONS):
-        out[k] = ssim_sums[name] if name in ssim_sums else float(np.mean(sums[name]))
-    return out
+    a, b = _stack(alpha_crop, circle), _stack(beta_crop, circle)
+    sa, sb = a, b
+    if smooth > 0:
+        sa = gaussian_filter(a, (0.0, smooth, smooth), mode="nearest", truncate=SMOOTH_TRUNCATE)
+        sb = gaussian_filter(b, (0.0, smooth, smooth), mode="nearest", truncate=SMOOTH_TRUNCATE)
+    gya, gxa = np.gradient(sa, axis=(1, 2))
+    gyb, gxb = np.gradient(sb, axis=(1, 2))
+    la, lb = _laplacian(sa), _laplacian(sb)
+    direct = {
+        "intensity/mse": _circle_means((a - b) ** 2, circle),
+        "gradient/mse": _circle_means((gxa - gxb) ** 2 + (gya - gyb) ** 2, circle),
+        "laplacian/mse": _circle_means((la - lb) ** 2, circle),
+    }
+    floor = 10.0 ** (-PSNR_CAP_DB / 10.0)  # metrics.similarity.psnr's, data range 1
+    direct["intensity/psnr"] = np.array(
+        [float(10.0 * np.log10(1.0 / max(m, floor))) for m in direct["intensity/mse"]]
+    )
+    pairs = [
+        p for k in range(len(a)) for p in ((a[k], b[k]), (gya[k], gyb[k]), (gxa[k], gxb[k]), (la[k], lb[k]))
+    ]
+    ssims = _ssim_means(pairs, circle).reshape(len(a), 4)
+    values: dict[str, float] = {}
+    k = 0
+    for colour, norm in _GROUPS:
+        n = len(_PLANES[colour])
+        rows = slice(k, k + n)
+        for key, v in direct.items():
+            values[f"{colour}/{norm}/{key}"] = float(np.mean(v[rows]))
+        acc = {"intensity/ssim": 0.0, "gradient/ssim": 0.0, "laplacian/ssim": 0.0}
+        for j in range(k, k + n):  # the plane-by-plane sums of the per-seed reference, in its order
+            acc["intensity/ssim"] += 1.0 / n * float(ssims[j, 0])
+            acc["gradient/ssim"] += 0.5 / n * float(ssims[j, 1])
+            acc["gradient/ssim"] += 0.5 / n * float(ssims[j, 2])
+            acc["laplacian/ssim"] += 1.0 / n * float(ssims[j, 3])
+        values.update({f"{colour}/{norm}/{key}": v for key, v in acc.items()})
+        k += n
+    return np.array([values[name] for name in COMBINATIONS], dtype=np.float64)

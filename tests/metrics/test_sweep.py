@@ -44,6 +44,62 @@ def test_the_paper_pair_is_the_score_itself(seed, smooth):
     assert v[COMBINATIONS.index("grey/minmax/intensity/psnr")] == ref.psnr
 
 
+def _reference_values(alpha_crop, beta_crop, circle, smooth):
+    """The sweep's values plane by plane and comparison by comparison with metrics.similarity's own
+    per-patch functions (the implementation before the planes were stacked; SSIMs one map at a time)."""
+    from scipy.ndimage import gaussian_filter
+
+    from metrics.patches import normalise
+    from metrics.seed_scores import SMOOTH_TRUNCATE
+    from metrics.similarity import gradient, gradient_mse, laplacian, psnr
+
+    def channels(crop, colour):
+        return (
+            [luma(crop)] if colour == "grey" else [crop[..., k].astype(np.float64) / 255.0 for k in range(3)]
+        )
+
+    def sm(x):
+        return gaussian_filter(x, smooth, mode="nearest", truncate=SMOOTH_TRUNCATE) if smooth > 0 else x
+
+    out = {}
+    for colour in ("grey", "rgb"):
+        for norm in ("minmax", "none"):
+            acc: dict[str, list[float]] = {}
+            for a, b in zip(channels(alpha_crop, colour), channels(beta_crop, colour)):
+                if norm == "minmax":
+                    a, b = normalise(a, circle), normalise(b, circle)
+                sa, sb = sm(a), sm(b)
+                (ay, ax), (by, bx) = gradient(sa), gradient(sb)
+                la, lb = laplacian(sa), laplacian(sb)
+                for key, v in (
+                    ("intensity/mse", float(((a - b) ** 2)[circle].mean())),
+                    ("intensity/psnr", psnr(a, b, circle)),
+                    ("gradient/mse", gradient_mse(sa, sb, circle)),
+                    ("laplacian/mse", float(((la - lb) ** 2)[circle].mean())),
+                    ("intensity/ssim", ssim_map(a, b)[circle].mean() if np.ptp([a, b]) else 1.0),
+                    (
+                        "gradient/ssim",
+                        0.5 * ssim_map(ay, by)[circle].mean() + 0.5 * ssim_map(ax, bx)[circle].mean(),
+                    ),
+                    ("laplacian/ssim", ssim_map(la, lb)[circle].mean() if np.ptp([la, lb]) else 1.0),
+                ):
+                    acc.setdefault(key, []).append(float(v))
+            out.update({f"{colour}/{norm}/{k}": float(np.mean(v)) for k, v in acc.items()})
+    return np.array([out[c] for c in COMBINATIONS])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+@pytest.mark.parametrize("smooth", [0.0, 1.0, 2.0])
+def test_the_stacked_planes_give_the_per_plane_values(seed, smooth):
+    """All 8 planes of a seed are filtered as one stack; every combination is the per-plane value."""
+    _, _, alpha, window, circle = _pair(seed, radius=4.0 + seed)
+    got = combination_values(alpha, window.rgb, circle, smooth)
+    want = _reference_values(alpha, window.rgb, circle, smooth)
+    assert np.allclose(got, want, rtol=1e-12, atol=1e-12), [
+        (c, g, w) for c, g, w in zip(COMBINATIONS, got, want) if not np.isclose(g, w, rtol=1e-12, atol=1e-12)
+    ]
+
+
 def test_other_combinations_match_naive_references():
     _, _, alpha, window, circle = _pair(3)
     v = dict(zip(COMBINATIONS, combination_values(alpha, window.rgb, circle, 0.0)))
