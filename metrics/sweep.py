@@ -41,7 +41,6 @@ from metrics.similarity import (
     SSIM_K2,
     SSIM_SIGMA,
     SSIM_TRUNCATE,
-    _data_range,
 )
 
 COLOURS = ("grey", "rgb")

@@ -386,6 +386,15 @@ class FrameSettings(Protocol):
 # ------------------------------------------------------------------ the frames of a panicle
 
 
+def weights_digest(model: str | None) -> str:
+    """SHA-256 of the learned segmenter's weights file (``model``, None = the shipped one); ``missing``
+    where there is none (loading it then fails with its own message)."""
+    from reconstruct.segment.config import shipped_weights
+
+    path = Path(model) if model is not None else shipped_weights()
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else "missing"
+
+
 def frames_key(config: FrameSettings, *, monocular: bool = False, objects: bool = False) -> str:
     """Short hash of the settings a frame cloud depends on (stereo, segmentation; for a ``monocular``
     capture the pairing too; whether ``objects`` masks cut the background), naming its cache folder.
@@ -402,6 +411,8 @@ def frames_key(config: FrameSettings, *, monocular: bool = False, objects: bool 
         settings["monocular"] = config_dict(config.monocular)
     if objects:
         settings["object_masks"] = True
+    if config.segment.segmenter == "learned":  # the weights are an input: a retrained file is another key
+        settings["segmenter_weights"] = weights_digest(config.segment.model)
     text = json.dumps(settings, sort_keys=True, default=str)
     return hashlib.sha1(text.encode()).hexdigest()[:12]
 

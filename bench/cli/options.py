@@ -29,8 +29,17 @@ def variants(names: list[str] | None) -> list[str]:
 def pipeline_base(args: argparse.Namespace) -> PipelineConfig:
     """The pipeline config that ``--own-segmentation``, ``--depth-dir`` and ``--disparity-dir`` ask for."""
     base = PipelineConfig()
-    if getattr(args, "own_segmentation", False):
-        base = replace(base, segment=SegmentConfig(use_dataset_masks=False))
+    model = getattr(args, "segmenter_model", None)
+    if model is not None and not Path(model).is_file():
+        raise InputError(f"{model}: --segmenter-model is not a file")
+    base = replace(
+        base,
+        segment=SegmentConfig(
+            use_dataset_masks=not getattr(args, "own_segmentation", False),
+            segmenter=getattr(args, "segmenter", "classical") or "classical",
+            model=model,
+        ),
+    )
     if getattr(args, "depth_dir", None):
         d = folder_option(args.depth_dir, "--depth-dir")
         base = replace(base, depth_dir=d, fit_depth_range=False)

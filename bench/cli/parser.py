@@ -25,6 +25,7 @@ COMMANDS = {
     "check": "bench.cli.check",
     "compare": "bench.cli.compare",
     "import": "bench.cli.import_data",
+    "train-segmenter": "bench.cli.train_segmenter",
     "demo": "bench.cli.demo",
 }
 """Command name -> the module whose ``run(args) -> int`` carries it out (imported by name when it runs).
@@ -94,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_check,
         add_compare,
         add_import,
+        add_train_segmenter,
         add_demo,
     ):
         add(sub)
@@ -503,6 +505,29 @@ def add_import_coco(im_sub) -> None:
     )
 
 
+def add_train_segmenter(sub) -> None:
+    """Add ``panicle train-segmenter`` to ``sub`` (the parent parser's sub-parsers)."""
+    t = sub.add_parser(
+        "train-segmenter",
+        help="train the learned seed segmenter on synthetic frames and their masks",
+        description="Train the learned seed segmenter (reconstruct.segment.learned) on every frame with "
+        "a masks/ file of the datasets (panicle synth, flash and ambient light), with augmented crops. "
+        "Writes MODEL and MODEL.json; MODEL.ckpt holds a checkpoint meanwhile, and a run started again "
+        "with the same settings and data continues from it.",
+    )
+    t.add_argument("datasets", nargs="+", metavar="DATASET", help="dataset folders with masks/")
+    t.add_argument("--out", required=True, metavar="MODEL", help="weights file to write (e.g. seednet.pt)")
+    t.add_argument("--steps", type=COUNT, default=None, metavar="N", help="optimiser steps (default 3000)")
+    t.add_argument("--batch", type=COUNT, default=None, metavar="N", help="crops per step (default 12)")
+    t.add_argument("--crop", type=COUNT, default=None, metavar="PX", help="crop side, pixels (default 96)")
+    t.add_argument("--width", type=COUNT, default=None, metavar="C", help="network width (default 8)")
+    t.add_argument("--seed", type=SEED, default=None, metavar="S", help="seed (default 0)")
+    t.add_argument("--threads", type=COUNT, default=None, metavar="N", help="torch threads (default 2)")
+    t.add_argument(
+        "--frame-every", type=COUNT, default=None, metavar="N", help="every n-th frame (default 1)"
+    )
+
+
 def add_demo(sub) -> None:
     """Add ``panicle demo`` to ``sub`` (the parent parser's sub-parsers)."""
     d = sub.add_parser(
@@ -539,6 +564,16 @@ def add_dataset_args(p: argparse.ArgumentParser) -> None:
         "--own-segmentation",
         action="store_true",
         help="ignore the dataset's masks/ and use the built-in segmenter",
+    )
+    p.add_argument(
+        "--segmenter",
+        choices=("classical", "learned"),
+        default="classical",
+        help="the built-in segmenter (with --own-segmentation, or where a dataset has no masks/): "
+        "classical (default) or learned (the shipped network)",
+    )
+    p.add_argument(
+        "--segmenter-model", metavar="FILE", help="weights of the learned segmenter (default: shipped)"
     )
 
 

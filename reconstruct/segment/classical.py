@@ -1,11 +1,6 @@
-"""Seed instance segmentation of the left images.
+"""The classical seed segmenter (:func:`segment_seeds`), the default built-in one.
 
-The paper segments seeds with a trained CenterMask network.  Here a dataset
-may ship its own instance masks (``masks/<id>.png`` + ``scores/<id>.json``,
-from any network); :func:`frame_instances` uses them when present and falls
-back to the built-in classical segmenter :func:`segment_seeds` otherwise.
-
-The classical segmenter relies on what a flash stereo rig sees: a black
+It relies on what a flash stereo rig sees: a black
 background, and seeds as bright convex domes (the flash sits at the camera,
 so a seed's rim, turned away from it, is darker than its centre) separated by
 dark crevices.
@@ -33,117 +28,14 @@ measures them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import NamedTuple
-
 import cv2
 import numpy as np
 from scipy import ndimage as ndi
 from skimage.feature import peak_local_max
 from skimage.segmentation import watershed
 
-from reconstruct.check import DatasetError, InputError
-from reconstruct.io import Panicle
-
-# ------------------------------------------------------------------ config
-
-
-@dataclass(frozen=True)
-class SegmentConfig:
-    """Parameters of the classical seed segmenter (all lengths scale with the seed radius)."""
-
-    use_dataset_masks: bool = True
-    """:func:`frame_instances` reads ``masks/<id>.png`` (+ scores) when the dataset has it;
-    False always runs the built-in segmenter."""
-    seed_radius_px: float | None = None
-    """Expected image radius of a full seed, pixels; None estimates it per image
-    (:func:`estimate_seed_radius`)."""
-    radius_search_px: tuple[int, int] = (2, 16)
-    """Opening-disc radii (pixels) searched by the granulometry when estimating the radius."""
-    granulometry_to_radius: float = 1.3
-    """Seed radius / granulometry peak radius.  A grey opening removes a dome
-    before the disc reaches the dome's outline, so the peak radius is smaller
-    than the seed's; the ratio was measured on the synthetic tiers
-    (``docs/notes/segment.md``)."""
-    background_level: int = 25
-    """Foreground: max over RGB >= this grey level (the flash background is black,
-    sensor noise stays below ~10)."""
-    green_ratio_max: float = 0.05
-    """Pixels with ``(G - R) / max(RGB)`` above this are stem or branch, not seed."""
-    chroma_min: float = 0.04
-    """Pixels with ``(max - min) / max`` of RGB below this are grey (label, highlights) and not seed."""
-    smooth_frac: float = 0.2
-    """Gaussian sigma of the brightness smoothing, as a fraction of the seed radius."""
-    core_rel: float = 0.7
-    """A pixel is seed core when at least this fraction of the smoothed local
-    maximum brightness within one seed diameter (crevices fall below)."""
-    brightness_weight: float = 1.0
-    """Weight of the relative brightness against the distance transform (in radii) in the
-    watershed elevation."""
-    peak_distance_frac: float = 0.4
-    """Minimum distance between two seed markers, as a fraction of the seed radius."""
-    min_area_frac: float = 0.15
-    """Instances smaller than this fraction of ``pi r**2`` are dropped."""
-    max_area_frac: float = 3.0
-    """Instances larger than this fraction of ``pi r**2`` are dropped (label, merged clumps)."""
-    expected_area_frac: float = 0.75
-    """Typical core area of a full seed, as a fraction of ``pi r**2`` (score peak)."""
-    min_score: float = 0.0
-    """Instances scoring below this are dropped."""
-
-    def __post_init__(self) -> None:
-        """Refuse values the segmenter cannot use (:class:`InputError`, one line naming the field)."""
-        if self.seed_radius_px is not None and not self.seed_radius_px > 0:
-            raise InputError(f"SegmentConfig.seed_radius_px must be > 0 or None; got {self.seed_radius_px}")
-        lo, hi = self.radius_search_px
-        if not 1 <= lo < hi:
-            raise InputError(
-                "SegmentConfig.radius_search_px must be (lo, hi) with 1 <= lo < hi; "
-                f"got {self.radius_search_px}"
-            )
-        if not 0 < self.core_rel < 1:
-            raise InputError(f"SegmentConfig.core_rel must be in (0, 1); got {self.core_rel}")
-        if not 0 <= self.min_area_frac < self.max_area_frac:
-            raise InputError(
-                "SegmentConfig needs 0 <= min_area_frac < max_area_frac; "
-                f"got {self.min_area_frac}, {self.max_area_frac}"
-            )
-        if not 0 <= self.min_score <= 1:
-            raise InputError(f"SegmentConfig.min_score must be in [0, 1]; got {self.min_score}")
-
-
-class Segmentation(NamedTuple):
-    """Seed instances of one image."""
-
-    mask: np.ndarray
-    """(h, w) int32 instance ids, 0 = background; ids are 1..n, contiguous."""
-    scores: dict[int, float]
-    """Instance id -> confidence in [0, 1], one entry per id in ``mask``."""
-
-
-def scores_at(instance: np.ndarray, scores: dict[int, float] | None) -> np.ndarray:
-    """(n,) float64 confidence of each point's seed instance.
-
-    instance : (n,) int instance ids, 0 (or below) = not a seed.
-    scores : instance id -> confidence; None gives every instance 1.0.
-
-    A point off the seeds scores 0, and so does one whose instance is missing from ``scores``.  The
-    lookup is one ``searchsorted`` of the points' ids in the sorted ids of ``scores``.
-    """
-    inst = np.asarray(instance).astype(np.int64, copy=False)
-    if scores is None:
-        return np.where(inst > 0, 1.0, 0.0)
-    keys = np.fromiter((int(k) for k in scores), np.int64, len(scores))
-    vals = np.fromiter((float(v) for v in scores.values()), np.float64, len(scores))
-    order = np.argsort(keys)
-    keys, vals = keys[order], vals[order]
-    out = np.zeros(len(inst))
-    if len(keys):
-        pos = np.clip(np.searchsorted(keys, inst), 0, len(keys) - 1)
-        hit = (keys[pos] == inst) & (inst > 0)
-        out[hit] = vals[pos[hit]]
-    return out
-
+from reconstruct.check import InputError
+from reconstruct.segment.config import Segmentation, SegmentConfig
 
 # ------------------------------------------------------------------ helpers
 
@@ -365,36 +257,3 @@ def segment_seeds(image_rgb: np.ndarray, config: SegmentConfig | None = None) ->
         labels = _relabel(labels, keep)
         scores = {j + 1: scores[int(i)] for j, i in enumerate(keep)}
     return Segmentation(labels.astype(np.int32, copy=False), scores)
-
-
-def frame_instances(panicle: Panicle, frame_id: str, config: SegmentConfig | None = None) -> Segmentation:
-    """Seed instances of one frame's left image.
-
-    Uses the dataset's ``masks/<frame_id>.png`` and ``scores/<frame_id>.json``
-    (every instance 1.0 without a scores file) when the mask exists and
-    ``config.use_dataset_masks``; otherwise runs :func:`segment_seeds` on the left image.
-
-    panicle : the panicle whose frame it is.
-    Returns a :class:`Segmentation` (mask (h, w) int32, scores id -> [0, 1]).
-    Dataset ids are kept as they are (not renumbered); a dataset mask whose ids do not fit int32, or
-    whose scores file lacks one of them, raises :class:`~reconstruct.check.DatasetError` naming the file.
-    """
-    config = config or SegmentConfig()
-    if config.use_dataset_masks and panicle.mask_path(frame_id).is_file():
-        mask = panicle.load_mask(frame_id)
-        if mask.size and mask.max() > np.iinfo(np.int32).max:
-            raise DatasetError(
-                f"{panicle.mask_path(frame_id)}: instance id {int(mask.max())} does not fit int32"
-            )
-        scores = panicle.load_scores(frame_id)
-        ids = np.unique(mask)
-        missing = [int(i) for i in ids if i != 0 and int(i) not in scores]
-        if missing:
-            raise DatasetError(
-                f"{panicle.scores_path(frame_id)}: no confidence for instance {missing[0]} "
-                f"of {panicle.mask_path(frame_id)}"
-                + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else "")
-            )
-        present = {int(i) for i in ids if i != 0}
-        return Segmentation(mask.astype(np.int32), {k: float(v) for k, v in scores.items() if k in present})
-    return segment_seeds(panicle.load_left(frame_id), config)
