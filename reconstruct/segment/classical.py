@@ -35,7 +35,7 @@ from skimage.feature import peak_local_max
 from skimage.segmentation import watershed
 
 from reconstruct.check import InputError
-from reconstruct.segment.config import Segmentation, SegmentConfig
+from reconstruct.segment.config import Segmentation, SegmentConfig, relabel
 
 # ------------------------------------------------------------------ helpers
 
@@ -103,13 +103,6 @@ def estimate_seed_radius(image: np.ndarray, config: SegmentConfig | None = None)
     den = a - 2 * b + c
     offset = 0.5 * (a - c) / den if den < 0 else 0.0
     return float(config.granulometry_to_radius * (centres[j] + np.clip(offset, -0.5, 0.5)))
-
-
-def _relabel(labels: np.ndarray, keep: np.ndarray) -> np.ndarray:
-    """Keep the listed ids of ``labels`` and number them 1..n in order; int32."""
-    lut = np.zeros(int(labels.max()) + 1 if labels.size else 1, dtype=np.int32)
-    lut[np.asarray(keep, dtype=np.int64)] = np.arange(1, len(keep) + 1, dtype=np.int32)
-    return lut[labels]
 
 
 def instance_scores(
@@ -250,10 +243,10 @@ def segment_seeds(image_rgb: np.ndarray, config: SegmentConfig | None = None) ->
     ids, areas = np.unique(labels[labels > 0], return_counts=True)
     full = np.pi * r * r
     ok = (areas >= config.min_area_frac * full) & (areas <= config.max_area_frac * full)
-    labels = _relabel(labels, ids[ok])
+    labels = relabel(labels, ids[ok])
     scores = instance_scores(labels, V, r, expected_area_frac=config.expected_area_frac)
     if config.min_score > 0:
         keep = np.array([i for i in sorted(scores) if scores[i] >= config.min_score], dtype=np.int64)
-        labels = _relabel(labels, keep)
+        labels = relabel(labels, keep)
         scores = {j + 1: scores[int(i)] for j, i in enumerate(keep)}
     return Segmentation(labels.astype(np.int32, copy=False), scores)

@@ -105,6 +105,13 @@ class Segmentation(NamedTuple):
     """Instance id -> confidence in [0, 1], one entry per id in ``mask``."""
 
 
+def relabel(labels: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Keep the listed ids of ``labels`` and number them 1..n in order; int32."""
+    lut = np.zeros(int(labels.max()) + 1 if labels.size else 1, dtype=np.int32)
+    lut[np.asarray(keep, dtype=np.int64)] = np.arange(1, len(keep) + 1, dtype=np.int32)
+    return lut[labels]
+
+
 def scores_at(instance: np.ndarray, scores: dict[int, float] | None) -> np.ndarray:
     """(n,) float64 confidence of each point's seed instance.
 

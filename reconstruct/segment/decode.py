@@ -26,7 +26,7 @@ from skimage.feature import peak_local_max
 from skimage.segmentation import watershed
 
 from reconstruct.check import InputError
-from reconstruct.segment.config import Segmentation
+from reconstruct.segment.config import Segmentation, relabel
 
 
 @dataclass(frozen=True)
@@ -143,8 +143,5 @@ def decode_instances(
         for k, m in zip(keep, mean_fg)
     }
     keep = np.array([k for k in keep if conf[int(k)] >= cfg.min_score], dtype=np.int64)
-    remap = np.zeros(n + 1, dtype=np.int32)
-    remap[keep] = np.arange(1, len(keep) + 1, dtype=np.int32)
-    out = remap[labels]
-    scores = {int(remap[k]): conf[int(k)] for k in keep}
-    return Segmentation(out.astype(np.int32, copy=False), scores)
+    scores = {j + 1: conf[int(k)] for j, k in enumerate(keep)}
+    return Segmentation(relabel(labels, keep), scores)
