@@ -24,8 +24,8 @@ class ReportConfig:
     max_cloud_points: int = 80_000
     """Points drawn in the cloud picture (a seeded random subset above this)."""
     viewer_points: int = 40_000
-    """Points per variant's cloud in the 3D viewer (a seeded random subset above this): five variants
-    come to about 2.4 MB of page."""
+    """Points per variant's cloud in the 3D viewer (a seeded random subset above this); each takes 9
+    bytes before base64, so this bounds the page's size (the demo's is in ``docs/notes/report.md``)."""
     render_patches: bool = True
     """Re-render the saved cloud.ply for the rendered seed patches (else photo patches only)."""
 

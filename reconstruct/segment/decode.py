@@ -43,8 +43,7 @@ class DecodeConfig:
     """Two seed centres are at least this far apart (``peak_local_max``'s ``min_distance``)."""
     min_area_px: int = 30
     """Instances smaller than this are dropped: slivers of seeds hidden behind others, which the network
-    finds badly (a full seed is about 130 px on the synthetic tiers). Chosen with :attr:`min_score` on
-    training frames (``docs/notes/segment.md``)."""
+    finds badly. Chosen with :attr:`min_score` on training frames (``docs/notes/segment.md``)."""
     min_score: float = 0.55
     """Instances whose confidence is below this are dropped."""
 
