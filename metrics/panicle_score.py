@@ -8,7 +8,7 @@ for each seed k the photo patch
 α_ik is cut from ``left/<frame>.png`` and the render patch β_ik from the cloud
 rendered into the same camera (only the patch windows are rendered); both are
 grayscale and min/max normalised (:mod:`metrics.patches`); then
-(:func:`metrics.seed_scores.score_seed`, measures from :mod:`metrics.similarity`)
+(:func:`metrics.seed_scores.score_seeds`, all seeds at once; measures from :mod:`metrics.similarity`)
 
 * ``mse_ik  = gradient_mse(α, β, circle)``   (mean |∇α - ∇β|² over the circle),
 * ``ssim_ik = laplacian_ssim(α, β, circle)`` (SSIM of the Laplacians, averaged over the circle),
@@ -26,8 +26,8 @@ by re-projecting its own stereo points; reported beside the plain scores.
 
 :func:`score_panicle` reads as its steps: check and prepare the inputs; per frame, load
 the mask, scores and photo (the next frame in a background thread), sample the seeds,
-render their patch windows and score each seed (:mod:`metrics.seed_scores`); assemble the
-per-seed table; summarise it into a :class:`PanicleScore`.
+render their patch windows and cut their photo crops; score the seeds in batches, all at once
+(:mod:`metrics.seed_scores`) into the per-seed table; summarise it into a :class:`PanicleScore`.
 """
 
 from __future__ import annotations
@@ -35,7 +35,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import logging
-import math
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -56,7 +55,7 @@ from metrics.render import (
     prepare_cloud,
 )
 from metrics.sampler import SamplerConfig, sample_seeds
-from metrics.seed_scores import PatchSample, patch_windows, score_seed
+from metrics.seed_scores import PatchSample, SeedColumns, patch_windows, photo_crops, score_seeds
 from reconstruct.check import InputError, check_labels, shape_text
 from reconstruct.io.cloud import Tracks
 
@@ -210,9 +209,6 @@ MIN_COVERAGE = 0.5
 score that counts as covering the photos (:attr:`PanicleScore.low_coverage`).  A reconstruction's
 own cloud covers most of its seeds' circles; one that covers less than half renders mostly
 background, which the αβ-fit can match better than a real, slightly misplaced cloud."""
-
-_NO_LOVO = (math.nan, math.nan, math.nan, math.nan)
-"""The ``lovo_*`` cells of a seed row when leave-one-view-out was not requested."""
 
 
 def _panicle_name(panicle: Any) -> str:
@@ -399,29 +395,75 @@ def _loaded_frames(
         yield loaded
 
 
-def _frame_rows(
-    i: int,
-    fid: str,
-    seeds: list[PatchSample],
-    photo: np.ndarray,
-    windows: list[Render],
-    lovo_windows: list[Render] | None,
-    smooth_sigma_px: float,
-    on_seed: SeedHook | None = None,
-) -> list[tuple]:
-    """One row per seed of frame i, in :data:`SEED_COLUMNS` order (plain scores, then leave-one-view-out)."""
-    rows = []
-    for j, s in enumerate(seeds):
-        if on_seed is not None:
-            on_seed(i, s, photo, windows[j], None if lovo_windows is None else lovo_windows[j])
-        plain = score_seed(photo, windows[j], s, smooth_sigma_px)
-        if lovo_windows is not None:
-            lm, ls, lp, lr, _ = score_seed(photo, lovo_windows[j], s, smooth_sigma_px)
-        else:
-            lm, ls, lp, lr = _NO_LOVO
-        ident = (i, fid, s.instance, s.u, s.v, s.radius_px, plain.coverage)
-        rows.append(ident + (plain.mse, plain.ssim, plain.psnr, plain.rel_mse, lm, ls, lp, lr))
-    return rows
+SCORE_BATCH = 4096
+"""Most seeds scored in one batch (:func:`metrics.seed_scores.score_seeds`): bounds the memory of the
+stacked patches while keeping each stack large enough to amortise numpy's per-call cost."""
+
+
+class _SeedBatch:
+    """The sampled seeds of the frames seen so far, scored in batches into the seed table's columns.
+
+    ``add`` takes one frame's seeds with their photo crops and render windows (and the
+    leave-one-view-out windows, or None); every :data:`SCORE_BATCH` seeds, and at ``columns``,
+    the pending seeds are scored all at once.
+    """
+
+    def __init__(self, smooth_sigma_px: float, lovo: bool):
+        self.smooth = smooth_sigma_px
+        self.lovo = lovo
+        self.ident: list[tuple] = []
+        self.scores: list[np.ndarray] = []
+        self._pending: list[tuple] = []
+
+    def add(self, i: int, fid: str, seeds: list[PatchSample], crops, windows, lovo_windows) -> None:
+        for j, s in enumerate(seeds):
+            self.ident.append((i, fid, s.instance, s.u, s.v, s.radius_px))
+            self._pending.append(
+                (crops[j], s.radius_px, windows[j], None if lovo_windows is None else lovo_windows[j])
+            )
+        if len(self._pending) >= SCORE_BATCH:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._pending:
+            return
+        crops, radii, windows, lovo = zip(*self._pending)
+        sets = [windows, lovo] if self.lovo else [windows]
+        cols = score_seeds(crops, radii, sets, self.smooth)
+        plain = cols[0]
+        lv = (
+            cols[1] if self.lovo else SeedColumns(*(np.full(len(crops), np.nan) for _ in SeedColumns._fields))
+        )
+        self.scores.append(
+            np.stack(
+                [
+                    plain.coverage,
+                    plain.mse,
+                    plain.ssim,
+                    plain.psnr,
+                    plain.rel_mse,
+                    lv.mse,
+                    lv.ssim,
+                    lv.psnr,
+                    lv.rel_mse,
+                ],
+                axis=1,
+            )
+        )
+        self._pending = []
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The per-seed columns of :attr:`PanicleScore.seeds` (:data:`SEED_COLUMNS`), empty when no seed."""
+        self._flush()
+        ident = list(zip(*self.ident)) if self.ident else [[] for _ in range(6)]
+        scores = np.concatenate(self.scores) if self.scores else np.zeros((0, 9))
+        return {
+            "image": np.asarray(ident[0], dtype=np.int64),
+            "frame_id": np.asarray(ident[1], dtype=str),
+            "seed": np.asarray(ident[2], dtype=np.int64),
+            **{c: np.asarray(v, dtype=np.float64) for c, v in zip(SEED_COLUMNS[3:6], ident[3:6])},
+            **{c: scores[:, k].copy() for k, c in enumerate(SEED_COLUMNS[6:])},
+        }
 
 
 def _score_frames(
@@ -432,12 +474,12 @@ def _score_frames(
     renderer: Renderer,
     config: ScoreConfig,
     on_seed: SeedHook | None = None,
-) -> list[tuple]:
-    """The seed rows of every frame, in frame order (frames without a sampled seed add none)."""
+) -> dict[str, np.ndarray]:
+    """The seed table of every frame, in frame order (frames without a sampled seed add no row)."""
     calib = panicle.calib
     camera = (calib.K_left, int(calib.width), int(calib.height))
     load = functools.partial(_load_frame, panicle, frame_ids, config.sampler)
-    rows: list[tuple] = []
+    batch = _SeedBatch(config.smooth_sigma_px, config.leave_one_view_out)
     prefetch = config.prefetch and len(frame_ids) > 1
     with renderer.threads(config.torch_threads), _prefetch_pool(prefetch) as pool:
         for i, (seeds, photo) in enumerate(_loaded_frames(load, len(frame_ids), pool)):
@@ -452,10 +494,11 @@ def _score_frames(
                 if config.leave_one_view_out
                 else None
             )
-            rows.extend(
-                _frame_rows(i, frame_ids[i], seeds, photo, windows, lovo, config.smooth_sigma_px, on_seed)
-            )
-    return rows
+            if on_seed is not None:
+                for j, s in enumerate(seeds):
+                    on_seed(i, s, photo, windows[j], None if lovo is None else lovo[j])
+            batch.add(i, frame_ids[i], seeds, photo_crops(photo, seeds), windows, lovo)
+    return batch.columns()
 
 
 # ---------------------------------------------------------------- step 3: the seed table and its summary
@@ -478,17 +521,6 @@ def _no_seed_error(panicle: Any, n_images: int, sampler: SamplerConfig | Feature
         f"(confidence >= {sampler.min_confidence}, centroid within {sampler.band_frac:.0%} of the width "
         f"from the centre line, patch of +{CONTEXT_PX} px inside the image)"
     )
-
-
-def _seed_table(rows: list[tuple]) -> dict[str, np.ndarray]:
-    """The per-seed columns of :attr:`PanicleScore.seeds` from rows in :data:`SEED_COLUMNS` order."""
-    cols = dict(zip(SEED_COLUMNS, (list(c) for c in zip(*rows))))
-    return {
-        "image": np.asarray(cols["image"], dtype=np.int64),
-        "frame_id": np.asarray(cols["frame_id"], dtype=str),
-        "seed": np.asarray(cols["seed"], dtype=np.int64),
-        **{c: np.asarray(cols[c], dtype=np.float64) for c in SEED_COLUMNS[3:]},
-    }
 
 
 def _finite_mean(values: np.ndarray) -> float:
@@ -560,10 +592,10 @@ def score_panicle(
     cloud, P = _prepare_inputs(points, colors, frame_ids_of_points, panicle, poses, config)
     renderer = get_renderer(config.renderer, point_size=config.point_size, device=config.device)
     frame_ids = _frame_ids(panicle)
-    rows = _score_frames(panicle, frame_ids, cloud, P, renderer, config, on_seed)
-    if not rows:
+    seeds = _score_frames(panicle, frame_ids, cloud, P, renderer, config, on_seed)
+    if not seeds["image"].size:
         raise _no_seed_error(panicle, len(frame_ids), config.sampler)
-    result = _summarise(panicle, _seed_table(rows), renderer, config)
+    result = _summarise(panicle, seeds, renderer, config)
     log.info(
         "%s: ab_mse %.4g ab_ssim %.4g over %d seeds in %d images (%s, point size %d)",
         result.panicle_id, result.ab_mse, result.ab_ssim, result.n_seeds, result.n_images,

@@ -107,15 +107,11 @@ def normalise(gray: np.ndarray, circle: np.ndarray) -> np.ndarray:
     return (gray - lo) / (hi - lo)
 
 
-def cut_patch(image, centre, radius: float) -> Patch:
-    """Cut, grayscale and normalise the patch of a seed.
+def cut_crop(image, centre, radius: float) -> tuple[np.ndarray, tuple[int, int]]:
+    """The raw square crop of a seed's patch (no grey conversion) and its origin (column, row).
 
-    Parameters
-    ----------
-    image : (h, w, 3) uint8 RGB (photo or render; black = empty render pixel), or (h, w) uint8.
-    centre : (u, v) sub-pixel seed centre (OpenCV pixel coordinates).
-    radius : circle radius in pixels, > 0.
-
+    image : (h, w, 3) or (h, w) uint8; centre : (u, v) sub-pixel seed centre; radius : px, > 0.
+    The crop is a view of ``image``, (2s + 1, 2s + 1[, 3]) with s = :func:`half_size`.
     Raises InputError when the square leaves the image (the sampler skips such seeds).
     """
     if not (radius > 0 and math.isfinite(radius)):
@@ -129,8 +125,22 @@ def cut_patch(image, centre, radius: float) -> Patch:
         )
     x, y = centre_pixel(centre)
     s = half_size(radius)
-    crop = img[y - s : y + s + 1, x - s : x + s + 1]
-    return patch_from_crop(crop, radius, (x - s, y - s))
+    return img[y - s : y + s + 1, x - s : x + s + 1], (x - s, y - s)
+
+
+def cut_patch(image, centre, radius: float) -> Patch:
+    """Cut, grayscale and normalise the patch of a seed.
+
+    Parameters
+    ----------
+    image : (h, w, 3) uint8 RGB (photo or render; black = empty render pixel), or (h, w) uint8.
+    centre : (u, v) sub-pixel seed centre (OpenCV pixel coordinates).
+    radius : circle radius in pixels, > 0.
+
+    Raises InputError when the square leaves the image (the sampler skips such seeds).
+    """
+    crop, origin = cut_crop(image, centre, radius)
+    return patch_from_crop(crop, radius, origin)
 
 
 def patch_from_crop(crop, radius: float, origin: tuple[int, int] = (0, 0)) -> Patch:
@@ -142,3 +152,24 @@ def patch_from_crop(crop, radius: float, origin: tuple[int, int] = (0, 0)) -> Pa
             f"crop must be {shape_text(circle.shape)} for radius {radius}; got {shape_text(crop.shape[:2])}"
         )
     return Patch(normalise(luma(crop), circle), circle, (int(origin[0]), int(origin[1])))
+
+
+def luma_stack(crops) -> np.ndarray:
+    """(n, h, w) float64 :func:`luma` of an (n, h, w, 3) uint8 stack of RGB crops (the same arithmetic)."""
+    img = np.asarray(crops)
+    if img.dtype != np.uint8 or img.ndim != 4 or img.shape[3] != 3:
+        raise InputError(f"crops must be (n, h, w, 3) uint8; got {img.dtype} {shape_text(img.shape)}")
+    r, g, b = LUMA_601
+    f = img.astype(np.float64)
+    return (r * f[..., 0] + g * f[..., 1] + b * f[..., 2]) / 255.0
+
+
+def normalise_stack(gray: np.ndarray, circles: np.ndarray) -> np.ndarray:
+    """:func:`normalise` of every plane of an (n, h, w) stack with its own (n, h, w) circle (each
+    non-empty): the same affine map, all zeros where a circle is constant."""
+    lo = np.where(circles, gray, np.inf).min(axis=(1, 2))
+    hi = np.where(circles, gray, -np.inf).max(axis=(1, 2))
+    flat = hi <= lo
+    out = (gray - lo[:, None, None]) / np.where(flat, 1.0, hi - lo)[:, None, None]
+    out[flat] = 0.0
+    return out

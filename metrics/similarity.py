@@ -238,3 +238,144 @@ def psnr(alpha, beta, mask=None, *, data_range: float = 1.0) -> float:
     mse = float(((a - b) ** 2)[m].mean())
     floor = float(data_range) ** 2 * 10.0 ** (-PSNR_CAP_DB / 10.0)
     return float(10.0 * np.log10(float(data_range) ** 2 / max(mse, floor)))
+
+
+# ---------------------------------------------------------------- stacks of patches
+#
+# The same measures on a stack of n patches of one size, each with its own circle, in one
+# vectorised pass (what the score computes: every seed of a panicle at once).  Every operator
+# acts plane by plane with the arithmetic of the per-patch function above (scipy filters with
+# sigma 0 along the stack axis, numpy.gradient along the two image axes), so the filtered planes
+# are those of the per-patch functions to the bit; only the means over each circle are summed in
+# another order (a masked sum over the plane instead of the mean of the selected pixels), which
+# moves the results by rounding (tests: within 1e-12 of the per-patch functions).
+
+
+def _as_stack_pair(a, b, masks) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two (n, h, w) float64 stacks of one shape and their (n, h, w) bool masks, each selecting a pixel."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    m = np.asarray(masks)
+    if a.ndim != 3 or a.shape != b.shape or m.shape != a.shape or m.dtype != bool:
+        raise InputError(
+            "stacks must be two (n, h, w) float arrays and an (n, h, w) bool mask of one shape; "
+            f"got {shape_text(a.shape)}, {shape_text(b.shape)} and {m.dtype} {shape_text(m.shape)}"
+        )
+    if a.shape[0] and not m.any(axis=(1, 2)).all():
+        raise InputError(f"mask {int(np.flatnonzero(~m.any(axis=(1, 2)))[0])} of the stack selects no pixel")
+    return a, b, m
+
+
+def circle_means(values: np.ndarray, masks: np.ndarray) -> np.ndarray:
+    """(n,) mean of each plane of an (n, h, w) stack over its (n, h, w) bool mask (each non-empty)."""
+    return np.where(masks, values, 0.0).sum(axis=(1, 2)) / masks.sum(axis=(1, 2))
+
+
+def gradient_stack(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`gradient` of every plane of an (n, h, w) stack: ``(d/dy, d/dx)``, each (n, h, w)."""
+    gy, gx = np.gradient(np.asarray(stack, dtype=np.float64), axis=(1, 2))
+    return gy, gx
+
+
+def laplacian_stack(stack: np.ndarray) -> np.ndarray:
+    """:func:`laplacian` of every plane of an (n, h, w) stack.
+
+    scipy's ``ndimage.laplace`` adds the second differences along the rows to those along the
+    columns (``mode="nearest"``); the same two 1-D correlations along the stack's image axes.
+    """
+    stack = np.asarray(stack, dtype=np.float64)
+    out = ndimage.correlate1d(stack, [1.0, -2.0, 1.0], axis=1, mode="nearest")
+    out += ndimage.correlate1d(stack, [1.0, -2.0, 1.0], axis=2, mode="nearest")
+    return out
+
+
+def stack_ranges(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(n,) max - min over both planes of each pair of two (n, h, w) stacks (:func:`ssim_map`'s default)."""
+    return np.maximum(a.max(axis=(1, 2)), b.max(axis=(1, 2))) - np.minimum(
+        a.min(axis=(1, 2)), b.min(axis=(1, 2))
+    )
+
+
+def ssim_map_stack(a: np.ndarray, b: np.ndarray, data_ranges: np.ndarray) -> np.ndarray:
+    """:func:`ssim_map` of every pair of planes of two (n, h, w) stacks, with one data range per pair.
+
+    data_ranges : (n,) L of each pair's SSIM constants.  A pair with L = 0 gets a NaN map (the
+    per-patch callers give such pairs 1.0).  One Gaussian filtering of the (n, 5, h, w) stack of
+    moment images.
+    """
+    n = a.shape[0]
+    if a.shape[1] < 2 * SSIM_HALF_WINDOW + 1 or a.shape[2] < 2 * SSIM_HALF_WINDOW + 1:
+        raise InputError(
+            f"SSIM needs patches of at least {2 * SSIM_HALF_WINDOW + 1} pixels a side; "
+            f"got {shape_text(a.shape[1:])}"
+        )
+    moments = np.stack([a, b, a * a, b * b, a * b], axis=1)
+    f = ndimage.gaussian_filter(
+        moments, sigma=(0.0, 0.0, SSIM_SIGMA, SSIM_SIGMA), truncate=SSIM_TRUNCATE, mode="reflect"
+    )
+    ux, uy, uxx, uyy, uxy = (f[:, k] for k in range(5))
+    L = np.asarray(data_ranges, dtype=np.float64).reshape(n, 1, 1)
+    c1 = (SSIM_K1 * L) ** 2
+    c2 = (SSIM_K2 * L) ** 2
+    vx = uxx - ux * ux
+    vy = uyy - uy * uy
+    vxy = uxy - ux * uy
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return ((2 * ux * uy + c1) * (2 * vxy + c2)) / ((ux * ux + uy * uy + c1) * (vx + vy + c2))
+
+
+def gradient_mse_stack(alpha, beta, masks) -> np.ndarray:
+    """(n,) :func:`gradient_mse` of every pair of an (n, h, w) stack over its mask."""
+    a, b, m = _as_stack_pair(alpha, beta, masks)
+    ay, ax = gradient_stack(a)
+    by, bx = gradient_stack(b)
+    return circle_means((ax - bx) ** 2 + (ay - by) ** 2, m)
+
+
+def gradient_energy_stack(stack, masks) -> np.ndarray:
+    """(n,) :func:`gradient_energy` of every plane of an (n, h, w) stack over its mask."""
+    a, _, m = _as_stack_pair(stack, stack, masks)
+    gy, gx = gradient_stack(a)
+    return circle_means(gx * gx + gy * gy, m)
+
+
+def relative_gradient_mse_stack(alpha, beta, masks) -> np.ndarray:
+    """(n,) :func:`relative_gradient_mse` of every pair: the gradient MSE over α's gradient energy
+    (NaN where α is flat over its mask)."""
+    e = gradient_energy_stack(alpha, masks)
+    mse = gradient_mse_stack(alpha, beta, masks)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(e > 0, mse / np.where(e > 0, e, 1.0), np.nan)
+
+
+def laplacian_ssim_stack(alpha, beta, masks) -> np.ndarray:
+    """(n,) :func:`laplacian_ssim` of every pair of an (n, h, w) stack over its mask (restricted, as
+    there, to the pixels at least :data:`SSIM_HALF_WINDOW` px from the border; data range per pair:
+    max - min over both Laplacians; 1.0 where both are flat)."""
+    a, b, m = _as_stack_pair(alpha, beta, masks)
+    p = SSIM_HALF_WINDOW
+    sel = np.zeros_like(m)
+    sel[:, p:-p, p:-p] = m[:, p:-p, p:-p]
+    empty = ~sel.any(axis=(1, 2))
+    if empty.any():
+        raise InputError(
+            f"mask {int(np.flatnonzero(empty)[0])} of the stack has no pixel at least {p} px from the patch "
+            "border; add context around the circle"
+        )
+    la, lb = laplacian_stack(a), laplacian_stack(b)
+    L = stack_ranges(la, lb)
+    flat = L == 0
+    out = circle_means(ssim_map_stack(la, lb, np.where(flat, 1.0, L)), sel)
+    out[flat] = 1.0
+    return out
+
+
+def psnr_stack(alpha, beta, masks, *, data_range: float = 1.0) -> np.ndarray:
+    """(n,) :func:`psnr` (dB, capped at :data:`PSNR_CAP_DB`) of every pair of an (n, h, w) stack over
+    its mask."""
+    a, b, m = _as_stack_pair(alpha, beta, masks)
+    if not data_range > 0:
+        raise InputError(f"data_range must be > 0; got {data_range!r}")
+    mse = circle_means((a - b) ** 2, m)
+    floor = float(data_range) ** 2 * 10.0 ** (-PSNR_CAP_DB / 10.0)
+    return 10.0 * np.log10(float(data_range) ** 2 / np.maximum(mse, floor))

@@ -21,8 +21,9 @@ Definitions, on the circle's pixels (as :mod:`metrics.similarity`):
   the gradient and Laplacian representations only, as in the score.
 
 So ``grey/minmax/gradient/mse`` is the score's ``mse`` and ``grey/minmax/laplacian/ssim`` its
-``ssim``, to the last bit (tested).  Higher is better for SSIM and PSNR, lower for MSE
-(:data:`LOWER_IS_BETTER`).
+``ssim``: to the last bit of the per-patch functions of :mod:`metrics.similarity`, and within 1e-12
+of the score's batched values, which sum each circle's mean in another order (both tested).
+Higher is better for SSIM and PSNR, lower for MSE (:data:`LOWER_IS_BETTER`).
 """
 
 from __future__ import annotations
@@ -93,7 +94,8 @@ _GROUPS = tuple(itertools.product(COLOURS, NORMALISATIONS))
 
 def _circle_means(stack: np.ndarray, circle: np.ndarray) -> np.ndarray:
     """(n,) mean over the circle of each plane of a (n, s, s) stack, plane by plane: numpy sums a row of a
-    2-D array in another order than a 1-D array, and the paper's pair must be the score's to the bit."""
+    2-D array in another order than a 1-D array, and the paper's pair must be the per-patch functions'
+    to the bit."""
     return np.array([float(plane[circle].mean()) for plane in stack])
 
 

@@ -11,9 +11,10 @@ import pytest
 from metrics.patches import centre_pixel, circle_mask, half_size, luma
 from metrics.render import Render
 from metrics.sampler import SeedSample
-from metrics.seed_scores import score_seed
+from metrics.seed_scores import photo_crops, score_seeds
 from metrics.similarity import ssim_map
 from metrics.sweep import COMBINATIONS, PAPER, combination_values
+from tests.metrics.seed_reference import score_seed
 
 
 def _pair(seed: int, radius: float = 6.0):
@@ -38,10 +39,14 @@ def _pair(seed: int, radius: float = 6.0):
 def test_the_paper_pair_is_the_score_itself(seed, smooth):
     photo, s, alpha, window, circle = _pair(seed)
     v = combination_values(alpha, window.rgb, circle, smooth)
-    ref = score_seed(photo, window, s, smooth)
+    ref = score_seed(photo, window, s, smooth)  # the per-patch functions, seed by seed: to the bit
     assert v[COMBINATIONS.index(PAPER[0])] == ref.mse
     assert v[COMBINATIONS.index(PAPER[1])] == ref.ssim
     assert v[COMBINATIONS.index("grey/minmax/intensity/psnr")] == ref.psnr
+    (score,) = score_seeds(photo_crops(photo, [s]), [s.radius_px], [[window]], smooth)  # the score's batch
+    assert v[COMBINATIONS.index(PAPER[0])] == pytest.approx(score.mse[0], rel=1e-12)
+    assert v[COMBINATIONS.index(PAPER[1])] == pytest.approx(score.ssim[0], rel=1e-12)
+    assert v[COMBINATIONS.index("grey/minmax/intensity/psnr")] == pytest.approx(score.psnr[0], rel=1e-12)
 
 
 def _reference_values(alpha_crop, beta_crop, circle, smooth):
