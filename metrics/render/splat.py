@@ -14,8 +14,9 @@ it with a naive float64 loop and with OSMesa):
 * Decode colour and depth from the winning key.
 
 The cloud is kept in Morton order (coherent scatters) in blocks of :data:`SPLAT_BLOCK`
-points whose projected bounding boxes bound where they can land: a full render only
-fills, filters and decodes the bounding box of the cloud's projection, and
+points, gathered in groups of :data:`SPLAT_GROUP` blocks, whose bounding spheres bound where
+they can land (:func:`metrics.render.blocks.block_tree`, built once per cloud): a full render
+only fills, filters and decodes the bounding box of the cloud's projection, and
 :meth:`SplatRenderer.render_patches` only projects the blocks that can reach its windows.
 """
 
@@ -29,7 +30,15 @@ import numpy as np
 import torch
 
 from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, has_label, render_windows
-from metrics.render.blocks import BlockBounds, block_bounds, blocks_hitting, box_corners, morton_order
+from metrics.render.blocks import (
+    BlockBounds,
+    BlockTree,
+    block_positions,
+    block_tree,
+    blocks_reaching,
+    group_bounds,
+    morton_order,
+)
 from reconstruct.camera import invert
 from reconstruct.check import InputError
 
@@ -73,8 +82,14 @@ def torch_device(device: str) -> torch.device:
     return dev
 
 
-SPLAT_BLOCK = 256
-"""Points per culling block of the splat renderer (consecutive points in Morton order)."""
+SPLAT_BLOCK = 32
+"""Points per culling block of the splat renderer (consecutive points in Morton order).  Small
+blocks bound their points tightly (a seed's patch window is about a seed across, so a block of a
+few hundred points, about a whole seed, reached windows its points did not); the groups keep the
+per-view test cheap."""
+
+SPLAT_GROUP = 32
+"""Blocks per group of the splat renderer's culling tree (tested first in every view)."""
 
 _EMPTY_KEY = (1 << 63) - 1
 """Key of an empty pixel, the largest int64.
@@ -131,24 +146,37 @@ def _projection_box(
     return box, inside | straddle
 
 
+def _buffer_rect(boxes, k: int) -> tuple[int, int, int, int]:
+    """``(x0, y0, cols, rows)`` of the anchor grid that can reach any of the pixel boxes
+    ``(x0, x1, y0, y1)`` (inclusive): a point's anchor is its last covered pixel, so a box's anchors
+    span the box grown by k - 1 right and down."""
+    gx0, gy0 = min(b[0] for b in boxes), min(b[2] for b in boxes)
+    return gx0, gy0, max(b[1] for b in boxes) + k - gx0, max(b[3] for b in boxes) + k - gy0
+
+
 @dataclass(frozen=True, eq=False)
 class DeviceCloud:
     """Device copy of a cloud for the splat renderer (points in Morton order).
 
+    The points are stored block by block, so that culling gathers whole blocks (one index per
+    :data:`SPLAT_BLOCK` points): m = ceil(n / SPLAT_BLOCK) blocks, the last one padded with NaN
+    points, which no view draws.
+
     origin : (3,) float64, subtracted from the points before the float32 cast.
-    xyz : torch (3, n) float32, points - origin, in Morton order.
-    keys : torch (n,) int64 work buffer; its low 32 bits hold the original point index.
+    xyz : torch (3, m, SPLAT_BLOCK) float32, points - origin, in Morton order (NaN padding).
+    keys : torch (m, SPLAT_BLOCK) int64 work buffer; its low 32 bits hold the original point index.
     packed : torch (n + 1,) int32 RGBA bytes; slot 0 = empty (black), slot i + 1 = point i.
-    corners : (m, 8, 3) float64 corners of the bounding box of each block of :data:`SPLAT_BLOCK`
-        points (relative to ``origin``).
-    labels : torch (n,) int64 labels in Morton order, or None.
+    tree : bounding spheres of the blocks and of their groups (relative to ``origin``;
+        :func:`metrics.render.blocks.block_tree`).
+    labels : torch (m, SPLAT_BLOCK) int64 labels (or (m, SPLAT_BLOCK, w) bit words) in Morton order,
+        or None.
     """
 
     origin: np.ndarray
     xyz: Any
     keys: Any
     packed: Any
-    corners: np.ndarray
+    tree: BlockTree
     labels: Any
 
 
@@ -168,6 +196,7 @@ class SplatRenderer(Renderer):
     def __init__(self, point_size: int = 1, device: str = "cpu"):
         super().__init__(point_size)
         self.device = torch_device(device)
+        self._last = None  # the last windows' projection (see _projected)
 
     def __repr__(self) -> str:
         return f"SplatRenderer(point_size={self.point_size}, device={str(self.device)!r})"
@@ -200,28 +229,32 @@ class SplatRenderer(Renderer):
             raise InputError(f"the splat renderer packs point indices in 31 bits; got {n} points")
         order = morton_order(pts)
         origin = pts.mean(axis=0) if n else np.zeros(3)
-        rel = (pts[order] - origin).astype(np.float32)
-        keys = np.zeros((n, 2), np.int32)  # little-endian int64: [low, high]
-        keys[:, 0] = order
+        rel = np.take((pts - origin).astype(np.float32), order, axis=0)  # = (pts[order] - origin), faster
+        m = -(-n // SPLAT_BLOCK)
+        xyz = np.full((3, m * SPLAT_BLOCK), np.nan, np.float32)
+        xyz[:, :n] = rel.T
+        keys = np.zeros((m * SPLAT_BLOCK, 2), np.int32)  # little-endian int64: [low, high]
+        keys[:n, 0] = order
         rgba = np.zeros((n + 1, 4), np.uint8)
         rgba[1:, :3] = cloud.colors
-        m = -(-n // SPLAT_BLOCK)
-        pad = np.concatenate([rel, np.repeat(rel[-1:], m * SPLAT_BLOCK - n, axis=0)]) if n else rel
-        blocks = pad.reshape(m, SPLAT_BLOCK, 3) if n else np.zeros((0, SPLAT_BLOCK, 3), np.float32)
-        labels = None if cloud.labels is None else torch.from_numpy(cloud.labels[order]).to(self.device)
+        labels = None
+        if cloud.labels is not None:
+            lab = np.zeros((m * SPLAT_BLOCK, *cloud.labels.shape[1:]), np.int64)
+            lab[:n] = cloud.labels[order]
+            labels = torch.from_numpy(lab.reshape(m, SPLAT_BLOCK, *lab.shape[1:])).to(self.device)
         return DeviceCloud(
             origin=origin,
-            xyz=torch.from_numpy(np.ascontiguousarray(rel.T)).to(self.device),
-            keys=torch.from_numpy(keys.reshape(-1)).view(torch.int64).to(self.device),
+            xyz=torch.from_numpy(xyz.reshape(3, m, SPLAT_BLOCK)).to(self.device),
+            keys=torch.from_numpy(keys.reshape(-1)).view(torch.int64).view(m, SPLAT_BLOCK).to(self.device),
             packed=torch.from_numpy(rgba.view(np.int32).reshape(-1)).to(self.device),
-            corners=box_corners(blocks.min(axis=1).astype(np.float64), blocks.max(axis=1).astype(np.float64)),
+            tree=block_tree(rel, SPLAT_BLOCK, SPLAT_GROUP),
             labels=labels,
         )
 
     # -- kernels
 
     def _project(self, data: DeviceCloud, K: np.ndarray, T: np.ndarray, w: int, h: int, sel=None, rect=None):
-        """Buffer slot and key of each point (all, or the Morton positions ``sel``).
+        """Buffer slot and key of each point (all, or those of the blocks ``sel``, torch int64).
 
         Anchors index the (h + k - 1) x (w + k - 1) grid of last-covered pixels; ``rect`` =
         (x0, y0, cols, rows) restricts it to a sub-grid (default: all of it).  Slot 0 collects
@@ -237,7 +270,7 @@ class SplatRenderer(Renderer):
         At = torch.from_numpy(A.astype(np.float32)).to(self.device)
         bt = torch.from_numpy(b.astype(np.float32).reshape(3, 1)).to(self.device)
         xyz = data.xyz if sel is None else torch.index_select(data.xyz, 1, sel)
-        uvz = torch.addmm(bt, At, xyz)
+        uvz = torch.addmm(bt, At, xyz.reshape(3, -1))
         z = uvz[2]
         u = uvz[0].div_(z)
         v = uvz[1].div_(z)
@@ -259,7 +292,7 @@ class SplatRenderer(Renderer):
             valid &= qv < y0 + gh
         slot = qv.sub_(y0).mul_(gw).add_(qu.sub_(x0 - 1))  # 1 + (qv - y0) gw + (qu - x0)
         slot = slot.masked_fill_(~valid, 0.0).long()
-        keys = data.keys if sel is None else torch.index_select(data.keys, 0, sel)
+        keys = (data.keys if sel is None else torch.index_select(data.keys, 0, sel)).view(-1)
         keys.view(torch.int32)[1::2].copy_(z.view(torch.int32))
         return slot, keys
 
@@ -276,19 +309,27 @@ class SplatRenderer(Renderer):
             c = torch.minimum(c, r[d : d + rows])
         return c
 
-    def _decode(self, data: DeviceCloud, keys) -> Render:
-        """Keys (rows, cols) int64 -> Render (numpy); only covered pixels are gathered."""
-        rows, cols = keys.shape
-        halves = keys.contiguous().view(torch.int32).view(rows * cols, 2)
+    def _decode(self, data: DeviceCloud, grids: list) -> list[Render]:
+        """Key grids (rows, cols) int64 -> Renders (numpy), all decoded in one pass over their keys;
+        only covered pixels are gathered."""
+        sizes = [g.shape for g in grids]
+        keys = torch.cat([g.reshape(-1) for g in grids]) if len(grids) > 1 else grids[0].reshape(-1)
+        halves = keys.contiguous().view(torch.int32).view(-1, 2)
         hit = torch.nonzero(halves[:, 0] != -1).squeeze(1)  # the empty key's low half is -1
         win = torch.index_select(halves, 0, hit)
         rgba = torch.index_select(data.packed, 0, win[:, 0] + 1).view(torch.uint8).view(-1, 4)
-        rgb = np.zeros((rows * cols, 3), np.uint8)
-        depth = np.zeros(rows * cols, np.float32)
+        total = halves.shape[0]
+        rgb = np.zeros((total, 3), np.uint8)
+        depth = np.zeros(total, np.float32)
         at = hit.cpu().numpy()
         rgb[at] = rgba[:, :3].cpu().numpy()
         depth[at] = win[:, 1].contiguous().view(torch.float32).cpu().numpy()
-        return Render(rgb.reshape(rows, cols, 3), depth.reshape(rows, cols))
+        out, start = [], 0
+        for rows, cols in sizes:
+            end = start + rows * cols
+            out.append(Render(rgb[start:end].reshape(rows, cols, 3), depth[start:end].reshape(rows, cols)))
+            start = end
+        return out
 
     # -- views
 
@@ -297,11 +338,12 @@ class SplatRenderer(Renderer):
         data = self.device_cloud(cloud)
         rgb = np.zeros((h, w, 3), np.uint8)
         depth = np.zeros((h, w), np.float32)
-        reach = _projection_box(self._block_bounds(data, K, T), self.point_size, w, h)
+        reach = _projection_box(group_bounds(data.tree, data.origin, K, T), self.point_size, w, h)
         if reach is None:
             return Render(rgb, depth)
         box, keep = reach
-        sel = None if keep.mean() > 0.9 else self._block_points(data, np.flatnonzero(keep))
+        blocks = block_positions(np.flatnonzero(keep), SPLAT_GROUP, data.tree.n_blocks)
+        sel = None if keep.mean() > 0.9 else torch.from_numpy(blocks).to(self.device)
         (win,) = self._render_boxes(data, K, T, w, h, [box], sel, None)
         x0, x1, y0, y1 = box
         rgb[y0 : y1 + 1, x0 : x1 + 1] = win.rgb
@@ -313,28 +355,35 @@ class SplatRenderer(Renderer):
     ) -> list[Render]:
         """Render pixel boxes (x0, x1, y0, y1 inclusive, inside the image) from the points ``sel``.
 
-        ``sel`` holds Morton positions (None = all points); ``exclude_label`` leaves a label out.
+        ``sel`` holds block indices (torch int64; None = all blocks); ``exclude_label`` leaves a label out.
 
-        One key buffer spans the anchors that can reach any box (the last covered pixel of a
-        point is its anchor, so a box's anchors span the box grown by k - 1 right and down).
+        One key buffer spans the anchors that can reach any box (:func:`_buffer_rect`).
         """
+        rect = _buffer_rect(boxes, self.point_size)
+        projected = (
+            None if sel is not None and not sel.numel() else self._project(data, K, T, w, h, sel, rect)
+        )
+        return self._splat(data, boxes, rect, sel, projected, exclude_label)
+
+    def _splat(self, data: DeviceCloud, boxes, rect, sel, projected, exclude_label) -> list[Render]:
+        """Scatter projected points (``(slot, keys)`` of the blocks ``sel``, or None for no point) into
+        the key buffer ``rect``, leaving out the label ``exclude_label``, and decode the boxes."""
         k = self.point_size
-        gx0, gy0 = min(b[0] for b in boxes), min(b[2] for b in boxes)
-        gw = max(b[1] for b in boxes) + k - gx0
-        gh = max(b[3] for b in boxes) + k - gy0
+        gx0, gy0, gw, gh = rect
         buf = torch.full((gh * gw + 1,), _EMPTY_KEY, dtype=torch.int64, device=self.device)
-        if sel is None or sel.numel():
-            slot, keys = self._project(data, K, T, w, h, sel, rect=(gx0, gy0, gw, gh))
+        if projected is not None:
+            slot, keys = projected
             if exclude_label is not None:
                 labels = data.labels if sel is None else torch.index_select(data.labels, 0, sel)
-                slot.masked_fill_(has_label(labels, exclude_label), 0)
+                labels = labels.reshape(slot.shape[0], -1) if labels.dim() == 3 else labels.reshape(-1)
+                slot = slot.masked_fill(has_label(labels, exclude_label), 0)
             buf.scatter_reduce_(0, slot, keys, "amin")
         grid = buf[1:].view(gh, gw)
-        out = []
-        for x0, x1, y0, y1 in boxes:
-            sub = grid[y0 - gy0 : y1 - gy0 + k, x0 - gx0 : x1 - gx0 + k]
-            out.append(self._decode(data, self._min_filter(sub, y1 - y0 + 1, x1 - x0 + 1)))
-        return out
+        subs = [
+            self._min_filter(grid[y0 - gy0 : y1 - gy0 + k, x0 - gx0 : x1 - gx0 + k], y1 - y0 + 1, x1 - x0 + 1)
+            for x0, x1, y0, y1 in boxes
+        ]
+        return self._decode(data, subs)
 
     def _render_patches(
         self,
@@ -349,30 +398,38 @@ class SplatRenderer(Renderer):
     ) -> list[Render]:
         """The windows of :meth:`Renderer.render_patches`, computing only the windows.
 
-        Blocks of Morton-ordered points whose projected bounding box misses every window
-        (grown by k pixels) are skipped; the rest are splatted into one key buffer over the
-        windows' bounding box, and the minimum filter and decoding run on each window alone.
+        Blocks of Morton-ordered points whose projected bounding sphere misses every window
+        (grown by k/2 + 1 pixels) are skipped; the rest are splatted into one key buffer over the
+        windows' bounding box; the minimum filter runs on each window alone, and one decoding pass
+        on all of them.
         """
         data = self.device_cloud(cloud)
 
         def render_boxes(live):
-            return self._render_boxes(data, K, T, w, h, live, self._cull(data, K, T, live), exclude_label)
+            rect = _buffer_rect(live, self.point_size)
+            sel, projected = self._projected(data, K, T, w, h, live, rect)
+            return self._splat(data, live, rect, sel, projected, exclude_label)
 
         return render_windows(centres, half_sizes, w, h, render_boxes)
 
+    def _projected(self, data: DeviceCloud, K, T, w: int, h: int, boxes, rect):
+        """``(sel, (slot, keys) or None)``: the culled blocks of ``boxes`` and their points' projection.
+
+        The last windows' projection is kept: a leave-one-view-out render of the same windows right
+        after the plain one (what scoring does) only scatters it again without the left-out label.
+        """
+        key = (K.tobytes(), T.tobytes(), tuple(boxes), w, h)
+        last = self._last
+        if last is not None and last[0] is data and last[1] == key:
+            return last[2]
+        sel = self._cull(data, K, T, boxes)
+        out = (sel, self._project(data, K, T, w, h, sel, rect) if sel.numel() else None)
+        self._last = (data, key, out)
+        return out
+
     # -- culling
 
-    def _block_bounds(self, data: DeviceCloud, K: np.ndarray, T: np.ndarray) -> BlockBounds | None:
-        """Projected pixel bounds of every block of points (:func:`metrics.render.blocks.block_bounds`)."""
-        return block_bounds(data.corners, data.origin, K, T)
-
-    def _block_points(self, data: DeviceCloud, blocks: np.ndarray):
-        """Morton positions (torch int64) of the points in the given blocks."""
-        n = data.xyz.shape[1]
-        idx = (blocks[:, None] * SPLAT_BLOCK + np.arange(SPLAT_BLOCK)[None, :]).reshape(-1)
-        return torch.from_numpy(idx[idx < n]).to(self.device)
-
     def _cull(self, data: DeviceCloud, K: np.ndarray, T: np.ndarray, boxes) -> Any:
-        """Morton positions of the points in blocks whose projection may reach a box (grown by k/2 + 1 px)."""
-        hit = blocks_hitting(self._block_bounds(data, K, T), boxes, _margin_px(self.point_size))
-        return self._block_points(data, hit)
+        """Indices (torch int64) of the blocks whose projection may reach a box (grown by k/2 + 1 px)."""
+        hit = blocks_reaching(data.tree, data.origin, K, T, boxes, _margin_px(self.point_size))
+        return torch.from_numpy(hit).to(self.device)

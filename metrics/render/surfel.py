@@ -31,8 +31,8 @@ the blended colour rounded to uint8 (black where empty).  With viewpoints, discs
 behind are not drawn (:attr:`SurfelConfig.cull_back_faces`); without them every disc is
 two-sided.
 
-Per-cloud work (neighbours, normals, radii, a Morton sort into blocks whose boxes are grown
-by their largest radius) is done once per cloud and configuration and cached on the
+Per-cloud work (neighbours, normals, radii, a Morton sort into blocks, and the blocks' bounding
+spheres grown by their largest radius) is done once per cloud and configuration and cached on the
 :class:`PreparedCloud`; leave-one-view-out renders keep the whole cloud's discs and only
 leave the view's own points out.
 """
@@ -49,13 +49,16 @@ import torch
 from scipy.spatial import cKDTree
 
 from metrics.render.base import NEAR_M, PreparedCloud, Render, Renderer, has_label, render_windows
-from metrics.render.blocks import block_bounds, blocks_hitting, box_corners, morton_order
+from metrics.render.blocks import BlockTree, block_positions, block_tree, blocks_reaching, morton_order
 from metrics.render.splat import torch_device, torch_threads
 from reconstruct.camera import invert
 from reconstruct.check import InputError
 
-SURFEL_BLOCK = 64
+SURFEL_BLOCK = 32
 """Surfels per culling block (consecutive surfels in Morton order)."""
+
+SURFEL_GROUP = 32
+"""Blocks per group of the surfel renderer's culling tree (tested first in every view)."""
 
 _CHUNK = 1 << 22
 """Disc-pixel candidates tested per batch (bounds the work memory to about 0.3 GB)."""
@@ -219,7 +222,8 @@ class DeviceSurfels:
     xyz, normals : torch (n, 3) float32 centres (relative to ``origin``) and unit normals.
     radii : torch (n,) float32, metres.  facing : torch (n,) bool.
     colors : torch (n, 3) float32 RGB in 0..255.  labels : torch (n,) int64 or None.
-    corners : (m, 8, 3) float64 box corners of each block, grown by its largest radius.
+    tree : bounding spheres of the blocks and their groups, grown by the discs' radii
+        (:func:`metrics.render.blocks.block_tree`, relative to ``origin``).
     oriented : as in :class:`Surfels`.
     """
 
@@ -230,7 +234,7 @@ class DeviceSurfels:
     facing: Any
     colors: Any
     labels: Any
-    corners: np.ndarray
+    tree: BlockTree
     oriented: bool
 
 
@@ -288,14 +292,6 @@ class SurfelRenderer(Renderer):
         origin = pts.mean(axis=0) if n else np.zeros(3)
         rel = pts[order] - origin
         radii = disc.radii[order]
-        m = -(-n // SURFEL_BLOCK)
-        lo = np.zeros((m, 3))
-        hi = np.zeros((m, 3))
-        for b in range(m):
-            sl = slice(b * SURFEL_BLOCK, (b + 1) * SURFEL_BLOCK)
-            grow = radii[sl].max()
-            lo[b] = rel[sl].min(axis=0) - grow
-            hi[b] = rel[sl].max(axis=0) + grow
 
         def dev(a, dtype):
             return torch.from_numpy(np.ascontiguousarray(a)).to(dtype).to(self.device)
@@ -308,7 +304,7 @@ class SurfelRenderer(Renderer):
             facing=dev(disc.facing[order], torch.bool),
             colors=dev(cloud.colors[order], torch.float32),
             labels=None if cloud.labels is None else dev(cloud.labels[order], torch.int64),
-            corners=box_corners(lo, hi),
+            tree=block_tree(rel, SURFEL_BLOCK, SURFEL_GROUP, grow=radii),
             oriented=disc.oriented,
         )
 
@@ -369,10 +365,8 @@ class SurfelRenderer(Renderer):
         last = self._last
         if last is not None and last[0] is data and last[1] == key:
             return last[2]
-        hit = blocks_hitting(block_bounds(data.corners, data.origin, K, T), boxes, 1.0)
-        n = data.xyz.shape[0]
-        sel = (hit[:, None] * SURFEL_BLOCK + np.arange(SURFEL_BLOCK)[None, :]).reshape(-1)
-        sel = torch.from_numpy(sel[sel < n]).to(self.device)
+        hit = blocks_reaching(data.tree, data.origin, K, T, boxes, 1.0)
+        sel = torch.from_numpy(block_positions(hit, SURFEL_BLOCK, data.xyz.shape[0])).to(self.device)
         hits = None
         if sel.numel():
             p, nrm, r, index = self._discs(data, K, T, sel, rect, boxes)

@@ -417,3 +417,76 @@ def test_morton_order_is_a_permutation():
     # consecutive points are close: mean step far below the mean distance of random pairs
     step = np.linalg.norm(np.diff(pts[order], axis=0), axis=1).mean()
     assert step < 0.3 * np.linalg.norm(pts[:500] - pts[500:], axis=1).mean()
+
+
+def test_sphere_bounds_hold_every_point_of_the_sphere():
+    """Closed form: points sampled in and on random spheres project inside their spheres' bounds."""
+    from metrics.render.blocks import sphere_bounds
+
+    rng = np.random.default_rng(7)
+    T = look_at([0.12, -0.08, 0.04], [0.0, 0.0, 0.0])
+    origin = np.array([0.01, -0.02, 0.03])
+    m = 300
+    centres = rng.normal(0, 0.1, (m, 3))
+    radii = rng.uniform(0.001, 0.05, m)
+    b = sphere_bounds(centres, radii, origin, K, T)
+    d = rng.normal(size=(m, 200, 3))
+    d *= (radii[:, None, None] * rng.uniform(0, 1, (m, 200, 1)) ** (1 / 3)) / np.linalg.norm(
+        d, axis=2, keepdims=True
+    )
+    d[:, :50] *= radii[:, None, None] / np.linalg.norm(d[:, :50], axis=2, keepdims=True)  # on the surface
+    world = centres[:, None] + d + origin
+    cam = _to_camera(world.reshape(-1, 3), T).reshape(m, 200, 3)
+    z = cam[..., 2]
+    assert b.front.any() and not b.front.all()
+    assert ((z > R.NEAR_M).all(axis=1) | ~b.front).all()
+    u = K[0, 0] * cam[..., 0] / z + K[0, 2]
+    v = K[1, 1] * cam[..., 1] / z + K[1, 2]
+    f = b.front
+    eps = 1e-9
+    assert (u[f] >= b.umin[f, None] - eps).all() and (u[f] <= b.umax[f, None] + eps).all()
+    assert (v[f] >= b.vmin[f, None] - eps).all() and (v[f] <= b.vmax[f, None] + eps).all()
+    # the bound is not vacuous: spheres far from the camera get boxes a few times their projected size
+    far = f & (_to_camera(centres + origin, T)[:, 2] > 10 * radii)
+    span = (u.max(axis=1) - u.min(axis=1))[far]
+    assert np.median((b.umax - b.umin)[far] / span) < 1.5
+    # spheres reaching the near plane are unbounded (straddle) or behind it
+    reach = (z > R.NEAR_M).any(axis=1) & ~b.front
+    assert b.straddle[reach].all()
+
+
+def test_blocks_reaching_keep_every_point_that_lands_in_a_box():
+    """Brute force: every point whose projection lands in a box (grown by the margin) is in a block
+    :func:`blocks_reaching` returns, for clouds in Morton order with groups of blocks."""
+    from metrics.render.blocks import block_positions, block_tree, blocks_reaching, morton_order
+
+    rng = np.random.default_rng(11)
+    for trial in range(4):
+        pts, _, T = random_scene(5000, seed=20 + trial)
+        pts = np.concatenate([pts, pts[:80] * [1, 1, -1]])
+        order = morton_order(pts)
+        origin = pts.mean(axis=0)
+        rel = pts[order] - origin
+        tree = block_tree(rel, 16, 8)
+        boxes = []
+        for _ in range(3):
+            x, y, s = int(rng.integers(0, W)), int(rng.integers(0, H)), int(rng.integers(2, 7))
+            boxes.append((x - s, x + s, y - s, y + s))
+        reached = set(block_positions(blocks_reaching(tree, origin, K, T, boxes, 1.5), 16, len(rel)).tolist())
+        cam = _to_camera(rel + origin, T)
+        z = cam[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = K[0, 0] * cam[:, 0] / z + K[0, 2]
+            v = K[1, 1] * cam[:, 1] / z + K[1, 2]
+        lands = np.zeros(len(rel), bool)
+        for x0, x1, y0, y1 in boxes:
+            lands |= (z > R.NEAR_M) & (u >= x0 - 1.5) & (u <= x1 + 1.5) & (v >= y0 - 1.5) & (v <= y1 + 1.5)
+        assert lands.any()
+        assert set(np.flatnonzero(lands).tolist()) <= reached
+        assert len(reached) < 0.6 * len(rel)  # and the culling culls
+
+
+def _to_camera(world: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """World points into the camera of camera-to-world pose T (numpy's inverse, for the tests)."""
+    Tcw = np.linalg.inv(T)
+    return world @ Tcw[:3, :3].T + Tcw[:3, 3]
