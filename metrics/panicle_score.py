@@ -25,13 +25,14 @@ without the points whose source frame is i, so a view cannot score well just
 by re-projecting its own stereo points; reported beside the plain scores.
 
 :func:`score_panicle` reads as its steps: check and prepare the inputs; per frame, load
-the mask, scores and photo (the next frame in a background thread), sample the seeds,
+the mask, scores and photo (the next frames in background threads), sample the seeds,
 render their patch windows and cut their photo crops; score the seeds in batches, all at once
 (:mod:`metrics.seed_scores`) into the per-seed table; summarise it into a :class:`PanicleScore`.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import functools
 import logging
@@ -96,7 +97,8 @@ class ScoreConfig:
     """Torch device of the splat and surfel renderers ("cpu" or "cuda")."""
 
     prefetch: bool = True
-    """Read the next frame's image, mask and scores in a background thread while scoring the current one."""
+    """Read (and sample) the next frames' images, masks and scores in background threads while scoring
+    the current one (:data:`READ_AHEAD` frames ahead)."""
 
     smooth_sigma_px: float = 1.0
     """Gaussian pre-smoothing (pixels) of both grey patches before the gradient and the Laplacian
@@ -366,13 +368,19 @@ def _load_frame(
     return seeds, (panicle.load_left(fid) if seeds else None)
 
 
+READ_AHEAD = 2
+"""Frames read ahead, each in a thread of its own, while the current one is scored: decoding a PNG
+releases the GIL, so two readers keep up with the renderer on two cores where one could not."""
+
+
 @contextlib.contextmanager
 def _prefetch_pool(enabled: bool) -> Iterator[ThreadPoolExecutor | None]:
-    """A one-thread pool for reading ahead (None when disabled); on an error the pending read is dropped."""
+    """A pool of :data:`READ_AHEAD` threads for reading ahead (None when disabled); on an error the
+    pending reads are dropped."""
     if not enabled:
         yield None
         return
-    with ThreadPoolExecutor(max_workers=1) as pool:
+    with ThreadPoolExecutor(max_workers=READ_AHEAD) as pool:
         try:
             yield pool
         finally:
@@ -382,16 +390,17 @@ def _prefetch_pool(enabled: bool) -> Iterator[ThreadPoolExecutor | None]:
 def _loaded_frames(
     load: Callable[[int], Any], n_frames: int, pool: ThreadPoolExecutor | None
 ) -> Iterator[Any]:
-    """``load(i)`` for i in frame order; with a pool, frame i + 1 loads while the caller scores frame i."""
+    """``load(i)`` for i in frame order; with a pool, the next :data:`READ_AHEAD` frames load while
+    the caller scores frame i (each frame's result is the same whichever thread read it)."""
     if pool is None:
         for i in range(n_frames):
             yield load(i)
         return
-    pending = pool.submit(load, 0)
+    pending = collections.deque(pool.submit(load, j) for j in range(min(READ_AHEAD, n_frames)))
     for i in range(n_frames):
-        loaded = pending.result()
-        if i + 1 < n_frames:
-            pending = pool.submit(load, i + 1)
+        loaded = pending.popleft().result()
+        if i + READ_AHEAD < n_frames:
+            pending.append(pool.submit(load, i + READ_AHEAD))
         yield loaded
 
 

@@ -121,13 +121,17 @@ def instance_stats(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
         raise InputError(
             f"mask must be an (h, w) integer array of instance ids; got {m.dtype} {shape_text(m.shape)}"
         )
-    rows, cols = np.nonzero(m)  # seed pixels only: masks are mostly background
-    if rows.size == 0:
+    w = m.shape[1]
+    flat = np.ascontiguousarray(m).reshape(-1)
+    at = np.flatnonzero(flat)  # seed pixels only: masks are mostly background
+    if at.size == 0:
         z = np.zeros(0)
         return z.astype(np.int64), z.astype(np.int64), z, z.copy()
-    lab = m[rows, cols].astype(np.int64, copy=False)
+    lab = flat[at].astype(np.int64, copy=False)
     if lab.min() < 0:
         raise InputError("mask must hold instance ids >= 0 (0 = background)")
+    rows = at // w
+    cols = at - rows * w
     top = int(lab.max())
     if top < max(1 << 17, 4 * lab.size):  # dense ids (uint16 masks): count without sorting
         count = np.bincount(lab, minlength=top + 1)
