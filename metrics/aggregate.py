@@ -15,7 +15,6 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
-from scipy import stats
 
 from reconstruct.check import InputError
 
@@ -79,6 +78,8 @@ def mean_ci(values: Iterable[float], *, confidence: float = CONFIDENCE) -> MeanC
     s = float(v.std(ddof=1))
     if s == 0.0:
         return MeanCI(m, m, m, n, 0.0, confidence)
+    from scipy import stats  # here, not above: importing it costs `panicle score` (no interval) ~0.4 s
+
     lo, hi = stats.t.interval(confidence, n - 1, loc=m, scale=s / math.sqrt(n))
     return MeanCI(m, float(lo), float(hi), n, s, confidence)
 
