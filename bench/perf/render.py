@@ -9,10 +9,9 @@
    renderers' Morton sort, the surfel renderer's normals and radii — is timed separately,
    once per cloud), plus the torch renderers' ``render_patches`` for 10 seed windows (what
    scoring needs).
-2. seconds to score one panicle of 85 views (double ring) with K = 10 seeds per
-   image and a 1M-point cloud, from an in-memory panicle (photos and masks are
-   renders of the cloud, so no PNG decoding is timed) and from the same panicle
-   written as PNG files (the real path, with image decoding).
+2. :func:`make_panicle` and :func:`write_panicle` build the panicle of 85 views (double ring)
+   whose photos and masks are renders of a 1M-point cloud, which :mod:`bench.perf.score` scores
+   (the profile of scoring, stage by stage, beside its floors).
 
 The cloud is a synthetic panicle: textured 4 mm seeds on a 6 x 20 cm spindle,
 points shuffled (no helpful order).  Seeded; prints a table and writes JSON
@@ -27,7 +26,6 @@ import os
 import platform
 import statistics
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,12 +34,10 @@ import numpy as np
 import torch
 
 from bench.perf import RESULTS
-from metrics.panicle_score import ScoreConfig, score_panicle
 from metrics.render import RENDERERS, get_renderer, prepare_cloud, torch_threads
 from metrics.render.registry import TORCH_BACKENDS
-from metrics.sampler import SamplerConfig
 from reconstruct.camera import look_at, make_K
-from reconstruct.io import Calibration, Frame, load_panicle, write_json, write_png
+from reconstruct.io import Calibration, Frame, write_json, write_png
 from reconstruct.provenance import git_commit, versions
 
 log = logging.getLogger("perf_render")
@@ -186,8 +182,8 @@ def make_panicle(n: int) -> tuple[MemoryPanicle, np.ndarray, np.ndarray, np.ndar
         fid = f"{i:03d}"
         frames.append(Frame(fid, T))
         left[fid] = r.render(cloud, None, K_BENCH, T, WIDTH, HEIGHT).rgb
-        m = r.render(id_cloud, None, K_BENCH, T, WIDTH, HEIGHT).rgb.astype(np.int64)
-        masks[fid] = m[..., 0] + 256 * m[..., 1]
+        m = r.render(id_cloud, None, K_BENCH, T, WIDTH, HEIGHT).rgb.astype(np.uint16)
+        masks[fid] = m[..., 0] + 256 * m[..., 1]  # uint16, as a dataset's masks/ PNG decodes
         scores[fid] = {int(i): 0.9 for i in np.unique(masks[fid]) if i}
     calib = Calibration(WIDTH, HEIGHT, K_BENCH, K_BENCH, np.eye(4))
     frame_of_point = np.random.default_rng(2).integers(0, VIEWS, n)
@@ -214,53 +210,13 @@ def write_panicle(p: MemoryPanicle, root: Path) -> Path:
     )
     for f in p.frames:
         write_png(root / "left" / f"{f.id}.png", p.left[f.id])
-        write_png(root / "masks" / f"{f.id}.png", p.masks[f.id].astype(np.uint16))
+        write_png(root / "masks" / f"{f.id}.png", p.masks[f.id])
         write_json(root / "scores" / f"{f.id}.json", p.load_scores(f.id))
     return root
 
 
-def timed_score(pts: np.ndarray, cols: np.ndarray, frame, panicle, cfg: ScoreConfig) -> dict:
-    """Score the cloud once: the seconds it took, the seeds sampled and the two scores."""
-    t0 = time.perf_counter()
-    s = score_panicle(pts, cols, frame, panicle, None, cfg)
-    return {
-        "seconds": time.perf_counter() - t0,
-        "n_seeds": s.n_seeds,
-        "ab_mse": s.ab_mse,
-        "ab_ssim": s.ab_ssim,
-    }
-
-
-def bench_score(n: int, names: list[str]) -> list[dict]:
-    """Seconds to score one panicle of ``n`` points per renderer and point size, from memory and from PNGs."""
-    panicle, pts, cols, frame_of_point = make_panicle(n)
-    rows = []
-    sizes = {"surfel": (1,)}  # discs are sized from the cloud, not in pixels
-    cases = [(name, k, False) for name in names if name != "numpy" for k in sizes.get(name, (1, 3))]
-    cases += [(name, 1, True) for name in ("splat", "surfel") if name in names]
-    for name, k, lovo in cases:
-        cfg = ScoreConfig(sampler=SamplerConfig(k=10), renderer=name, point_size=k, leave_one_view_out=lovo)
-        res = timed_score(pts, cols, frame_of_point, panicle, cfg)
-        case = {"renderer": name, "point_size": k, "lovo": lovo, "source": "memory"}
-        rows.append({**case, "points": n, "views": VIEWS, **res})
-        log.info(
-            "score %s k=%d lovo=%s (memory): %.2f s, %d seeds", name, k, lovo, res["seconds"], res["n_seeds"]
-        )
-    with tempfile.TemporaryDirectory() as tmp:
-        disk = load_panicle(write_panicle(panicle, Path(tmp) / "bench"), require_right=False)
-        for prefetch in (True, False):
-            res = timed_score(
-                pts, cols, None, disk, ScoreConfig(sampler=SamplerConfig(k=10), prefetch=prefetch)
-            )
-            source = "png" + ("" if prefetch else " (no prefetch)")
-            case = {"renderer": "splat", "point_size": 1, "lovo": False}
-            rows.append({**case, "points": n, "views": VIEWS, "source": source, **res})
-            log.info("score splat from PNG files (prefetch %s): %.2f s", prefetch, res["seconds"])
-    return rows
-
-
-def print_tables(render_rows: list[dict], score_rows: list[dict]) -> None:
-    """The render table (ms per camera per size and renderer) and the score table."""
+def print_tables(render_rows: list[dict]) -> None:
+    """The render table (ms per camera per size and renderer)."""
     sizes = sorted({r["points"] for r in render_rows})
     cols = []  # (label, renderer, threads)
     for r in render_rows:
@@ -312,16 +268,6 @@ def print_tables(render_rows: list[dict], score_rows: list[dict]) -> None:
                     f"{'':>10} surfel {th}t: {sf['ms_median']:.1f} ms full ({x:.1f}x splat), "
                     f"{sf['patches10_ms_median']:.1f} ms for 10 patches, prepare {sf['prepare_s']:.2f} s"
                 )
-    if score_rows:
-        print(
-            f"\nscore one panicle: {score_rows[0]['views']} views, K = 10, {score_rows[0]['points']} points"
-        )
-        for r in score_rows:
-            lovo = " + LOVO" if r["lovo"] else ""
-            print(
-                f"  {r['renderer']:>6} size {r['point_size']}{lovo:<7} from {r['source']:<18} "
-                f"{r['seconds']:6.2f} s  ({r['n_seeds']} seeds)"
-            )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -332,9 +278,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--renderers", default=",".join(RENDERERS), help="renderers to time")
     ap.add_argument(
         "--splat-threads", default="1,2", help="torch intra-op thread counts to time the splat renderer with"
-    )
-    ap.add_argument(
-        "--score-points", type=int, default=1_000_000, help="cloud size for the panicle score (0 = skip)"
     )
     ap.add_argument("--out", default=str(RESULTS / "perf_render.json"))
     args = ap.parse_args(argv)
@@ -347,13 +290,11 @@ def main(argv: list[str] | None = None) -> int:
     render_rows = bench_renderers(
         sizes, args.reps, names, [int(t) for t in args.splat_threads.split(",") if t]
     )
-    score_rows = bench_score(args.score_points, names) if args.score_points else []
-    print_tables(render_rows, score_rows)
+    print_tables(render_rows)
     result = {
         "benchmark": "perf_render",
         "image": [WIDTH, HEIGHT],
         "reps": args.reps,
-        "torch_threads_score": ScoreConfig().torch_threads,
         "machine": {
             "platform": platform.platform(),
             "cpus": os.cpu_count(),
@@ -365,7 +306,6 @@ def main(argv: list[str] | None = None) -> int:
         "versions": versions(),
         "git_commit": git_commit(),
         "render": render_rows,
-        "score": score_rows,
     }
     write_json(args.out, result)
     print(f"\nwrote {args.out}")

@@ -104,3 +104,49 @@ def test_coco_benchmark_reference_writes_the_same_masks_and_is_unbound_after(tmp
         _, reference = perf_coco.timed_import(coco, tmp_path / "p000")
     assert len(fast) == 2 and fast == reference
     assert perf_coco.coco_module._frame_mask is not perf_coco.full_frame_mask
+
+
+def test_score_profile_times_every_stage_and_restores_the_functions(tiny_panicle):
+    """bench.perf.score wraps the functions score_panicle calls: every stage gets time, the score is
+    the unwrapped one's, and the functions are the originals afterwards."""
+    from types import SimpleNamespace
+
+    import metrics.panicle_score as ps
+    from bench.perf import score as perf_score
+    from metrics.panicle_score import ScoreConfig, score_panicle
+    from metrics.render.splat import SplatRenderer
+    from reconstruct.camera import backproject_depth, transform
+    from reconstruct.io.dataset import Panicle
+
+    p = tiny_panicle
+    poses = p.load_gt_poses()
+    pts, cols, frames = [], [], []
+    for i, fid in enumerate(p.frame_ids):
+        pc, pix = backproject_depth(p.load_gt_depth(fid), p.calib.K_left)
+        pts.append(transform(poses[i], pc))
+        cols.append(p.load_left(fid)[pix[:, 0], pix[:, 1]])
+        frames.append(np.full(len(pc), i))
+    cloud = SimpleNamespace(
+        points=np.concatenate(pts), colors=np.concatenate(cols), sources=np.concatenate(frames)
+    )
+
+    def wrapped():
+        return [
+            ps.patch_windows,
+            ps.score_seeds,
+            ps.sample_seeds,
+            Panicle.load_left,
+            SplatRenderer.device_cloud,
+        ]
+
+    before = wrapped()
+    cfg = ScoreConfig(leave_one_view_out=True)
+    stages, wall, timed = perf_score.profile_stages(p, cloud, cfg)
+    assert set(stages) == {name for name, _ in perf_score.STAGES}
+    assert all(stages[name] > 0 for name in stages), stages
+    assert wall > 0
+    assert wrapped() == before
+    plain = score_panicle(cloud.points, cloud.colors, cloud.sources, p, None, cfg)
+    assert plain.n_seeds > 50
+    assert (timed.ab_mse, timed.lovo_ab_ssim) == (plain.ab_mse, plain.lovo_ab_ssim)
+    assert perf_score.decode_floor(p) > 0 and perf_score.project_floor(cloud.points, p) > 0
