@@ -25,9 +25,10 @@ without the points whose source frame is i, so a view cannot score well just
 by re-projecting its own stereo points; reported beside the plain scores.
 
 :func:`score_panicle` reads as its steps: check and prepare the inputs; per frame, load
-the mask, scores and photo (the next frames in background threads), sample the seeds,
-render their patch windows and cut their photo crops; score the seeds in batches, all at once
-(:mod:`metrics.seed_scores`) into the per-seed table; summarise it into a :class:`PanicleScore`.
+the mask, scores and photo, sample the seeds and cut their photo crops (in reader threads, which
+start before the renderer's back end is imported); render the seeds' patch windows; score the
+seeds in batches, all at once (:mod:`metrics.seed_scores`) into the per-seed table; summarise it
+into a :class:`PanicleScore`.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import logging
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -97,8 +98,8 @@ class ScoreConfig:
     """Torch device of the splat and surfel renderers ("cpu" or "cuda")."""
 
     prefetch: bool = True
-    """Read (and sample) the next frames' images, masks and scores in background threads while scoring
-    the current one (:data:`READ_AHEAD` frames ahead)."""
+    """Read and sample the frames' images, masks and scores in background threads (:data:`READERS`)
+    while the renderer scores the frames already read."""
 
     smooth_sigma_px: float = 1.0
     """Gaussian pre-smoothing (pixels) of both grey patches before the gradient and the Laplacian
@@ -350,58 +351,74 @@ def _object_mask(panicle: Any, fid: str) -> np.ndarray | None:
     return None if load is None else load(fid)
 
 
+class _Frame(NamedTuple):
+    """One frame, read and sampled: its patches, their photo crops, and the photo for an ``on_seed`` hook."""
+
+    seeds: list[PatchSample]
+    crops: list[np.ndarray]
+    photo: np.ndarray | None
+
+
 def _load_frame(
-    panicle: Any, frame_ids: list[str], sampler: SamplerConfig | FeatureSamplerConfig, i: int
-) -> tuple[list[PatchSample], np.ndarray | None]:
-    """Sample frame i's patches and read its photo (only when a patch was sampled).
+    panicle: Any,
+    frame_ids: list[str],
+    sampler: SamplerConfig | FeatureSamplerConfig,
+    keep_photo: bool,
+    i: int,
+) -> _Frame:
+    """Sample frame i's patches, read its photo (only when a patch was sampled) and cut their crops.
 
     Seeds come from the frame's seed mask and scores, texture features from its photo; both stay
-    on the object where the panicle has object masks.
+    on the object where the panicle has object masks.  keep_photo : keep the photo in the result
+    (for an ``on_seed`` hook); otherwise only the crops are kept, so that a read frame is small.
     """
     fid = frame_ids[i]
     obj = _object_mask(panicle, fid)
     if isinstance(sampler, FeatureSamplerConfig):
         photo = panicle.load_left(fid)
-        features = sample_features(photo, sampler, i, object_mask=obj)
-        return features, (photo if features else None)
-    seeds = sample_seeds(panicle.load_mask(fid), panicle.load_scores(fid), sampler, i, object_mask=obj)
-    return seeds, (panicle.load_left(fid) if seeds else None)
+        seeds = sample_features(photo, sampler, i, object_mask=obj)
+    else:
+        seeds = sample_seeds(panicle.load_mask(fid), panicle.load_scores(fid), sampler, i, object_mask=obj)
+        photo = panicle.load_left(fid) if seeds else None
+    if not seeds:
+        return _Frame([], [], None)
+    return _Frame(seeds, photo_crops(photo, seeds), photo if keep_photo else None)
 
 
-READ_AHEAD = 2
-"""Frames read ahead, each in a thread of its own, while the current one is scored: decoding a PNG
+READERS = 2
+"""Threads that read and sample frames while the main thread renders and compares: decoding a PNG
 releases the GIL, so two readers keep up with the renderer on two cores where one could not."""
+
+READ_AHEAD_WITH_PHOTOS = 2
+"""Frames read ahead when whole photos are kept (for an ``on_seed`` hook).  Otherwise every frame
+is queued at once: a read frame is then only its patches and crops, and reading starts before the
+renderer's back end is imported."""
 
 
 @contextlib.contextmanager
-def _prefetch_pool(enabled: bool) -> Iterator[ThreadPoolExecutor | None]:
-    """A pool of :data:`READ_AHEAD` threads for reading ahead (None when disabled); on an error the
-    pending reads are dropped."""
-    if not enabled:
-        yield None
+def _frame_reader(
+    load: Callable[[int], _Frame], n_frames: int, threads: bool, ahead: int
+) -> Iterator[Iterator[_Frame]]:
+    """The frames ``load(0), load(1), ...`` in order.  With ``threads``, :data:`READERS` threads start
+    reading the first ``ahead`` frames at once, and one more each time one is taken (each frame is
+    the same whichever thread read it); on leaving, reads not yet taken are dropped."""
+    if not threads:
+        yield (load(i) for i in range(n_frames))
         return
-    with ThreadPoolExecutor(max_workers=READ_AHEAD) as pool:
+    with ThreadPoolExecutor(max_workers=READERS) as pool:
+        pending = collections.deque(pool.submit(load, j) for j in range(min(ahead, n_frames)))
+
+        def frames() -> Iterator[_Frame]:
+            for i in range(n_frames):
+                frame = pending.popleft().result()
+                if i + ahead < n_frames:
+                    pending.append(pool.submit(load, i + ahead))
+                yield frame
+
         try:
-            yield pool
+            yield frames()
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _loaded_frames(
-    load: Callable[[int], Any], n_frames: int, pool: ThreadPoolExecutor | None
-) -> Iterator[Any]:
-    """``load(i)`` for i in frame order; with a pool, the next :data:`READ_AHEAD` frames load while
-    the caller scores frame i (each frame's result is the same whichever thread read it)."""
-    if pool is None:
-        for i in range(n_frames):
-            yield load(i)
-        return
-    pending = collections.deque(pool.submit(load, j) for j in range(min(READ_AHEAD, n_frames)))
-    for i in range(n_frames):
-        loaded = pending.popleft().result()
-        if i + READ_AHEAD < n_frames:
-            pending.append(pool.submit(load, i + READ_AHEAD))
-        yield loaded
 
 
 SCORE_BATCH = 4096
@@ -476,8 +493,9 @@ class _SeedBatch:
 
 
 def _score_frames(
-    panicle: Any,
+    frames: Iterator[_Frame],
     frame_ids: list[str],
+    panicle: Any,
     cloud: PreparedCloud,
     poses: np.ndarray,
     renderer: Renderer,
@@ -487,11 +505,10 @@ def _score_frames(
     """The seed table of every frame, in frame order (frames without a sampled seed add no row)."""
     calib = panicle.calib
     camera = (calib.K_left, int(calib.width), int(calib.height))
-    load = functools.partial(_load_frame, panicle, frame_ids, config.sampler)
     batch = _SeedBatch(config.smooth_sigma_px, config.leave_one_view_out)
-    prefetch = config.prefetch and len(frame_ids) > 1
-    with renderer.threads(config.torch_threads), _prefetch_pool(prefetch) as pool:
-        for i, (seeds, photo) in enumerate(_loaded_frames(load, len(frame_ids), pool)):
+    with renderer.threads(config.torch_threads):
+        for i, frame in enumerate(frames):
+            seeds = frame.seeds
             if not seeds:
                 log.debug(
                     "%s frame %s: no seed passed the sampler", getattr(panicle, "id", "?"), frame_ids[i]
@@ -505,8 +522,8 @@ def _score_frames(
             )
             if on_seed is not None:
                 for j, s in enumerate(seeds):
-                    on_seed(i, s, photo, windows[j], None if lovo is None else lovo[j])
-            batch.add(i, frame_ids[i], seeds, photo_crops(photo, seeds), windows, lovo)
+                    on_seed(i, s, frame.photo, windows[j], None if lovo is None else lovo[j])
+            batch.add(i, frame_ids[i], seeds, frame.crops, windows, lovo)
     return batch.columns()
 
 
@@ -599,9 +616,15 @@ def score_panicle(
     """
     config = config or ScoreConfig()
     cloud, P = _prepare_inputs(points, colors, frame_ids_of_points, panicle, poses, config)
-    renderer = get_renderer(config.renderer, point_size=config.point_size, device=config.device)
     frame_ids = _frame_ids(panicle)
-    seeds = _score_frames(panicle, frame_ids, cloud, P, renderer, config, on_seed)
+    keep = on_seed is not None
+    load = functools.partial(_load_frame, panicle, frame_ids, config.sampler, keep)
+    threads = config.prefetch and len(frame_ids) > 1
+    ahead = READ_AHEAD_WITH_PHOTOS if keep else len(frame_ids)
+    with _frame_reader(load, len(frame_ids), threads, ahead) as frames:
+        # the back end (torch) is imported here, while the readers decode the first frames
+        renderer = get_renderer(config.renderer, point_size=config.point_size, device=config.device)
+        seeds = _score_frames(frames, frame_ids, panicle, cloud, P, renderer, config, on_seed)
     if not seeds["image"].size:
         raise _no_seed_error(panicle, len(frame_ids), config.sampler)
     result = _summarise(panicle, seeds, renderer, config)

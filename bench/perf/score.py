@@ -1,6 +1,7 @@
 """Profile of scoring one panicle: time per stage, each beside the floors measured in the same run.
 
-    python -m bench.perf.score [--points 1000000] [--reps 3] [--out bench/results/perf_score.json]
+    python -m bench.perf.score [--points 1000000] [--reps 3] [--renderers surfel]
+                               [--out bench/results/perf_score.json]
     python -m bench.perf.score --panicle DATASET/ID --cloud RUN/ID/VARIANT/cloud.ply
 
 Without ``--panicle`` the panicle is the 85-view double ring of :mod:`bench.perf.render` (a 1M-point
@@ -17,7 +18,8 @@ source frame per point.  Measured, on one machine in one run:
 * the stages of one PNG score with leave-one-view-out (reading, sampling, the renderer's per-cloud
   data, rendering the windows, plain and left-one-view-out, cutting the photo crops, comparing the
   seeds), timed by wrapping the functions ``score_panicle`` calls; reading and sampling run in the
-  read-ahead thread, beside the rest;
+  read-ahead threads, beside the rest;
+* with ``--renderers``, the same scores with other renderers (once each, from memory);
 * the whole ``panicle score --cloud --panicle`` command (leave-one-view-out on, the default renderer)
   in a fresh process: what a user waits, imports included.
 
@@ -41,6 +43,7 @@ import threading
 import time
 from collections import defaultdict
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -205,8 +208,11 @@ def _bench_case(points: int, root: Path) -> tuple[Path, Path, object]:
     return folder, cloud_path, memory
 
 
-def measure(panicle_dir: Path, cloud_path: Path, memory, reps: int, tmp: Path) -> dict:
-    """Every measurement of the module docstring, for one panicle folder and cloud file."""
+def measure(
+    panicle_dir: Path, cloud_path: Path, memory, reps: int, tmp: Path, others: tuple[str, ...] = ()
+) -> dict:
+    """Every measurement of the module docstring, for one panicle folder and cloud file; ``others``
+    names more renderers to score with (from memory where there is a memory panicle, else from PNG)."""
     t0 = time.perf_counter()
     cloud = read_cloud(cloud_path)
     read_cloud_s = time.perf_counter() - t0
@@ -221,6 +227,13 @@ def measure(panicle_dir: Path, cloud_path: Path, memory, reps: int, tmp: Path) -
             med, times, n = median_score(p, cloud, cfg, reps)
             rows.append({"source": source, "case": name, "seconds": med, "all": times, "n_seeds": n})
             log.info("score %s from %s: %.2f s (%d seeds)", name, source, med, n)
+    for renderer in others:
+        source = "memory" if memory is not None else "png"
+        for name, cfg in (("plain", plain), ("lovo", lovo)):
+            med, times, n = median_score(sources[source], cloud, replace(cfg, renderer=renderer), 1)
+            row = {"source": source, "case": name, "renderer": renderer, "seconds": med, "n_seeds": n}
+            rows.append(row | {"all": times})
+            log.info("score %s with %s from %s: %.2f s", name, renderer, source, med)
     decode = min(decode_floor(disk) for _ in range(2))
     project = min(project_floor(cloud.points, disk) for _ in range(2))
     stages, wall, _ = profile_stages(disk, cloud, lovo)
@@ -259,7 +272,7 @@ def print_table(res: dict) -> None:
     print("score_panicle (median)")
     for r in res["score_s"]:
         case = "leave-one-view-out" if r["case"] == "lovo" else "plain"
-        line(f"from {r['source']}, {case} ({r['n_seeds']} seeds)", r["seconds"])
+        line(f"{r.get('renderer', 'splat')} from {r['source']}, {case} ({r['n_seeds']} seeds)", r["seconds"])
     print(f"stages of one score from PNG, leave-one-view-out (wall {res['stages_wall_s']:.3f} s)")
     for name, what in STAGES:
         line(f"{name}: {what}", res["stages_s"][name])
@@ -274,6 +287,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cloud", type=Path, help="its cloud file (PLY with a frame per point for LOVO)")
     ap.add_argument("--points", type=int, default=1_000_000, help="cloud size of the benchmark panicle")
     ap.add_argument("--reps", type=int, default=3, help="timed scores per case (median reported)")
+    ap.add_argument(
+        "--renderers",
+        default="",
+        help="more renderers to score with, comma separated (e.g. surfel; once each)",
+    )
     ap.add_argument("--out", default=str(RESULTS / "perf_score.json"))
     args = ap.parse_args(argv)
     if (args.panicle is None) != (args.cloud is None):
@@ -288,7 +306,8 @@ def main(argv: list[str] | None = None) -> int:
             folder, cloud_path, memory = _bench_case(args.points, tmp)
         else:
             folder, cloud_path, memory = args.panicle, args.cloud, None
-        res = measure(folder, cloud_path, memory, args.reps, tmp)
+        others = tuple(r for r in args.renderers.split(",") if r)
+        res = measure(folder, cloud_path, memory, args.reps, tmp, others)
     print_table(res)
     result = {
         "benchmark": "perf_score",
