@@ -150,3 +150,33 @@ def test_score_profile_times_every_stage_and_restores_the_functions(tiny_panicle
     assert plain.n_seeds > 50
     assert (timed.ab_mse, timed.lovo_ab_ssim) == (plain.ab_mse, plain.lovo_ab_ssim)
     assert perf_score.decode_floor(p) > 0 and perf_score.project_floor(cloud.points, p) > 0
+
+
+def test_speed_table_divides_each_figure_by_the_floor_of_its_own_run(tmp_path, capsys):
+    """bench.perf.table reads the benchmarks' JSON and quotes each time beside its run's own floor."""
+    import json
+
+    from bench.perf import table
+
+    score = {
+        "views": 85,
+        "points": 1_000_000,
+        "image": [1440, 1080],
+        "floors_s": {"decode": 2.0, "project": 0.3, "read_cloud": 0.1},
+        "score_s": [{"source": "png", "case": "lovo", "seconds": 2.5, "n_seeds": 850}],
+        "stages_s": {"read": 1.8, "render": 0.6},
+        "command_s": 3.0,
+        "machine": {
+            "platform": "Linux-x",
+            "cpus": 2,
+            "loadavg_before": [0.1, 0, 0],
+            "loadavg_after": [0.9, 0, 0],
+        },
+        "git_commit": "abcdef0123",
+    }
+    (tmp_path / "perf_score.json").write_text(json.dumps(score))
+    assert table.main(["--results", str(tmp_path), "--score", "perf_score.json"]) == 0
+    out = capsys.readouterr()
+    assert "| 2.50 | 1.25× decode |" in out.out and "**1.50× decode**" in out.out
+    assert "2 cores, load 0.10 → 0.90, commit abcdef0" in out.out
+    assert "perf_render.json" in out.err  # absent benchmarks are named, not invented
