@@ -6,7 +6,7 @@ noise.  :data:`COMBINATIONS` lists them: colour (``rgb``, ``grey``) × normalisa
 patch over the circle, ``none``) × representation (``intensity``, ``gradient``, ``laplacian``) ×
 comparison (``mse``, ``ssim``), plus PSNR of the intensities for each colour × normalisation.
 :func:`combination_values` computes all of them for one seed from the two crops its score already
-has (render once, compare many).
+has (render once, compare many), :func:`combination_table` for many seeds at once.
 
 Definitions, on the circle's pixels (as :mod:`metrics.similarity`):
 
@@ -21,28 +21,31 @@ Definitions, on the circle's pixels (as :mod:`metrics.similarity`):
   the gradient and Laplacian representations only, as in the score.
 
 So ``grey/minmax/gradient/mse`` is the score's ``mse`` and ``grey/minmax/laplacian/ssim`` its
-``ssim``: to the last bit of the per-patch functions of :mod:`metrics.similarity`, and within 1e-12
-of the score's batched values, which sum each circle's mean in another order (both tested).
+``ssim``: to the last bit of the score's batched values (the same stacked arithmetic), and within
+1e-12 of the per-patch functions of :mod:`metrics.similarity`, which sum each circle's mean in
+another order (both tested).  :func:`combination_table` computes every combination of many seeds
+at once (stacks by patch size, as the score).
 Higher is better for SSIM and PSNR, lower for MSE (:data:`LOWER_IS_BETTER`).
 """
 
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 
 import numpy as np
-from scipy import ndimage
 from scipy.ndimage import gaussian_filter
 
-from metrics.patches import luma
+from metrics.patches import circle_mask, luma_stack, normalise_stack
 from metrics.seed_scores import SMOOTH_TRUNCATE
 from metrics.similarity import (
     PSNR_CAP_DB,
-    SSIM_K1,
-    SSIM_K2,
-    SSIM_SIGMA,
-    SSIM_TRUNCATE,
+    circle_means,
+    laplacian_stack,
+    ssim_map_stack,
+    stack_ranges,
 )
+from reconstruct.check import InputError
 
 COLOURS = ("grey", "rgb")
 NORMALISATIONS = ("minmax", "none")
@@ -58,79 +61,122 @@ LOWER_IS_BETTER = {c: c.endswith("/mse") for c in COMBINATIONS}
 """Which way each combination improves."""
 
 
-def _planes(crop: np.ndarray) -> np.ndarray:
-    """(4, s, s) float64 planes in [0, 1] of an (s, s, 3) uint8 crop: the grey plane
-    (:func:`metrics.patches.luma`), then the three RGB channels."""
-    crop = np.asarray(crop)
-    rgb = np.moveaxis(crop.astype(np.float64) / 255.0, -1, 0)
-    return np.concatenate([luma(crop)[None], rgb])
+def _planes(crops: np.ndarray) -> np.ndarray:
+    """(m, 4, s, s) float64 planes in [0, 1] of an (m, s, s, 3) uint8 stack of crops: the grey plane
+    (:func:`metrics.patches.luma_stack`), then the three RGB channels."""
+    rgb = np.moveaxis(crops.astype(np.float64) / 255.0, -1, 1)
+    return np.concatenate([luma_stack(crops)[:, None], rgb], axis=1)
 
 
 _PLANES = {"grey": [0], "rgb": [1, 2, 3]}
 """Which of :func:`_planes`' planes each colour compares."""
 
-
-def _minmax(planes: np.ndarray, circle: np.ndarray) -> np.ndarray:
-    """:func:`metrics.patches.normalise` of every plane of a (n, s, s) stack (the same arithmetic)."""
-    vals = planes[:, circle]
-    lo, hi = vals.min(axis=1), vals.max(axis=1)
-    span = hi - lo
-    flat = span <= 0
-    out = (planes - lo[:, None, None]) / np.where(flat, 1.0, span)[:, None, None]
-    out[flat] = 0.0
-    return out
-
-
-def _stack(crop: np.ndarray, circle: np.ndarray) -> np.ndarray:
-    """(8, s, s): the planes of every (colour, normalisation) of :data:`_GROUPS`, in that order."""
-    planes = _planes(crop)
-    by_norm = {"minmax": _minmax(planes, circle), "none": planes}
-    return np.concatenate([by_norm[norm][_PLANES[colour]] for colour, norm in _GROUPS])
-
-
 _GROUPS = tuple(itertools.product(COLOURS, NORMALISATIONS))
 """(colour, normalisation) in :data:`COMBINATIONS`' order; :func:`_stack` holds their planes in turn."""
 
+_ROWS = {g: [] for g in _GROUPS}
+"""The rows of :func:`_stack`'s eight planes that belong to each (colour, normalisation)."""
+for _g in _GROUPS:
+    _start = sum(len(_PLANES[c]) for c, _ in _GROUPS[: _GROUPS.index(_g)])
+    _ROWS[_g] = list(range(_start, _start + len(_PLANES[_g[0]])))
 
-def _circle_means(stack: np.ndarray, circle: np.ndarray) -> np.ndarray:
-    """(n,) mean over the circle of each plane of a (n, s, s) stack, plane by plane: numpy sums a row of a
-    2-D array in another order than a 1-D array, and the paper's pair must be the per-patch functions'
-    to the bit."""
-    return np.array([float(plane[circle].mean()) for plane in stack])
+
+def _flat(x: np.ndarray) -> np.ndarray:
+    """(m, P, s, s) -> (m P, s, s): every plane of every seed as one stack."""
+    return x.reshape(-1, *x.shape[2:])
 
 
-def _laplacian(stack: np.ndarray) -> np.ndarray:
-    """:func:`metrics.similarity.laplacian` of every plane of a (n, s, s) stack: scipy's
-    ``ndimage.laplace`` sums the second differences along the rows, then the columns (the same
-    arithmetic, plane by plane)."""
-    out = ndimage.correlate1d(stack, [1.0, -2.0, 1.0], axis=1, mode="nearest")
-    out += ndimage.correlate1d(stack, [1.0, -2.0, 1.0], axis=2, mode="nearest")
+def _stack(crops: np.ndarray, circles: np.ndarray) -> np.ndarray:
+    """(m, 8, s, s): for each seed the planes of every (colour, normalisation) of :data:`_GROUPS`, in
+    that order (``minmax``: :func:`metrics.patches.normalise_stack` over the seed's circle)."""
+    planes = _planes(crops)
+    m, k = planes.shape[:2]
+    norm = normalise_stack(_flat(planes), np.repeat(circles, k, axis=0)).reshape(planes.shape)
+    by_norm = {"minmax": norm, "none": planes}
+    return np.concatenate([by_norm[n][:, _PLANES[c]] for c, n in _GROUPS], axis=1)
+
+
+def _ssim_means(a: np.ndarray, b: np.ndarray, masks: np.ndarray) -> np.ndarray:
+    """(n,) SSIM map of every pair of planes of two (n, s, s) stacks averaged over its mask
+    (:func:`metrics.similarity.ssim_map_stack`, data range per pair as :func:`metrics.similarity.ssim_map`'s
+    default); a pair whose planes are one and the same constant gives 1."""
+    ranges = stack_ranges(a, b)
+    flat = ranges == 0
+    out = circle_means(ssim_map_stack(a, b, np.where(flat, 1.0, ranges)), masks)
+    out[flat] = 1.0
     return out
 
 
-def _ssim_means(pairs: list[tuple[np.ndarray, np.ndarray]], circle: np.ndarray) -> np.ndarray:
-    """The SSIM map of every pair averaged over the circle, all pairs in one Gaussian filtering of a
-    stack of their moment images (the same arithmetic, pair by pair, as
-    :func:`metrics.similarity.ssim_map`: the paper's Laplacian SSIM comes out bit for bit).  A pair
-    whose images are one and the same constant gives 1."""
-    n = len(pairs)
-    stack = np.stack([m for a, b in pairs for m in (a, b, a * a, b * b, a * b)])
-    xa, xb = stack[0::5], stack[1::5]
-    ranges = np.maximum(xa.max(axis=(1, 2)), xb.max(axis=(1, 2))) - np.minimum(
-        xa.min(axis=(1, 2)), xb.min(axis=(1, 2))
-    )
-    f = ndimage.gaussian_filter(
-        stack, sigma=(0.0, SSIM_SIGMA, SSIM_SIGMA), truncate=SSIM_TRUNCATE, mode="reflect"
-    )
-    f = f.reshape(n, 5, *stack.shape[1:])
-    ux, uy, uxx, uyy, uxy = (f[:, k] for k in range(5))
-    c1 = ((SSIM_K1 * ranges) ** 2)[:, None, None]
-    c2 = ((SSIM_K2 * ranges) ** 2)[:, None, None]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        vx, vy, vxy = uxx - ux * ux, uyy - uy * uy, uxy - ux * uy
-        maps = ((2 * ux * uy + c1) * (2 * vxy + c2)) / ((ux * ux + uy * uy + c1) * (vx + vy + c2))
-    out = _circle_means(maps, circle)  # pair by pair: the same summation as ssim_map's users
-    out[ranges == 0] = 1.0
+def _table(alpha: np.ndarray, beta: np.ndarray, circles: np.ndarray, smooth: float) -> np.ndarray:
+    """(m, len(COMBINATIONS)) of m seeds of one patch size: (m, s, s, 3) uint8 crops, (m, s, s) circles."""
+    a, b = _stack(alpha, circles), _stack(beta, circles)
+    m, k = a.shape[:2]
+    masks = np.repeat(circles, k, axis=0)
+    sa, sb = a, b
+    if smooth > 0:
+        sigma = (0.0, 0.0, smooth, smooth)
+        sa = gaussian_filter(a, sigma, mode="nearest", truncate=SMOOTH_TRUNCATE)
+        sb = gaussian_filter(b, sigma, mode="nearest", truncate=SMOOTH_TRUNCATE)
+    gya, gxa = np.gradient(sa, axis=(2, 3))
+    gyb, gxb = np.gradient(sb, axis=(2, 3))
+    la, lb = laplacian_stack(_flat(sa)), laplacian_stack(_flat(sb))
+
+    def means(x):
+        return circle_means(_flat(x), masks).reshape(m, k)
+
+    per_plane = {
+        "intensity/mse": means((a - b) ** 2),
+        "gradient/mse": means((gxa - gxb) ** 2 + (gya - gyb) ** 2),
+        "laplacian/mse": circle_means((la - lb) ** 2, masks).reshape(m, k),
+        "intensity/ssim": _ssim_means(_flat(a), _flat(b), masks).reshape(m, k),
+        "gradient/ssim": 0.5 * _ssim_means(_flat(gya), _flat(gyb), masks).reshape(m, k)
+        + 0.5 * _ssim_means(_flat(gxa), _flat(gxb), masks).reshape(m, k),
+        "laplacian/ssim": _ssim_means(la, lb, masks).reshape(m, k),
+    }
+    floor = 10.0 ** (-PSNR_CAP_DB / 10.0)  # metrics.similarity.psnr's, data range 1
+    values = {}
+    for colour, norm in _GROUPS:
+        rows = _ROWS[(colour, norm)]
+        for key, v in per_plane.items():
+            values[f"{colour}/{norm}/{key}"] = v[:, rows].mean(axis=1)
+        mse = per_plane["intensity/mse"][:, rows]
+        psnr = 10.0 * np.log10(1.0 / np.maximum(mse, floor))
+        values[f"{colour}/{norm}/intensity/psnr"] = psnr.mean(axis=1)
+    return np.stack([values[name] for name in COMBINATIONS], axis=1)
+
+
+def combination_table(
+    alpha_crops: Sequence[np.ndarray],
+    beta_crops: Sequence[np.ndarray],
+    radii: Sequence[float],
+    smooth: float = 0.0,
+) -> np.ndarray:
+    """(n, len(COMBINATIONS)) float: every combination of n seeds' photo crops α and render crops β.
+
+    alpha_crops, beta_crops : n (s, s, 3) uint8 RGB squares around the seeds (the score's α squares
+        and their render windows), s = 2 :func:`metrics.patches.half_size` + 1 of each radius.
+    radii : n circle radii, pixels.  smooth : pre-smoothing sigma, pixels.
+    The seeds are stacked by patch size and every plane of every seed is filtered in one pass; a
+    flat patch gives what the underlying measure gives (:mod:`metrics.similarity`).
+    """
+    n = len(alpha_crops)
+    if len(beta_crops) != n or len(radii) != n:
+        raise InputError(
+            f"combination_table needs one render crop and one radius per photo crop; got {n}, "
+            f"{len(beta_crops)} and {len(radii)}"
+        )
+    out = np.full((n, len(COMBINATIONS)), np.nan)
+    sides = np.array([np.shape(c)[0] for c in alpha_crops], dtype=np.int64)
+    for side in np.unique(sides):
+        idx = np.flatnonzero(sides == side)
+        circles = np.stack([circle_mask(float(radii[j])) for j in idx])
+        if circles.shape[1] != side:
+            raise InputError(
+                f"crop of side {side} px does not hold the circle of radius {float(radii[idx[0]])} px"
+            )
+        alpha = np.stack([alpha_crops[j] for j in idx])
+        beta = np.stack([beta_crops[j] for j in idx])
+        out[idx] = _table(alpha, beta, circles, smooth)
     return out
 
 
@@ -141,42 +187,7 @@ def combination_values(
 
     alpha_crop, beta_crop : (s, s, 3) uint8 RGB squares around the seed (the score's α square and
         its render window), circle : (s, s) bool, smooth : pre-smoothing sigma, pixels.
-    A flat patch gives what the underlying measure gives (:mod:`metrics.similarity`).
+    One seed of :func:`combination_table`.
     """
-    a, b = _stack(alpha_crop, circle), _stack(beta_crop, circle)
-    sa, sb = a, b
-    if smooth > 0:
-        sa = gaussian_filter(a, (0.0, smooth, smooth), mode="nearest", truncate=SMOOTH_TRUNCATE)
-        sb = gaussian_filter(b, (0.0, smooth, smooth), mode="nearest", truncate=SMOOTH_TRUNCATE)
-    gya, gxa = np.gradient(sa, axis=(1, 2))
-    gyb, gxb = np.gradient(sb, axis=(1, 2))
-    la, lb = _laplacian(sa), _laplacian(sb)
-    direct = {
-        "intensity/mse": _circle_means((a - b) ** 2, circle),
-        "gradient/mse": _circle_means((gxa - gxb) ** 2 + (gya - gyb) ** 2, circle),
-        "laplacian/mse": _circle_means((la - lb) ** 2, circle),
-    }
-    floor = 10.0 ** (-PSNR_CAP_DB / 10.0)  # metrics.similarity.psnr's, data range 1
-    direct["intensity/psnr"] = np.array(
-        [float(10.0 * np.log10(1.0 / max(m, floor))) for m in direct["intensity/mse"]]
-    )
-    pairs = [
-        p for k in range(len(a)) for p in ((a[k], b[k]), (gya[k], gyb[k]), (gxa[k], gxb[k]), (la[k], lb[k]))
-    ]
-    ssims = _ssim_means(pairs, circle).reshape(len(a), 4)
-    values: dict[str, float] = {}
-    k = 0
-    for colour, norm in _GROUPS:
-        n = len(_PLANES[colour])
-        rows = slice(k, k + n)
-        for key, v in direct.items():
-            values[f"{colour}/{norm}/{key}"] = float(np.mean(v[rows]))
-        acc = {"intensity/ssim": 0.0, "gradient/ssim": 0.0, "laplacian/ssim": 0.0}
-        for j in range(k, k + n):  # the plane-by-plane sums of the per-seed reference, in its order
-            acc["intensity/ssim"] += 1.0 / n * float(ssims[j, 0])
-            acc["gradient/ssim"] += 0.5 / n * float(ssims[j, 1])
-            acc["gradient/ssim"] += 0.5 / n * float(ssims[j, 2])
-            acc["laplacian/ssim"] += 1.0 / n * float(ssims[j, 3])
-        values.update({f"{colour}/{norm}/{key}": v for key, v in acc.items()})
-        k += n
-    return np.array([values[name] for name in COMBINATIONS], dtype=np.float64)
+    a, b, c = (np.asarray(x)[None] for x in (alpha_crop, beta_crop, circle))
+    return _table(a, b, c, smooth)[0]

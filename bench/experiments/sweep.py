@@ -29,8 +29,8 @@ from bench.experiments.frames import panicle_frames, redo_units, run_after_stere
 from bench.experiments.noise import NoiseUnit
 from bench.experiments.tables import table_csv
 from metrics.panicle_score import ScoreConfig, score_panicle
-from metrics.patches import centre_pixel, circle_mask, half_size
-from metrics.sweep import COMBINATIONS, LOWER_IS_BETTER, PAPER, combination_values
+from metrics.patches import centre_pixel, half_size
+from metrics.sweep import COMBINATIONS, LOWER_IS_BETTER, PAPER, combination_table
 from reconstruct.config import PipelineConfig
 from reconstruct.evaluate import gt_errors
 from reconstruct.fuse import fuse
@@ -66,28 +66,29 @@ def sweep_unit(u: SweepUnit) -> dict:
     p, frames = panicle_frames(u.dataset, u.run, u.panicle, u.base)
     poses = u.poses(p)
     cloud = fuse(frames, poses, u.base.fuse)
-    sums: dict[tuple[float, bool], list[np.ndarray]] = {
-        (s, lv): [] for s in u.smooths for lv in (False, True)
-    }
+    alpha, beta, held_out, radii = [], [], [], []
 
     def on_seed(i, seed, photo, window, lovo_window):
         x, y = centre_pixel((seed.u, seed.v))
         h = half_size(seed.radius_px)
-        alpha = photo[y - h : y + h + 1, x - h : x + h + 1]
-        circle = circle_mask(seed.radius_px)
-        for s in u.smooths:
-            sums[(s, False)].append(combination_values(alpha, window.rgb, circle, s))
-            if lovo_window is not None:
-                sums[(s, True)].append(combination_values(alpha, lovo_window.rgb, circle, s))
+        alpha.append(photo[y - h : y + h + 1, x - h : x + h + 1].copy())
+        beta.append(window.rgb)
+        held_out.append(None if lovo_window is None else lovo_window.rgb)
+        radii.append(seed.radius_px)
 
     score_panicle(cloud.points, cloud.colors, cloud.frame, p, poses, replace(u.score, smooth_sigma_px=0.0),
                   on_seed=on_seed)  # fmt: skip
     err = gt_errors(p, poses, cloud, seed=u.seed) if p.has_gt else {}
     values = {}
-    for (s, lv), rows in sums.items():
-        if rows:
-            means = np.nanmean(np.array(rows), axis=0)
-            values.update({measure_name(s, lv, c): float(m) for c, m in zip(COMBINATIONS, means)})
+    lovo = [j for j, b in enumerate(held_out) if b is not None]
+    for s in u.smooths:  # every seed at once (metrics.sweep.combination_table)
+        for lv, rows in ((False, range(len(alpha))), (True, lovo)):
+            rows = list(rows)
+            if rows:
+                crops = [held_out[j] if lv else beta[j] for j in rows]
+                table = combination_table([alpha[j] for j in rows], crops, [radii[j] for j in rows], s)
+                means = np.nanmean(table, axis=0)
+                values.update({measure_name(s, lv, c): float(m) for c, m in zip(COMBINATIONS, means)})
     row = {
         "panicle": u.panicle,
         "scale": u.scale,

@@ -56,7 +56,6 @@ from metrics.panicle_score import PanicleScore, ScoreConfig, score_panicle
 from metrics.render.splat import SplatRenderer
 from reconstruct.camera import invert
 from reconstruct.io import load_panicle, read_cloud, write_json, write_ply
-from reconstruct.io.dataset import Panicle
 from reconstruct.provenance import git_commit, versions
 
 log = logging.getLogger("perf_score")
@@ -71,6 +70,9 @@ STAGES = (
     ("compare", "compare all seeds (stacked)"),
 )
 """The stages :func:`profile_stages` times, in the order of a score, with what each does."""
+
+LOADERS = ("load_left", "load_mask", "load_scores", "load_object")
+"""The panicle's methods timed as ``read`` (those its class has)."""
 
 
 class _Timers:
@@ -118,11 +120,10 @@ def profile_stages(panicle, cloud, cfg: ScoreConfig) -> tuple[dict[str, float], 
         return timers.wrap(stage, render)(renderer, cloud_, camera, T, seeds, exclude_label)
 
     with contextlib.ExitStack() as stack:
+        kind = type(panicle)
+        loaders = [(kind, n, "read") for n in LOADERS if hasattr(kind, n)]
         for obj, name, stage in (
-            (Panicle, "load_left", "read"),
-            (Panicle, "load_mask", "read"),
-            (Panicle, "load_scores", "read"),
-            (Panicle, "load_object", "read"),
+            *loaders,
             (ps, "sample_seeds", "sample"),
             (ps, "_prepare_inputs", "prepare"),
             (SplatRenderer, "device_cloud", "prepare"),
@@ -237,6 +238,11 @@ def measure(
     decode = min(decode_floor(disk) for _ in range(2))
     project = min(project_floor(cloud.points, disk) for _ in range(2))
     stages, wall, _ = profile_stages(disk, cloud, lovo)
+    memory_stages = None
+    if memory is not None:
+        profile_stages(memory, cloud, lovo)  # warm
+        st, w, _ = profile_stages(memory, cloud, lovo)
+        memory_stages = {"stages_s": st, "wall_s": w}
     command = statistics.median(
         command_seconds(panicle_dir, cloud_path, tmp / "score.json") for _ in range(reps)
     )
@@ -250,6 +256,7 @@ def measure(
         "score_s": rows,
         "stages_s": stages,
         "stages_wall_s": wall,
+        "memory_stages": memory_stages,
         "command_s": command,
     }
 
@@ -276,6 +283,11 @@ def print_table(res: dict) -> None:
     print(f"stages of one score from PNG, leave-one-view-out (wall {res['stages_wall_s']:.3f} s)")
     for name, what in STAGES:
         line(f"{name}: {what}", res["stages_s"][name])
+    if res.get("memory_stages"):
+        m = res["memory_stages"]
+        print(f"stages of one score from memory, leave-one-view-out (wall {m['wall_s']:.3f} s)")
+        for name, what in STAGES:
+            line(f"{name}: {what}", m["stages_s"][name])
     print("the whole command")
     line("panicle score --cloud --panicle (a fresh process, imports included)", res["command_s"])
 

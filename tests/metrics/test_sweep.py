@@ -39,14 +39,14 @@ def _pair(seed: int, radius: float = 6.0):
 def test_the_paper_pair_is_the_score_itself(seed, smooth):
     photo, s, alpha, window, circle = _pair(seed)
     v = combination_values(alpha, window.rgb, circle, smooth)
-    ref = score_seed(photo, window, s, smooth)  # the per-patch functions, seed by seed: to the bit
-    assert v[COMBINATIONS.index(PAPER[0])] == ref.mse
-    assert v[COMBINATIONS.index(PAPER[1])] == ref.ssim
-    assert v[COMBINATIONS.index("grey/minmax/intensity/psnr")] == ref.psnr
     (score,) = score_seeds(photo_crops(photo, [s]), [s.radius_px], [[window]], smooth)  # the score's batch
-    assert v[COMBINATIONS.index(PAPER[0])] == pytest.approx(score.mse[0], rel=1e-12)
-    assert v[COMBINATIONS.index(PAPER[1])] == pytest.approx(score.ssim[0], rel=1e-12)
-    assert v[COMBINATIONS.index("grey/minmax/intensity/psnr")] == pytest.approx(score.psnr[0], rel=1e-12)
+    assert v[COMBINATIONS.index(PAPER[0])] == score.mse[0]
+    assert v[COMBINATIONS.index(PAPER[1])] == score.ssim[0]
+    assert v[COMBINATIONS.index("grey/minmax/intensity/psnr")] == score.psnr[0]
+    ref = score_seed(photo, window, s, smooth)  # the per-patch functions, seed by seed
+    assert v[COMBINATIONS.index(PAPER[0])] == pytest.approx(ref.mse, rel=1e-12)
+    assert v[COMBINATIONS.index(PAPER[1])] == pytest.approx(ref.ssim, rel=1e-12)
+    assert v[COMBINATIONS.index("grey/minmax/intensity/psnr")] == pytest.approx(ref.psnr, rel=1e-12)
 
 
 def _reference_values(alpha_crop, beta_crop, circle, smooth):
@@ -189,3 +189,25 @@ def test_a_sweep_without_ground_truth_runs_and_says_the_true_error_is_absent(tin
     summ = {r["measure"]: r for r in csv.DictReader((run / "sweep_summary.csv").read_text().splitlines())}
     assert all(r["spearman_error"] in ("", "nan") for r in summ.values())
     assert float(summ[f"s1/{PAPER[0]}"]["spearman_scale"]) > 0.5  # the noise response: gradient MSE sees it
+
+
+def test_a_table_of_many_seeds_is_each_seed_s_values():
+    """combination_table stacks seeds by patch size; each row equals that seed's combination_values."""
+    from metrics.sweep import combination_table
+
+    rng = np.random.default_rng(9)
+    alphas, betas, radii = [], [], []
+    for j in range(12):
+        r = float(rng.choice([3.0, 4.5, 6.0]))
+        _, _, a, w, _ = _pair(20 + j, radius=r)
+        alphas.append(a)
+        betas.append(w.rgb)
+        radii.append(r)
+    for smooth in (0.0, 1.0):
+        table = combination_table(alphas, betas, radii, smooth)
+        assert table.shape == (12, len(COMBINATIONS))
+        for j in range(12):
+            one = combination_values(alphas[j], betas[j], circle_mask(radii[j]), smooth)
+            np.testing.assert_allclose(table[j], one, rtol=1e-12, atol=1e-15)
+    with pytest.raises(ValueError, match="one render crop and one radius per photo crop"):
+        combination_table(alphas, betas[:3], radii)
