@@ -264,8 +264,7 @@ def _instance_labels(
     if mask is None:
         return np.zeros(n, dtype=np.int32), np.zeros(n, dtype=np.float32)
     inst = mask[pix[:, 0], pix[:, 1]].astype(np.int32)
-    ids = np.unique(mask)
-    _check_scores(ids[ids != 0], scores)
+    _check_scores(np.unique(mask[mask != 0]), scores)  # unique of the seed pixels only: a few per cent
     return inst, scores_at(inst, scores).astype(np.float32)
 
 

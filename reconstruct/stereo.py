@@ -6,10 +6,11 @@ Back ends (``StereoConfig.backend``)
     OpenCV semi-global block matching (``cv2.StereoSGBM``) on the left image,
     a second SGBM pass on the horizontally mirrored pair for the right
     image's disparity (``cv2.ximgproc`` is not part of opencv-python-headless),
-    and a left-right consistency check in numpy (:func:`lr_check`).  Both
-    images are padded on the left by the disparity range first, so SGBM's
-    dead band along the left border (``x < min_disparity + num_disparities``)
-    falls in the padding.
+    and a left-right consistency check in numpy (:func:`lr_check`).  Each
+    pass sees the columns its output needs plus the disparity range to their
+    left (replicating the border outside the image), so SGBM's dead band
+    (``x < num_disparities`` of what it is given) falls outside the output
+    (:func:`_match_columns`).
 ``"precomputed"``
     Disparities from any external matcher (RAFT-Stereo in the paper), one
     file per frame, ``<disparity_dir>/<frame_id>.npy`` or ``.pfm``
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -101,14 +103,16 @@ class StereoConfig:
     stride: int = 1
     """Keep every ``stride``-th row and column of the left image (subsampling)."""
     roi_margin_px: int | None = 32
-    """Match only inside the bounding box of the left image's pixels that can
-    give a point (``min_intensity``), grown by this margin, plus the disparity
-    range to its left in both images; ``None`` matches the whole image. Only
-    with ``min_intensity > 0`` (elsewhere no point is kept anyway). A panicle
-    fills a few per cent of a paper-tier frame, so this skips most of SGBM's
-    work (``docs/notes/stereo.md``); the aggregation paths then start at the
-    box instead of the image border, which changes a few disparities near the
-    box's edge."""
+    """Match only where a point can come from (:func:`roi`): the left disparity
+    inside the bounding box of the left image's pixels that can give a point
+    (``min_intensity``) grown by this margin, and for the LR check the right
+    disparity of the right image's own bright columns, grown alike, that the
+    box's matches can reach; ``None`` matches the whole image. Only with
+    ``min_intensity > 0`` (elsewhere no point is kept anyway). A panicle fills
+    a few per cent of a paper-tier frame, so this skips most of SGBM's work;
+    the aggregation paths then start in the dark margin instead of at the
+    image border, which changes a few disparities near the box's edge
+    (``docs/notes/stereo.md``)."""
 
     def __post_init__(self) -> None:
         """Refuse values SGBM cannot use (:class:`InputError`, one line naming the field)."""
@@ -216,37 +220,45 @@ def _sgbm(config: StereoConfig, channels: int):
     )
 
 
-def _match(matcher, left: np.ndarray, right: np.ndarray, min_disp: int, num_disp: int) -> np.ndarray:
-    """SGBM disparity of ``left`` against ``right`` for d in [min_disp, min_disp + num_disp); NaN invalid.
+def _match_columns(
+    matcher,
+    ref: np.ndarray,
+    tgt: np.ndarray,
+    cols: tuple[int, int],
+    min_disp: int,
+    num_disp: int,
+    *,
+    mirrored: bool = False,
+) -> np.ndarray:
+    """SGBM disparity of reference columns ``cols = (x0, x1)`` over d in [min_disp, min_disp + num_disp).
 
-    The right image is shifted by ``min_disp`` so the matcher searches [0, num_disp),
-    and both are padded on the left by ``num_disp`` columns so the matcher's
-    dead band (x < num_disp) lies in the padding.
+    ref, tgt : (h, w[, 3]) uint8 rows of a rectified pair; reference column x matches
+        target column x - d.  With ``mirrored`` both are read right to left (column x
+        of the mirrored image is column w - 1 - x), which makes the right image's
+        disparity (right x matches left x + d) a left-image problem.
+    cols : ``(x0, x1)`` in the (mirrored) reference's columns, 0 <= x0 < x1 <= w.
+
+    SGBM sees only the columns the output needs: reference columns ``[x0 - num_disp, x1)``
+    (its dead band, x < num_disp, is the first ``num_disp`` of them) and the target
+    columns ``min_disp`` further left, which is the search ``[0, num_disp)`` of OpenCV
+    shifted by ``min_disp``.  Columns outside the image replicate the border.
+    Returns (h, x1 - x0) float32 disparity, pixels, with 1/16 px steps, NaN invalid.
     """
-    h, w = left.shape[:2]
-    pad = num_disp
-    # Searching d' = d - min_disp: right'(x) = right(x - min_disp).
-    right_s = _shift_columns(right, min_disp)
-    border = cv2.BORDER_REPLICATE
-    lp = cv2.copyMakeBorder(left, 0, 0, pad, 0, border)
-    rp = cv2.copyMakeBorder(right_s, 0, 0, pad, 0, border)
-    raw = matcher.compute(lp, rp)[:, pad:]
+    w = ref.shape[1]
+    x0, x1 = cols
+    xs = np.arange(x0 - num_disp, x1)
+    ref_idx = np.clip(xs, 0, w - 1)
+    tgt_idx = np.clip(xs - min_disp, 0, w - 1)
+    if mirrored:
+        ref_idx, tgt_idx = w - 1 - ref_idx, w - 1 - tgt_idx
+    raw = matcher.compute(ref[:, ref_idx], tgt[:, tgt_idx])[:, num_disp:]
     disp = raw.astype(np.float32) / 16.0
     disp[raw < 0] = np.nan
     disp += np.float32(min_disp)
-    # Left columns whose match falls outside the right image cannot be trusted.
-    cols = np.arange(w, dtype=np.float32)[None, :]
-    disp[(cols - disp) < -0.5] = np.nan
-    return disp.reshape(h, w)
-
-
-def _shift_columns(img: np.ndarray, s: int) -> np.ndarray:
-    """``out[:, x] = img[:, x - s]`` (replicating the border)."""
-    if s == 0:
-        return img
-    w = img.shape[1]
-    idx = np.clip(np.arange(w) - s, 0, w - 1)
-    return np.ascontiguousarray(img[:, idx])
+    # Reference columns whose match falls outside the target image cannot be trusted.
+    x = np.arange(x0, x1, dtype=np.float32)[None, :]
+    disp[(x - disp) < -0.5] = np.nan
+    return disp
 
 
 def compute_disparity(left: np.ndarray, right: np.ndarray, config: StereoConfig | None = None) -> np.ndarray:
@@ -265,6 +277,14 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, config: StereoConfig 
     (h, w) float32 disparity, pixels, with 1/16 px sub-pixel steps; NaN where
     there is no unique match, a speckle was removed, or the left-right check failed.
     """
+    config = _sgbm_config(config)
+    left, right = check_pair(left, right)
+    w = left.shape[1]
+    return _disparity_window(left, right, config, (0, w), (0, w))
+
+
+def _sgbm_config(config: StereoConfig | None) -> StereoConfig:
+    """``config`` (default :class:`StereoConfig`) when SGBM can run it without a calibration."""
     config = config or StereoConfig()
     if config.backend != "sgbm":
         raise InputError(
@@ -276,59 +296,125 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, config: StereoConfig 
             "compute_disparity has no calibration to turn depth_range_m into disparities; "
             "use StereoConfig.for_calibration(calib, depth_range_m) or frame_cloud"
         )
-    left, right = check_pair(left, right)
-    channels = 1 if left.ndim == 2 else 3
-    matcher = _sgbm(config, channels)
-    disp = _match(matcher, left, right, config.min_disparity, config.num_disparities)
+    return config
+
+
+def _disparity_window(
+    left: np.ndarray,
+    right: np.ndarray,
+    config: StereoConfig,
+    left_cols: tuple[int, int],
+    right_cols: tuple[int, int] | None,
+) -> np.ndarray:
+    """(h, w) float32 left disparity of ``left_cols``, LR-checked against ``right_cols``; NaN elsewhere.
+
+    left, right : (h, w[, 3]) uint8 rows of a rectified pair (already cut to the rows wanted).
+    left_cols : left columns whose disparity is computed.
+    right_cols : right columns whose disparity (mirrored SGBM pass) the LR check reads; a left
+        match landing outside them fails the check.  None: no right column (every match fails).
+        Unused when ``config.lr_check_px`` is None.
+    """
+    h, w = left.shape[:2]
+    matcher = _sgbm(config, 1 if left.ndim == 2 else 3)
+    lo, n = config.min_disparity, config.num_disparities
+    disp = np.full((h, w), np.nan, dtype=np.float32)
+    disp[:, left_cols[0] : left_cols[1]] = _match_columns(matcher, left, right, left_cols, lo, n)
     if config.lr_check_px is None:
         return disp
-    # Right image's disparity: SGBM on the mirrored pair (mirrored right as the reference).
-    disp_r = _match(
-        matcher, right[:, ::-1].copy(), left[:, ::-1].copy(), config.min_disparity, config.num_disparities
-    )[:, ::-1]
+    disp_r = np.full((h, w), np.nan, dtype=np.float32)
+    if right_cols is not None:
+        a, b = right_cols
+        # Mirrored, right column x is column w - 1 - x: the window [a, b) becomes [w - b, w - a).
+        mirrored = _match_columns(matcher, right, left, (w - b, w - a), lo, n, mirrored=True)
+        disp_r[:, a:b] = mirrored[:, ::-1]
     return lr_check(disp, disp_r, config.lr_check_px)
 
 
-def bright_pixels(left: np.ndarray, min_intensity: int) -> np.ndarray:
-    """(h, w) bool: pixels of the left image that may give a point (max over channels >= ``min_intensity``).
+def bright_pixels(image: np.ndarray, min_intensity: int) -> np.ndarray:
+    """(h, w) bool: pixels that may give a point (max over channels >= ``min_intensity``).
 
-    left : (h, w) gray or (h, w, 3) RGB uint8.
+    image : (h, w) gray or (h, w, 3) RGB uint8 (the left image; the right one to find where
+        its matches can lie).
     min_intensity : grey level 0-255 (``StereoConfig.min_intensity``).
     """
-    return (left if left.ndim == 2 else left.max(axis=2)) >= min_intensity
+    if image.ndim == 2:
+        return image >= min_intensity
+    # Channel by channel: numpy's reduction over a length-3 last axis is several times slower.
+    grey = np.maximum(np.maximum(image[..., 0], image[..., 1]), image[..., 2])
+    return grey >= min_intensity
+
+
+class Roi(NamedTuple):
+    """Where :func:`disparity_in_roi` matches: rows, left columns and right columns (half-open).
+
+    rows : ``(r0, r1)`` image rows of both images.
+    left_cols : ``(x0, x1)`` left columns whose disparity is computed.
+    right_cols : ``(x0, x1)`` right columns whose disparity the LR check reads, or None
+        when no right pixel can be a match.
+    """
+
+    rows: tuple[int, int]
+    left_cols: tuple[int, int]
+    right_cols: tuple[int, int] | None
+
+
+def roi(bright_left: np.ndarray, bright_right: np.ndarray | None, config: StereoConfig) -> Roi | None:
+    """The region :func:`disparity_in_roi` matches; None when no left pixel can give a point.
+
+    Rows and left columns are the bounding box of ``bright_left`` grown by
+    ``config.roi_margin_px``.  Right columns are those of ``bright_right`` grown by the same
+    margin (a correct match of a bright left pixel is the same bright surface point), cut to
+    the columns a left column of the box can reach, ``[x0 - max_disparity + 1, x1 - min_disparity)``;
+    all of those when ``bright_right`` is None.
+
+    bright_left, bright_right : (h, w) bool :func:`bright_pixels` of the left and right image.
+    """
+    m = int(config.roi_margin_px or 0)
+    h, w = bright_left.shape
+    rows = np.flatnonzero(bright_left.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(bright_left.any(axis=0))
+    r0, r1 = max(0, int(rows[0]) - m), min(h, int(rows[-1]) + m + 1)
+    x0, x1 = max(0, int(cols[0]) - m), min(w, int(cols[-1]) + m + 1)
+    a = max(0, x0 - config.max_disparity + 1)
+    b = min(w, x1 - config.min_disparity)
+    if bright_right is not None:
+        rcols = np.flatnonzero(bright_right[r0:r1].any(axis=0))
+        if rcols.size == 0:
+            return Roi((r0, r1), (x0, x1), None)
+        a, b = max(a, int(rcols[0]) - m), min(b, int(rcols[-1]) + m + 1)
+    return Roi((r0, r1), (x0, x1), (a, b) if a < b else None)
 
 
 def disparity_in_roi(
     left: np.ndarray, right: np.ndarray, config: StereoConfig, bright: np.ndarray | None
 ) -> np.ndarray:
-    """:func:`compute_disparity` of the box around the pixels that can give a point, NaN elsewhere.
+    """:func:`compute_disparity` where a point can come from, NaN elsewhere.
 
-    The box is that of ``bright`` grown by ``config.roi_margin_px``, widened to the
-    left by the disparity range (the right-image columns its pixels match); the
-    whole pair is matched when ``roi_margin_px`` is None or ``bright`` is None.
+    The region is :func:`roi`: the left disparity of the box around ``bright`` grown by
+    ``config.roi_margin_px``, checked against the right disparity of the right image's own
+    bright columns (grown alike) that the box can reach.  Each SGBM pass sees only the
+    columns its window needs plus the disparity range (:func:`_match_columns`), so the work
+    is about (box width + disparity range) x box height x disparities per pass.  The whole
+    pair is matched when ``roi_margin_px`` is None or ``bright`` is None.
 
     left, right : rectified pair, as for :func:`compute_disparity`.
     bright : (h, w) bool :func:`bright_pixels` of ``left``, or None (no intensity threshold).
 
     Returns (h, w) float32 disparity, pixels, NaN invalid.
     """
-    m = config.roi_margin_px
-    if m is None or bright is None:
+    if config.roi_margin_px is None or bright is None:
         return compute_disparity(left, right, config)
+    config = _sgbm_config(config)
+    left, right = check_pair(left, right)
     h, w = bright.shape
-    rows = np.flatnonzero(bright.any(axis=1))
-    cols = np.flatnonzero(bright.any(axis=0))
     out = np.full((h, w), np.nan, dtype=np.float32)
-    if rows.size == 0:
+    region = roi(bright, bright_pixels(right, config.min_intensity), config)
+    if region is None:
         return out
-    r0, r1 = max(0, rows[0] - m), min(h, rows[-1] + m + 1)
-    # Left pixels of the box match right columns down to x - (min_disparity + num_disparities).
-    c0 = max(0, cols[0] - m - max(0, config.min_disparity + config.num_disparities))
-    c1 = min(w, cols[-1] + m + 1)
-    sub = compute_disparity(
-        np.ascontiguousarray(left[r0:r1, c0:c1]), np.ascontiguousarray(right[r0:r1, c0:c1]), config
-    )
-    out[r0:r1, c0:c1] = sub
+    r0, r1 = region.rows
+    out[r0:r1] = _disparity_window(left[r0:r1], right[r0:r1], config, region.left_cols, region.right_cols)
     return out
 
 

@@ -30,15 +30,15 @@ def frame_instances(panicle: Panicle, frame_id: str, config: SegmentConfig | Non
                 f"{panicle.mask_path(frame_id)}: instance id {int(mask.max())} does not fit int32"
             )
         scores = panicle.load_scores(frame_id)
-        ids = np.unique(mask)
-        missing = [int(i) for i in ids if i != 0 and int(i) not in scores]
+        ids = np.unique(mask[mask != 0])  # the seeds' few per cent of the pixels, not the whole image
+        missing = [int(i) for i in ids if int(i) not in scores]
         if missing:
             raise DatasetError(
                 f"{panicle.scores_path(frame_id)}: no confidence for instance {missing[0]} "
                 f"of {panicle.mask_path(frame_id)}"
                 + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else "")
             )
-        present = {int(i) for i in ids if i != 0}
+        present = {int(i) for i in ids}
         return Segmentation(mask.astype(np.int32), {k: float(v) for k, v in scores.items() if k in present})
     if config.segmenter == "learned":
         from reconstruct.segment.learned import segment_learned  # torch: imported only when asked for
