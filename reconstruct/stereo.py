@@ -10,7 +10,7 @@ Back ends (``StereoConfig.backend``)
     pass sees the columns its output needs plus the disparity range to their
     left (replicating the border outside the image), so SGBM's dead band
     (``x < num_disparities`` of what it is given) falls outside the output
-    (:func:`_match_columns`).
+    (:func:`match_columns`).
 ``"precomputed"``
     Disparities from any external matcher (RAFT-Stereo in the paper), one
     file per frame, ``<disparity_dir>/<frame_id>.npy`` or ``.pfm``
@@ -196,7 +196,7 @@ def disparity_range(
 # ------------------------------------------------------------------ disparity
 
 
-def _sgbm(config: StereoConfig, channels: int):
+def sgbm_matcher(config: StereoConfig, channels: int):
     """The ``cv2.StereoSGBM`` of ``config`` for ``channels``-channel images; searches [0, num_disparities)."""
     modes = {
         "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
@@ -220,7 +220,7 @@ def _sgbm(config: StereoConfig, channels: int):
     )
 
 
-def _match_columns(
+def match_columns(
     matcher,
     ref: np.ndarray,
     tgt: np.ndarray,
@@ -315,17 +315,17 @@ def _disparity_window(
         Unused when ``config.lr_check_px`` is None.
     """
     h, w = left.shape[:2]
-    matcher = _sgbm(config, 1 if left.ndim == 2 else 3)
+    matcher = sgbm_matcher(config, 1 if left.ndim == 2 else 3)
     lo, n = config.min_disparity, config.num_disparities
     disp = np.full((h, w), np.nan, dtype=np.float32)
-    disp[:, left_cols[0] : left_cols[1]] = _match_columns(matcher, left, right, left_cols, lo, n)
+    disp[:, left_cols[0] : left_cols[1]] = match_columns(matcher, left, right, left_cols, lo, n)
     if config.lr_check_px is None:
         return disp
     disp_r = np.full((h, w), np.nan, dtype=np.float32)
     if right_cols is not None:
         a, b = right_cols
         # Mirrored, right column x is column w - 1 - x: the window [a, b) becomes [w - b, w - a).
-        mirrored = _match_columns(matcher, right, left, (w - b, w - a), lo, n, mirrored=True)
+        mirrored = match_columns(matcher, right, left, (w - b, w - a), lo, n, mirrored=True)
         disp_r[:, a:b] = mirrored[:, ::-1]
     return lr_check(disp, disp_r, config.lr_check_px)
 
@@ -395,7 +395,7 @@ def disparity_in_roi(
     The region is :func:`roi`: the left disparity of the box around ``bright`` grown by
     ``config.roi_margin_px``, checked against the right disparity of the right image's own
     bright columns (grown alike) that the box can reach.  Each SGBM pass sees only the
-    columns its window needs plus the disparity range (:func:`_match_columns`), so the work
+    columns its window needs plus the disparity range (:func:`match_columns`), so the work
     is about (box width + disparity range) x box height x disparities per pass.  The whole
     pair is matched when ``roi_margin_px`` is None or ``bright`` is None.
 

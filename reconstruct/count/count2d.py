@@ -66,8 +66,8 @@ def _quarter_views(az: np.ndarray, h: np.ndarray) -> list[int]:
 
 def image_count(mask: np.ndarray, scores: dict[int, float], config: Count2DConfig) -> int:
     """Seed instances with confidence >= ``min_confidence`` in one mask."""
-    ids = np.unique(mask)
-    return int(sum(1 for i in ids if i != 0 and scores.get(int(i), 0.0) >= config.min_confidence))
+    ids = np.unique(mask[mask != 0])  # the seed pixels only: a few per cent of the image
+    return int(sum(1 for i in ids if scores.get(int(i), 0.0) >= config.min_confidence))
 
 
 def fully_inside(mask: np.ndarray, border_px: int) -> bool:
