@@ -175,6 +175,144 @@ def test_calibrated_range_matches_default(tiny_panicle):
     assert np.median(rel) < 0.01 and coverage.min() > 0.8
 
 
+# ------------------------------------------------------------------ matching where the panicle is
+
+
+def _object_on_black(smooth_texture, rng, h=96, w=320, d=52, cols=(180, 240), rows=(30, 70)):
+    """A textured patch at disparity ``d`` px on a black background (the flash-lit scene).
+
+    Returns ``(left, right)`` grey uint8: the patch covers left ``cols`` x ``rows`` and right
+    ``cols - d``.
+    """
+    tex = smooth_texture(rng, rows[1] - rows[0], cols[1] - cols[0])
+    left = np.zeros((h, w), np.uint8)
+    right = np.zeros((h, w), np.uint8)
+    left[rows[0] : rows[1], cols[0] : cols[1]] = tex
+    right[rows[0] : rows[1], cols[0] - d : cols[1] - d] = tex
+    return left, right
+
+
+def test_roi_closed_form():
+    """Rows and left columns: the left bright box grown by the margin; right columns: the right bright
+    box grown alike, cut to ``[x0 - max_disparity + 1, x1 - min_disparity)``."""
+    cfg = st.StereoConfig(min_disparity=10, num_disparities=32, roi_margin_px=5)  # max disparity 42
+    bl = np.zeros((60, 200), bool)
+    br = np.zeros((60, 200), bool)
+    bl[20:40, 100:150] = True
+    br[20:40, 70:120] = True
+    r = st.roi(bl, br, cfg)
+    assert r.rows == (15, 45) and r.left_cols == (95, 155) and r.right_cols == (65, 125)
+    assert st.roi(bl, None, cfg).right_cols == (95 - 42 + 1, 155 - 10)  # what the box can reach
+    far = np.zeros_like(br)
+    far[20:40, 160:190] = True  # right of every column the box's matches reach (< 145)
+    assert st.roi(bl, far, cfg).right_cols is None
+    assert st.roi(bl, np.zeros_like(br), cfg).right_cols is None
+    assert st.roi(np.zeros_like(bl), br, cfg) is None
+    corner = np.zeros_like(bl)
+    corner[0:3, 0:4] = True  # the margin is cut at the image border ...
+    r = st.roi(corner, corner, cfg)
+    assert r.rows == (0, 8) and r.left_cols == (0, 9)
+    assert r.right_cols is None  # ... and no column x < 9 has a match x - d >= 0 for d >= 10
+    edge, right = np.zeros_like(bl), np.zeros_like(br)
+    edge[50:60, 190:200] = True
+    right[50:60, 150:170] = True
+    r = st.roi(edge, right, cfg)
+    assert r.rows == (45, 60) and r.left_cols == (185, 200) and r.right_cols == (145, 175)
+
+
+def test_bright_pixels_is_the_max_over_channels():
+    rng = np.random.default_rng(7)
+    img = rng.integers(0, 40, size=(30, 50, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(st.bright_pixels(img, 25), img.max(axis=2) >= 25)
+    np.testing.assert_array_equal(st.bright_pixels(img[..., 1], 25), img[..., 1] >= 25)
+
+
+def test_match_columns_is_sgbm_of_the_hand_cut_window(smooth_texture):
+    """A window's disparity is OpenCV's SGBM of exactly the columns it needs: reference columns
+    [x0 - n, x1), target columns ``min_disparity`` further left (the search [0, n) shifted)."""
+    import cv2
+
+    left, right = _object_on_black(smooth_texture, np.random.default_rng(8))
+    cfg = st.StereoConfig(min_disparity=40, num_disparities=32)
+    matcher = st.sgbm_matcher(cfg, 1)
+    x0, x1 = 170, 250
+    got = st.match_columns(matcher, left, right, (x0, x1), 40, 32)
+    raw = cv2.StereoSGBM.create(**_matcher_args(cfg)).compute(
+        np.ascontiguousarray(left[:, x0 - 32 : x1]), np.ascontiguousarray(right[:, x0 - 32 - 40 : x1 - 40])
+    )[:, 32:]
+    want = np.where(raw < 0, np.nan, raw / 16.0 + 40).astype(np.float32)
+    np.testing.assert_array_equal(got, want)
+    inner = got[35:65, 185 - x0 : 235 - x0]  # the patch, left columns [180, 240)
+    assert np.isfinite(inner).mean() > 0.95 and np.nanmedian(np.abs(inner - 52)) < 0.1
+
+
+def _matcher_args(cfg):
+    """The keyword arguments :func:`reconstruct.stereo.sgbm_matcher` gives OpenCV for grey images."""
+    import cv2
+
+    area = cfg.block_size**2
+    return dict(
+        minDisparity=0,
+        numDisparities=cfg.num_disparities,
+        blockSize=cfg.block_size,
+        P1=cfg.p1_per_block_pixel * area,
+        P2=cfg.p2_per_block_pixel * area,
+        disp12MaxDiff=-1,
+        preFilterCap=cfg.pre_filter_cap,
+        uniquenessRatio=cfg.uniqueness_ratio,
+        speckleWindowSize=cfg.speckle_window_size,
+        speckleRange=cfg.speckle_range_px,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )
+
+
+def test_mirrored_window_gives_the_right_images_disparity(smooth_texture):
+    """Right column x matches left column x + d: the patch, at right columns [128, 188), reads d = 52."""
+    left, right = _object_on_black(smooth_texture, np.random.default_rng(9))
+    w = left.shape[1]
+    matcher = st.sgbm_matcher(st.StereoConfig(min_disparity=40, num_disparities=32), 1)
+    a, b = 120, 196
+    dr = st.match_columns(matcher, right, left, (w - b, w - a), 40, 32, mirrored=True)[:, ::-1]
+    assert dr.shape == (left.shape[0], b - a)
+    inner = dr[35:65, 133 - a : 183 - a]
+    assert np.isfinite(inner).mean() > 0.95 and np.nanmedian(np.abs(inner - 52)) < 0.1
+
+
+def test_roi_disparity_equals_whole_image_sgbm_on_the_object(smooth_texture):
+    """On a textured object on black, matching in the region gives the whole image's disparities on
+    the object (and the true one), and nothing off the region."""
+    left, right = _object_on_black(smooth_texture, np.random.default_rng(10))
+    cfg = st.StereoConfig(min_disparity=40, num_disparities=32, min_intensity=12, roi_margin_px=16)
+    bright = st.bright_pixels(left, cfg.min_intensity)
+    roi = st.disparity_in_roi(left, right, cfg, bright)
+    full = st.compute_disparity(left, right, cfg)
+    obj = bright.copy()
+    obj[:, :185] = obj[:, 235:] = False  # the patch's borders are depth edges against the black
+    both = np.isfinite(roi) & np.isfinite(full) & obj
+    assert both.sum() >= 0.95 * obj.sum()
+    np.testing.assert_array_equal(roi[both], full[both])
+    assert np.nanmedian(np.abs(roi[obj] - 52)) < 0.1
+    region = st.roi(bright, st.bright_pixels(right, cfg.min_intensity), cfg)
+    outside = np.ones_like(bright)
+    outside[slice(*region.rows), slice(*region.left_cols)] = False
+    assert np.isnan(roi[outside]).all()
+
+
+def test_roi_of_a_bright_frame_is_the_whole_image(smooth_texture):
+    """Where every pixel can give a point the region is the image and the disparity compute_disparity's."""
+    rng = np.random.default_rng(11)
+    wide = smooth_texture(rng, 64, 180 + 12)
+    left, right = wide[:, :180], wide[:, 12:]
+    cfg = st.StereoConfig(num_disparities=32, min_intensity=1)
+    bright = st.bright_pixels(left, 1)
+    assert bright.all()
+    r = st.roi(bright, st.bright_pixels(right, 1), cfg)
+    assert r == st.Roi((0, 64), (0, 180), (0, 180))
+    np.testing.assert_array_equal(
+        st.disparity_in_roi(left, right, cfg, bright), st.compute_disparity(left, right, cfg)
+    )
+
+
 # ------------------------------------------------------------------ bad input
 
 
