@@ -464,7 +464,10 @@ def depth_from_disparity(disp: np.ndarray, calib: Calibration) -> np.ndarray:
             "pass rectify_pair(...).calib or rectified_calibration(calib)"
         )
     fb = fx_baseline(calib)
-    disp = np.asarray(disp, dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z = np.where(np.isfinite(disp) & (disp > 0), fb / disp, np.nan)
-    return z.astype(np.float32)
+    disp = np.asarray(disp)
+    z = np.full(disp.shape, np.nan, dtype=np.float32)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(disp) & (disp > 0)
+    # Divided in float64 at the valid pixels only: a panicle's few per cent of the frame.
+    z[ok] = fb / disp[ok].astype(np.float64)
+    return z
