@@ -2,7 +2,8 @@
 writes JSON (by default into ``bench/results/``).
 
 ``render`` (renderers, scoring a panicle), ``synth`` (the generator), ``jobs`` (``--jobs`` speed-up),
-``reconstruct`` (one ``panicle reconstruct``), ``count`` (counting, per step), ``coco``
+``reconstruct`` (one ``panicle reconstruct``, each stage as a share of the SGBM floor), ``stereo`` (the stereo
+stage's parts and that floor), ``count`` (counting, per step), ``coco``
 (``panicle import coco`` on 18 MP photos), ``metric_bias`` (where the score's optimum lies) and
 ``fingerprint`` (hashes of every output of a fixed set of runs, to prove a refactor moved no byte).
 """

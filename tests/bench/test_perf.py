@@ -104,3 +104,37 @@ def test_coco_benchmark_reference_writes_the_same_masks_and_is_unbound_after(tmp
         _, reference = perf_coco.timed_import(coco, tmp_path / "p000")
     assert len(fast) == 2 and fast == reference
     assert perf_coco.coco_module._frame_mask is not perf_coco.full_frame_mask
+
+
+def test_stereo_benchmark_times_every_part_of_the_pipelines_matching(tiny_panicle):
+    """bench.perf.stereo reproduces disparity_in_roi step by step (it exits otherwise), times every part
+    once per frame, and records each frame's region inside the image; no timing is asserted."""
+    from bench.perf import stereo as perf_stereo
+
+    res = perf_stereo.stereo_parts(tiny_panicle)
+    assert list(res["parts_s"]) == list(perf_stereo.PARTS)
+    assert all(s >= 0 for s in res["parts_s"].values()) and res["floor_s"] > 0
+    assert res["n_frames"] == len(tiny_panicle.frame_ids) == len(res["roi"])
+    w, h = tiny_panicle.calib.width, tiny_panicle.calib.height
+    for r in res["roi"]:
+        assert 0 <= r["rows"][0] < r["rows"][1] <= h and 0 <= r["left_cols"][0] < r["left_cols"][1] <= w
+
+
+def test_reconstruct_benchmark_rows_add_up_to_the_stages():
+    """The table's rows: the floor and decoding first, then the command, its stages and their steps; the
+    reconstruction's rest is its stage minus the steps timing.json names."""
+    from bench.perf import reconstruct as perf_reconstruct
+
+    timing = {"register_prepare": 5.0, "register_total": 9.0, "register": 9.0, "fuse": 4.0, "count": 2.0}
+    res = {"wall_s": 50.0, "stages_s": {"stereo": 20.0, "reconstruct": 25.0}, "timing_s": timing}
+    parts = {"floor_s": 40.0, "parts_s": {"decode": 4.0, "sgbm_left": 8.0}, "count2d_s": 1.0}
+    rows = dict(perf_reconstruct.share_rows(res, parts))
+    assert list(rows)[:3] == [
+        "SGBM floor: full frame, 128 d, block 5, 2 threads",
+        "PNG decode of the pairs, once",
+        "reconstruct, wall (whole command)",
+    ]
+    assert rows["  start, imports, harness (wall - stages)"] == 5.0
+    assert rows["    rest: load clouds, gt errors, write files"] == 25.0 - 9.0 - 4.0 - 2.0
+    assert rows["      prepare"] == 5.0 and "      total" not in rows
+    assert rows["    sgbm_left (one core, summed)"] == 8.0
