@@ -37,6 +37,7 @@ import collections
 import contextlib
 import functools
 import logging
+import queue
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -389,6 +390,9 @@ READERS = 2
 """Threads that read and sample frames while the main thread renders and compares: decoding a PNG
 releases the GIL, so two readers keep up with the renderer on two cores where one could not."""
 
+READ_AHEAD = 1000
+"""Most frames read ahead of the one being scored."""
+
 READ_AHEAD_WITH_PHOTOS = 2
 """Frames read ahead when whole photos are kept (for an ``on_seed`` hook).  Otherwise every frame
 is queued at once: a read frame is then only its patches and crops, and reading starts before the
@@ -492,6 +496,25 @@ class _SeedBatch:
         }
 
 
+RENDER_THREADS = 2
+"""Views rendered at once, each by its own renderer instance in its own thread, where the back end
+allows it (:attr:`metrics.render.Renderer.concurrent_views`): torch releases the GIL in its ops, so a
+second core renders while the first culls and decodes; results are taken in frame order."""
+
+
+def _view_windows(
+    renderers: queue.SimpleQueue, cloud: PreparedCloud, camera, T: np.ndarray, seeds, i: int, lovo: bool
+) -> tuple[list[Render], list[Render] | None]:
+    """The plain and the leave-one-view-out windows of frame i's seeds, by one free renderer (the same
+    one for both, so that the held-out render reuses the plain one's projection)."""
+    renderer = renderers.get()
+    try:
+        windows = patch_windows(renderer, cloud, camera, T, seeds)
+        return windows, (patch_windows(renderer, cloud, camera, T, seeds, i) if lovo else None)
+    finally:
+        renderers.put(renderer)
+
+
 def _score_frames(
     frames: Iterator[_Frame],
     frame_ids: list[str],
@@ -502,29 +525,59 @@ def _score_frames(
     config: ScoreConfig,
     on_seed: SeedHook | None = None,
 ) -> dict[str, np.ndarray]:
-    """The seed table of every frame, in frame order (frames without a sampled seed add no row)."""
+    """The seed table of every frame, in frame order (frames without a sampled seed add no row).
+
+    With a back end that renders views concurrently, :data:`RENDER_THREADS` views are rendered at
+    once (instances like ``renderer``, its per-cloud data built first); the windows, the ``on_seed``
+    calls and the table are taken in frame order, so the result does not depend on the threads.
+    """
     calib = panicle.calib
     camera = (calib.K_left, int(calib.width), int(calib.height))
     batch = _SeedBatch(config.smooth_sigma_px, config.leave_one_view_out)
-    with renderer.threads(config.torch_threads):
+    lovo = config.leave_one_view_out
+    workers = RENDER_THREADS if renderer.concurrent_views else 1
+    renderers: queue.SimpleQueue = queue.SimpleQueue()
+    renderers.put(renderer)
+    for _ in range(workers - 1):
+        renderers.put(get_renderer(config.renderer, point_size=config.point_size, device=config.device))
+    renderer.warm(cloud)
+
+    def take(pending: collections.deque) -> None:
+        i, frame, job = pending.popleft()
+        windows, held_out = job.result() if workers > 1 else job
+        if on_seed is not None:
+            for j, s in enumerate(frame.seeds):
+                on_seed(i, s, frame.photo, windows[j], None if held_out is None else held_out[j])
+        batch.add(i, frame_ids[i], frame.seeds, frame.crops, windows, held_out)
+
+    with renderer.threads(config.torch_threads), _render_pool(workers) as pool:
+        pending: collections.deque = collections.deque()
         for i, frame in enumerate(frames):
-            seeds = frame.seeds
-            if not seeds:
+            if not frame.seeds:
                 log.debug(
                     "%s frame %s: no seed passed the sampler", getattr(panicle, "id", "?"), frame_ids[i]
                 )
                 continue
-            windows = patch_windows(renderer, cloud, camera, poses[i], seeds)
-            lovo = (
-                patch_windows(renderer, cloud, camera, poses[i], seeds, i)
-                if config.leave_one_view_out
-                else None
-            )
-            if on_seed is not None:
-                for j, s in enumerate(seeds):
-                    on_seed(i, s, frame.photo, windows[j], None if lovo is None else lovo[j])
-            batch.add(i, frame_ids[i], seeds, frame.crops, windows, lovo)
+            args = (renderers, cloud, camera, poses[i], frame.seeds, i, lovo)
+            pending.append((i, frame, pool.submit(_view_windows, *args) if pool else _view_windows(*args)))
+            while len(pending) > workers:
+                take(pending)
+        while pending:
+            take(pending)
     return batch.columns()
+
+
+@contextlib.contextmanager
+def _render_pool(workers: int) -> Iterator[ThreadPoolExecutor | None]:
+    """A pool of ``workers`` render threads (None for one: render in the calling thread)."""
+    if workers < 2:
+        yield None
+        return
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        try:
+            yield pool
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 # ---------------------------------------------------------------- step 3: the seed table and its summary
@@ -620,7 +673,7 @@ def score_panicle(
     keep = on_seed is not None
     load = functools.partial(_load_frame, panicle, frame_ids, config.sampler, keep)
     threads = config.prefetch and len(frame_ids) > 1
-    ahead = READ_AHEAD_WITH_PHOTOS if keep else len(frame_ids)
+    ahead = READ_AHEAD_WITH_PHOTOS if keep else min(READ_AHEAD, len(frame_ids))
     with _frame_reader(load, len(frame_ids), threads, ahead) as frames:
         # the back end (torch) is imported here, while the readers decode the first frames
         renderer = get_renderer(config.renderer, point_size=config.point_size, device=config.device)

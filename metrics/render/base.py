@@ -193,6 +193,11 @@ class Renderer:
 
     name = "base"
 
+    concurrent_views: bool = False
+    """Whether separate instances of this back end may render views of one cloud in separate threads
+    at the same time (after :meth:`warm`): true for back ends whose per-cloud data is read-only once
+    built; false for OpenGL, whose context belongs to one thread."""
+
     def __init__(self, point_size: int = 1):
         if isinstance(point_size, bool) or int(point_size) != point_size or point_size < 1:
             raise InputError(f"point_size must be an integer >= 1 (pixels); got {point_size!r}")
@@ -204,6 +209,10 @@ class Renderer:
     def prepare(self, points: Any, colors: Any) -> PreparedCloud:
         """Validate and convert a cloud once (see :func:`prepare_cloud`)."""
         return prepare_cloud(points, colors)
+
+    def warm(self, cloud: PreparedCloud) -> None:
+        """Build this back end's per-cloud data of ``cloud`` now (once per cloud, cached on it), so that
+        every later render only reads it.  Here there is none."""
 
     def threads(self, n: int | None) -> contextlib.AbstractContextManager:
         """A context in which the back end computes on at most ``n`` threads (None: its own setting).

@@ -164,7 +164,8 @@ class DeviceCloud:
 
     origin : (3,) float64, subtracted from the points before the float32 cast.
     xyz : torch (3, m, SPLAT_BLOCK) float32, points - origin, in Morton order (NaN padding).
-    keys : torch (m, SPLAT_BLOCK) int64 work buffer; its low 32 bits hold the original point index.
+    keys : torch (m, SPLAT_BLOCK) int64, the original point index in the low 32 bits (each render copies
+        the keys it needs and writes the depths into the copy's high halves, so this stays read-only).
     packed : torch (n + 1,) int32 RGBA bytes; slot 0 = empty (black), slot i + 1 = point i.
     tree : bounding spheres of the blocks and of their groups (relative to ``origin``;
         :func:`metrics.render.blocks.block_tree`).
@@ -188,10 +189,12 @@ class SplatRenderer(Renderer):
     point_size : int >= 1, pixels.
     device : torch device string, "cpu" (default) or "cuda[:i]".
 
-    Rendering is not thread-safe (work buffers are reused); use one renderer per thread.
+    One instance is not thread-safe (it keeps the last windows' projection); separate instances may
+    render one cloud in separate threads (:attr:`concurrent_views`): its device data is read-only.
     """
 
     name = "splat"
+    concurrent_views = True  # the device cloud is read-only: every render works on copies
 
     def __init__(self, point_size: int = 1, device: str = "cpu"):
         super().__init__(point_size)
@@ -204,6 +207,10 @@ class SplatRenderer(Renderer):
     def threads(self, n: int | None) -> contextlib.AbstractContextManager:
         """torch's intra-op threads limited to ``n`` inside the block (:func:`torch_threads`)."""
         return torch_threads(n)
+
+    def warm(self, cloud: PreparedCloud) -> None:
+        """Build the device cloud now (:meth:`device_cloud`)."""
+        self.device_cloud(cloud)
 
     # -- data
 
@@ -292,7 +299,9 @@ class SplatRenderer(Renderer):
             valid &= qv < y0 + gh
         slot = qv.sub_(y0).mul_(gw).add_(qu.sub_(x0 - 1))  # 1 + (qv - y0) gw + (qu - x0)
         slot = slot.masked_fill_(~valid, 0.0).long()
-        keys = (data.keys if sel is None else torch.index_select(data.keys, 0, sel)).view(-1)
+        keys = (
+            data.keys.reshape(-1).clone() if sel is None else torch.index_select(data.keys, 0, sel).view(-1)
+        )
         keys.view(torch.int32)[1::2].copy_(z.view(torch.int32))
         return slot, keys
 

@@ -251,6 +251,7 @@ class SurfelRenderer(Renderer):
     """
 
     name = "surfel"
+    concurrent_views = True  # the discs are read-only once built; each instance keeps its own hits
 
     def __init__(self, point_size: int = 1, device: str = "cpu", config: SurfelConfig = SurfelConfig()):
         super().__init__(point_size)
@@ -273,6 +274,10 @@ class SurfelRenderer(Renderer):
         return torch_threads(n)
 
     # -- data
+
+    def warm(self, cloud: PreparedCloud) -> None:
+        """Build the cloud's discs now (:meth:`device_surfels`)."""
+        self.device_surfels(cloud)
 
     def device_surfels(self, cloud: PreparedCloud) -> DeviceSurfels:
         """The discs of a cloud on this renderer's device, built once and cached on the PreparedCloud."""
