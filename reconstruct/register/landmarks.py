@@ -208,20 +208,29 @@ def fit_seeds(
     r = np.full(m, float(radius))
     free = radius_sigma > 0
     nv = 4 if free else 3
-    seg = np.concatenate([sp, sq])
-    sig = np.concatenate([np.full(len(P), float(depth_sigma)), srs[sq]])
-    J = np.empty((len(seg), 4))
-    J[:, 3] = -1.0 / sig
-    res = np.empty(len(seg))
+    sig_p = np.full(len(P), float(depth_sigma))
+    sig_q = srs[sq]
     active = np.ones(m, bool)
     for _ in range(int(iterations)):
-        _whitened_residuals(P, sp, D, sq, c, r, sig, res, J)
-        dx = _seed_steps(seg, J[:, :nv], res, m, r, radius=radius, radius_sigma=radius_sigma, huber=huber)
-        dx[~active] = 0.0
-        c = c + dx[:, :3]
+        # Only the seeds still moving are refitted: each seed's normal equations are its own, so the
+        # others' rows would only add zero steps (the same sums, in the same order, for every seed).
+        ip, iq = np.flatnonzero(active[sp]), np.flatnonzero(active[sq])
+        ids = np.flatnonzero(active)
+        compact = np.cumsum(active) - 1
+        cs, rs = c[ids], r[ids]
+        seg = compact[np.concatenate([sp[ip], sq[iq]])]
+        sig = np.concatenate([sig_p[ip], sig_q[iq]])
+        J = np.empty((len(seg), 4))
+        J[:, 3] = -1.0 / sig
+        res = np.empty(len(seg))
+        _whitened_residuals(P[ip], compact[sp[ip]], D[iq], compact[sq[iq]], cs, rs, sig, res, J)
+        dx = _seed_steps(
+            seg, J[:, :nv], res, len(ids), rs, radius=radius, radius_sigma=radius_sigma, huber=huber
+        )
+        c[ids] = cs + dx[:, :3]
         if free:
-            r = r + dx[:, 3]
-        active &= np.einsum("ij,ij->i", dx[:, :3], dx[:, :3]) >= (1e-4 * radius) ** 2
+            r[ids] = rs + dx[:, 3]
+        active[ids] = np.einsum("ij,ij->i", dx[:, :3], dx[:, :3]) >= (1e-4 * radius) ** 2
         if not active.any():
             break
     return c, r
