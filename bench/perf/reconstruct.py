@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import re
 import subprocess
 import sys
@@ -34,6 +35,7 @@ from bench.experiments.executor import log as executor_log
 from bench.perf import REPOSITORY, RESULTS
 from bench.perf.stereo import FLOOR, stereo_parts
 from reconstruct.io import load_panicle, write_json
+from reconstruct.provenance import git_commit
 
 STAGE_LINE = re.compile(re.escape(executor_log.name) + r": (\w+): (\d+) unit\(s\) in ([0-9.]+) s")
 """The line :func:`bench.experiments.run_units` logs at the end of a stage: its name, units, seconds."""
@@ -114,6 +116,7 @@ def main() -> None:
     ap.add_argument("--out", default=str(RESULTS / "perf_reconstruct.json"))
     args = ap.parse_args()
     pid = args.panicle or sorted(p.name for p in args.dataset.iterdir() if p.is_dir())[0]
+    load_before = os.getloadavg()
     res = reconstruct_once(args.dataset, pid, args.variant, args.jobs)
     parts = stereo_parts(load_panicle(args.dataset / pid))
     n_frames = parts["n_frames"]
@@ -126,6 +129,14 @@ def main() -> None:
             "variant": args.variant,
             "jobs": args.jobs,
             "cpu_count": os.cpu_count(),
+            "machine": {
+                "platform": platform.platform(),
+                "cpus": os.cpu_count(),
+                "processor": platform.processor(),
+                "loadavg_before": load_before,
+                "loadavg_after": os.getloadavg(),
+            },
+            "git_commit": git_commit(),
             "n_frames": n_frames,
             "floor": asdict(FLOOR),
             "ratio_to_floor": res["wall_s"] / parts["floor_s"],

@@ -82,24 +82,33 @@ def render_rows(res: dict) -> list[tuple[str, str, str]]:
 
 
 def reconstruct_rows(res: dict) -> list[tuple[str, str, str]]:
-    """Rows of :mod:`bench.perf.reconstruct`: the whole command and its stages beside the SGBM floor."""
-    floor = res.get("floors_s", {}).get("sgbm")
+    """Rows of :mod:`bench.perf.reconstruct`: the floor, the whole command and its stages beside it."""
+    parts = res.get("stereo_parts", {})
+    floor = parts.get("floor_s")
     wall = res["wall_s"]
+    n = res["n_frames"]
+
+    def share(v: float) -> str:
+        return f"{v / floor:.2f}× SGBM" if floor else ""
+
     rows = []
     if floor:
         rows.append(
             (
-                f"one plain full-frame SGBM pass over the {res['n_frames']} pairs",
+                f"one plain full-frame OpenCV SGBM pass over the {n} pairs (2 threads)",
                 f"{floor:.1f}",
                 "1 (the floor)",
             )
         )
-    against = f"**{wall / floor:.2f}× SGBM**" if floor else ""
     rows.append(
-        (f"`panicle reconstruct`, {res['n_frames']} pairs, --jobs {res['jobs']}", f"{wall:.1f}", against)
+        (f"`panicle reconstruct`, {n} pairs at --jobs {res['jobs']}", f"{wall:.1f}", f"**{share(wall)}**")
     )
-    for k, v in res.get("timing_s", {}).items():
-        rows.append((f"  its {k}", f"{v:.1f}", f"{v / floor:.2f}× SGBM" if floor else ""))
+    for k, v in res.get("stages_s", {}).items():
+        rows.append((f"its {k} stage (wall)", f"{v:.1f}", share(v)))
+    timing = res.get("timing_s", {})
+    for k in ("register", "fuse", "count"):
+        if k in timing:
+            rows.append((f"its {k} (in the reconstruct stage)", f"{timing[k]:.1f}", share(timing[k])))
     return rows
 
 
