@@ -82,9 +82,13 @@ def _gt_seed_surface(root: str) -> np.ndarray:
         if not panicle.depth_gt_path(fid).is_file():
             continue
         depth = panicle.load_gt_depth(fid)
-        if panicle.mask_path(fid).is_file():
-            depth = np.where(panicle.load_mask(fid) > 0, depth, 0)
-        pts, _ = cam.backproject_depth(depth, panicle.calib.K_left)
+        if panicle.mask_path(fid).is_file():  # the seed pixels only, in the row-major order of the frame
+            rows, cols = np.nonzero(panicle.load_mask(fid) > 0)
+            z = depth[rows, cols].astype(np.float64)
+            ok = np.isfinite(z) & (z > 0)
+            pts = cam.backproject_pixels(rows[ok], cols[ok], z[ok], panicle.calib.K_left)
+        else:
+            pts, _ = cam.backproject_depth(depth, panicle.calib.K_left)
         gt_pts.append(cam.transform(true[k], pts))
     G = np.concatenate(gt_pts) if gt_pts else np.zeros((0, 3))
     G.setflags(write=False)
