@@ -54,6 +54,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
             "normalise_stack",
             "patch_fits",
             "patch_from_crop",
+            "size_groups",
         ],
         "sampler": ["SamplerConfig", "SeedSample", "candidates", "sample_seeds"],
         "score_fields": ["LOWER_IS_BETTER", "TABLE_FIELDS"],

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Iterator
 from typing import NamedTuple
 
 import numpy as np
@@ -173,3 +174,22 @@ def normalise_stack(gray: np.ndarray, circles: np.ndarray) -> np.ndarray:
     out = (gray - lo[:, None, None]) / np.where(flat, 1.0, hi - lo)[:, None, None]
     out[flat] = 0.0
     return out
+
+
+def size_groups(crops, radii) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """The seeds of equal patch size, for scoring them as stacks: ``(indices, circles)`` per size.
+
+    crops : n square crops (2s + 1 a side, s = :func:`half_size` of each radius); radii : n circle
+    radii, pixels.  indices : (m,) int64 positions of one size's seeds, ascending; circles : (m, 2s + 1,
+    2s + 1) bool, their circles.  A crop whose side is not its radius's patch is an :class:`InputError`.
+    """
+    sides = np.array([np.shape(c)[0] for c in crops], dtype=np.int64)
+    for side in np.unique(sides):
+        idx = np.flatnonzero(sides == side)
+        circles = np.stack([circle_mask(float(radii[j])) for j in idx])
+        if circles.shape[1] != side:
+            raise InputError(
+                f"crop of side {side} px does not hold the circle of radius {float(radii[idx[0]])} px "
+                f"(side {circles.shape[1]})"
+            )
+        yield idx, circles

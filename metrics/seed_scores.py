@@ -19,7 +19,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 
 from metrics.features import FeatureSample
-from metrics.patches import centre_pixel, circle_mask, cut_crop, half_size, luma_stack, normalise_stack
+from metrics.patches import centre_pixel, cut_crop, half_size, luma_stack, normalise_stack, size_groups
 from metrics.render import PreparedCloud, Render, Renderer
 from metrics.sampler import SeedSample
 from metrics.similarity import (
@@ -114,15 +114,7 @@ def score_seeds(
             f"and window sets of {[len(ws) for ws in window_sets]}"
         )
     out = [tuple(np.full(n, np.nan) for _ in SeedColumns._fields) for _ in window_sets]
-    sides = np.array([np.shape(c)[0] for c in alpha_crops], dtype=np.int64)
-    for side in np.unique(sides):
-        idx = np.flatnonzero(sides == side)
-        circles = np.stack([circle_mask(float(radii[j])) for j in idx])
-        if circles.shape[1] != side:
-            raise InputError(
-                f"crop of side {side} px does not hold the circle of radius {float(radii[idx[0]])} px "
-                f"(side {circles.shape[1]})"
-            )
+    for idx, circles in size_groups(alpha_crops, radii):
         alpha = _smoothed_grey(np.stack([alpha_crops[j] for j in idx]), circles, smooth_sigma_px)
         for cols, windows in zip(out, window_sets):
             beta = _smoothed_grey(np.stack([windows[j].rgb for j in idx]), circles, smooth_sigma_px)

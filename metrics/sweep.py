@@ -36,7 +36,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
-from metrics.patches import circle_mask, luma_stack, normalise_stack
+from metrics.patches import luma_stack, normalise_stack, size_groups
 from metrics.seed_scores import SMOOTH_TRUNCATE
 from metrics.similarity import (
     PSNR_CAP_DB,
@@ -166,14 +166,7 @@ def combination_table(
             f"{len(beta_crops)} and {len(radii)}"
         )
     out = np.full((n, len(COMBINATIONS)), np.nan)
-    sides = np.array([np.shape(c)[0] for c in alpha_crops], dtype=np.int64)
-    for side in np.unique(sides):
-        idx = np.flatnonzero(sides == side)
-        circles = np.stack([circle_mask(float(radii[j])) for j in idx])
-        if circles.shape[1] != side:
-            raise InputError(
-                f"crop of side {side} px does not hold the circle of radius {float(radii[idx[0]])} px"
-            )
+    for idx, circles in size_groups(alpha_crops, radii):
         alpha = np.stack([alpha_crops[j] for j in idx])
         beta = np.stack([beta_crops[j] for j in idx])
         out[idx] = _table(alpha, beta, circles, smooth)

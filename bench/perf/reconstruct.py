@@ -22,17 +22,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import re
-import subprocess
-import sys
 import tempfile
-import time
 from dataclasses import asdict
 from pathlib import Path
 
 from bench.experiments.executor import log as executor_log
-from bench.perf import REPOSITORY, RESULTS
+from bench.perf import RESULTS, machine, timed_command
 from bench.perf.stereo import FLOOR, stereo_parts
 from reconstruct.io import load_panicle, write_json
 from reconstruct.provenance import git_commit
@@ -45,15 +41,8 @@ def reconstruct_once(dataset: Path, pid: str, variant: str, jobs: int) -> dict:
     """``panicle reconstruct`` of one panicle x variant into a fresh folder: wall time, stage times, files."""
     with tempfile.TemporaryDirectory(prefix="perf_reconstruct_") as tmp:
         run = Path(tmp) / "run"
-        cmd = [sys.executable, "-m", "bench.cli", "reconstruct", str(dataset), "--out", str(run)]
-        cmd += ["--panicle", pid, "--variant", variant, "--jobs", str(jobs), "--no-score"]
-        env = dict(os.environ, PYOPENGL_PLATFORM="osmesa", TQDM_DISABLE="1")
-        t0 = time.perf_counter()
-        proc = subprocess.run(cmd, cwd=REPOSITORY, env=env, capture_output=True, text=True)
-        wall = time.perf_counter() - t0
-        if proc.returncode != 0:
-            sys.stderr.write(proc.stderr[-2000:])
-            raise SystemExit(f"panicle reconstruct failed with exit code {proc.returncode}")
+        args = ["reconstruct", str(dataset), "--out", str(run), "--panicle", pid, "--variant", variant]
+        wall, proc = timed_command([*args, "--jobs", str(jobs), "--no-score"])
         pose = run / pid / variant / "pose_error.json"
         return {
             "wall_s": wall,
@@ -129,13 +118,7 @@ def main() -> None:
             "variant": args.variant,
             "jobs": args.jobs,
             "cpu_count": os.cpu_count(),
-            "machine": {
-                "platform": platform.platform(),
-                "cpus": os.cpu_count(),
-                "processor": platform.processor(),
-                "loadavg_before": load_before,
-                "loadavg_after": os.getloadavg(),
-            },
+            "machine": machine(load_before),
             "git_commit": git_commit(),
             "n_frames": n_frames,
             "floor": asdict(FLOOR),

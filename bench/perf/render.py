@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import platform
 import statistics
 import sys
 import time
@@ -33,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.perf import RESULTS
+from bench.perf import RESULTS, machine
 from metrics.render import RENDERERS, get_renderer, prepare_cloud, torch_threads
 from metrics.render.registry import TORCH_BACKENDS
 from reconstruct.camera import look_at, make_K
@@ -295,14 +294,7 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "perf_render",
         "image": [WIDTH, HEIGHT],
         "reps": args.reps,
-        "machine": {
-            "platform": platform.platform(),
-            "cpus": os.cpu_count(),
-            "processor": platform.processor(),
-            "loadavg_before": load_before,
-            "loadavg_after": os.getloadavg(),
-            "cuda": torch.cuda.is_available(),
-        },
+        "machine": machine(load_before) | {"cuda": torch.cuda.is_available()},
         "versions": versions(),
         "git_commit": git_commit(),
         "render": render_rows,

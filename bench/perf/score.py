@@ -34,9 +34,7 @@ import contextlib
 import functools
 import logging
 import os
-import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -50,7 +48,7 @@ import numpy as np
 import torch
 
 import metrics.panicle_score as ps
-from bench.perf import REPOSITORY, RESULTS
+from bench.perf import RESULTS, machine, timed_command
 from bench.perf.render import make_panicle, write_panicle
 from metrics.panicle_score import PanicleScore, ScoreConfig, score_panicle
 from metrics.render.splat import SplatRenderer
@@ -179,25 +177,8 @@ def median_score(panicle, cloud, cfg: ScoreConfig, reps: int) -> tuple[float, li
 
 def command_seconds(panicle_dir: Path, cloud_path: Path, out: Path) -> float:
     """Wall seconds of ``panicle score --cloud --panicle`` (leave-one-view-out on) in a fresh process."""
-    cmd = [
-        sys.executable,
-        "-m",
-        "bench.cli",
-        "score",
-        "--cloud",
-        str(cloud_path),
-        "--panicle",
-        str(panicle_dir),
-    ]
-    cmd += ["--out", str(out)]
-    env = dict(os.environ, PYOPENGL_PLATFORM="osmesa", TQDM_DISABLE="1")
-    t0 = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=REPOSITORY, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        sys.stderr.write(proc.stderr[-2000:])
-        raise SystemExit(f"panicle score failed with exit code {proc.returncode}")
-    return wall
+    args = ["score", "--cloud", str(cloud_path), "--panicle", str(panicle_dir), "--out", str(out)]
+    return timed_command(args)[0]
 
 
 def _bench_case(points: int, root: Path) -> tuple[Path, Path, object]:
@@ -323,13 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     print_table(res)
     result = {
         "benchmark": "perf_score",
-        "machine": {
-            "platform": platform.platform(),
-            "cpus": os.cpu_count(),
-            "processor": platform.processor(),
-            "loadavg_before": load_before,
-            "loadavg_after": os.getloadavg(),
-        },
+        "machine": machine(load_before),
         "torch_threads_score": ScoreConfig().torch_threads,
         "versions": versions(),
         "git_commit": git_commit(),
