@@ -390,9 +390,6 @@ READERS = 2
 """Threads that read and sample frames while the main thread renders and compares: decoding a PNG
 releases the GIL, so two readers keep up with the renderer on two cores where one could not."""
 
-READ_AHEAD = 1000
-"""Most frames read ahead of the one being scored."""
-
 READ_AHEAD_WITH_PHOTOS = 2
 """Frames read ahead when whole photos are kept (for an ``on_seed`` hook).  Otherwise every frame
 is queued at once: a read frame is then only its patches and crops, and reading starts before the
@@ -673,7 +670,7 @@ def score_panicle(
     keep = on_seed is not None
     load = functools.partial(_load_frame, panicle, frame_ids, config.sampler, keep)
     threads = config.prefetch and len(frame_ids) > 1
-    ahead = READ_AHEAD_WITH_PHOTOS if keep else min(READ_AHEAD, len(frame_ids))
+    ahead = READ_AHEAD_WITH_PHOTOS if keep else len(frame_ids)
     with _frame_reader(load, len(frame_ids), threads, ahead) as frames:
         # the back end (torch) is imported here, while the readers decode the first frames
         renderer = get_renderer(config.renderer, point_size=config.point_size, device=config.device)

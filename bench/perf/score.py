@@ -18,7 +18,7 @@ source frame per point.  Measured, on one machine in one run:
 * the stages of one PNG score with leave-one-view-out (reading, sampling, the renderer's per-cloud
   data, rendering the windows, plain and left-one-view-out, cutting the photo crops, comparing the
   seeds), timed by wrapping the functions ``score_panicle`` calls; reading and sampling run in the
-  read-ahead threads, beside the rest;
+  reader threads, beside the rest;
 * with ``--renderers``, the same scores with other renderers (once each, from memory);
 * the whole ``panicle score --cloud --panicle`` command (leave-one-view-out on, the default renderer)
   in a fresh process: what a user waits, imports included.
@@ -59,8 +59,8 @@ from reconstruct.provenance import git_commit, versions
 log = logging.getLogger("perf_score")
 
 STAGES = (
-    ("read", "decode the left image, seed mask and scores (read-ahead thread)"),
-    ("sample", "sample the seeds (read-ahead thread)"),
+    ("read", "decode the left image, seed mask and scores (reader threads)"),
+    ("sample", "sample the seeds (reader threads)"),
     ("prepare", "check the inputs, build the renderer's per-cloud data"),
     ("render", "render the seed windows"),
     ("render_lovo", "render them leaving the view's points out"),
